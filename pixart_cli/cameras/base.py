@@ -1,0 +1,74 @@
+"""The interface every camera model implements (one module per model, registered in ``__init__``).
+
+Shapes: ``values`` (P,) intrinsics in the registry's order; ``X`` (N, 3) points in the camera frame
+(x right, y down, z forward, metres or any unit); ``uv`` (N, 2) pixels, with the centre of the top-left
+pixel at (0, 0) (docs/conventions.md).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+
+class CameraModel(ABC):
+    """A lens model: projection with validity mask, unprojection and analytic Jacobians."""
+
+    name: str
+    params: tuple[str, ...]
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params)
+
+    @abstractmethod
+    def bounds(self) -> tuple[Array, Array]:
+        """Lower and upper bounds (P,) of each parameter (``-inf``/``inf`` where unbounded)."""
+
+    def check(self, values: ArrayLike) -> Array:
+        """Return values as a float array; raise ValueError naming the parameter when invalid
+        (wrong count, not finite, out of bounds)."""
+        v = np.asarray(values, dtype=float)
+        if v.shape != (self.n_params,):
+            raise ValueError(f"expected {self.n_params} numbers for {self.name}, got {v.size}")
+        lo, hi = self.bounds()
+        for i, name in enumerate(self.params):
+            if not np.isfinite(v[i]):
+                raise ValueError(f"{self.name} parameter {name} is not finite")
+            if not lo[i] <= v[i] <= hi[i]:
+                raise ValueError(
+                    f"{self.name} parameter {name} = {v[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]")
+        return v
+
+    @abstractmethod
+    def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
+        """Project camera-frame points (N, 3) to pixels (N, 2) and a validity mask (N,):
+        False where the model cannot project the point (uv is then undefined, but finite)."""
+
+    @abstractmethod
+    def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
+        """As project, plus d(uv)/dX (N, 2, 3) and d(uv)/d(values) (N, 2, P)."""
+
+    @abstractmethod
+    def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
+        """Pixels (N, 2) to unit-norm rays (N, 3) in the camera frame, and a validity mask (N,)."""
+
+    @abstractmethod
+    def from_pinhole(self, fx: float, fy: float, cx: float, cy: float) -> Array:
+        """Parameter vector of this model that best matches an undistorted pinhole (a start value)."""
+
+    def pinhole(self, values: ArrayLike) -> tuple[float, float, float, float]:
+        """Approximate (fx, fy, cx, cy) of a parameter vector (for exports and PnP starts)."""
+        v = np.asarray(values, dtype=float)
+        names = self.params
+        def pick(*cands: str) -> float:
+            for c in cands:
+                if c in names:
+                    return float(v[names.index(c)])
+            raise KeyError(cands)
+        return pick("fx", "fu"), pick("fy", "fv"), pick("cx", "u0"), pick("cy", "v0")

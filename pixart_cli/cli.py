@@ -1,0 +1,110 @@
+"""The ``pixart`` command: a click group whose subcommands load lazily.
+
+Each stage's command lives in ``pixart_cli/commands/<name>.py`` as ``command``; only click is
+imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python-can.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+import sys
+import traceback
+from typing import Any
+
+import click
+
+from pixart_cli import __version__
+from pixart_cli.errors import EXIT_RUNTIME, PixartError
+
+# name -> module under pixart_cli.commands; the order is the pipeline's.
+COMMANDS: dict[str, str] = {
+    "simulate": "simulate",
+    "capture": "capture",
+    "filter": "filter",
+    "merge": "merge",
+    "job": "job",
+    "solve": "solve",
+    "export": "export",
+    "report": "report",
+    "localize": "localize",
+    "nightly": "nightly",
+    "dbc": "dbc",
+    "validate": "validate",
+    "schema": "schema",
+}
+
+
+class LazyGroup(click.Group):
+    """Loads a subcommand's module only when it is listed in help or invoked; maps errors to exits."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [name for name, mod in COMMANDS.items() if _module_exists(mod)]
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        mod = COMMANDS.get(cmd_name)
+        if mod is None or not _module_exists(mod):
+            return None
+        module = importlib.import_module(f"pixart_cli.commands.{mod}")
+        command: click.Command = module.command
+        return command
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except PixartError as exc:
+            _fail(ctx, str(exc), exc.exit_code)
+        except (click.ClickException, click.exceptions.Exit, click.Abort, SystemExit):
+            raise
+        except KeyboardInterrupt:
+            _fail(ctx, "interrupted", 130)
+        except Exception as exc:  # a bug, not a user error: one line, traceback with -vv
+            if (ctx.obj or {}).get("verbosity", 0) >= 2:
+                traceback.print_exc()
+            _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
+                  EXIT_RUNTIME)
+
+
+def _module_exists(mod: str) -> bool:
+    return importlib.util.find_spec(f"pixart_cli.commands.{mod}") is not None
+
+
+def _fail(ctx: click.Context, message: str, code: int) -> None:
+    sub = ctx.invoked_subcommand
+    prefix = f"pixart {sub}" if sub else "pixart"
+    click.echo(f"{prefix}: error: {message}", err=True)
+    ctx.exit(code)
+
+
+def setup_logging(verbosity: int) -> None:
+    """-q -> errors only, default warnings, -v info, -vv debug; one line per record on stderr."""
+    level = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(verbosity, logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("pixart: %(levelname)s: %(message)s"))
+    root = logging.getLogger("pixart_cli")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="pixart")
+@click.option("-v", "--verbose", count=True, help="More output (-v info, -vv debug).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors (for cron).")
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
+    """Calibrate a ceiling array of PixArt IR point cameras from their raw CAN stream.
+
+    Pipeline: simulate | capture -> filter -> merge -> job -> solve -> export / report; nightly runs
+    it unattended. Exit codes: 0 ok, 1 runtime failure, 2 usage, 3 invalid input, 4 solve failed or
+    quality gate not met.
+    """
+    verbosity = -1 if quiet else verbose
+    ctx.ensure_object(dict)
+    ctx.obj["verbosity"] = verbosity
+    setup_logging(verbosity)
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    cli()

@@ -1,0 +1,1 @@
+"""One thin click command per stage; shared option bundles live in :mod:`.common`."""

@@ -1,0 +1,259 @@
+"""Reading and writing the pipeline's files.
+
+JSON goes through orjson. Whole-document files are written atomically: a temporary file in the same
+directory, flushed and fsynced, then ``os.replace`` over the target, so an interrupted stage never
+leaves a half-written file and never damages what was there. ``-`` means stdin / stdout. ``.gz``
+files are read transparently.
+
+Every failure to read becomes an :class:`~pixart_cli.errors.InvalidInput` whose message names the
+file and the JSON path, e.g. ``rig.json: cameras[2].values: expected 6 numbers for eucm, got 5``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gzip
+import hashlib
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any, TypeVar
+
+import orjson
+from pydantic import BaseModel, ValidationError
+
+from pixart_cli.errors import InvalidInput, RuntimeFailure
+
+M = TypeVar("M", bound=BaseModel)
+
+STDIO = "-"
+
+
+def display_name(path: str | os.PathLike[str]) -> str:
+    """How a path is named in messages."""
+    return "<stdin>" if str(path) == STDIO else str(path)
+
+
+def read_bytes(path: str | os.PathLike[str]) -> bytes:
+    """The bytes of a file (``-`` = stdin; ``.gz`` decompressed). Missing file -> InvalidInput."""
+    name = display_name(path)
+    try:
+        if str(path) == STDIO:
+            return sys.stdin.buffer.read()
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InvalidInput(f"{name}: no such file") from None
+    except IsADirectoryError:
+        raise InvalidInput(f"{name}: is a directory, expected a file") from None
+    except OSError as exc:
+        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            return gzip.decompress(raw)
+        except (OSError, EOFError) as exc:
+            raise InvalidInput(f"{name}: broken gzip data: {exc}") from None
+    return raw
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str | None:
+    """Hex SHA-256 of a file's bytes as stored (None for stdin or an unreadable file)."""
+    if str(path) == STDIO:
+        return None
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError:
+        return None
+    return digest.hexdigest()
+
+
+def parse_json(data: bytes, name: str) -> Any:
+    """Parse JSON bytes; errors name the file, line and column."""
+    if not data.strip():
+        raise InvalidInput(f"{name}: empty file, expected JSON")
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError as exc:
+        hint = ""
+        if any(tok in data for tok in (b"NaN", b"Infinity")):
+            hint = " (NaN and Infinity are not valid JSON; write null for a missing value)"
+        raise InvalidInput(
+            f"{name}: line {exc.lineno} column {exc.colno}: not valid JSON: {exc.msg}{hint}"
+        ) from None
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """Parse a JSON file (``-`` = stdin)."""
+    return parse_json(read_bytes(path), display_name(path))
+
+
+def format_loc(loc: tuple[int | str, ...]) -> str:
+    """Pydantic location tuple -> JSON path such as ``cameras[2].values``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _clean_message(err: dict[str, Any]) -> str:
+    kind = err.get("type", "")
+    msg = str(err.get("msg", ""))
+    if kind == "missing":
+        return "missing required field"
+    if kind == "extra_forbidden":
+        return "unknown key (not part of this format)"
+    if kind in ("finite_number",):
+        return "expected a finite number, got NaN or infinity"
+    if kind == "literal_error" and "input" in err:
+        return f"{msg}, got {err['input']!r}"
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+    if kind in ("float_type", "int_type", "list_type", "dict_type", "string_type", "model_type",
+                "bool_type", "int_parsing", "float_parsing") and "input" in err:
+        shown = repr(err["input"])
+        if len(shown) > 40:
+            shown = shown[:37] + "..."
+        msg = f"{msg}, got {shown}"
+    return msg
+
+
+def validation_message(exc: ValidationError, name: str) -> str:
+    """One line for a validation failure: file, JSON path of the first error, what was wrong."""
+    errors = exc.errors(include_url=False)
+    # Pydantic reports each failed member of a union; the most specific (longest path) is the clearest.
+    first = errors[0]
+    loc = format_loc(tuple(p for p in first["loc"] if not _is_union_tag(p)))
+    text = f"{name}: {loc + ': ' if loc else ''}{_clean_message(first)}"
+    if len(errors) > 1:
+        text += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+    return text
+
+
+def _is_union_tag(part: int | str) -> bool:
+    # pydantic puts the union member's type name into the location ("float", "list[float]", ...)
+    return isinstance(part, str) and (part in ("float", "int", "str", "bool") or "[" in part
+                                      or part.startswith("function-"))
+
+
+def validate(model: type[M], data: Any, name: str) -> M:
+    """Validate parsed JSON against a model, mapping failures to one InvalidInput line."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise InvalidInput(validation_message(exc, name)) from None
+
+
+def read_model(path: str | os.PathLike[str], model: type[M]) -> M:
+    """Read and validate a whole-document JSON file."""
+    return validate(model, read_json(path), display_name(path))
+
+
+def dump_json(obj: Any) -> bytes:
+    """Deterministic, indented JSON bytes for ``obj`` (a model or plain data), with a final newline."""
+    if isinstance(obj, BaseModel):
+        obj = obj.model_dump(mode="json")
+    return orjson.dumps(obj, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY) + b"\n"
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (``-`` = stdout). Failures -> RuntimeFailure."""
+    if str(path) == STDIO:
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
+        return
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}") from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(directory)
+
+
+def _fsync_dir(directory: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_model(path: str | os.PathLike[str], model: BaseModel) -> None:
+    """Write a model as indented JSON, atomically."""
+    write_bytes_atomic(path, dump_json(model))
+
+
+def write_json(path: str | os.PathLike[str], obj: Any) -> None:
+    """Write plain data as indented JSON, atomically."""
+    write_bytes_atomic(path, dump_json(obj))
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write text (UTF-8) atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def check_writable(path: str | os.PathLike[str]) -> None:
+    """Fail early (RuntimeFailure) when an output path cannot be created, before any work is done."""
+    if str(path) == STDIO:
+        return
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise RuntimeFailure(f"{target}: is a directory, expected a file path")
+    probe_dir = directory
+    while not probe_dir.exists() and probe_dir != probe_dir.parent:
+        probe_dir = probe_dir.parent
+    if not os.access(probe_dir, os.W_OK | os.X_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise RuntimeFailure(f"{target}: cannot write: permission denied")
+    if probe_dir.exists() and not probe_dir.is_dir():
+        raise RuntimeFailure(f"{target}: cannot write: {probe_dir} is not a directory")
+
+
+@contextlib.contextmanager
+def open_text(path: str | os.PathLike[str]) -> Iterator[IO[str]]:
+    """Open a text file for reading (``-`` = stdin, ``.gz`` by magic bytes)."""
+    name = display_name(path)
+    if str(path) == STDIO:
+        yield sys.stdin
+        return
+    try:
+        with open(path, "rb") as probe:
+            magic = probe.read(2)
+        fh: IO[str] = (gzip.open(path, "rt", encoding="utf-8", errors="replace") if magic == b"\x1f\x8b"
+                       else open(path, encoding="utf-8", errors="replace"))
+    except FileNotFoundError:
+        raise InvalidInput(f"{name}: no such file") from None
+    except OSError as exc:
+        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
+    with fh:
+        yield fh
+
+
+def input_file(path: str | os.PathLike[str]) -> dict[str, str | None]:
+    """``{path, sha256}`` for provenance."""
+    return {"path": display_name(path), "sha256": sha256_file(path)}

@@ -1,0 +1,46 @@
+"""Averaged LED blinks, ``blinks.json``: the output of ``pixart filter``."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from pixart_cli.models.base import InputFile, Strict
+
+
+class BlinkRecord(Strict):
+    """One LED seen continuously by one camera for about ``on_s``."""
+
+    camera_id: int = Field(description="global camera id")
+    t_start_s: float = Field(description="first sample, Unix s")
+    t_end_s: float = Field(description="last sample, Unix s")
+    n_samples: int = Field(description="samples averaged")
+    u: float = Field(description="robust mean x, px")
+    v: float = Field(description="robust mean y, px")
+    spread_px: float = Field(description="robust spread of the samples (per coordinate sigma), px")
+    stderr_px: float = Field(description="standard error of the mean position per coordinate, px")
+    slot: int | None = Field(None, description="slot the blob mostly occupied")
+
+
+class FilterCameraSummary(Strict):
+    """Per-camera counts of the filter."""
+
+    camera_id: int = Field(description="global camera id")
+    blinks: int = Field(0, description="blinks kept")
+    rejected: dict[str, int] = Field(default_factory=dict, description="reason -> count")
+
+
+class Blinks(Strict):
+    """``blinks.json``."""
+
+    schema_version: Literal["pixart.blinks/1"] = Field(description="format and major version")
+    session: str = Field(description="session name (default: the capture file's stem)")
+    source: InputFile | None = Field(None, description="the capture read")
+    params: dict[str, Any] = Field(default_factory=dict, description="thresholds used")
+    blinks: list[BlinkRecord] = Field(description="blinks, ordered by start time then camera")
+    cameras: list[FilterCameraSummary] = Field(default_factory=list, description="per-camera counts")
+    rejected: dict[str, int] = Field(default_factory=dict, description="reason -> count, all cameras")
+
+
+ARTIFACTS = [("blinks.v1", Blinks)]

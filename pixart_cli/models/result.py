@@ -1,0 +1,148 @@
+"""The calibration result, ``result.json``: what every consumer of a calibration reads.
+
+``rms_px`` everywhere is the root mean square of the per-point reprojection distance,
+sqrt(mean(du^2 + dv^2)), as OpenCV reports it (visgeom's per-coordinate figure is smaller by sqrt(2)).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from pixart_cli.models.base import Matrix4, Matrix6, Provenance, Strict
+
+
+class Gate(Strict):
+    """One quality gate and how the calibration fared against it."""
+
+    name: str = Field(description="gate name, e.g. max_rms_px, min_observations")
+    value: float | None = Field(description="the measured figure (null when it could not be measured)")
+    threshold: float = Field(description="the limit")
+    passed: bool = Field(description="true when the figure is within the limit")
+    camera: str | None = Field(None, description="camera the gate applies to, null for the whole rig")
+    detail: str | None = Field(None, description="one-line explanation")
+
+
+class Verdict(Strict):
+    """Accepted or rejected, and why."""
+
+    status: Literal["accepted", "rejected"] = Field(description="the verdict")
+    gates: list[Gate] = Field(default_factory=list, description="every gate checked")
+    failed: list[str] = Field(default_factory=list, description="names of the gates that failed")
+    reason: str | None = Field(None, description="one-line summary of why it was rejected")
+
+
+class Warning_(Strict):
+    """Something the data cannot determine, or looks wrong, and what would fix it."""
+
+    code: str = Field(description="stable identifier, e.g. alpha_beta_unobservable")
+    message: str = Field(description="plain-language statement of the problem")
+    advice: str | None = Field(None, description="what would fix it")
+    cameras: list[str] = Field(default_factory=list, description="cameras concerned")
+
+
+class ResultCamera(Strict):
+    """One calibrated camera."""
+
+    name: str = Field(description="camera name")
+    camera_id: int | None = Field(description="bus camera id, null when the job has no rig")
+    model: str = Field(description="camera model from the registry")
+    params: list[str] = Field(default_factory=list, description="parameter names, registry order")
+    values: list[float] = Field(description="intrinsics in registry order (visgeom's for eucm/ucm/mei)")
+    sigma: list[float | None] = Field(
+        description="one standard deviation per value; null where the data cannot determine it "
+        "(or the value was held fixed)"
+    )
+    fixed: list[str] = Field(default_factory=list, description="parameters held fixed in the solve")
+    image_width: int | None = Field(None, description="image width, px")
+    image_height: int | None = Field(None, description="image height, px")
+    T_ref_cam: Matrix4 = Field(description="maps camera-frame points into the reference frame, m")
+    pose_covariance: Matrix6 | None = Field(
+        None,
+        description="6x6 covariance of the camera pose, order [tx, ty, tz, rx, ry, rz] of a "
+        "perturbation T_ref_cam <- T_ref_cam * exp(delta) ... see docs/conventions.md; null when fixed",
+    )
+    position_sigma_m: list[float] | None = Field(
+        None, description="sigma of the camera position along reference x, y, z, m"
+    )
+    rotation_sigma_rad: list[float] | None = Field(
+        None, description="sigma of the camera rotation about reference x, y, z, rad"
+    )
+    rms_px: float | None = Field(description="RMS per-point reprojection distance of this camera, px")
+    n_observations: int = Field(description="board observations (camera, press) used")
+    n_points: int = Field(0, description="board points used (after outlier rejection)")
+    n_outliers: int = Field(0, description="points rejected as outliers")
+
+
+class Residual(Strict):
+    """One reprojection residual (observed - projected), px."""
+
+    press: int = Field(description="board pose (press) index")
+    camera: str = Field(description="camera name")
+    point: int = Field(description="board point (LED) index, 0-based")
+    u: float = Field(description="observed u, px")
+    v: float = Field(description="observed v, px")
+    du: float = Field(description="observed - projected, u, px")
+    dv: float = Field(description="observed - projected, v, px")
+    outlier: bool = Field(False, description="rejected by the robust loss")
+
+
+class BoardPose(Strict):
+    """The solved pose of the board for one press."""
+
+    press: int = Field(description="press index")
+    T_ref_board: Matrix4 = Field(description="maps board points into the reference frame")
+    session: str | None = Field(None, description="session the press came from")
+
+
+class Correlation(Strict):
+    """A pair of parameters whose estimates are strongly correlated."""
+
+    a: str = Field(description="first parameter, camera.param")
+    b: str = Field(description="second parameter, camera.param")
+    r: float = Field(description="correlation coefficient")
+
+
+class Convergence(Strict):
+    """How the solver ended."""
+
+    success: bool = Field(description="true when the solver converged")
+    status: str = Field(description="converged, max_iterations, diverged, ...")
+    message: str = Field("", description="solver message")
+    iterations: int = Field(0, description="iterations taken")
+    initial_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at start")
+    final_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at end")
+    seconds: float | None = Field(None, description="wall time of the solve, s")
+
+
+class Result(Strict):
+    """``result.json``: a calibration, its quality and its provenance."""
+
+    schema_version: Literal["pixart.result/1"] = Field(description="format and major version")
+    reference_frame: str = Field(
+        description="what the reference frame is, e.g. 'rig frame, anchored by the pose priors' "
+        "or 'camera cam00'"
+    )
+    rms_px: float | None = Field(description="overall RMS per-point reprojection distance, px")
+    n_points: int = Field(0, description="points used")
+    verdict: Verdict = Field(description="accepted or rejected, with the gates")
+    warnings: list[Warning_] = Field(default_factory=list, description="what the data cannot determine")
+    cameras: list[ResultCamera] = Field(description="the calibrated cameras")
+    board_poses: list[BoardPose] = Field(default_factory=list, description="solved board poses")
+    residuals: list[Residual] | None = Field(
+        None, description="per-point residual table (null when written beside the result)"
+    )
+    residuals_file: str | None = Field(None, description="file beside the result holding the residuals")
+    worst_residuals: list[Residual] = Field(default_factory=list, description="the largest residuals")
+    correlations: list[Correlation] = Field(default_factory=list, description="|r| > 0.95")
+    convergence: Convergence = Field(description="how the solver ended")
+    cross_validation: dict[str, Any] | None = Field(
+        None, description="disagreement between calibrations from two halves of the presses"
+    )
+    extra: dict[str, Any] = Field(default_factory=dict, description="further figures, documented in README")
+    provenance: Provenance = Field(description="tool version, command line, input hashes")
+    job: dict[str, Any] | None = Field(None, description="the job that produced the result, as solved")
+
+
+ARTIFACTS = [("result.v1", Result)]

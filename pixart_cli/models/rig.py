@@ -1,0 +1,201 @@
+"""The rig description, ``rig.json``: every hardware fact a stage needs."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, ValidationInfo, field_validator, model_validator
+
+from pixart_cli import cameras
+from pixart_cli.models.base import Strict
+
+TRANSFORM_LENGTHS = (3, 6, 7, 12)
+
+AbsentRule = Literal["y1023", "xy1023", "none"]
+
+
+class CanConfig(Strict):
+    """How camera points travel on the CAN bus."""
+
+    base_id: int = Field(
+        100,
+        description="root CAN id: an integer, or a string read as hex (\"0x64\" or \"64\"); "
+        "camera_id = (id - base) // 2",
+    )
+    bitrate: int = Field(1_000_000, gt=0, description="bus bit rate, bit/s")
+    absent_rule: AbsentRule = Field(
+        "y1023",
+        description="when a point slot is empty: y1023 = y == 1023 (the original reader's rule), "
+        "xy1023 = both x and y == 1023, none = never",
+    )
+    channel: str | None = Field(None, description="default bus channel, e.g. slcan0 or /dev/ttyACM0")
+
+    @field_validator("base_id", mode="before")
+    @classmethod
+    def _parse_base_id(cls, value: object) -> object:
+        if isinstance(value, str):
+            text = value.strip().lower()
+            text = text[2:] if text.startswith("0x") else text
+            try:
+                return int(text, 16)
+            except ValueError:
+                raise ValueError(
+                    f"expected an integer or a hex string such as \"0x64\", got {value!r}"
+                ) from None
+        return value
+
+    @field_validator("base_id")
+    @classmethod
+    def _check_base_id(cls, value: int) -> int:
+        if not 0 <= value <= 0x7FF - 1:
+            raise ValueError(f"expected an 11-bit CAN id (0..0x7FE), got {value:#x}")
+        return value
+
+
+class ImageSize(Strict):
+    """Sensor resolution in pixels."""
+
+    width: int = Field(1024, gt=0, description="image width, px")
+    height: int = Field(768, gt=0, description="image height, px")
+
+
+class Blink(Strict):
+    """The blink schedule of one button press."""
+
+    lead_s: float = Field(0.2, ge=0, description="delay from the press to LED 1 switching on, s")
+    on_s: float = Field(0.1, gt=0, description="time each LED is on, s")
+    off_s: float = Field(0.1, ge=0, description="dark time after each LED, s")
+
+    @property
+    def period_s(self) -> float:
+        """Time from one LED switching on to the next one switching on."""
+        return self.on_s + self.off_s
+
+
+class Board(Strict):
+    """The LED board: point i is LED i+1 in blink order, in the board frame, metres."""
+
+    points_m: Annotated[list[Annotated[list[float], Field(min_length=3, max_length=3)]],
+                        Field(min_length=3)] = Field(
+        default_factory=lambda: [[0, 0.12, 0], [0, 0, 0], [0.262, 0, 0], [0.262, 0.12, 0]],
+        description="LED positions in blink order, board frame, m",
+    )
+    blink: Blink = Field(default_factory=Blink, description="blink timing")
+    height_m: float | None = Field(
+        None, description="height of the board plane above the floor when riding flat on the robot, m"
+    )
+
+
+class PoseGuess(Strict):
+    """A rough camera pose and how rough it is."""
+
+    value: list[float] = Field(
+        description="T_ref_cam (camera frame to the rig's reference frame) in a visgeom transform "
+        "format: 3 [x, y, theta], 6 [tx, ty, tz, rx, ry, rz], 7 [t, qx, qy, qz, qw] or 12 (3x4 [R|t])"
+    )
+    sigma_m: float | Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        0.1, description="position sigma, m: one number or one per axis (reference frame)"
+    )
+    sigma_rad: float | Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        0.2, description="rotation sigma, rad: one number or one per axis"
+    )
+
+    @field_validator("value")
+    @classmethod
+    def _check_len(cls, value: list[float]) -> list[float]:
+        if len(value) not in TRANSFORM_LENGTHS:
+            raise ValueError(f"expected 3, 6, 7 or 12 numbers, got {len(value)}")
+        return value
+
+    @field_validator("sigma_m", "sigma_rad")
+    @classmethod
+    def _positive(cls, value: float | list[float]) -> float | list[float]:
+        values = value if isinstance(value, list) else [value]
+        if any(v <= 0 for v in values):
+            raise ValueError("sigmas must be > 0")
+        return value
+
+    def sigma_m3(self) -> list[float]:
+        return list(self.sigma_m) if isinstance(self.sigma_m, list) else [self.sigma_m] * 3
+
+    def sigma_rad3(self) -> list[float]:
+        return list(self.sigma_rad) if isinstance(self.sigma_rad, list) else [self.sigma_rad] * 3
+
+
+class RigCamera(Strict):
+    """One camera of the rig."""
+
+    name: str = Field(min_length=1, description="unique camera name, e.g. cam00")
+    camera_id: int = Field(ge=0, le=1023, description="global camera id on the bus")
+    model: str = Field(description="camera model name from the registry (eucm, ucm, mei, pinhole, ...)")
+    values: list[float] = Field(description="intrinsics in the registry's parameter order")
+    values_sigma: list[float | None] | None = Field(
+        None, description="optional prior sigma per intrinsic (null = no prior), e.g. from a bench calibration"
+    )
+    fixed: list[str] = Field(default_factory=list, description="intrinsic parameter names to hold fixed")
+    pose_guess: PoseGuess | None = Field(None, description="rough pose, T_ref_cam")
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, value: str) -> str:
+        if value not in cameras.MODELS:
+            raise ValueError(f"unknown camera model {value!r}, choose one of {', '.join(sorted(cameras.MODELS))}")
+        return value
+
+    @field_validator("values", "values_sigma")
+    @classmethod
+    def _count(cls, value: list | None, info: ValidationInfo) -> list | None:
+        model = info.data.get("model")
+        if value is None or model not in cameras.MODELS:
+            return value
+        n = cameras.MODELS[model].n_params
+        if len(value) != n:
+            raise ValueError(f"expected {n} numbers for {model}, got {len(value)}")
+        return value
+
+    @field_validator("fixed")
+    @classmethod
+    def _fixed_names(cls, value: list[str], info: ValidationInfo) -> list[str]:
+        model = info.data.get("model")
+        if model in cameras.MODELS:
+            names = cameras.MODELS[model].params
+            bad = [v for v in value if v not in names]
+            if bad:
+                raise ValueError(f"unknown parameter {bad[0]!r} for {model}, choose from {', '.join(names)}")
+        return value
+
+
+class Rig(Strict):
+    """``rig.json``: the hardware a capture came from."""
+
+    schema_version: Literal["pixart.rig/1"] = Field(description="format and major version")
+    name: str | None = Field(None, description="free-form rig name")
+    can: CanConfig = Field(default_factory=CanConfig, description="CAN mapping")
+    image: ImageSize = Field(default_factory=ImageSize, description="sensor resolution")
+    board: Board = Field(default_factory=Board, description="calibration board")
+    sample_rate_hz: float = Field(100.0, gt=0, description="each sensor's nominal sample rate, Hz")
+    cameras: list[RigCamera] = Field(min_length=1, description="cameras of the rig")
+
+    @model_validator(mode="after")
+    def _unique(self) -> Rig:
+        seen_names: set[str] = set()
+        seen_ids: set[int] = set()
+        for i, cam in enumerate(self.cameras):
+            if cam.name in seen_names:
+                raise ValueError(f"cameras[{i}].name: duplicate camera name {cam.name!r}")
+            if cam.camera_id in seen_ids:
+                raise ValueError(f"cameras[{i}].camera_id: duplicate camera id {cam.camera_id}")
+            seen_names.add(cam.name)
+            seen_ids.add(cam.camera_id)
+        return self
+
+    def camera_by_id(self) -> dict[int, RigCamera]:
+        return {c.camera_id: c for c in self.cameras}
+
+    def can_id_range(self) -> tuple[int, int]:
+        """Inclusive range of CAN ids this rig's cameras use."""
+        ids = [c.camera_id for c in self.cameras]
+        return self.can.base_id + 2 * min(ids), self.can.base_id + 2 * max(ids) + 1
+
+
+ARTIFACTS = [("rig.v1", Rig)]

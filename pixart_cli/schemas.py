@@ -1,0 +1,81 @@
+"""JSON Schemas generated from the models, and ``pixart validate``'s file-kind detection."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from pixart_cli import io
+from pixart_cli.errors import InvalidInput
+from pixart_cli.models import artifacts, by_schema_version
+
+
+def schema_of(stem: str) -> dict[str, Any]:
+    """The JSON Schema of one artifact, with a stable ``$id``."""
+    model = artifacts()[stem]
+    schema = model.model_json_schema(mode="validation")
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"pixart_cli/schemas/{stem}.schema.json", **schema}
+
+
+def render_all() -> dict[str, bytes]:
+    """file name -> bytes of every schema file (deterministic)."""
+    out: dict[str, bytes] = {}
+    for stem in artifacts():
+        out[f"{stem}.schema.json"] = orjson.dumps(
+            schema_of(stem), option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS) + b"\n"
+    return out
+
+
+def write_all(directory: str | os.PathLike[str]) -> list[str]:
+    """Write every schema into ``directory``; remove stale ``*.schema.json`` files. Returns names."""
+    target = Path(directory)
+    target.mkdir(parents=True, exist_ok=True)
+    files = render_all()
+    for stale in target.glob("*.schema.json"):
+        if stale.name not in files:
+            stale.unlink()
+    for name, data in files.items():
+        path = target / name
+        if not path.exists() or path.read_bytes() != data:
+            io.write_bytes_atomic(path, data)
+    return sorted(files)
+
+
+def detect_and_validate(path: str) -> str:
+    """Validate any pipeline file against its schema; returns a one-line description.
+
+    Raises InvalidInput (one line, file and place) when the file is not valid.
+    """
+    name = io.display_name(path)
+    data = io.read_bytes(path)
+    first = data.lstrip()[:1]
+    if first == b"{":
+        head = data.split(b"\n", 1)[0]
+        try:
+            obj = orjson.loads(head)
+        except orjson.JSONDecodeError:
+            obj = None
+        if isinstance(obj, dict) and obj.get("type") == "header":
+            from pixart_cli.capturefile import CaptureStatus, iter_capture
+
+            status = CaptureStatus()
+            for _ in iter_capture(path, status, validate_chunks=True):
+                pass
+            return f"{name}: valid capture ({status.describe()})"
+    obj = io.parse_json(data, name)
+    if isinstance(obj, dict) and "schema_version" in obj:
+        version = obj["schema_version"]
+        model = by_schema_version().get(str(version))
+        if model is None:
+            known = ", ".join(sorted(by_schema_version()))
+            raise InvalidInput(f"{name}: schema_version: unknown format {version!r}, expected one of {known}")
+        io.validate(model, obj, name)
+        return f"{name}: valid {version}"
+    if isinstance(obj, dict) and "transformations" in obj and "job.visgeom" in artifacts():
+        io.validate(artifacts()["job.visgeom"], obj, name)
+        return f"{name}: valid visgeom job"
+    raise InvalidInput(f"{name}: not a pixart file: no schema_version key (and not a visgeom job)")

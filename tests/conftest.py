@@ -1,0 +1,48 @@
+"""Shared fixtures: the sample rig, a CLI runner that checks exit codes and output files."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import orjson
+import pytest
+from click.testing import CliRunner, Result
+
+from pixart_cli.cli import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "samples"
+SHARED = ROOT.parent / "shared"
+
+
+@pytest.fixture
+def sample_rig_path(tmp_path: Path) -> Path:
+    """A copy of samples/rig.json in a temporary folder."""
+    dst = tmp_path / "rig.json"
+    shutil.copy(SAMPLES / "rig.json", dst)
+    return dst
+
+
+@pytest.fixture
+def sample_rig_dict() -> dict[str, Any]:
+    data: dict[str, Any] = orjson.loads((SAMPLES / "rig.json").read_bytes())
+    return data
+
+
+def run_cli(args: list[str], expect: int = 0, input: str | bytes | None = None) -> Result:
+    """Invoke ``pixart ARGS`` in-process; assert the exit code; return click's result."""
+    runner = CliRunner()
+    result = runner.invoke(cli, [str(a) for a in args], input=input, catch_exceptions=False)
+    assert result.exit_code == expect, (
+        f"pixart {' '.join(map(str, args))}: exit {result.exit_code}, expected {expect}\n"
+        f"output: {result.output}\nstderr: {getattr(result, 'stderr', '')}"
+    )
+    return result
+
+
+@pytest.fixture
+def pixart():
+    """The run_cli helper as a fixture."""
+    return run_cli
