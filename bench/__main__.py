@@ -1,0 +1,29 @@
+"""Run every benchmark module, or those named: ``python -m bench [capture solve ...]``.
+
+Each prints ratios against a baseline measured in the same run plus the absolute figures.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv: list[str]) -> int:
+    here = Path(__file__).parent
+    names = sorted(m.name for m in pkgutil.iter_modules([str(here)]) if m.name.startswith("bench_"))
+    if argv:
+        names = [n for n in names if n.removeprefix("bench_") in argv or n in argv]
+    for name in names:
+        print(f"== {name}", flush=True)
+        start = time.perf_counter()
+        importlib.import_module(f"bench.{name}").main()
+        print(f"== {name} done in {time.perf_counter() - start:.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
