@@ -1,0 +1,1 @@
+"""pixart_cli test suite."""

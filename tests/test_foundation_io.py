@@ -1,0 +1,105 @@
+"""io: atomic writes never damage what is on disk; stdin/stdout; gzip; schemas are fresh."""
+
+from __future__ import annotations
+
+import gzip
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import orjson
+import pytest
+
+from pixart_cli import io
+from pixart_cli.errors import InvalidInput, RuntimeFailure
+from pixart_cli.models.rig import Rig
+from pixart_cli.schemas import render_all
+from tests.conftest import ROOT, SAMPLES, run_cli
+
+
+def test_write_is_atomic_and_leaves_no_temp(tmp_path: Path) -> None:
+    target = tmp_path / "out.json"
+    io.write_json(target, {"a": 1})
+    io.write_json(target, {"a": 2})
+    assert orjson.loads(target.read_bytes()) == {"a": 2}
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_failed_serialisation_keeps_old_file(tmp_path: Path) -> None:
+    target = tmp_path / "out.json"
+    io.write_json(target, {"good": True})
+
+    class Boom:
+        pass
+
+    with pytest.raises(TypeError):
+        io.write_json(target, {"bad": Boom()})
+    assert orjson.loads(target.read_bytes()) == {"good": True}
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_unwritable_directory_is_runtime_failure(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RuntimeFailure, match="cannot write"):
+        io.write_json(blocker / "sub" / "out.json", {})
+    with pytest.raises(RuntimeFailure):
+        io.check_writable(blocker / "sub" / "out.json")
+
+
+def test_gzip_input_is_read_transparently(tmp_path: Path) -> None:
+    path = tmp_path / "rig.json.gz"
+    path.write_bytes(gzip.compress((SAMPLES / "rig.json").read_bytes()))
+    rig = io.read_model(path, Rig)
+    assert len(rig.cameras) == 4
+
+
+def test_missing_file_names_it(tmp_path: Path) -> None:
+    with pytest.raises(InvalidInput, match=r"nope\.json: no such file"):
+        io.read_model(tmp_path / "nope.json", Rig)
+
+
+def test_round_trip_is_deterministic(tmp_path: Path) -> None:
+    rig = io.read_model(SAMPLES / "rig.json", Rig)
+    io.write_model(tmp_path / "a.json", rig)
+    io.write_model(tmp_path / "b.json", io.read_model(tmp_path / "a.json", Rig))
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+
+
+def test_validate_reads_stdin() -> None:
+    result = run_cli(["validate", "-"], input=(SAMPLES / "rig.json").read_text())
+    assert "valid pixart.rig/1" in result.output
+
+
+def test_committed_schemas_are_fresh() -> None:
+    rendered = render_all()
+    committed = {p.name: p.read_bytes() for p in (ROOT / "schemas").glob("*.schema.json")}
+    stale = sorted(n for n in rendered if committed.get(n) != rendered[n])
+    extra = sorted(set(committed) - set(rendered))
+    assert not stale and not extra, f"run `make schemas`: stale {stale}, extra {extra}"
+
+
+def test_schemas_accept_the_sample_rig() -> None:
+    import jsonschema
+
+    schema = orjson.loads((ROOT / "schemas" / "rig.v1.schema.json").read_bytes())
+    instance = orjson.loads((SAMPLES / "rig.json").read_bytes())
+    jsonschema.validate(instance, schema)
+    bad = dict(instance, colour="red")
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+
+
+def test_help_does_not_import_heavy_modules() -> None:
+    code = (
+        "import sys\n"
+        "from pixart_cli.cli import cli\n"
+        "try:\n    cli(['--help'], standalone_mode=False)\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('numpy', 'scipy', 'cv2', 'can', 'matplotlib') if m in sys.modules]\n"
+        "print('HEAVY=' + ','.join(heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "COLUMNS": "200"})
+    assert "HEAVY=\n" in out.stdout, out.stdout
+    assert "validate" in out.stdout
