@@ -22,7 +22,7 @@ demo: install
 	bash samples/pipeline.sh samples $(OUT) "$(PIXART)"
 
 test: install
-	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q -m "not bench"
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q
 
 bench: install
 	$(BIN)/python -m bench
