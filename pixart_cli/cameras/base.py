@@ -72,3 +72,56 @@ class CameraModel(ABC):
                     return float(v[names.index(c)])
             raise KeyError(cands)
         return pick("fx", "fu"), pick("fy", "fv"), pick("cx", "u0"), pick("cy", "v0")
+
+    # ---- helpers shared by the implementations (added by the geometry/cameras owner) ----
+
+    def values_of(self, values: ArrayLike) -> Array:
+        """``values`` as a float array (P,); raises ValueError on a wrong count only (no bounds
+        check, so a solver may step slightly outside; use :meth:`check` for user input)."""
+        v = np.asarray(values, dtype=float).reshape(-1)
+        if v.shape != (self.n_params,):
+            raise ValueError(f"expected {self.n_params} numbers for {self.name}, got {v.size}")
+        return v
+
+    def describe(self) -> str:
+        """``name [p1, p2, ...]`` for messages."""
+        return f"{self.name} [{', '.join(self.params)}]"
+
+
+def as_points(X: ArrayLike) -> Array:
+    """Points as a float array (N, 3); a single point (3,) becomes (1, 3)."""
+    a = np.asarray(X, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {np.shape(X)}")
+    return a
+
+
+def as_pixels(uv: ArrayLike) -> Array:
+    """Pixels as a float array (N, 2); a single pixel (2,) becomes (1, 2)."""
+    a = np.asarray(uv, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ValueError(f"pixels must have shape (N, 2), got {np.shape(uv)}")
+    return a
+
+
+def normalize_rays(m: Array) -> Array:
+    """Rows of (N, 3) divided by their norm (rows of zeros stay zero)."""
+    n = np.linalg.norm(m, axis=1, keepdims=True)
+    out: Array = m / np.where(n > 0, n, 1.0)
+    return out
+
+
+def bounds_of(*pairs: tuple[float, float]) -> tuple[Array, Array]:
+    """(lower, upper) arrays (P,) from one (lo, hi) pair per parameter (helper for ``bounds``)."""
+    lo = np.array([p[0] for p in pairs], dtype=float)
+    hi = np.array([p[1] for p in pairs], dtype=float)
+    return lo, hi
+
+
+#: Bounds of focal lengths and principal point coordinates (px), as visgeom's.
+FOCAL_BOUNDS = (1.0, 1e5)
+CENTRE_BOUNDS = (1.0, 1e5)

@@ -1,0 +1,132 @@
+"""OpenCV's radial-tangential distortion of normalised coordinates, shared by radtan and mei.
+
+``r^2 = x^2 + y^2``, ``R = 1 + k1 r^2 + k2 r^4 + k3 r^6``,
+``xd = x R + 2 p1 x y + p2 (r^2 + 2 x^2)``, ``yd = y R + p1 (r^2 + 2 y^2) + 2 p2 x y``.
+
+Domain: the distortion must be invertible, so a point is valid only where ``r^2`` is below the first
+positive root of ``d(r R(r))/dr = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3`` (s = r^2, the fold of the
+radial part) and the 2x2 Jacobian determinant is positive (tangential terms included).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from pixart_cli.cameras.base import Array, Mask
+
+log = logging.getLogger(__name__)
+
+#: Newton iterations and tolerance (normalised units; 1e-13 is ~1e-10 px at f = 1200).
+MAX_ITER = 40
+TOL = 1e-13
+
+
+def smallest_positive_root(coeffs_low_first: list[float]) -> float:
+    """Smallest positive real root of a polynomial given lowest degree first (inf if none)."""
+    c = np.trim_zeros(np.asarray(coeffs_low_first, dtype=float), "b")
+    if len(c) <= 1:
+        return float("inf")
+    roots = np.roots(c[::-1])
+    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
+    pos = real[real > 0]
+    return float(pos.min()) if pos.size else float("inf")
+
+
+def radial_limit(k1: float, k2: float, k3: float) -> float:
+    """Largest r^2 below which the radial distortion r R(r) is monotonic."""
+    return smallest_positive_root([1.0, 3.0 * k1, 5.0 * k2, 7.0 * k3])
+
+
+def distort(x: Array, y: Array, k: Array, jac: bool = True, jac_params: bool = True
+            ) -> tuple[Array, Array, Array | None, Array | None]:
+    """Distort normalised points.
+
+    x, y: (N,); k: (k1, k2, k3, p1, p2). Returns xd, yd (N,), and if ``jac`` the Jacobian with
+    respect to (x, y) (N, 2, 2) and, if also ``jac_params``, with respect to (k1, k2, k3, p1, p2)
+    (N, 2, 5) (else None).
+    """
+    k1, k2, k3, p1, p2 = (float(a) for a in k)
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    r6 = r4 * r2
+    R = 1.0 + k1 * r2 + k2 * r4 + k3 * r6
+    xy = x * y
+    xd = x * R + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)
+    yd = y * R + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy
+    if not jac:
+        return xd, yd, None, None
+    dR = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4  # dR/d(r^2)
+    n = len(x)
+    Jn = np.empty((n, 2, 2))
+    off = 2.0 * xy * dR + 2.0 * p1 * x + 2.0 * p2 * y
+    Jn[:, 0, 0] = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x
+    Jn[:, 0, 1] = off
+    Jn[:, 1, 0] = off
+    Jn[:, 1, 1] = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x
+    if not jac_params:
+        return xd, yd, Jn, None
+    Jk = np.empty((n, 2, 5))
+    Jk[:, 0, 0] = x * r2
+    Jk[:, 0, 1] = x * r4
+    Jk[:, 0, 2] = x * r6
+    Jk[:, 0, 3] = 2.0 * xy
+    Jk[:, 0, 4] = r2 + 2.0 * x * x
+    Jk[:, 1, 0] = y * r2
+    Jk[:, 1, 1] = y * r4
+    Jk[:, 1, 2] = y * r6
+    Jk[:, 1, 3] = r2 + 2.0 * y * y
+    Jk[:, 1, 4] = 2.0 * xy
+    return xd, yd, Jn, Jk
+
+
+def in_domain(x: Array, y: Array, Jn: Array, k: Array) -> Mask:
+    """True where (x, y) lies inside the invertible region of the distortion (see module doc)."""
+    s_max = radial_limit(float(k[0]), float(k[1]), float(k[2]))
+    det = Jn[:, 0, 0] * Jn[:, 1, 1] - Jn[:, 0, 1] * Jn[:, 1, 0]
+    ok: Mask = (x * x + y * y < s_max) & (det > 0)
+    return ok
+
+
+def undistort(xd: Array, yd: Array, k: Array) -> tuple[Array, Array, Mask]:
+    """Invert :func:`distort` by vectorised Newton iterations started at the distorted point.
+
+    Returns x, y (N,) and a mask: converged (residual below TOL, relative to 1 + |xd|) and inside
+    the domain. Non-converged points are flagged invalid.
+    """
+    x = xd.copy()
+    y = yd.copy()
+    finite = np.isfinite(xd) & np.isfinite(yd)
+    x[~finite] = 0.0
+    y[~finite] = 0.0
+    scale = 1.0 + np.hypot(np.where(finite, xd, 0.0), np.where(finite, yd, 0.0))
+    active = finite.copy()
+    for _ in range(MAX_ITER):
+        if not active.any():
+            break
+        idx = np.nonzero(active)[0]
+        xa, ya = x[idx], y[idx]
+        fx, fy, Jn, _ = distort(xa, ya, k, jac_params=False)
+        assert Jn is not None
+        ex, ey = fx - xd[idx], fy - yd[idx]
+        done = np.hypot(ex, ey) <= TOL * scale[idx]
+        a, b, c, d = Jn[:, 0, 0], Jn[:, 0, 1], Jn[:, 1, 0], Jn[:, 1, 1]
+        det = a * d - b * c
+        bad = ~(np.abs(det) > 1e-12)
+        dets = np.where(bad, 1.0, det)
+        step_x = (d * ex - b * ey) / dets
+        step_y = (-c * ex + a * ey) / dets
+        upd = ~done & ~bad
+        x[idx[upd]] = xa[upd] - step_x[upd]
+        y[idx[upd]] = ya[upd] - step_y[upd]
+        # stop points that converged, are singular or ran away
+        runaway = ~np.isfinite(x[idx]) | ~np.isfinite(y[idx]) | (np.hypot(x[idx], y[idx]) > 1e6)
+        active[idx[done | bad | runaway]] = False
+    x = np.where(np.isfinite(x), x, 0.0)
+    y = np.where(np.isfinite(y), y, 0.0)
+    fx, fy, Jn, _ = distort(x, y, k, jac_params=False)
+    assert Jn is not None
+    converged = finite & (np.hypot(fx - xd, fy - yd) <= 10 * TOL * scale)
+    valid: Mask = converged & in_domain(x, y, Jn, k)
+    return x, y, valid

@@ -1,0 +1,116 @@
+"""Pinhole with OpenCV's radial-tangential distortion, ``radtan``
+``[fx, fy, cx, cy, k1, k2, p1, p2, k3]`` (exactly ``cv2.projectPoints`` with distCoeffs
+``(k1, k2, p1, p2, k3)`` for z > 0).
+
+``(x', y') = (x/z, y/z)``, distorted by :mod:`pixart_cli.cameras.distortion`, then
+``u = fx x'' + cx``, ``v = fy y'' + cy``.
+
+Domain: z > 0 and the normalised point inside the invertible region of the distortion (below the
+fold of the radial polynomial, positive Jacobian determinant). Unprojection: Newton iterations;
+non-converged points are flagged invalid.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from pixart_cli.cameras import distortion
+from pixart_cli.cameras.base import (
+    CENTRE_BOUNDS,
+    FOCAL_BOUNDS,
+    Array,
+    CameraModel,
+    Mask,
+    as_pixels,
+    as_points,
+    bounds_of,
+    normalize_rays,
+)
+
+log = logging.getLogger(__name__)
+
+K_BOUNDS = (-10.0, 10.0)
+P_BOUNDS = (-1.0, 1.0)
+
+
+class RadTan(CameraModel):
+    """OpenCV's 5-coefficient distortion model."""
+
+    name = "radtan"
+    params = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+    def bounds(self) -> tuple[Array, Array]:
+        return bounds_of(FOCAL_BOUNDS, FOCAL_BOUNDS, CENTRE_BOUNDS, CENTRE_BOUNDS,
+                         K_BOUNDS, K_BOUNDS, P_BOUNDS, P_BOUNDS, K_BOUNDS)
+
+    @staticmethod
+    def _k(v: Array) -> Array:
+        """(k1, k2, k3, p1, p2) in the distortion helper's order."""
+        return np.array([v[4], v[5], v[8], v[6], v[7]])
+
+    def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
+              ) -> tuple[Array, Mask, Array | None, Array | None]:
+        v = self.values_of(values)
+        fx, fy, cx, cy = v[:4]
+        k = self._k(v)
+        P = as_points(X)
+        x, y, z = P.T
+        front = z > 0
+        iz = 1.0 / np.where(front, z, 1.0)
+        xn, yn = x * iz, y * iz
+        xd, yd, Jn, Jk = distortion.distort(xn, yn, k, jac=True, jac_params=jac)
+        assert Jn is not None
+        valid = front & distortion.in_domain(xn, yn, Jn, k)
+        uv = np.stack([fx * xd + cx, fy * yd + cy], axis=1)
+        if not jac:
+            return uv, valid, None, None
+        assert Jk is not None
+        n = len(P)
+        # chain rule through d(xn, yn)/dX = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]], written out
+        F = np.array([fx, fy])[None, :, None]
+        JX = np.empty((n, 2, 3))
+        JX[:, :, 0] = Jn[:, :, 0] * iz[:, None]
+        JX[:, :, 1] = Jn[:, :, 1] * iz[:, None]
+        JX[:, :, 2] = -(Jn[:, :, 0] * xn[:, None] + Jn[:, :, 1] * yn[:, None]) * iz[:, None]
+        JX *= F
+        Jp = np.zeros((n, 2, 9))
+        Jp[:, 0, 0] = xd
+        Jp[:, 1, 1] = yd
+        Jp[:, 0, 2] = 1.0
+        Jp[:, 1, 3] = 1.0
+        Jkf = F * Jk  # columns k1, k2, k3, p1, p2
+        Jp[:, :, 4] = Jkf[:, :, 0]
+        Jp[:, :, 5] = Jkf[:, :, 1]
+        Jp[:, :, 8] = Jkf[:, :, 2]
+        Jp[:, :, 6] = Jkf[:, :, 3]
+        Jp[:, :, 7] = Jkf[:, :, 4]
+        JX[~valid] = 0.0
+        Jp[~valid] = 0.0
+        return uv, valid, JX, Jp
+
+    def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
+        uv, valid, _, _ = self._eval(values, X, False)
+        return uv, valid
+
+    def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
+        uv, valid, JX, Jp = self._eval(values, X, True)
+        assert JX is not None and Jp is not None
+        return uv, valid, JX, Jp
+
+    def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
+        v = self.values_of(values)
+        q = as_pixels(uv)
+        xd = (q[:, 0] - v[2]) / v[0]
+        yd = (q[:, 1] - v[3]) / v[1]
+        x, y, valid = distortion.undistort(xd, yd, self._k(v))
+        m = np.stack([x, y, np.ones(len(q))], axis=1)
+        return normalize_rays(np.where(valid[:, None], m, 0.0)), valid
+
+    def from_pinhole(self, fx: float, fy: float, cx: float, cy: float) -> Array:
+        return np.array([fx, fy, cx, cy, 0.0, 0.0, 0.0, 0.0, 0.0], dtype=float)
+
+
+MODEL = RadTan()
