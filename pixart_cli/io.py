@@ -177,6 +177,7 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     except OSError as exc:
         raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}") from None
     try:
+        os.chmod(tmp, _target_mode(target))
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -191,6 +192,16 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
             os.unlink(tmp)
         raise
     _fsync_dir(directory)
+
+
+def _target_mode(target: Path) -> int:
+    """The mode a rewritten file should have: the old file's, else what open() would give."""
+    try:
+        return os.stat(target).st_mode & 0o7777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def _fsync_dir(directory: Path) -> None:

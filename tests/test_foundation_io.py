@@ -103,3 +103,14 @@ def test_help_does_not_import_heavy_modules() -> None:
                          env={**os.environ, "COLUMNS": "200"})
     assert "HEAVY=\n" in out.stdout, out.stdout
     assert "validate" in out.stdout
+
+
+def test_atomic_write_keeps_normal_permissions(tmp_path: Path) -> None:
+    target = tmp_path / "out.json"
+    io.write_json(target, {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask
+    target.chmod(0o640)
+    io.write_json(target, {"a": 2})
+    assert target.stat().st_mode & 0o777 == 0o640

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -17,6 +17,9 @@ class TruthCamera(Strict):
     model: str = Field(description="camera model")
     values: list[float] = Field(description="true intrinsics, registry order")
     T_ref_cam: Matrix4 = Field(description="true pose: camera frame to reference frame")
+    phase_s: float | None = Field(None, description="time of the camera's sample 0 after t_start_s, s")
+    period_s: float | None = Field(None, description="true sample period (clock offset included), s")
+    latency_s: float | None = Field(None, description="host receive delay after the sample, s")
 
 
 class TruthSighting(Strict):
@@ -25,6 +28,9 @@ class TruthSighting(Strict):
     camera_id: int = Field(description="camera id")
     samples: list[int] = Field(description="per LED: samples in which the LED was logged")
     uv: list[list[float] | None] = Field(description="per LED: true (noise-free) projection, px, or null")
+    angle_deg: list[float] | None = Field(None, description="per LED: angle between LED axis and camera, deg")
+    brightness: list[float] | None = Field(
+        None, description="per LED: relative intensity toward the camera (1 on the LED axis)")
 
 
 class TruthPress(Strict):
@@ -36,6 +42,10 @@ class TruthPress(Strict):
     tilted: bool = Field(description="tilted by hand (false: flat on the robot)")
     moving_start: bool = Field(False, description="the board was still moving at the start")
     sightings: list[TruthSighting] = Field(default_factory=list, description="per camera that saw any LED")
+    tilt_deg: float | None = Field(None, description="tilt of the board normal from vertical, deg")
+    led_on_s: list[float] | None = Field(None, description="per LED: Unix time it switches on, s")
+    led_off_s: list[float] | None = Field(None, description="per LED: Unix time it switches off, s")
+    moving_until_s: float | None = Field(None, description="end of the moving start, Unix s")
 
 
 class TruthFault(Strict):
@@ -58,6 +68,16 @@ class Truth(Strict):
     cameras: list[TruthCamera] = Field(description="true cameras")
     presses: list[TruthPress] = Field(description="true presses")
     faults: list[TruthFault] = Field(default_factory=list, description="injected faults")
+    fault_counts: dict[str, int] = Field(
+        default_factory=dict, description="per fault kind: events injected (faults lists at most "
+        "max_fault_records single-sample events)")
+    capture: str | None = Field(None, description="capture file name in the same folder")
+    format: str | None = Field(None, description="capture format: log, asc or blf")
+    t_start_s: float | None = Field(None, description="capture start (time 0 of phase_s), Unix s")
+    t_end_s: float | None = Field(None, description="capture end, Unix s")
+    n_frames: int | None = Field(None, description="CAN frames written")
+    exact: bool | None = Field(None, description="true: the nominal rig was used as the truth")
+    options: dict[str, Any] | None = Field(None, description="every simulator option, for reruns")
 
 
 ARTIFACTS = [("truth.v1", Truth)]

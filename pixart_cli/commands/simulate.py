@@ -1,0 +1,100 @@
+"""``pixart simulate``: write a simulated CAN capture, its ground truth and the nominal rig."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from pixart_cli.commands.common import is_tty, load_rig, rig_option, summary
+
+
+@click.command("simulate")
+@rig_option(required=False)
+@click.option("--preset", type=click.Choice(["ceiling4", "ceiling16"]),
+              help="Bundled rig instead of --rig: ceiling4 (the lab) or ceiling16 (4x4 grid).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Output folder (capture.<ext>, truth.json, rig.json).")
+@click.option("--presses", type=click.IntRange(min=0), default=80, show_default=True,
+              help="Board presses (poses).")
+@click.option("--duration-s", type=click.FloatRange(min=0, min_open=True),
+              help="Capture length instead of --presses: as many presses as fit (benchmarks).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--rate-hz", type=float, help="Camera sample rate, Hz [default: the rig's sample_rate_hz].")
+@click.option("--noise-px", type=float, default=0.4, show_default=True,
+              help="Gaussian pixel noise per coordinate.")
+@click.option("--glitch-rate", type=float, default=0.005, show_default=True,
+              help="Per-sample probability of a single-sample jump to a random place.")
+@click.option("--lost-rate", type=float, default=0.001, show_default=True,
+              help="Per-frame probability that a frame is never sent.")
+@click.option("--sun", is_flag=True, help="A static false blob in slot 0 of one camera.")
+@click.option("--sun-camera", type=int, help="Camera id of the sun blob (implies --sun).")
+@click.option("--silent-camera", type=int, help="Camera id that goes silent for --silent-s.")
+@click.option("--silent-s", type=float, default=20.0, show_default=True, help="Silent time, s.")
+@click.option("--stuck-camera", type=int, help="Camera id with one axis stuck at a constant.")
+@click.option("--stuck-axis", type=click.Choice(["x", "y"]), default="x", show_default=True)
+@click.option("--moving-fraction", type=float, default=0.1, show_default=True,
+              help="Fraction of presses whose board is still moving at the start.")
+@click.option("--tilted-fraction", type=float, default=0.4, show_default=True,
+              help="Fraction of presses tilted by hand (the rest ride flat on the robot).")
+@click.option("--max-tilt-deg", type=float, default=40.0, show_default=True,
+              help="Largest hand tilt of the board, deg.")
+@click.option("--cutoff-deg", type=float, default=30.0, show_default=True,
+              help="A camera further off the LED axis than this does not see the LED.")
+@click.option("--exact", is_flag=True, help="Use the rig as the truth (no perturbation).")
+@click.option("--format", "fmt", type=click.Choice(["log", "asc", "blf"]), default="log",
+              show_default=True, help="Capture format (asc, blf via python-can's writers).")
+@click.option("--gzip", "gz", is_flag=True, help="Write capture.log.gz.")
+@click.option("--capture-name", help="Capture file name in OUT (a name ending .gz is gzip-compressed).")
+@click.option("--start-time", type=float, help="Unix time of the capture start (default ~1765000000).")
+def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int,
+            duration_s: float | None, seed: int, rate_hz: float | None, noise_px: float, glitch_rate: float,
+            lost_rate: float, sun: bool, sun_camera: int | None, silent_camera: int | None,
+            silent_s: float, stuck_camera: int | None, stuck_axis: str, moving_fraction: float,
+            tilted_fraction: float, max_tilt_deg: float, cutoff_deg: float, exact: bool, fmt: str, gz: bool,
+            capture_name: str | None, start_time: float | None) -> None:
+    """Simulate the rig's CAN stream with ground truth (docs/simulate.md).
+
+    Writes OUT/capture.log (candump -L), truth.json (true cameras, board poses, sightings, faults)
+    and rig.json (the nominal rig a user would write, not the truth).
+    """
+    import contextlib
+    import sys
+    from pathlib import Path
+
+    from pixart_cli.errors import InvalidInput, UsageError
+    from pixart_cli.stages import simulate
+
+    if (rig_path is None) == (preset is None):
+        raise UsageError("give exactly one of --rig RIG or --preset NAME")
+    rig = load_rig(rig_path) if rig_path is not None else simulate.preset(str(preset))
+    kwargs: dict[str, Any] = dict(
+        lost_rate=lost_rate, sun_camera=sun_camera, silent_camera=silent_camera,
+        silent_duration_s=silent_s, stuck_camera=stuck_camera, stuck_axis=stuck_axis,
+        moving_fraction=moving_fraction, tilted_fraction=tilted_fraction, cutoff_deg=cutoff_deg,
+        max_tilt_deg=max_tilt_deg,
+        exact=exact, gzip=gz, capture_name=capture_name, duration_s=duration_s,
+        start_time_s=start_time)
+    bar = click.progressbar(length=1, label="simulate", file=sys.stderr) if is_tty() else None
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.length = total
+            bar.update(done - bar.pos)
+
+    try:
+        with bar if bar is not None else contextlib.nullcontext():
+            truth = simulate.run(rig, Path(out_dir), presses=presses, seed=seed,
+                                 rate_hz=rate_hz if rate_hz is not None else rig.sample_rate_hz,
+                                 noise_px=noise_px, glitch_rate=glitch_rate, sun=sun, fmt=fmt,
+                                 progress=progress, **kwargs)
+    except InvalidInput as exc:  # the stage names the rig "rig"; name the file instead
+        text = str(exc)
+        if rig_path is not None and text.startswith("rig: "):
+            raise InvalidInput(f"{rig_path}: {text[5:]}") from None
+        raise
+    faults = ", ".join(f"{k} {v}" for k, v in (truth.fault_counts or {}).items() if v)
+    summary(f"simulate: {truth.n_frames} frames, {len(truth.presses)} presses, {len(truth.cameras)} "
+            f"cameras, {(truth.t_end_s or 0) - (truth.t_start_s or 0):.1f} s -> "
+            f"{Path(out_dir) / str(truth.capture)} (faults: {faults or 'none'})")
+
