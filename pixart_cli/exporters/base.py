@@ -1,0 +1,162 @@
+"""The common base of the export formats and the helpers they share.
+
+Every exporter writes one file per camera, named after the camera (plus any rig-wide file), through
+:mod:`pixart_cli.io` (atomic writes), and returns the paths it wrote. Intrinsics a consumer cannot
+represent are converted by fitting (:mod:`pixart_cli.exporters.fit`); the fit's figures go to
+``<camera>.fit.json`` beside the output.
+
+Poses: ``ResultCamera.T_ref_cam`` (4, 4) maps camera-frame points into the reference frame, metres
+(docs/conventions.md); ``T_cam_ref`` is its inverse, what ``cv2.solvePnP`` returns as (R, T).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pixart_cli import __version__, io
+from pixart_cli.errors import InvalidInput, RuntimeFailure, UnsupportedInput
+from pixart_cli.exporters.fit import FitReport, exact_values, fit
+
+if TYPE_CHECKING:
+    from pixart_cli.models.result import Result, ResultCamera
+
+log = logging.getLogger(__name__)
+
+DEFAULT_IMAGE = (1024, 768)
+"""PixArt sensor resolution, used when neither the result nor its job gives one (px)."""
+
+
+class Exporter(ABC):
+    """One export format."""
+
+    name: str
+    description: str
+
+    @abstractmethod
+    def export(self, result: Result, out_dir: Path) -> list[Path]:
+        """Write this format's files for ``result`` into ``out_dir``; return the paths written."""
+
+
+def file_stem(name: str) -> str:
+    """A camera name made safe as a file name (anything but letters, digits, ``-_.`` -> ``_``)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", name).strip(".")
+    return stem or "camera"
+
+
+def image_size(result: Result, cam: ResultCamera) -> tuple[int, int]:
+    """(width, height) px of a camera: the result's, else its job's ir_data block, else 1024 x 768."""
+    if cam.image_width and cam.image_height:
+        return cam.image_width, cam.image_height
+    for block in (result.job or {}).get("data", []):
+        if isinstance(block, dict) and block.get("camera") == cam.name:
+            w, h = block.get("image_width"), block.get("image_height")
+            if isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0:
+                return w, h
+    return DEFAULT_IMAGE
+
+
+def T_ref_cam(cam: ResultCamera) -> np.ndarray:
+    """(4, 4) camera-to-reference transform."""
+    return np.asarray(cam.T_ref_cam, dtype=float)
+
+
+def T_cam_ref(cam: ResultCamera) -> np.ndarray:
+    """(4, 4) reference-to-camera transform (the inverse of ``T_ref_cam``)."""
+    T = T_ref_cam(cam)
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation matrix closest to ``R`` (3, 3) (removes rounding from stored matrices)."""
+    u, _, vt = np.linalg.svd(R)
+    out: np.ndarray = u @ np.diag([1.0, 1.0, float(np.linalg.det(u @ vt))]) @ vt
+    return out
+
+
+def quaternion_xyzw(R: np.ndarray) -> list[float]:
+    """Unit quaternion [qx, qy, qz, qw] of rotation ``R`` (3, 3), with qw >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(nearest_rotation(R)).as_quat()
+    if q[3] < 0:
+        q = -q
+    return [float(x) for x in q]
+
+
+def rotation_vector(R: np.ndarray) -> list[float]:
+    """Rotation vector (axis * angle, rad, |r| <= pi) of ``R`` (3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    return [float(x) for x in Rotation.from_matrix(nearest_rotation(R)).as_rotvec()]
+
+
+def header(result: Result, fmt: str) -> list[str]:
+    """Comment lines (without the comment marker) naming the tool, format and source."""
+    lines = [f"written by pixart_cli {__version__} (pixart export --format {fmt})",
+             f"reference frame: {result.reference_frame}",
+             f"verdict: {result.verdict.status}"
+             + (f" ({result.verdict.reason})" if result.verdict.reason else "")]
+    if result.provenance.created_utc:
+        lines.append(f"calibrated: {result.provenance.created_utc}")
+    return lines
+
+
+def intrinsics_as(result: Result, cam: ResultCamera, target: str, out_dir: Path,
+                  written: list[Path], stem: str | None = None
+                  ) -> tuple[list[float], FitReport | None]:
+    """The camera's intrinsics in model ``target``: exact when representable, else fitted.
+
+    A fit writes ``<stem>.fit.json`` (stem: the camera's file stem by default) into ``out_dir``
+    (appended to ``written``). Raises RuntimeFailure when the fit has no valid point (never writes a silently truncated model).
+    """
+    exact = exact_values(cam.model, list(cam.values), target)
+    if exact is not None:
+        return exact, None
+    width, height = image_size(result, cam)
+    try:
+        report = fit(cam.name, cam.model, list(cam.values), target, width, height)
+    except KeyError as exc:  # a model name the registry does not know
+        raise UnsupportedInput(f"result: camera {cam.name}: {exc.args[0]}") from None
+    except ValueError as exc:  # values the model rejects
+        raise InvalidInput(f"result: camera {cam.name}: {exc}") from None
+    if not (math.isfinite(report.rms_px) and math.isfinite(report.max_px)):
+        raise RuntimeFailure(
+            f"camera {cam.name}: cannot convert {cam.model} to {target}: {report.message}")
+    if not report.success:
+        log.warning("camera %s: %s fit to %s did not converge cleanly: %s (worst %.3g px)",
+                    cam.name, target, cam.model, report.message, report.max_px)
+    path = out_dir / f"{stem or file_stem(cam.name)}.fit.json"
+    io.write_json(path, report.to_dict())
+    written.append(path)
+    return report.target_values, report
+
+
+def fit_comment(report: FitReport | None, cam: ResultCamera, target: str,
+                stem: str | None = None) -> str:
+    """One line saying whether the intrinsics are exact or fitted (and how well)."""
+    if report is None:
+        return f"intrinsics: exact ({cam.model} represented as {target})"
+    return (f"intrinsics: {target} FITTED to the calibrated {cam.model} model over the image: "
+            f"rms {report.rms_px:.3g} px, worst {report.max_px:.3g} px "
+            f"(see {stem or file_stem(cam.name)}.fit.json)")
+
+
+def fmt_float(x: float) -> str:
+    """Shortest round-tripping text of a float (YAML / XML)."""
+    return repr(float(x))
+
+
+def yaml_list(values: Any) -> str:
+    """A flow-style YAML list of floats, full precision."""
+    return "[" + ", ".join(fmt_float(v) for v in values) + "]"

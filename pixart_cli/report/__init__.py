@@ -1,0 +1,1 @@
+"""Pieces of ``pixart report``: plots (:mod:`.plots`) and rig geometry (:mod:`.footprint`)."""

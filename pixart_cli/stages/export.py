@@ -1,0 +1,50 @@
+"""``pixart export``: write a calibration where its consumers need it (docs/export_report.md).
+
+``FORMATS`` is the one registry of export formats (name -> metadata, modules loaded lazily, see
+:mod:`pixart_cli.exporters`); :func:`run` writes one format's files into a folder.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pixart_cli import exporters
+from pixart_cli.errors import RuntimeFailure, UsageError
+from pixart_cli.exporters import FORMATS, FormatInfo
+
+if TYPE_CHECKING:
+    from pixart_cli.models.result import Result
+
+__all__ = ["FORMATS", "FormatInfo", "run", "fit_reports"]
+
+log = logging.getLogger(__name__)
+
+
+def run(result: Result, fmt: str, out_dir: Path) -> list[Path]:
+    """Write ``result`` in format ``fmt`` into ``out_dir`` (created if needed).
+
+    One file per camera named after the camera (``pixart-ros``: after its id, ``00.yaml``), any
+    rig-wide file, and ``<camera>.fit.json`` for each camera whose model had to be fitted to the
+    consumer's. Returns the paths written, in writing order. Unknown format -> UsageError.
+    """
+    if fmt not in FORMATS:
+        raise UsageError(f"unknown export format {fmt!r}, choose one of {', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RuntimeFailure(f"{out_dir}: not a directory")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RuntimeFailure(f"{out_dir}: cannot create: {exc.strerror or exc}") from None
+    paths = exporters.get(fmt).export(result, out_dir)
+    log.info("export %s: %d files in %s", fmt, len(paths), out_dir)
+    return paths
+
+
+def fit_reports(paths: list[Path]) -> list[dict[str, Any]]:
+    """The fit reports among written ``paths`` (the ``*.fit.json`` files), as dicts."""
+    from pixart_cli import io
+
+    return [io.read_json(p) for p in paths if p.name.endswith(".fit.json")]

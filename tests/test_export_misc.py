@@ -1,0 +1,120 @@
+"""Export registry, the json and visgeom formats, the model fit and the ``pixart export`` command."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pixart_cli import cameras, exporters, io
+from pixart_cli.errors import UsageError
+from pixart_cli.exporters import fit as fitmod
+from pixart_cli.exporters.visgeom import fallback_solved_job
+from pixart_cli.models.result import Result
+from pixart_cli.stages import export
+from tests.conftest import run_cli
+from tests.result_factory import make_result, project
+
+
+def test_registry_lists_every_format_with_its_exporter() -> None:
+    assert list(export.FORMATS) == ["opencv", "ros", "pixart-ros", "visgeom", "json"]
+    for name, info in export.FORMATS.items():
+        exp = exporters.get(name)
+        assert exp.name == name and importlib.import_module(info.module).EXPORTER is exp
+    with pytest.raises(KeyError, match="choose one of opencv"):
+        exporters.get("nope")
+
+
+def test_unknown_format_is_a_usage_error(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="unknown export format 'nope'"):
+        export.run(make_result(("pinhole",)), "nope", tmp_path)
+
+
+def test_json_round_trip(tmp_path: Path) -> None:
+    result = make_result(("eucm", "radtan"))
+    [path] = export.run(result, "json", tmp_path)
+    assert path.name == "result.json"
+    assert io.read_model(path, Result) == result
+
+
+def test_visgeom_job_has_solved_values(tmp_path: Path) -> None:
+    result = make_result(("eucm", "radtan"))
+    [path] = export.run(result, "visgeom", tmp_path)
+    job = json.loads(path.read_text())
+    solve = importlib.import_module("pixart_cli.stages.solve")
+    fn = getattr(solve, "solved_job", None) or fallback_solved_job
+    assert job == json.loads(io.dump_json(fn(result)))
+    # the export's own replacement (used when the solve stage has no solved_job)
+    fb = fallback_solved_job(result)
+    for cam in result.cameras:
+        jc = next(c for c in fb["cameras"] if c["name"] == cam.name)
+        assert jc["value"] == cam.values
+        tr = next(t for t in fb["transformations"] if t["name"] == f"T_ref_{cam.name}")
+        T = np.asarray(cam.T_ref_cam)
+        from scipy.spatial.transform import Rotation
+
+        assert np.allclose(tr["value"][:3], T[:3, 3])
+        assert np.allclose(Rotation.from_rotvec(tr["value"][3:]).as_matrix(), T[:3, :3], atol=1e-12)
+    assert result.job is not None and result.job["cameras"][0]["value"] == [0.0] * 6  # not mutated
+
+
+def test_fit_recovers_a_representable_model_exactly() -> None:
+    # EUCM with alpha = 0 is a pinhole: the radtan fit must find it with zero distortion
+    values = [0.0, 1.0, 1203.0, 1207.0, 511.0, 380.0]
+    rep = fitmod.fit("c", "eucm", values, "radtan", 1024, 768)
+    assert rep.max_px < 1e-6
+    assert np.allclose(rep.target_values[:4], values[2:], atol=1e-6)
+    assert np.allclose(rep.target_values[4:], 0.0, atol=1e-9)
+
+
+def test_fit_error_bounds_random_pixels() -> None:
+    values = [0.62, 1.1, 1190.0, 1195.0, 520.0, 380.0]
+    rep = fitmod.fit("c", "eucm", values, "radtan", 1024, 768)
+    rng = np.random.default_rng(7)
+    uv = np.column_stack([rng.uniform(0, 1023, 5000), rng.uniform(0, 767, 5000)])
+    rays, ok = cameras.get("eucm").unproject(values, uv)
+    assert ok.all()
+    back, _ = project("radtan", rep.target_values, rays)  # OpenCV's radtan, not ours
+    err = np.linalg.norm(back - uv, axis=1)
+    assert err.max() <= rep.max_px * 1.05  # the 8 px check grid includes the border: 5 % margin
+    assert np.sqrt(np.mean(err ** 2)) == pytest.approx(rep.rms_px, rel=0.2)
+
+
+def test_exact_conversions_need_no_fit() -> None:
+    assert fitmod.exact_values("pinhole", [1, 2, 3, 4], "radtan") == [1, 2, 3, 4, 0, 0, 0, 0, 0]
+    assert fitmod.exact_values("radtan", [1, 2, 3, 4, 0, 0, 0, 0, 0], "pinhole") == [1, 2, 3, 4]
+    assert fitmod.exact_values("radtan", [1, 2, 3, 4, 0.1, 0, 0, 0, 0], "pinhole") is None
+    assert fitmod.exact_values("eucm", [0.5, 1, 2, 3, 4, 5], "radtan") is None
+
+
+def test_cli_export_formats_and_summary(tmp_path: Path) -> None:
+    rpath = tmp_path / "result.json"
+    io.write_model(rpath, make_result(("eucm", "pinhole")))
+    out = tmp_path / "out"
+    res = run_cli(["export", rpath, "-f", "opencv", "-f", "pixart-ros", "-o", out])
+    assert (out / "opencv" / "cam00.yaml").exists() and (out / "pixart-ros" / "01.yaml").exists()
+    worst = json.loads((out / "pixart-ros" / "00.fit.json").read_text())["max_px"]
+    assert f"worst {worst:.3g} px" in res.output
+    run_cli(["export", rpath, "-f", "all", "-o", tmp_path / "all"])
+    assert {p.name for p in (tmp_path / "all").iterdir()} == set(export.FORMATS)
+    run_cli(["export", rpath, "-f", "json", "-o", tmp_path / "one"])
+    assert (tmp_path / "one" / "result.json").exists()
+
+
+def test_cli_export_refuses_rejected_and_bad_input(tmp_path: Path) -> None:
+    rpath = tmp_path / "result.json"
+    io.write_model(rpath, make_result(("pinhole",), status="rejected"))
+    res = run_cli(["export", rpath, "-f", "opencv", "-o", tmp_path / "o", "--require-accepted"],
+                  expect=4)
+    assert "rejected" in res.output and not (tmp_path / "o").exists()
+    res = run_cli(["export", rpath, "-f", "opencv", "-o", tmp_path / "o"])
+    assert "REJECTED result" in res.output
+    assert "verdict: rejected (rms above 1.0 px)" in (tmp_path / "o" / "cam00.yaml").read_text()
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"schema_version": "pixart.result/1"}')
+    res = run_cli(["export", bad, "-f", "json", "-o", tmp_path / "b"], expect=3)
+    assert "bad.json" in res.output
+    run_cli(["export", rpath, "-f", "nope", "-o", tmp_path / "b"], expect=2)
