@@ -1,0 +1,170 @@
+"""Merge on hand-made blinks: LED indices from the schedule, rejections, sessions, summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pixart_cli import io
+from pixart_cli.models.blinks import BlinkRecord, Blinks, TimingOnly
+from pixart_cli.models.rig import Rig
+from pixart_cli.stages import filter as filter_stage
+from pixart_cli.stages import merge
+from tests.synth_capture import Scene, write_capture
+
+P = 0.2  # LED period of the sample rig (on 0.1 + off 0.1), s
+LEAD = 0.2
+
+
+@pytest.fixture
+def rig(sample_rig_path: Path) -> Rig:
+    return io.read_model(sample_rig_path, Rig)
+
+
+def _blink(cam: int, t: float, u: float, v: float = 100.0) -> BlinkRecord:
+    # blinks start up to one sample after the LED switches on
+    return BlinkRecord(camera_id=cam, t_start_s=t + 0.004, t_end_s=t + 0.094, n_samples=10, u=u,
+                       v=v, spread_px=0.5, stderr_px=0.16)
+
+
+def _press(t_press: float, views: dict[int, list[int]]) -> list[BlinkRecord]:
+    """Blinks of one press: per camera the LED indices it saw; u = 100 * camera + 10 * LED."""
+    return [_blink(c, t_press + LEAD + k * P, 100.0 * c + 10.0 * k)
+            for c, leds in views.items() for k in leds]
+
+
+def _blinks(records: list[BlinkRecord], session: str = "s1",
+            timing: list[TimingOnly] | None = None) -> Blinks:
+    return Blinks(schema_version="pixart.blinks/1", session=session,
+                  blinks=sorted(records, key=lambda b: b.t_start_s), timing_only=timing or [])
+
+
+def _points_ok(obs) -> None:
+    for k, pt in enumerate(obs.points):
+        if pt is not None:
+            assert pt[0] == 100.0 * obs.camera_id + 10.0 * k  # LED index k, not a count
+
+
+def test_complete_and_partial_observations(rig: Rig) -> None:
+    sets = merge.run([_blinks(_press(10.0, {0: [0, 1, 2, 3], 1: [1, 2, 3], 2: [0, 1, 3],
+                                            3: [0, 2]}))], rig)
+    obs = {o.camera_id: o for o in sets.observations}
+    assert set(obs) == {0, 1, 2}  # camera 3 saw 2 of 4: dropped
+    assert obs[0].complete and not obs[1].complete and not obs[2].complete
+    assert obs[1].points[0] is None and obs[2].points[2] is None
+    for o in obs.values():
+        _points_ok(o)
+    assert sets.summary["rejected_observations"] == {"too_few_leds": 1}
+    assert sets.presses[0].t_start_s == pytest.approx(10.0 + LEAD, abs=0.01)
+
+
+def test_camera_with_three_leds_alone_is_ambiguous_or_certain(rig: Rig) -> None:
+    # LEDs 1-3 seen by nobody else: the first LED is uncertain (could be LEDs 2-4)
+    amb = merge.run([_blinks(_press(10.0, {0: [0, 1, 2]}))], rig)
+    assert amb.observations == [] and amb.rejected[0].reason.startswith("ambiguous_index")
+    # LEDs 1, 2, 4: the gap fixes the indices
+    sure = merge.run([_blinks(_press(10.0, {0: [0, 1, 3]}))], rig)
+    assert len(sure.observations) == 1 and sure.observations[0].points[2] is None
+    _points_ok(sure.observations[0])
+
+
+def test_timing_only_tracks_fix_the_index(rig: Rig) -> None:
+    # LED 1 was seen moving (rejected for drift) by camera 1: its timing still places the press
+    timing = [TimingOnly(camera_id=1, t_start_s=10.0 + LEAD + 0.005, t_end_s=10.3, reason="drift")]
+    sets = merge.run([_blinks(_press(10.0, {0: [1, 2, 3]}), timing=timing)], rig)
+    assert len(sets.observations) == 1
+    assert sets.observations[0].points[0] is None
+    _points_ok(sets.observations[0])
+
+
+def test_two_presses_close_together(rig: Rig) -> None:
+    # the second press starts the moment the first one's sequence ends (lead + 4 periods)
+    first = _press(10.0, {0: [0, 1, 2, 3], 1: [0, 1, 2, 3]})
+    second = _press(10.0 + LEAD + 4 * P, {0: [0, 1, 2, 3], 1: [1, 2, 3]})
+    sets = merge.run([_blinks(first + second)], rig)
+    assert len(sets.presses) == 2 and len(sets.observations) == 4
+    for o in sets.observations:
+        _points_ok(o)
+    assert sets.summary["pairs"]["cam00-cam01"] == 2
+
+
+def test_duplicate_led_rejects_the_observation(rig: Rig) -> None:
+    recs = _press(10.0, {0: [0, 1, 2, 3], 1: [0, 1, 2, 3]}) + [_blink(1, 10.0 + LEAD + P, 700.0)]
+    sets = merge.run([_blinks(recs)], rig)
+    assert [o.camera_id for o in sets.observations] == [0]
+    assert sets.summary["rejected_observations"] == {"duplicate_led": 1}
+
+
+def test_off_schedule_timing_is_rejected(rig: Rig) -> None:
+    # blinks 0.3 s apart fit no 0.2 s period
+    recs = [_blink(0, 10.0 + 0.3 * k, 10.0 * k) for k in range(4)]
+    sets = merge.run([_blinks(recs)], rig)
+    assert sets.observations == []
+    assert any(r.reason.startswith("off_schedule") for r in sets.rejected)
+
+
+def test_sessions_merge_and_keep_their_names(rig: Rig) -> None:
+    a = _blinks(_press(10.0, {0: [0, 1, 2, 3], 1: [0, 1, 2, 3]}), session="monday")
+    b = _blinks(_press(10.0, {0: [0, 1, 2, 3], 2: [0, 1, 2, 3]}) +
+                _press(15.0, {2: [0, 1, 2, 3], 3: [0, 1, 2]}), session="tuesday")
+    sets = merge.run([a, b], rig)
+    assert [(p.press, p.session) for p in sets.presses] == [(0, "monday"), (1, "tuesday"),
+                                                            (2, "tuesday")]
+    s = sets.summary
+    assert s["cameras"]["cam00"] == {"camera_id": 0, "complete": 2, "partial": 0}
+    assert s["cameras"]["cam03"] == {"camera_id": 3, "complete": 0, "partial": 1}
+    assert s["pairs"]["cam00-cam01"] == 1 and s["pairs"]["cam02-cam03"] == 1
+    assert s["pairs"]["cam01-cam03"] == 0
+
+
+def test_three_leds_in_one_camera_through_the_filter(tmp_path: Path, rig: Rig) -> None:
+    # the seed's case end to end: camera 1 misses LED 2, camera 0 sees all four
+    board = [(300.0, 300.0), (360.0, 300.0), (360.0, 330.0), (300.0, 330.0)]
+    scene = Scene()
+    scene.press(rig, 2.0, {0: board, 1: [(u + 100, v) for u, v in board[:1]] + [None] +
+                           [(u + 100, v) for u, v in board[2:]]})
+    path = tmp_path / "raw.json"
+    write_capture(path, rig, scene, 4.0)
+    sets = merge.run([filter_stage.run(str(path), rig)], rig)
+    obs = {o.camera_id: o for o in sets.observations}
+    assert obs[0].complete and not obs[1].complete and obs[1].points[1] is None
+    for k in (0, 2, 3):
+        assert obs[1].points[k] == pytest.approx([board[k][0] + 100, board[k][1]], abs=0.5)
+
+
+def test_off_grid_timing_only_track_is_ignored(rig: Rig) -> None:
+    # a drift track that starts 90 ms into LED 3 (a moving piece) cannot break a good press, and
+    # two drift pieces of one moving LED 1 are not "two blinks on one LED"
+    recs = _press(10.0, {0: [0, 1, 2, 3], 1: [1, 2, 3]})
+    timing = [TimingOnly(camera_id=2, t_start_s=10.0 + LEAD + 2 * P + 0.09, t_end_s=10.75,
+                         reason="drift"),
+              TimingOnly(camera_id=1, t_start_s=10.0 + LEAD + 0.004, t_end_s=10.25, reason="drift"),
+              TimingOnly(camera_id=1, t_start_s=10.0 + LEAD + 0.03, t_end_s=10.29, reason="drift")]
+    sets = merge.run([_blinks(recs, timing=sorted(timing, key=lambda t: t.t_start_s))], rig)
+    assert [o.camera_id for o in sets.observations] == [0, 1]
+    assert sets.observations[1].points[0] is None
+    for o in sets.observations:
+        _points_ok(o)
+
+
+def test_two_presses_back_to_back_through_the_filter(tmp_path: Path, rig: Rig) -> None:
+    # same board pose pressed twice with no pause (second press when the first sequence ends),
+    # and a killed capture (no trailer line): both presses, every LED at its own index
+    board = [(300.0, 300.0), (360.0, 300.0), (360.0, 330.0), (300.0, 330.0)]
+    scene = Scene()
+    for t in (2.0, 2.0 + LEAD + 4 * P):
+        scene.press(rig, t, {0: board, 1: [(u + 100, v + 50) for u, v in board]})
+    path = tmp_path / "raw.json"
+    write_capture(path, rig, scene, 5.0)
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(b"".join(lines[:-1]))  # drop the trailer
+    blinks = filter_stage.run(str(path), rig)
+    assert blinks.capture_complete is False
+    sets = merge.run([blinks], rig)
+    assert len(sets.presses) == 2 and all(o.complete for o in sets.observations)
+    assert len(sets.observations) == 4
+    for o in sets.observations:
+        shift = (0.0, 0.0) if o.camera_id == 0 else (100.0, 50.0)
+        for k, pt in enumerate(o.points):
+            assert pt == pytest.approx([board[k][0] + shift[0], board[k][1] + shift[1]], abs=0.5)
