@@ -1,0 +1,42 @@
+"""``pixart localize SOURCE --calib result.json [--height-m 0.45] -o points.json``."""
+
+from __future__ import annotations
+
+import click
+
+from pixart_cli.commands.common import argv, output_option, summary
+
+
+@click.command("localize")
+@click.argument("source", type=click.Path(dir_okay=False, allow_dash=True))
+@click.option("--calib", "calib_path", type=click.Path(dir_okay=False), required=True,
+              help="Calibration (result.json).")
+@click.option("--height-m", type=float, default=0.45, show_default=True,
+              help="Height of the plane single-camera LEDs are placed on, m (reference frame z).")
+@output_option("Points file to write (points.json, '-' for stdout).")
+def command(source: str, calib_path: str, height_m: float, output: str) -> None:
+    """Place every LED of a capture (raw.json) or blinks file in the reference frame.
+
+    One camera: where its ray meets the plane z = --height-m. Two or more cameras at the same time:
+    triangulated, and how far apart the cameras put it (mm) is reported per LED and summarised
+    (median, p95, per camera pair): the calibration's own test.
+    """
+    from pixart_cli import __version__, io
+    from pixart_cli.models.base import InputFile, Provenance
+    from pixart_cli.models.result import Result
+    from pixart_cli.stages import localize
+
+    io.check_writable(output)
+    calib = io.read_model(calib_path, Result)
+    points = localize.run(source, calib, height_m=height_m)
+    points.calib = InputFile.model_validate(io.input_file(calib_path))
+    points.provenance = Provenance(tool_version=__version__, argv=argv(),
+                                   inputs=[points.source, points.calib] if points.source else [])
+    io.write_model(output, points)
+    s = points.summary
+    med = s["spread_mm"]["median"]
+    p95 = s["spread_mm"]["p95"]
+    summary(f"localize: {s['n_points']} LEDs ({s['n_triangulated']} triangulated, {s['n_plane']} on "
+            f"the plane z = {height_m} m); camera disagreement median "
+            f"{'-' if med is None else f'{med:.1f}'} mm, p95 {'-' if p95 is None else f'{p95:.1f}'} mm "
+            f"-> {output}")

@@ -1,0 +1,128 @@
+"""The nightly recalibration's files: ``nightly.json`` (the config) and ``history.jsonl`` (one line a run).
+
+Relative paths in a config resolve against the folder holding the config file, so a config and its
+rig can move together. See docs/nightly_localize.md.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from pixart_cli.models.base import Strict
+
+
+class LiveSource(Strict):
+    """Capture from a live bus for a fixed time."""
+
+    interface: str = Field("slcan", description="python-can interface, e.g. slcan, socketcan, virtual")
+    channel: str = Field(description="bus channel, e.g. /dev/ttyACM0 or slcan0")
+    bitrate: int | None = Field(None, gt=0, description="bus bit rate, bit/s (null: the rig's)")
+    duration_s: float = Field(gt=0, description="how long to capture, s")
+
+
+class NightlySource(Strict):
+    """Where the night's frames come from: exactly one of ``live`` or ``log_dir``."""
+
+    live: LiveSource | None = Field(None, description="capture a live bus for duration_s")
+    log_dir: str | None = Field(
+        None, description="replay the newest log in this folder (relative: to the config's folder)")
+    pattern: str = Field("*.log", description="glob the log names must match; the newest (mtime) "
+                         "is replayed")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> NightlySource:
+        if (self.live is None) == (self.log_dir is None):
+            raise ValueError("give exactly one of live or log_dir")
+        return self
+
+
+class NightlyGates(Strict):
+    """The tests a new calibration must pass before ``current`` moves to it."""
+
+    max_rms_px: float = Field(1.0, gt=0, description="largest acceptable overall RMS reprojection, px")
+    min_observations: int = Field(
+        10, ge=0, description="fewest board observations (camera, press) each camera must have")
+    drift_mm: float = Field(
+        10.0, ge=0, description="a camera whose aligned position moved more than this (and "
+        "significantly) is reported as moved, mm")
+    drift_deg: float = Field(
+        0.5, ge=0, description="a camera whose aligned orientation turned more than this (and "
+        "significantly) is reported as moved, deg")
+    drift_sigmas: float = Field(
+        4.0, gt=0, description="significance a move must reach, in combined pose sigmas "
+        "(Mahalanobis distance of the aligned change)")
+    max_moved_cameras: int | None = Field(
+        1, ge=0, description="reject when more cameras than this moved (the rig itself was "
+        "disturbed and the alignment cannot tell which); null = never reject for moves")
+    sigma_floor_mm: float = Field(
+        0.5, gt=0, description="position sigma used where a result gives none (fixed camera), mm")
+    sigma_floor_deg: float = Field(
+        0.02, gt=0, description="rotation sigma used where a result gives none, deg")
+
+
+class NightlyConfig(Strict):
+    """``nightly.json``: what ``pixart nightly`` runs each night."""
+
+    schema_version: Literal["pixart.nightly/1"] = Field(description="format and major version")
+    rig: str = Field(description="rig description file (relative: to the config's folder)")
+    source: NightlySource = Field(description="{live: {interface, channel, bitrate, duration_s}} "
+                                  "or {log_dir, pattern}")
+    output: str = Field(description="output folder holding runs/, current and history.jsonl "
+                        "(relative: to the config's folder)")
+    gates: NightlyGates = Field(default_factory=NightlyGates, description="acceptance gates")
+    export_formats: list[str] = Field(default_factory=list,
+                                      description="export formats written for an accepted run")
+    report: bool = Field(True, description="write report.html in the run folder when the report "
+                         "stage is installed")
+    keep_raw: bool = Field(True, description="keep the night's capture (raw.json) in the run folder; "
+                           "false deletes it once filtered (a long live night is large)")
+    lock_stale_after_s: float = Field(
+        6 * 3600.0, gt=0, description="a lock older than this is taken over even if its pid lives, s")
+    lock_wait_s: float = Field(
+        0.0, ge=0, description="how long to wait for a held lock before giving up, s")
+
+    @field_validator("export_formats")
+    @classmethod
+    def _unique_formats(cls, value: list[str]) -> list[str]:
+        if len(set(value)) != len(value):
+            raise ValueError("export format listed twice")
+        return value
+
+
+class CameraDrift(Strict):
+    """How far one camera moved between the last accepted calibration and this one."""
+
+    camera: str = Field(description="camera name")
+    drift_mm: float = Field(description="position change after the rigid alignment, mm")
+    drift_deg: float = Field(description="orientation change after the rigid alignment, deg")
+    significance: float = Field(
+        description="the larger of the position and rotation change in combined sigmas (Mahalanobis)")
+    moved: bool = Field(description="significant and above the mm or deg threshold")
+    in_alignment: bool = Field(True, description="used to fit the rigid alignment (false: outlier)")
+
+
+class HistoryLine(Strict):
+    """One line of ``history.jsonl``: one nightly run."""
+
+    schema_version: Literal["pixart.nightly-history/1"] = Field(description="format and major version")
+    date: str = Field(description="start of the run, ISO 8601 UTC")
+    verdict: Literal["accepted", "rejected", "failed"] = Field(
+        description="accepted (current moved), rejected (a gate failed), failed (the run broke)")
+    exit_code: int = Field(description="exit code of the run: 0, 4 or 1")
+    rms_px: float | None = Field(None, description="overall RMS reprojection of the new solve, px")
+    n_presses: int | None = Field(None, description="presses found")
+    cameras: list[CameraDrift] = Field(default_factory=list, description="per camera drift")
+    moved: list[str] = Field(default_factory=list, description="cameras reported as moved")
+    failed_gates: list[str] = Field(default_factory=list, description="gates that failed")
+    previous: str | None = Field(None, description="run folder of the calibration compared against")
+    run_dir: str | None = Field(None, description="run folder, relative to the output folder")
+    source: str | None = Field(None, description="log replayed, or the live channel")
+    reason: str | None = Field(None, description="why it was rejected or failed; news when accepted")
+    seconds: float | None = Field(None, description="wall time of the run, s")
+    stale_lock: str | None = Field(
+        None, description="the lock a dead or stale earlier run left, taken over by this run")
+
+
+ARTIFACTS = [("nightly.v1", NightlyConfig), ("nightly-history.v1", HistoryLine)]

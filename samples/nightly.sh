@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# `make nightly`: two unattended nights on the bundled samples, into out/nightly/, then the history.
+#   bash samples/nightly.sh PIXART
+# Layout: out/nightly/{nightly.json, rig.json, logs/, calibrations/{runs/, current, history.jsonl}}.
+set -euo pipefail
+PIXART=${1:-pixart}
+S=$(cd "$(dirname "$0")" && pwd)
+N=${OUT:-out}/nightly
+rm -rf "$N"
+mkdir -p "$N/logs"
+cp "$S/nightly.json" "$S/rig.json" "$N/"
+cp "$S/capture.log.gz" "$N/logs/night.log.gz"
+
+night() {   # exit 0 accepted, 4 rejected (current kept): both are outcomes, not failures
+  echo "+ pixart nightly --config $N/nightly.json --now $1" >&2
+  rc=0; "$PIXART" nightly --config "$N/nightly.json" --now "$1" || rc=$?
+  if [ "$rc" -ne 0 ] && [ "$rc" -ne 4 ]; then exit "$rc"; fi
+}
+night 2026-01-01T03:15:00Z
+night 2026-01-02T03:15:00Z
+echo "history ($N/calibrations/history.jsonl), last runs:" >&2
+"$PIXART" nightly --config "$N/nightly.json" --tail 5
+if [ -e "$N/calibrations/current" ]; then
+  echo "current -> $(readlink "$N/calibrations/current")" >&2
+fi

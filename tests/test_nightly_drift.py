@@ -1,0 +1,159 @@
+"""Robust rigid alignment and drift judgement of two calibrations, on constructed camera sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pixart_cli.models.nightly import NightlyGates
+from pixart_cli.models.result import ResultCamera
+from pixart_cli.stages.nightly import compare, kabsch
+
+
+def _cam(name: str, T: np.ndarray, sp: float = 0.002, sr: float = 0.001) -> ResultCamera:
+    return ResultCamera(name=name, camera_id=None, model="eucm", values=[0.5, 1, 1200, 1200, 512, 384],
+                        sigma=[None] * 6, T_ref_cam=T.tolist(), rms_px=0.3, n_observations=50,
+                        position_sigma_m=[sp, sp, 2 * sp], rotation_sigma_rad=[sr] * 3)
+
+
+def _T(rotvec: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _ceiling(n_side: int = 2, spacing: float = 1.0) -> list[np.ndarray]:
+    """Cameras on a grid at 2.6-2.8 m looking down (z axis of the camera towards the floor)."""
+    poses = []
+    rng = np.random.default_rng(3)
+    for i in range(n_side):
+        for j in range(n_side):
+            down = np.array([np.pi, 0.0, 0.0]) + rng.normal(0, 0.05, 3)
+            poses.append(_T(down, np.array([i * spacing, j * spacing, 2.6 + 0.2 * rng.random()])))
+    return poses
+
+
+def _apply(G: np.ndarray, poses: list[np.ndarray]) -> list[np.ndarray]:
+    return [G @ T for T in poses]
+
+
+GATES = NightlyGates(drift_mm=10.0, drift_deg=0.5, drift_sigmas=4.0)
+
+
+def test_kabsch_recovers_a_known_motion() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 3))
+    Ra = Rotation.random(5, random_state=1).as_matrix()
+    G = _T(np.array([0.1, -0.2, 0.3]), np.array([0.5, -1.0, 2.0]))
+    b = a @ G[:3, :3].T + G[:3, 3]
+    Rb = np.einsum("ij,njk->nik", G[:3, :3], Ra)
+    R, t = kabsch(a, b, Ra, Rb, np.ones(5), np.ones(5))
+    assert np.allclose(R, G[:3, :3], atol=1e-10) and np.allclose(t, G[:3, 3], atol=1e-10)
+
+
+@pytest.mark.parametrize("n_side", [2, 3])
+def test_identical_rigs_up_to_a_frame_change_show_no_drift(n_side: int) -> None:
+    old = _ceiling(n_side)
+    # The new solve's frame differs by a few mm and a few mrad (what soft priors allow).
+    G = _T(np.array([0.002, -0.003, 0.004]), np.array([0.004, -0.006, 0.003]))
+    new = _apply(G, old)
+    drifts = compare([_cam(f"c{i}", T) for i, T in enumerate(old)],
+                     [_cam(f"c{i}", T) for i, T in enumerate(new)], GATES)
+    assert len(drifts) == n_side**2
+    assert not any(d.moved for d in drifts)
+    assert max(d.drift_mm for d in drifts) < 1e-6 and max(d.drift_deg for d in drifts) < 1e-6
+
+
+@pytest.mark.parametrize("victim", [0, 2, 3])
+def test_one_moved_camera_is_found_and_only_it(victim: int) -> None:
+    rng = np.random.default_rng(victim)
+    old = _ceiling(2)
+    G = _T(np.array([0.001, 0.002, -0.003]), np.array([0.003, 0.002, -0.004]))
+    new = _apply(G, old)
+    # noise of the size of the sigmas on every camera, and a 20 mm knock on the victim
+    new = [_T(Rotation.from_matrix(T[:3, :3]).as_rotvec() + rng.normal(0, 0.0007, 3),
+              T[:3, 3] + rng.normal(0, 0.0015, 3)) for T in new]
+    new[victim][:3, 3] += np.array([0.02, 0.0, 0.0])
+    drifts = compare([_cam(f"c{i}", T) for i, T in enumerate(old)],
+                     [_cam(f"c{i}", T) for i, T in enumerate(new)], GATES)
+    moved = [d.camera for d in drifts if d.moved]
+    assert moved == [f"c{victim}"]
+    d = drifts[victim]
+    # the alignment must not absorb the knock: a plain (non-robust) fit on 4 cameras would spread
+    # it, leaving ~15 mm on the victim; the robust one gives back 20 mm within the noise (~5 mm)
+    assert 15.0 < d.drift_mm < 25.0 and not d.in_alignment
+    assert all(x.drift_mm < 8.0 for x in drifts if x.camera != d.camera)
+
+
+def test_a_turned_camera_is_found_by_angle() -> None:
+    old = _ceiling(2)
+    new = [T.copy() for T in old]
+    new[1][:3, :3] = Rotation.from_rotvec([0.0, 0.0, np.radians(1.5)]).as_matrix() @ new[1][:3, :3]
+    drifts = compare([_cam(f"c{i}", T) for i, T in enumerate(old)],
+                     [_cam(f"c{i}", T) for i, T in enumerate(new)], GATES)
+    assert [d.camera for d in drifts if d.moved] == ["c1"]
+    assert drifts[1].drift_deg == pytest.approx(1.5, abs=0.01)
+
+
+def test_a_move_within_sigma_is_not_reported_even_above_the_mm_threshold() -> None:
+    old = _ceiling(2)
+    new = [T.copy() for T in old]
+    new[2][:3, 3] += [0.015, 0.0, 0.0]  # 5.3 combined sigmas with the tight set
+    loose = [_cam(f"c{i}", T, sp=0.02) for i, T in enumerate(old)]  # 20-40 mm sigmas: not news
+    drifts = compare(loose, [_cam(f"c{i}", T, sp=0.02) for i, T in enumerate(new)], GATES)
+    assert not any(d.moved for d in drifts)
+    tight = compare([_cam(f"c{i}", T) for i, T in enumerate(old)],
+                    [_cam(f"c{i}", T) for i, T in enumerate(new)], GATES)
+    assert [d.camera for d in tight if d.moved] == ["c2"]
+
+
+def test_only_common_cameras_are_judged() -> None:
+    old = _ceiling(2)
+    drifts = compare([_cam(f"c{i}", T) for i, T in enumerate(old)],
+                     [_cam(f"c{i}", T) for i, T in enumerate(old[:3])], GATES)
+    assert [d.camera for d in drifts] == ["c0", "c1", "c2"]
+
+
+def _with_gauge(poses: list[np.ndarray], priors: dict, rel_m: float, rel_rad: float,
+                sigma2: float) -> list[ResultCamera]:
+    """Cameras whose pose covariance is the frame's uncertainty (from the priors) plus an
+    independent relative part: what a solve anchored only by soft pose priors reports."""
+    from pixart_cli.stages.nightly import gauge_covariance
+
+    cams = [_cam(f"c{i}", T) for i, T in enumerate(poses)]
+    G = gauge_covariance(cams, priors, sigma2)
+    for cam, g in zip(cams, G, strict=True):
+        assert g is not None
+        C = g + np.diag([rel_m**2] * 3 + [rel_rad**2] * 3)
+        cam.pose_covariance = C.tolist()
+        cam.position_sigma_m = np.sqrt(np.diag(C)[:3]).tolist()
+        cam.rotation_sigma_rad = np.sqrt(np.diag(C)[3:]).tolist()
+    return cams
+
+
+def test_frame_uncertainty_is_removed_from_the_sigmas() -> None:
+    from pixart_cli.stages.nightly import pose_set
+
+    poses = _ceiling(2)
+    # loose x, y and rotation priors, measured heights: the frame floats by ~5 cm in x, y
+    priors = {f"c{i}": (np.array([0.1, 0.1, 0.003]), np.array([0.2, 0.2, 0.2])) for i in range(4)}
+    cams = _with_gauge(poses, priors, rel_m=0.001, rel_rad=0.0005, sigma2=1.3)
+    assert min(c.position_sigma_m[0] for c in cams) > 0.04      # type: ignore[index]
+    ps = pose_set(cams, priors, 1.3)
+    assert np.allclose(ps.sp, 0.001, rtol=1e-6) and np.allclose(ps.sr, 0.0005, rtol=1e-6)
+
+
+def test_a_knock_hidden_by_the_frame_sigma_is_found_with_the_priors() -> None:
+    old = _ceiling(2)
+    new = [T.copy() for T in old]
+    new[3][:3, 3] += [0.0, 0.02, 0.0]
+    priors = {f"c{i}": (np.array([0.1, 0.1, 0.003]), np.array([0.2, 0.2, 0.2])) for i in range(4)}
+    a = _with_gauge(old, priors, 0.001, 0.0005, 1.0)
+    b = _with_gauge(new, priors, 0.001, 0.0005, 1.0)
+    # absolute sigmas (~5 cm in x, y) make a 2 cm knock look like noise ...
+    assert not any(d.moved for d in compare(a, b, GATES))
+    # ... the relative ones (1 mm) make it ~14 sigma
+    drifts = compare(a, b, GATES, priors, (1.0, 1.0))
+    assert [d.camera for d in drifts if d.moved] == ["c3"] and drifts[3].significance > 10

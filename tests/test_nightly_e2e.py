@@ -1,0 +1,227 @@
+"""pixart nightly end to end on simulated nights of one simulated rig.
+
+The rig: the lab's four ceiling cameras, each displaced from the nominal layout by ~3 cm (the
+truth), bench-calibrated intrinsics (held fixed) and measured camera heights (pose prior sigma 3 mm on
+z, 10 cm on x and y). 100 presses (70 % tilted) pin the relative camera positions to ~1 mm
+(the solve's pose sigmas with the frame's own uncertainty removed), so a 2 cm knock is ~14 sigma.
+One baseline night is solved once per module; every test copies its output folder.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pytest
+
+from pixart_cli import geometry, io
+from pixart_cli.models.nightly import NightlyConfig
+from pixart_cli.models.result import Result
+from pixart_cli.models.rig import Rig
+from pixart_cli.stages import nightly
+from tests.conftest import SAMPLES, run_cli
+
+pytestmark = pytest.mark.slow
+
+CLI = [sys.executable, "-c", "from pixart_cli.cli import cli; cli()"]
+PRESSES = 100
+
+
+def _rigs() -> tuple[Rig, Rig, Rig]:
+    """(true rig, the rig the lab wrote with measured heights, the true rig with cam02 knocked 2 cm)."""
+    rig = io.read_model(SAMPLES / "rig.json", Rig)
+    rng = np.random.default_rng(1)
+    true = rig.model_copy(deep=True)
+    for c in true.cameras:
+        assert c.pose_guess is not None
+        T = geometry.parse_transform(c.pose_guess.value)
+        T[:3, 3] += rng.normal(0, 0.03, 3)
+        c.pose_guess.value = geometry.format_transform(T, 6)
+    lab = rig.model_copy(deep=True)
+    for c, t in zip(lab.cameras, true.cameras, strict=True):
+        assert c.pose_guess is not None and t.pose_guess is not None
+        T = geometry.parse_transform(c.pose_guess.value)
+        T[2, 3] = geometry.parse_transform(t.pose_guess.value)[2, 3]   # measured height
+        c.pose_guess.value = geometry.format_transform(T, 6)
+        c.pose_guess.sigma_m = [0.1, 0.1, 0.003]
+        c.fixed = ["alpha", "beta", "fu", "fv", "u0", "v0"]           # bench intrinsics
+    knocked = true.model_copy(deep=True)
+    g = knocked.cameras[2].pose_guess
+    assert g is not None
+    T = geometry.parse_transform(g.value)
+    T[0, 3] += 0.02
+    g.value = geometry.format_transform(T, 6)
+    return true, lab, knocked
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Simulated nights (capture logs) and an output folder holding one accepted baseline night."""
+    from pixart_cli.stages import simulate
+
+    root = tmp_path_factory.mktemp("nightly")
+    true, lab, knocked = _rigs()
+    io.write_model(root / "rig.json", lab)
+    nights = {"base": (true, PRESSES, 0.4), "clean": (true, PRESSES, 0.4),
+              "moved": (knocked, PRESSES, 0.4), "short": (true, 6, 0.4), "noisy": (true, PRESSES, 2.0)}
+    logs = {}
+    for i, (name, (rig, presses, noise)) in enumerate(nights.items()):
+        simulate.run(rig, root / name, presses=presses, seed=20 + i, exact=True, noise_px=noise,
+                     tilted_fraction=0.7)
+        logs[name] = root / name / "capture.log"
+    base = root / "base_run"
+    cfg = _config(base, root / "rig.json", logs["base"])
+    run_cli(["nightly", "--config", cfg, "--now", "2026-12-01T03:15:00Z"])
+    assert (base / "out" / "current").is_symlink()
+    return {"root": root, "logs": logs, "base": base}
+
+
+def _config(folder: Path, rig: Path, log: Path, name: str = "nightly.json", **over: Any) -> Path:
+    """A config ``name`` in ``folder`` replaying ``log`` into folder/out (paths relative to it)."""
+    if not (folder / "logs").exists():
+        (folder / "logs").mkdir(parents=True)
+        shutil.copy(rig, folder / "rig.json")
+        os.symlink(log, folder / "logs" / "night.log")
+    cfg = {"schema_version": "pixart.nightly/1", "rig": "rig.json",
+           "source": {"log_dir": "logs", "pattern": "*.log"}, "output": "out",
+           "gates": {"max_rms_px": 0.5, "min_observations": 10}, "export_formats": ["json"],
+           **over}
+    NightlyConfig.model_validate(cfg)
+    io.write_json(folder / name, cfg)
+    return folder / name
+
+
+def _night(world: dict[str, Any], tmp_path: Path, night: str, **over: Any) -> Path:
+    """tmp_path holding a copy of the baseline output and a config replaying ``night``."""
+    shutil.copytree(world["base"] / "out", tmp_path / "out", symlinks=True)
+    return _config(tmp_path, world["root"] / "rig.json", world["logs"][night], **over)
+
+
+def _history(out: Path) -> list[dict[str, Any]]:
+    return [orjson.loads(x) for x in (out / "history.jsonl").read_bytes().splitlines() if x.strip()]
+
+
+def _current_ok(out: Path) -> Path:
+    """current resolves to a complete accepted run folder; returns that folder."""
+    run = (out / "current").resolve()
+    result = io.read_model(run / "result.json", Result)
+    assert result.verdict.status == "accepted"
+    assert orjson.loads((run / "nightly.json").read_bytes())["verdict"] == "accepted"
+    return run
+
+
+def test_clean_night_is_accepted_with_no_camera_flagged(world: dict[str, Any], tmp_path: Path) -> None:
+    cfg = _night(world, tmp_path, "clean")
+    before = (tmp_path / "out" / "current").resolve().name
+    res = run_cli(["nightly", "--config", cfg])
+    assert res.output.strip() == ""          # quiet on success: cron mails nothing
+    out = tmp_path / "out"
+    run = _current_ok(out)
+    assert run.name != before and (run / "export" / "json").is_dir()
+    for name in ("raw.json", "blinks.json", "sets.json", "job.json", "result.json"):
+        assert (run / name).is_file()
+    lines = _history(out)
+    assert [h["verdict"] for h in lines] == ["accepted", "accepted"]
+    last = lines[-1]
+    assert last["moved"] == [] and last["previous"] == f"runs/{before}"
+    assert len(last["cameras"]) == 4
+    # same rig, new noise: every camera within a few relative sigmas and a few mm
+    assert all(d["significance"] < 4 and d["drift_mm"] < 5 for d in last["cameras"])
+
+
+def test_knocked_camera_is_reported_by_name_and_only_it(world: dict[str, Any],
+                                                        tmp_path: Path) -> None:
+    cfg = _night(world, tmp_path, "moved", keep_raw=False)
+    res = run_cli(["nightly", "--config", cfg])
+    assert "camera cam02 moved" in res.output     # news even though the solve is good
+    assert "cam00" not in res.output and "cam01" not in res.output and "cam03" not in res.output
+    last = _history(tmp_path / "out")[-1]
+    assert last["verdict"] == "accepted" and last["moved"] == ["cam02"]
+    d = {x["camera"]: x for x in last["cameras"]}
+    # the knock was 20 mm along x: the aligned change must say so within the ~2-3 mm noise
+    assert 15 < d["cam02"]["drift_mm"] < 26 and not d["cam02"]["in_alignment"]
+    assert all(d[c]["drift_mm"] < 5 for c in ("cam00", "cam01", "cam03"))
+    run = _current_ok(tmp_path / "out")
+    assert not (run / "raw.json").exists() and (run / "blinks.json").is_file()   # keep_raw false
+
+
+@pytest.mark.parametrize("night,gate", [("short", "min_observations"), ("noisy", "max_rms_px")])
+def test_poor_night_is_rejected_and_current_kept(world: dict[str, Any], tmp_path: Path,
+                                                 night: str, gate: str) -> None:
+    cfg = _night(world, tmp_path, night)
+    out = tmp_path / "out"
+    before = os.readlink(out / "current")
+    res = run_cli(["nightly", "--config", cfg], expect=4)
+    assert "rejected" in res.output and "current still" in res.output
+    assert os.readlink(out / "current") == before
+    _current_ok(out)
+    last = _history(out)[-1]
+    assert last["verdict"] == "rejected" and last["exit_code"] == 4 and gate in last["failed_gates"]
+    assert last["moved"] == []                  # a poor solve's drift is not reported as news
+    assert (out / last["run_dir"] / "nightly.json").is_file()
+
+
+def _wait_for_lock(path: Path, pid: int, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if path.exists() and path.read_bytes().strip():
+            if orjson.loads(path.read_bytes()).get("pid") == pid:
+                return
+        time.sleep(0.05)
+    raise AssertionError("the first run never took the lock")
+
+
+def test_overlapping_runs_refuse_or_wait_and_corrupt_nothing(world: dict[str, Any],
+                                                             tmp_path: Path) -> None:
+    cfg = _night(world, tmp_path, "clean")
+    out = tmp_path / "out"
+    env = {**os.environ, nightly.HOOK_ENV: "locked:sleep:4"}
+    first = subprocess.Popen([*CLI, "nightly", "--config", str(cfg)], env=env,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_lock(out / nightly.LOCK, first.pid)
+        res = run_cli(["nightly", "--config", cfg], expect=1)   # refuses at once, cleanly
+        assert "holds the lock" in res.output and f"pid {first.pid}" in res.output
+        waiting = _config(tmp_path, world["root"] / "rig.json", world["logs"]["clean"],
+                          name="waiting.json", lock_wait_s=300)
+        run_cli(["nightly", "--config", waiting])           # waits for the first, then runs
+    finally:
+        first.wait(timeout=300)
+    assert first.returncode == 0, first.stderr.read() if first.stderr else ""
+    lines = _history(out)
+    assert [h["verdict"] for h in lines] == ["accepted"] * 3    # baseline, first, waiting
+    runs = [h["run_dir"] for h in lines]
+    assert len(set(runs)) == 3 and all((out / r / "result.json").is_file() for r in runs)
+    assert (out / "current").resolve() == (out / runs[-1]).resolve()
+    _current_ok(out)
+    assert not list((out / "runs").glob(".*.partial"))
+
+
+@pytest.mark.parametrize("point", ["after_solve", "before_switch"])
+def test_killed_run_leaves_current_valid_and_its_lock_is_taken_over(
+        world: dict[str, Any], tmp_path: Path, point: str) -> None:
+    cfg = _night(world, tmp_path, "clean")
+    out = tmp_path / "out"
+    before = os.readlink(out / "current")
+    env = {**os.environ, nightly.HOOK_ENV: f"{point}:kill"}
+    proc = subprocess.run([*CLI, "nightly", "--config", str(cfg)], env=env, capture_output=True,
+                          timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode(errors="replace")
+    assert os.readlink(out / "current") == before
+    _current_ok(out)
+    assert len(_history(out)) == 1              # the killed run wrote no history line
+    dead = orjson.loads((out / nightly.LOCK).read_bytes())
+    assert dead["pid"] != os.getpid() and dead["host"]  # the dead run's content remains
+    run_cli(["nightly", "--config", cfg])       # the next night takes the stale lock over
+    last = _history(out)[-1]
+    assert last["verdict"] == "accepted" and last["stale_lock"].startswith(f"pid {dead['pid']} ")
+    _current_ok(out)
+    assert (out / nightly.LOCK).read_bytes() == b""   # released cleanly this time
