@@ -17,7 +17,7 @@ import hashlib
 import os
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
@@ -102,7 +102,7 @@ def format_loc(loc: tuple[int | str, ...]) -> str:
     return out
 
 
-def _clean_message(err: dict[str, Any]) -> str:
+def _clean_message(err: Mapping[str, Any]) -> str:
     kind = err.get("type", "")
     msg = str(err.get("msg", ""))
     if kind == "missing":

@@ -77,7 +77,7 @@ class Board(Strict):
 
     points_m: Annotated[list[Annotated[list[float], Field(min_length=3, max_length=3)]],
                         Field(min_length=3)] = Field(
-        default_factory=lambda: [[0, 0.12, 0], [0, 0, 0], [0.262, 0, 0], [0.262, 0.12, 0]],
+        default_factory=lambda: [[0.0, 0.12, 0.0], [0.0, 0.0, 0.0], [0.262, 0.0, 0.0], [0.262, 0.12, 0.0]],
         description="LED positions in blink order, board frame, m",
     )
     blink: Blink = Field(default_factory=Blink, description="blink timing")
