@@ -60,8 +60,9 @@ class ResultCamera(Strict):
     T_ref_cam: Matrix4 = Field(description="maps camera-frame points into the reference frame, m")
     pose_covariance: Matrix6 | None = Field(
         None,
-        description="6x6 covariance of the camera pose, order [tx, ty, tz, rx, ry, rz] of a "
-        "perturbation T_ref_cam <- T_ref_cam * exp(delta) ... see docs/conventions.md; null when fixed",
+        description="6x6 covariance of the camera pose T_ref_cam, order [tx, ty, tz, rx, ry, rz], "
+        "for the perturbation t <- t + dt, R <- Exp(dr) R in the reference frame "
+        "(docs/conventions.md); null when the pose was held fixed",
     )
     position_sigma_m: list[float] | None = Field(
         None, description="sigma of the camera position along reference x, y, z, m"

@@ -1,0 +1,1 @@
+"""Calibration pieces of the solve stage: job reading, images, initialisation, diagnosis."""

@@ -1,0 +1,46 @@
+"""``pixart job --rig RIG sets.json -o job.json [--init-from result.json]``."""
+
+from __future__ import annotations
+
+import click
+
+from pixart_cli.commands.common import load_rig, output_option, rig_option, summary
+
+
+@click.command("job")
+@rig_option()
+@click.argument("sets_path", metavar="SETS", type=click.Path(dir_okay=False, allow_dash=True))
+@output_option("Job file to write (its data file is written beside it).")
+@click.option("--init-from", "init_from", type=click.Path(dir_okay=False),
+              help="An earlier result.json whose intrinsics and camera poses start the solve.")
+@click.option("--floor", is_flag=True,
+              help="Board poses flat on the floor at the rig's board.height_m (3 DoF each).")
+def command(rig_path: str, sets_path: str, output: str, init_from: str | None, floor: bool) -> None:
+    """Write a visgeom-style calibration job from a rig and its board observations (sets.json).
+
+    The job has one board-pose sequence, one global transform per camera (the rig's pose guess as
+    initial value and soft prior) and one ir_data block per camera; the data file (a JSON array,
+    one entry per press) is written beside the job as <job stem>_data.json.
+    """
+    from pathlib import Path
+
+    from pixart_cli import io
+    from pixart_cli.errors import UsageError
+    from pixart_cli.models.result import Result
+    from pixart_cli.models.sets import Sets
+    from pixart_cli.stages.job import build
+
+    if output == "-":
+        raise UsageError("-o: the job needs a file path (its data file is written beside it)")
+    rig = load_rig(rig_path)
+    sets = io.read_model(sets_path, Sets)
+    prev = io.read_model(init_from, Result) if init_from else None
+    out = Path(output)
+    io.check_writable(out)
+    job, files = build(rig, sets, prev, data_name=f"{out.stem}_data.json", floor=floor)
+    for name, content in files.items():
+        io.write_json(out.parent / name, content)
+    io.write_json(out, job)
+    n_obs = sum(len(f) for content in files.values() for f in content)
+    summary(f"pixart job: {out}: {len(job['cameras'])} cameras, {n_obs} observations in "
+            f"{max((len(c) for c in files.values()), default=0)} presses")

@@ -1,0 +1,54 @@
+"""``pixart solve job.json -o result.json [--max-rms PX] ...``."""
+
+from __future__ import annotations
+
+import click
+
+from pixart_cli.commands.common import argv, output_option, summary, verbosity
+
+INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.json beside the result
+
+
+@click.command("solve")
+@click.argument("job_path", metavar="JOB", type=click.Path(dir_okay=False, allow_dash=True))
+@output_option("Result file to write (written even when rejected).")
+@click.option("--max-rms", "max_rms", type=float, help="Gate: reject when the overall RMS exceeds PX.")
+@click.option("--min-observations", "min_obs", type=int, default=3, show_default=True,
+              help="Gate: board observations each camera needs.")
+@click.option("--cross-validate", is_flag=True, help="Also solve even and odd presses apart and compare.")
+@click.option("--loss", type=click.Choice(["linear", "huber", "cauchy"]),
+              help="Robust loss (default: the job's, else huber), with 5-sigma outlier rejection.")
+def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cross_validate: bool,
+            loss: str | None) -> None:
+    """Solve a visgeom job (intrinsics, camera poses, board poses) and write result.json.
+
+    Exit 4 when the solve fails or a gate rejects the result (the result is still written, marked
+    rejected). With -v, a visgeom-style summary of intrinsics and transforms goes to stderr.
+    """
+    from pathlib import Path
+
+    from pixart_cli import io
+    from pixart_cli.errors import GateFailed
+    from pixart_cli.models.base import InputFile
+    from pixart_cli.stages.solve import run
+
+    io.check_writable(output)
+    job = io.read_json(job_path)
+    job_dir = Path(job_path).parent if job_path != "-" else Path.cwd()
+    result = run(job, job_dir, max_rms_px=max_rms, cross_validate=cross_validate, argv=argv(),
+                 inputs=[InputFile(path=job_path, sha256=io.sha256_file(job_path))],
+                 name=io.display_name(job_path), loss=loss, min_observations=min_obs)
+    if result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS and output != "-":
+        side = Path(output).with_name(Path(output).stem + "_residuals.json")
+        io.write_json(side, [r.model_dump(mode="json") for r in result.residuals])
+        result.residuals, result.residuals_file = None, side.name
+    io.write_model(output, result)
+    if verbosity() >= 1:
+        from pixart_cli.calib.visgeom_summary import render
+        click.echo(render(result), err=True)
+    rms = "n/a" if result.rms_px is None else f"{result.rms_px:.3f} px"
+    summary(f"pixart solve: {output}: {result.verdict.status}, {len(result.cameras)} cameras, rms {rms} "
+            f"(per-point), {result.n_points} points, {len(result.warnings)} warnings, "
+            f"{result.convergence.iterations} iterations")
+    if result.verdict.status == "rejected":
+        raise GateFailed(f"result rejected ({result.verdict.reason}); written to {output}")

@@ -1,0 +1,127 @@
+"""``pixart job``: a visgeom-style job from a rig and its board observations (docs/job_solve.md).
+
+The job has one sequence ``T_ref_board`` (one board pose per press, the reference frame is the rig's),
+one global transform ``T_ref_<camera>`` per camera (its pose guess as initial value and soft prior),
+and one ``ir_data`` block per camera with the chain ``[{T_ref_<cam>, direct: false},
+{T_ref_board, direct: true}]``, i.e. ``X_cam = T_ref_cam^-1 T_ref_board X_board``. All blocks share
+one data file beside the job: a JSON array, one entry per press, each a list of
+``{camera, points: [[u, v] | null, ...], stderr: [px | null, ...]}``.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from pixart_cli.errors import InvalidInput
+from pixart_cli.models.result import Result
+from pixart_cli.models.rig import Rig
+from pixart_cli.models.sets import Sets
+
+log = logging.getLogger(__name__)
+
+BOARD = "T_ref_board"
+
+
+def pose_name(camera: str) -> str:
+    """Name of the global transformation holding camera ``camera``'s pose T_ref_cam."""
+    return f"T_ref_{camera}"
+
+
+def build(rig: Rig, sets: Sets, init_from: Result | None = None,
+          data_name: str = "job_data.json", *, floor: bool = False) -> tuple[dict, dict[str, Any]]:
+    """The visgeom job (dict) and its data files (name -> JSON content) for ``rig`` and ``sets``.
+
+    ``init_from``: an earlier result whose intrinsics and camera poses become the initial values
+    (priors keep the rig's sigmas). ``floor``: board poses flat at ``rig.board.height_m`` (3 DoF).
+    Cameras of the rig with no observation stay in the job (the solve reports them, and its
+    min_observations gate rejects the result).
+    """
+    import numpy as np
+
+    from pixart_cli import geometry
+
+    by_id = rig.camera_by_id()
+    by_name = {c.name: c for c in rig.cameras}
+    n_press = max((p.press for p in sets.presses), default=-1) + 1
+    n_press = max(n_press, max((o.press for o in sets.observations), default=-1) + 1)
+    frames: list[list[dict[str, Any]]] = [[] for _ in range(n_press)]
+    seen: dict[str, int] = {}
+    for i, obs in enumerate(sets.observations):
+        cam = by_id.get(obs.camera_id) or (by_name.get(obs.camera) if obs.camera else None)
+        if cam is None:
+            raise InvalidInput(f"sets: observations[{i}]: camera id {obs.camera_id} is not in the rig")
+        if len(obs.points) != len(rig.board.points_m):
+            raise InvalidInput(f"sets: observations[{i}]: {len(obs.points)} points, the rig's board "
+                               f"has {len(rig.board.points_m)}")
+        entry: dict[str, Any] = {"camera": cam.name, "points": [list(p) if p else None for p in obs.points]}
+        if any(s is not None for s in obs.stderr_px):
+            entry["stderr"] = list(obs.stderr_px)
+        frames[obs.press].append(entry)
+        seen[cam.name] = seen.get(cam.name, 0) + 1
+    prev = {c.name: c for c in init_from.cameras} if init_from is not None else {}
+    cameras: list[dict[str, Any]] = []
+    transformations: list[dict[str, Any]] = []
+    board: dict[str, Any] = {"name": BOARD, "global": False, "constant": False, "prior": False}
+    if floor:
+        if rig.board.height_m is None:
+            raise InvalidInput("rig: board.height_m is needed for floor-constrained board poses")
+        board["height_m"] = rig.board.height_m
+    transformations.append(board)
+    blocks: list[dict[str, Any]] = []
+    used = list(rig.cameras)   # a camera without observations stays: the solve reports it
+    for c in rig.cameras:
+        if not seen.get(c.name):
+            log.warning("camera %s has no board observation in the sets", c.name)
+    if not seen:
+        raise InvalidInput("sets: no board observation of any rig camera")
+    anchored = any(c.pose_guess is not None for c in used)
+    ref_cam = next(c.name for c in used if seen.get(c.name))
+    pts = [list(map(float, p)) for p in rig.board.points_m]
+    for k, cam in enumerate(used):
+        old = prev.get(cam.name)
+        values = list(old.values) if old is not None and old.model == cam.model else list(cam.values)
+        jc: dict[str, Any] = {"name": cam.name, "type": cam.model, "constant": False, "value": values,
+                              "camera_id": cam.camera_id, "image_width": rig.image.width,
+                              "image_height": rig.image.height}
+        if cam.fixed:
+            jc["fixed"] = list(cam.fixed)
+        if cam.values_sigma is not None:
+            jc["values_sigma"] = list(cam.values_sigma)
+        cameras.append(jc)
+        tr: dict[str, Any] = {"name": pose_name(cam.name), "global": True, "constant": False,
+                              "prior": False}
+        guess = cam.pose_guess
+        if old is not None:
+            tr["prior"] = True
+            tr["value"] = geometry.format_transform(np.asarray(old.T_ref_cam), 6)
+        elif guess is not None:
+            tr["prior"] = True
+            tr["value"] = list(guess.value)
+        if guess is not None:
+            tr["prior_sigma_m"] = guess.sigma_m3()
+            tr["prior_sigma_rad"] = guess.sigma_rad3()
+            if old is not None:   # the prior mean stays the rig's guess; the result only initialises
+                tr["prior_value"] = list(guess.value)
+        elif not anchored and cam.name == ref_cam:
+            tr.update(constant=True, prior=True, value=[0.0] * 6)
+        transformations.append(tr)
+        blocks.append({
+            "type": "ir_data", "camera": cam.name,
+            "transform_chain": [{"name": pose_name(cam.name), "direct": False},
+                                {"name": BOARD, "direct": True}],
+            "init": BOARD if k == 0 else pose_name(cam.name),
+            "parameters": [],
+            "object": {"type": "ir_board", "points": pts, "corner_ul": 0, "corner_bl": 1,
+                       "corner_br": 2, "corner_ur": 3},
+            "image_width": rig.image.width, "image_height": rig.image.height,
+            "data_file": data_name,
+        })
+    ref = ("rig frame, anchored by the camera pose priors" if anchored
+           else f"camera {ref_cam} (no pose guesses in the rig)")
+    if floor:
+        ref += f", and the floor plane of the board poses (board at z = {rig.board.height_m:g} m)"
+    job = {"comment": f"written by pixart job from rig {rig.name or ''!s}".strip(),
+           "reference_frame": ref, "transformations": transformations, "cameras": cameras,
+           "data": blocks}
+    return job, {data_name: frames}

@@ -1,0 +1,332 @@
+"""pixart job + solve on synthetic lab data drawn straight from the camera models (known truth).
+
+The generator (also used by tests/test_job_*.py) places the lab's 4 ceiling cameras near their pose
+guesses, draws board poses at 0.45 m (flat, or tilted by hand), projects the 4 LEDs with the true
+EUCM intrinsics and adds Gaussian noise.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pixart_cli import cameras, geometry
+from pixart_cli.models.rig import Rig
+from pixart_cli.models.sets import Observation, Press, Sets
+from tests.conftest import SAMPLES, run_cli
+
+TRUE_INTRINSICS = [0.05, 1.0, 1210.0, 1205.0, 515.0, 380.0]
+
+
+def lab_rig(**changes: Any) -> Rig:
+    data = json.loads((SAMPLES / "rig.json").read_text())
+    data.update(changes)
+    return Rig.model_validate(data)
+
+
+def true_poses(rig: Rig, seed: int, move: dict[int, list[float]] | None = None) -> list[np.ndarray]:
+    """T_ref_cam per camera: the pose guess moved by ~3 cm and ~1 deg (``move``: absolute xyz)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, c in enumerate(rig.cameras):
+        assert c.pose_guess is not None
+        T = geometry.parse_transform(c.pose_guess.value)
+        d = np.eye(4)
+        d[:3, :3] = geometry.rotvec_to_matrix(rng.normal(0, 0.015, 3))
+        T = T @ d
+        T[:3, 3] += rng.normal(0, 0.03, 3)
+        if move and k in move:
+            T[:3, 3] = move[k]
+        out.append(T)
+    return out
+
+
+def board_pose(rng: np.random.Generator, centre: np.ndarray, tilted: bool) -> np.ndarray:
+    T = np.eye(4)
+    R = geometry.rot_z(rng.uniform(-np.pi, np.pi))
+    if tilted:
+        axis = rng.normal(size=2)
+        axis = np.r_[axis / np.linalg.norm(axis), 0.0]
+        R = geometry.rotvec_to_matrix(axis * np.radians(rng.uniform(20, 40))) @ R
+    T[:3, :3] = R
+    T[:3, 3] = [centre[0], centre[1], 0.45]
+    return T
+
+
+def make_sets(rig: Rig, poses: list[np.ndarray], *, presses: int = 80, tilted: float = 0.5,
+              noise: float = 0.15, seed: int = 0, outliers: float = 0.0,
+              area: tuple[float, float, float, float] = (-0.4, 1.4, -0.4, 1.4),
+              intrinsics: list[float] | None = None) -> tuple[Sets, list[np.ndarray]]:
+    """Sets of ``presses`` board poses; returns the sets and the true T_ref_board per press."""
+    rng = np.random.default_rng(seed)
+    model = cameras.get("eucm")
+    vals = np.asarray(intrinsics or TRUE_INTRINSICS)
+    X = np.asarray(rig.board.points_m)
+    pr, obs, boards = [], [], []
+    for p in range(presses):
+        centre = np.array([rng.uniform(area[0], area[1]), rng.uniform(area[2], area[3])])
+        Tb = board_pose(rng, centre, rng.random() < tilted)
+        boards.append(Tb)
+        seen = []
+        for k, cam in enumerate(rig.cameras):
+            Xc = geometry.transform(geometry.invert(poses[k]) @ Tb, X)
+            uv, ok = model.project(vals, Xc)
+            ok &= (Xc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= 1023) & (uv[:, 1] >= 0) & (uv[:, 1] <= 767)
+            if ok.sum() < 1:
+                continue
+            uvn = uv + rng.normal(0, noise, uv.shape)
+            bad = rng.random(len(uv)) < outliers
+            uvn[bad] = rng.uniform([0, 0], [1023, 767], (int(bad.sum()), 2))
+            pts = [[float(a), float(b)] if o else None for (a, b), o in zip(uvn, ok, strict=True)]
+            obs.append(Observation(press=p, camera_id=cam.camera_id, camera=cam.name, points=pts,
+                                   stderr_px=[noise if o else None for o in ok], complete=bool(ok.all())))
+            seen.append(cam.camera_id)
+        pr.append(Press(press=p, session="synthetic", t_start_s=1000.0 + 5 * p, cameras=seen))
+    return Sets(schema_version="pixart.sets/1", presses=pr, observations=obs), boards
+
+
+def write_inputs(tmp: Path, rig: Rig, sets: Sets) -> tuple[Path, Path]:
+    from pixart_cli import io
+
+    io.write_model(tmp / "rig.json", rig)
+    io.write_model(tmp / "sets.json", sets)
+    return tmp / "rig.json", tmp / "sets.json"
+
+
+def solve_cli(tmp: Path, rig: Rig, sets: Sets, *extra: str, expect: int | None = 0) -> dict[str, Any]:
+    """job + solve through the CLI; ``expect=None`` accepts 0 or 4 (a degenerate solve may stop at
+    its iteration limit and be rejected: the warnings are what such a test checks)."""
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    rp, sp = write_inputs(tmp, rig, sets)
+    run_cli(["job", "--rig", rp, sp, "-o", tmp / "job.json"])
+    args = ["solve", tmp / "job.json", "-o", tmp / "result.json", *extra]
+    if expect is None:
+        got = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+        assert got.exit_code in (0, 4), got.output
+    else:
+        run_cli(args, expect=expect)
+    out: dict[str, Any] = json.loads((tmp / "result.json").read_text())
+    return out
+
+
+def relative_position_errors(result: dict[str, Any], poses: list[np.ndarray]) -> np.ndarray:
+    """Camera position errors (m) after removing the best rigid offset (the frame is only anchored
+    by the 0.1 m priors, so compare the rig's shape): (n_cam, 3)."""
+    est = np.array([np.asarray(c["T_ref_cam"])[:3, 3] for c in result["cameras"]])
+    tru = np.array([T[:3, 3] for T in poses])
+    a, b = est - est.mean(0), tru - tru.mean(0)
+    U, _, Vt = np.linalg.svd(b.T @ a)
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return np.asarray(a @ R.T - b)
+
+
+def test_lab_recovers_truth(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 1)
+    sets, _ = make_sets(rig, poses, presses=120, tilted=0.6, seed=1)
+    res = solve_cli(tmp_path, rig, sets)
+    assert res["verdict"]["status"] == "accepted"
+    # RMS consistent with the noise: the residual variance factor 2 cost / (m - n) of whitened
+    # residuals is 1 for honest stderr (chi-square with ~800 dof: +-5 % at 1 sigma, band 3 sigma);
+    # the per-point RMS is below sqrt(2)*sigma since each board pose absorbs 6 of its residuals.
+    assert 0.85 < res["extra"]["sigma2"] < 1.15
+    assert 0.5 * np.sqrt(2) * 0.15 < res["rms_px"] < np.sqrt(2) * 0.15
+    for c in res["cameras"]:
+        v, s = np.asarray(c["values"]), c["sigma"]
+        for j in (2, 3, 4, 5):   # fu fv u0 v0 within 3 sigma of the truth
+            assert s[j] is not None and abs(v[j] - TRUE_INTRINSICS[j]) < 3 * s[j] + 1e-9, (c["name"], j)
+        # only alpha*beta is determined at this field of view (beta held): compare the product
+        comb = {d["camera"]: d for d in res["extra"]["determined_combinations"]}
+        if c["name"] in comb and comb[c["name"]]["sigma"]:
+            d = comb[c["name"]]
+            assert abs(d["value"] - 0.05) < 3 * d["sigma"] + 1e-3
+    # projections: true points of a fresh board pose land within 3 sigma-ish of the solved model
+    err = relative_position_errors(res, poses)
+    sig = np.array([c["position_sigma_m"] for c in res["cameras"]])
+    assert np.all(np.abs(err) < 3 * sig + 1e-3)
+    assert np.abs(err).max() < 0.05   # a few cm for 120 presses (REFERENCE.md section 7)
+
+
+def test_flat_boards_warn(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 2)
+    sets, _ = make_sets(rig, poses, presses=40, tilted=0.0, seed=2)
+    res = solve_cli(tmp_path, rig, sets, expect=None)
+    codes = {w["code"] for w in res["warnings"]}
+    assert "focal_height_entangled" in codes
+    w = next(w for w in res["warnings"] if w["code"] == "focal_height_entangled")
+    assert "height" in w["advice"] and "tilted" in w["advice"]
+
+
+def test_disconnected_camera_is_an_error(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 3, move={3: [6.0, 6.0, 2.6]})
+    s1, _ = make_sets(rig, poses, presses=40, seed=3)
+    s2, _ = make_sets(rig, poses, presses=10, seed=4, area=(5.9, 6.1, 5.9, 6.1))
+    obs = list(s1.observations) + [o.model_copy(update={"press": o.press + 40}) for o in s2.observations]
+    pr = list(s1.presses) + [p.model_copy(update={"press": p.press + 40}) for p in s2.presses]
+    sets = Sets(schema_version="pixart.sets/1", presses=pr, observations=obs)
+    rp, sp = write_inputs(tmp_path, rig, sets)
+    run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "job.json"])
+    out = run_cli(["solve", tmp_path / "job.json", "-o", tmp_path / "r.json"], expect=4)
+    assert "{cam00, cam01, cam02}" in out.output and "{cam03}" in out.output
+    assert len(out.output.strip().splitlines()) == 1
+
+
+def test_outliers_robust(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 5)
+    sets, _ = make_sets(rig, poses, presses=80, tilted=0.6, seed=5, outliers=0.05)
+    res = solve_cli(tmp_path, rig, sets)   # the default loss is huber with outlier rejection
+    n_out = sum(c["n_outliers"] for c in res["cameras"])
+    n_all = n_out + res["n_points"]
+    # ~5 % replaced by random pixels; with 4 points per view an outlier also spoils the fit of
+    # its neighbours, which may then be rejected too: so between 3 % and 20 %
+    assert 0.03 * n_all < n_out < 0.2 * n_all
+    assert res["rms_px"] < 1.2 * np.sqrt(2) * 0.15  # the inliers fit at the noise level
+    for c in res["cameras"]:
+        for j in (2, 3, 4, 5):
+            assert abs(c["values"][j] - TRUE_INTRINSICS[j]) < 3 * c["sigma"][j] + 1e-9
+
+
+def test_max_rms_gate_rejects_and_writes(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 6)
+    sets, _ = make_sets(rig, poses, presses=40, seed=6)
+    res = solve_cli(tmp_path, rig, sets, "--max-rms", "0.05", expect=4)
+    assert res["verdict"]["status"] == "rejected"
+    assert res["verdict"]["failed"] == ["max_rms_px"]
+    assert res["rms_px"] > 0.05 and res["cameras"][0]["values"]
+
+
+def test_too_few_observations(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 7)
+    sets, _ = make_sets(rig, poses, presses=60, seed=7)
+    res = solve_cli(tmp_path, rig, sets, "--min-observations", "500", expect=4)
+    assert {w["code"] for w in res["warnings"]} >= {"too_few_observations"}
+    assert "min_observations" in res["verdict"]["failed"]
+
+
+@pytest.mark.slow
+def test_cross_validate(tmp_path: Path) -> None:
+    rig = lab_rig()
+    poses = true_poses(rig, 8)
+    sets, _ = make_sets(rig, poses, presses=120, tilted=0.6, seed=8)
+    res = solve_cli(tmp_path, rig, sets, "--cross-validate")
+    cv = res["cross_validation"]
+    assert [c["camera"] for c in cv["cameras"]] == ["cam00", "cam01", "cam02", "cam03"]
+    for c in cv["cameras"]:
+        # two halves of 60 presses: focal sigma ~15 px per half (REFERENCE.md section 7) so the
+        # projections disagree by pixels, not hundreds; camera positions by centimetres
+        assert c["projection_rms_px"] is not None and c["projection_rms_px"] < 60
+        assert c["position_difference_mm"] < 150
+
+
+@pytest.mark.slow
+def test_uncertainty_is_honest(tmp_path: Path) -> None:
+    """Pooled over 4 cameras x (fu, fv, u0, v0, alpha*beta) x 6 seeds (120 errors), the RMS of
+    error / reported sigma lies in [0.75, 1.33] and >= 95 % of the errors are within 3 sigma
+    (the issue's acceptance band; measured 1.08 and 99 % for these seeds)."""
+    from pixart_cli.stages.job import build
+    from pixart_cli.stages.solve import run
+
+    z: list[float] = []
+    for seed in range(20, 26):
+        rig = lab_rig()
+        sets, _ = make_sets(rig, true_poses(rig, seed), presses=100, tilted=0.6, seed=seed)
+        job, files = build(rig, sets)
+        d = tmp_path / f"s{seed}"
+        d.mkdir()
+        for name, content in files.items():
+            (d / name).write_text(json.dumps(content))
+        res = run(job, d)
+        for c in res.cameras:
+            for j in (2, 3, 4, 5):
+                s = c.sigma[j]
+                assert s is not None
+                z.append((c.values[j] - TRUE_INTRINSICS[j]) / s)
+        for comb in res.extra["determined_combinations"]:
+            if comb["name"] == "alpha*beta" and comb["sigma"]:
+                z.append((comb["value"] - TRUE_INTRINSICS[0] * TRUE_INTRINSICS[1]) / comb["sigma"])
+    za = np.asarray(z)
+    assert len(za) >= 96
+    assert 0.75 < float(np.sqrt(np.mean(za ** 2))) < 1.33
+    assert float(np.mean(np.abs(za) < 3)) >= 0.95
+
+
+def test_silent_camera_is_reported(tmp_path: Path) -> None:
+    """A camera with no observation stays in the result (null sigmas) and the gate rejects it."""
+    rig = lab_rig()
+    sets, _ = make_sets(rig, true_poses(rig, 9), presses=50, seed=9)
+    sets = sets.model_copy(update={"observations": [o for o in sets.observations if o.camera_id != 2]})
+    res = solve_cli(tmp_path, rig, sets, expect=4)
+    cam = next(c for c in res["cameras"] if c["name"] == "cam02")
+    assert cam["n_observations"] == 0 and all(s is None for s in cam["sigma"])
+    assert "min_observations" in res["verdict"]["failed"]
+    assert any(w["code"] == "too_few_observations" and w["cameras"] == ["cam02"] for w in res["warnings"])
+    others = [c for c in res["cameras"] if c["name"] != "cam02"]
+    assert all(c["rms_px"] is not None and c["rms_px"] < 0.3 for c in others)
+
+
+def test_measured_heights_pin_the_rig(tmp_path: Path) -> None:
+    """Camera heights measured to 2 mm as per-axis pose priors: every camera's absolute height is
+    within 3 sigma (~2 mm) of the truth, and the rig's shape within a few mm."""
+    poses = true_poses(lab_rig(), 31)
+    d = lab_rig().model_dump()
+    for k, c in enumerate(d["cameras"]):
+        c["pose_guess"]["value"][2] = float(poses[k][2, 3])
+        c["pose_guess"]["sigma_m"] = [0.1, 0.1, 0.002]
+    rig = Rig.model_validate(d)
+    sets, _ = make_sets(rig, poses, presses=100, tilted=0.4, seed=31)
+    res = solve_cli(tmp_path, rig, sets)
+    for c, T in zip(res["cameras"], poses, strict=True):
+        sz = c["position_sigma_m"][2]
+        assert sz < 0.0025
+        assert abs(np.asarray(c["T_ref_cam"])[2][3] - T[2, 3]) < 3 * sz
+    assert np.abs(relative_position_errors(res, poses)).max() < 0.005
+
+
+def test_initialisation_picks_the_right_mirror(tmp_path: Path) -> None:
+    """All boards tilted 20-40 deg: IPPE's two mirror solutions are nearly equally good per view;
+    the consensus over cameras must still start (nearly) every board pose on the right side."""
+    from pixart_cli.calib.init import initialise
+    from pixart_cli.calib.jobio import parse
+    from pixart_cli.stages.job import build
+
+    rig = lab_rig()
+    sets, boards = make_sets(rig, true_poses(rig, 13), presses=60, tilted=1.0, noise=0.3, seed=13)
+    job, files = build(rig, sets)
+    for name, content in files.items():
+        (tmp_path / name).write_text(json.dumps(content))
+    pj = parse(job, tmp_path)
+    _, seq_T = initialise(pj, [c.values.copy() for c in pj.cams])
+    init = seq_T["T_ref_board"]
+    ang = [np.degrees(np.linalg.norm(geometry.rotation_difference(T[:3, :3], boards[f][:3, :3])))
+           for f, T in init.items()]
+    # a mirror flip is a rotation of about twice the tilt (40-80 deg); the rig guesses are off by
+    # ~1 deg and 3 cm, so a right start is within ~10 deg
+    assert len(init) >= 50
+    assert np.mean(np.asarray(ang) < 10) >= 0.95, sorted(ang)[-5:]
+
+
+@pytest.mark.slow
+def test_noisy_views_retry_from_the_guesses(tmp_path: Path) -> None:
+    """2 px noise on a 26 cm board: the overlap tree from few noisy shared views starts in a wrong
+    minimum (measured: variance factor 2.5, camera positions 0.34 m off); the solve notices the
+    residuals exceed the stated noise, restarts from the rig's pose guesses and lands right."""
+    rig = lab_rig()
+    poses = true_poses(rig, 13)
+    sets, _ = make_sets(rig, poses, presses=60, tilted=1.0, noise=2.0, seed=13)
+    res = solve_cli(tmp_path, rig, sets)
+    assert 0.7 < res["extra"]["sigma2"] < 1.3
+    assert np.abs(relative_position_errors(res, poses)).max() < 0.1
+    assert "residuals_exceed_noise" not in {w["code"] for w in res["warnings"]}
