@@ -7,6 +7,7 @@ last line, and reports both in :class:`CaptureStatus`.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -21,6 +22,136 @@ from pixart_cli.errors import InvalidInput, RuntimeFailure
 from pixart_cli.models.capture import CaptureChunk, CaptureHeader, CaptureTrailer
 
 CHUNK_COLUMNS = ("t_s", "can_id", "dlc", "data", "camera_id", "slot", "xa", "ya", "xb", "yb")
+
+
+@dataclass
+class ChunkArrays:
+    """One chunk as numpy columns (N frames). ``data`` is (N, 8) uint8 (bytes past ``dlc`` ignored);
+    ``points`` is (N, 4) int64 x_a, y_a, x_b, y_b; the masks say where a value is null."""
+
+    t_s: Any            # (N,) float64, Unix s
+    can_id: Any         # (N,) int64
+    dlc: Any            # (N,) int64, 0..8
+    data: Any           # (N, 8) uint8
+    camera_id: Any      # (N,) int64
+    slot: Any           # (N,) int64, 0 or 2
+    points: Any         # (N, 4) int64
+    not_camera: Any     # (N,) bool: camera_id and slot null
+    absent_a: Any       # (N,) bool: xa, ya null
+    absent_b: Any       # (N,) bool: xb, yb null
+
+
+_INT_TABLES: dict[int, Any] = {}
+TABLE_MAX = 65_535
+
+
+def _int_table(width: int) -> Any:
+    """(TABLE_MAX + 2, width + 1) uint8: row v is v right-aligned in ``width`` characters and a
+    comma; the last row is ``null``."""
+    import numpy as np
+
+    table = _INT_TABLES.get(width)
+    if table is None:
+        v = np.arange(TABLE_MAX + 1, dtype=np.int64)
+        table = np.full((TABLE_MAX + 2, width + 1), ord(" "), dtype=np.uint8)
+        table[:, width] = ord(",")
+        rem = v.copy()
+        for k in range(width):
+            digit = (rem % 10).astype(np.uint8) + ord("0")
+            rem //= 10
+            show = (v >= 10 ** k) if k else np.ones(len(v), dtype=bool)
+            table[:-1, width - 1 - k] = np.where(show, digit, ord(" "))
+        table[-1, width - 4:width] = np.frombuffer(b"null", dtype=np.uint8)
+        _INT_TABLES[width] = table
+    return table
+
+
+def _int_column(values: Any, null: Any) -> Any:
+    """JSON array of ints with nulls (bytes-like). Values 0..65535 are formatted by a table lookup in
+    fixed width (space padding between tokens is valid JSON); other values go through orjson."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=np.int64)
+    if not null.any():
+        return orjson.dumps(np.ascontiguousarray(v), option=orjson.OPT_SERIALIZE_NUMPY)
+    lo, hi = (int(v.min()), int(v.max())) if len(v) else (0, 0)
+    if lo < 0 or hi > TABLE_MAX:  # only the non-null entries matter
+        v = np.where(null, 0, v)
+        lo, hi = int(v.min()), int(v.max())
+        if lo < 0 or hi > TABLE_MAX:
+            return orjson.dumps([None if m else int(x) for x, m in zip(v.tolist(), null.tolist(), strict=True)])
+    width = 4 if hi < 10_000 else 5
+    out = np.empty((len(v) + 1) * (width + 1), dtype=np.uint8)
+    body = out[width + 1:].reshape(len(v), width + 1)
+    np.take(_int_table(width), np.where(null, TABLE_MAX + 1, v), axis=0, out=body)
+    body[-1, width] = ord("]")
+    start = width  # the "[" goes right before the first entry
+    out[start] = ord("[")
+    return out.data[start:]
+
+
+_HEX_UPPER = b"0123456789ABCDEF"
+_HEX2: list[Any] = []
+
+
+def _hex_column(data: Any, dlc: Any) -> Any:
+    """JSON array of payload hex strings (2 digits per byte, upper case), fixed width."""
+    import numpy as np
+
+    if not _HEX2:  # byte value -> its two hex digits as one uint16 (memory order = text order)
+        table = np.frombuffer(_HEX_UPPER, dtype=np.uint8)
+        b = np.arange(256)
+        pairs = np.ascontiguousarray(np.stack([table[b >> 4], table[b & 15]], axis=1).astype(np.uint8))
+        _HEX2.append(pairs.view(np.uint16).reshape(256))
+    d = np.asarray(data, dtype=np.uint8).reshape(-1, 8)
+    n = d.shape[0]
+    dl = np.asarray(dlc, dtype=np.int64)
+    flat = np.empty(n * 19 + 1, dtype=np.uint8)
+    flat[0] = ord("[")
+    out = flat[1:].reshape(n, 19)
+    out[:, 0] = ord('"')
+    out[:, 1:17] = np.take(_HEX2[0], d).view(np.uint8).reshape(n, 16)
+    out[:, 17] = ord('"')
+    short = np.flatnonzero(dl != 8)
+    if len(short):
+        j = np.arange(17)[None, :]
+        length = 2 * dl[short][:, None]
+        body = out[short, 1:18]
+        out[short, 1:18] = np.where(j < length, body, np.where(j == length, ord('"'), ord(" ")))
+    out[:, 18] = ord(",")
+    out[-1, 18] = ord("]")
+    return flat.data
+
+
+def encode_chunk(seq: int, a: ChunkArrays) -> bytes:
+    """The JSON line (with its newline) of one chunk from numpy columns."""
+    return b"".join(encode_chunk_parts(seq, a))
+
+
+def encode_chunk_parts(seq: int, a: ChunkArrays) -> list[Any]:
+    """:func:`encode_chunk` as a list of bytes-like parts (written with writelines, no join copy)."""
+    import numpy as np
+
+    opt = orjson.OPT_SERIALIZE_NUMPY
+    t = np.ascontiguousarray(a.t_s, dtype=np.float64)
+    if not np.isfinite(t).all():
+        raise ValueError("chunk t_s holds a non-finite time")
+    p = np.asarray(a.points, dtype=np.int64).reshape(-1, 4)
+    parts = [
+        b'{"type":"chunk","seq":', str(int(seq)).encode(),
+        b',"t_s":', orjson.dumps(t, option=opt),
+        b',"can_id":', orjson.dumps(np.ascontiguousarray(a.can_id, dtype=np.int64), option=opt),
+        b',"dlc":', orjson.dumps(np.ascontiguousarray(a.dlc, dtype=np.int64), option=opt),
+        b',"data":', _hex_column(a.data, a.dlc),
+        b',"camera_id":', _int_column(a.camera_id, a.not_camera),
+        b',"slot":', _int_column(a.slot, a.not_camera),
+        b',"xa":', _int_column(p[:, 0], a.absent_a),
+        b',"ya":', _int_column(p[:, 1], a.absent_a),
+        b',"xb":', _int_column(p[:, 2], a.absent_b),
+        b',"yb":', _int_column(p[:, 3], a.absent_b),
+        b"}\n",
+    ]
+    return parts
 
 
 @dataclass
@@ -95,11 +226,45 @@ class CaptureWriter:
         self._seq += 1
         self.frames += n
 
+    def write_chunk_arrays(self, arrays: ChunkArrays) -> None:
+        """Write one chunk from numpy columns (the fast path: no Python object per frame).
+
+        The line is the same JSON as :meth:`write_chunk` writes, with space padding between tokens
+        (valid JSON) so that every column can be formatted by numpy in fixed width."""
+        n = len(arrays.t_s)
+        if n == 0:
+            return
+        self._raw_line(encode_chunk_parts(self._seq, arrays))
+        self._seq += 1
+        self.frames += n
+
+    def _raw_line(self, parts: list[Any]) -> None:
+        try:
+            self._fh.writelines(parts)
+            self._fh.flush()
+            if self._fsync and self.path != io.STDIO:
+                os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+
+    def sync(self) -> None:
+        """Flush and fsync what was written so far (for writers opened with ``fsync=False``)."""
+        try:
+            self._fh.flush()
+            if self.path != io.STDIO:
+                os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+
     def write_trailer(self, trailer: CaptureTrailer) -> None:
         self._line(trailer.model_dump(mode="json"))
 
     def close(self) -> None:
-        if self.path != io.STDIO:
+        if self.path != io.STDIO and not self._fh.closed:
+            if not self._fsync:
+                with contextlib.suppress(OSError):
+                    self._fh.flush()
+                    os.fsync(self._fh.fileno())
             self._fh.close()
 
     def __enter__(self) -> CaptureWriter:
@@ -205,12 +370,14 @@ class _open_binary:
         try:
             with open(self.path, "rb") as probe:
                 magic = probe.read(2)
-            self.fh = gzip.open(self.path, "rb") if magic == b"\x1f\x8b" else open(self.path, "rb")  # noqa: SIM115
+            fh: IO[bytes] = (gzip.open(self.path, "rb") if magic == b"\x1f\x8b"  # type: ignore[assignment]
+                             else open(self.path, "rb"))  # noqa: SIM115
+            self.fh = fh
         except FileNotFoundError:
             raise InvalidInput(f"{name}: no such file") from None
         except OSError as exc:
             raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-        return self.fh
+        return fh
 
     def __exit__(self, *exc: object) -> None:
         if self.fh is not None:

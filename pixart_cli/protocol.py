@@ -78,3 +78,37 @@ def decode_payloads(data: NDArray[np.uint8]) -> NDArray[np.int64]:
     """(N, 8) payload bytes -> (N, 4) int coordinates x_a, y_a, x_b, y_b (big-endian uint16)."""
     d = np.asarray(data, dtype=np.int64).reshape(-1, 8)
     return d[:, 0::2] << 8 | d[:, 1::2]
+
+
+def decode_id_count(n_cameras: int = 16) -> int:
+    """How many consecutive ids from ``base`` are decoded as camera ids (two per camera)."""
+    return 2 * max(int(n_cameras), 1)
+
+
+def id_mask_filters(lo: int, hi: int, id_bits: int = 11) -> list[tuple[int, int]]:
+    """The fewest ``(can_id, can_mask)`` acceptance pairs passing exactly the ids ``lo..hi`` inclusive.
+
+    Each pair covers an aligned power-of-two block, so a frame passes when
+    ``frame_id & mask == can_id & mask``. For 16 cameras at base 0x64 (ids 0x64..0x83) this gives
+    064:7FC, 068:7F8, 070:7F0, 080:7FC (REFERENCE.md section 1).
+    """
+    full = (1 << id_bits) - 1
+    if not 0 <= lo <= hi <= full:
+        raise ValueError(f"id range {lo:#x}..{hi:#x} does not fit in {id_bits} bits")
+    pairs: list[tuple[int, int]] = []
+    while lo <= hi:
+        size = 1
+        while lo % (size * 2) == 0 and lo + size * 2 - 1 <= hi and size * 2 <= full + 1:
+            size *= 2
+        pairs.append((lo, full & ~(size - 1)))
+        lo += size
+    return pairs
+
+
+def encode_payloads(points: NDArray[np.int64]) -> NDArray[np.uint8]:
+    """(N, 4) coordinates x_a, y_a, x_b, y_b -> (N, 8) big-endian payload bytes (inverse of decode_payloads)."""
+    p = np.asarray(points, dtype=np.int64).reshape(-1, 4)
+    out = np.empty((p.shape[0], 8), dtype=np.uint8)
+    out[:, 0::2] = (p >> 8) & 0xFF
+    out[:, 1::2] = p & 0xFF
+    return out

@@ -66,6 +66,9 @@ class CameraHealth(Strict):
     stuck_axis: str | None = Field(None, description="'x' or 'y' when one coordinate never changes")
     in_rig: bool = Field(True, description="false when the id is on the bus but not in the rig")
     seen: bool = Field(True, description="false when the rig lists the camera but it never spoke")
+    silent_count: int = Field(0, ge=0, description="number of silent periods (the list keeps the first few)")
+    first_s: float | None = Field(None, description="receive time of the camera's first frame, Unix s")
+    last_s: float | None = Field(None, description="receive time of the camera's last frame, Unix s")
 
 
 class CaptureTrailer(Strict):
@@ -83,8 +86,15 @@ class CaptureTrailer(Strict):
     fd_frames: int = Field(0, description="CAN FD frames (not decoded)")
     dropcount: int = Field(0, description="sum of candump DROPCOUNT reports / adaptor drops")
     end_time_s: float | None = Field(None, description="receive time of the last frame")
-    stop_reason: str = Field("end", description="end, duration, frames, signal, bus_error")
+    stop_reason: str = Field("end", description="end, duration, frames, signal, bus_error, invalid (--strict or an unreadable log)")
     cameras: list[CameraHealth] = Field(default_factory=list, description="health per camera")
+    problems: list[str] = Field(
+        default_factory=list,
+        description="first few problems as text, e.g. 'line 12: remote frame 068#R' (all kinds)",
+    )
+    lines: int | None = Field(None, description="lines (text logs) or messages (other formats) read")
+    reconnects: int = Field(0, ge=0, description="times the bus was reopened (--reconnect)")
+    error: str | None = Field(None, description="the error that stopped the capture, one line")
 
 
 ARTIFACTS = [

@@ -1,0 +1,1 @@
+"""Capture internals: the sink (decode, counts, chunks), health, log readers, live sources."""

@@ -1,0 +1,143 @@
+"""``pixart capture``: record a live CAN bus or replay a CAN log into a capture file (JSON Lines)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from pixart_cli.commands.common import argv, is_tty, load_rig, output_option, rig_option, summary
+
+
+def _interfaces() -> list[str]:
+    """python-can's interface registry (imported only when a live capture is asked for)."""
+    import can
+
+    return sorted(can.interfaces.VALID_INTERFACES)
+
+
+@click.command("capture")
+@rig_option(required=False)
+@output_option("Capture file to write (JSON Lines; '-' for stdout).")
+@click.option("--from-log", "log_path", type=click.Path(dir_okay=False, allow_dash=True),
+              help="Replay a CAN log: candump -L (.log, fast path) or any python-can format "
+                   "(.asc .blf .csv .trc .db ...), .gz included.")
+@click.option("--format", "fmt", metavar="NAME",
+              help="Log format instead of detection by suffix: candump, canutils (python-can's "
+                   "candump reader), asc, blf, csv, db, mf4, trc.")
+@click.option("--interface", metavar="NAME",
+              help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...).")
+@click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0.")
+@click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), metavar="S",
+              help="Live: stop after S seconds.")
+@click.option("--frames", "max_frames", type=click.IntRange(min=1), metavar="N",
+              help="Live: stop after N frames stored.")
+@click.option("--strict", is_flag=True, help="Any malformed, remote, FD or error frame or DROPCOUNT "
+                                               "line is fatal (exit 3, naming the line).")
+@click.option("--reconnect", is_flag=True, help="Live: reopen a lost bus with backoff instead of exit 1.")
+@click.option("--slcan-reader", type=click.Choice(["chunked", "python-can"]), default="chunked",
+              show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
+def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | None,
+            interface: str | None, channel: str | None, bitrate: int | None, duration: float | None,
+            max_frames: int | None, strict: bool, reconnect: bool, slcan_reader: str) -> None:
+    """Record CAN frames into a capture file: live from a bus, or replayed from a log.
+
+    Live runs until --duration, --frames, Ctrl-C or SIGTERM (a clean stop: exit 0, nothing lost);
+    chunks are flushed every second, so a killed capture loses at most the last second.
+    Valid frames are kept; everything else is counted in the trailer.
+    """
+    from pixart_cli import io
+    from pixart_cli.errors import UsageError
+
+    if (log_path is None) == (interface is None):
+        raise UsageError("give exactly one source: --from-log FILE or --interface NAME")
+    rig = load_rig(rig_path)
+    io.check_writable(output)
+    if log_path is not None:
+        if duration is not None or max_frames is not None or reconnect:
+            raise UsageError("--duration, --frames and --reconnect apply to live capture, not --from-log")
+        trailer = _replay(log_path, rig, output, strict, fmt)
+        source = io.display_name(log_path)
+    else:
+        assert interface is not None
+        trailer = _live(interface, channel, rig, output, bitrate, duration, max_frames, strict,
+                        reconnect, slcan_reader)
+        source = f"{interface} {channel or ''}".strip()
+    summary(_summary_line(io.display_name(output), source, trailer))
+
+
+def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:
+    from pixart_cli.stages import capture
+
+    progress = _Progress() if is_tty() else None
+    try:
+        return capture.replay(log_path, rig, output, strict=strict, fmt=fmt, argv=argv(),
+                              on_progress=progress)
+    finally:
+        if progress is not None:
+            progress.end()
+
+
+def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: int | None,
+          duration: float | None, max_frames: int | None, strict: bool, reconnect: bool,
+          slcan_reader: str) -> Any:
+    import signal
+    import threading
+
+    from pixart_cli.errors import UsageError
+    from pixart_cli.stages import capture
+
+    if interface not in _interfaces():
+        raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")
+    stop = threading.Event()
+    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    progress = _Progress() if is_tty() else None
+    try:
+        return capture.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration,
+                            max_frames=max_frames, strict=strict, reconnect=reconnect,
+                            slcan_reader=slcan_reader, stop=stop, on_progress=progress, argv=argv())
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
+        if progress is not None:
+            progress.end()
+
+
+class _Progress:
+    """One self-overwriting progress line on the terminal: frames, rate, per-camera counts."""
+
+    def __init__(self) -> None:
+        self.shown = False
+
+    def __call__(self, info: Any) -> None:
+        cams = " ".join(f"{c}:{n}" for c, n in sorted(info.per_camera.items())[:20])
+        click.echo(f"\r{info.frames} frames, {info.rate_fps:,.0f}/s  [{cams}]\x1b[K", err=True, nl=False)
+        self.shown = True
+
+    def end(self) -> None:
+        if self.shown:
+            click.echo("", err=True)
+
+
+def _summary_line(output: str, source: str, t: Any) -> str:
+    """The one summary line: what was stored and what was counted."""
+    cams = sum(1 for c in t.cameras if c.seen)
+    missing = [c.name or str(c.camera_id) for c in t.cameras if not c.seen]
+    extra = [str(c.camera_id) for c in t.cameras if not c.in_rig]
+    parts = [f"{output}: {t.frames} frames from {source} ({t.points} points, {t.absent_points} absent, "
+             f"{cams} cameras)", f"stop: {t.stop_reason}"]
+    counted = {"malformed": t.malformed, "unknown ids": sum(t.unknown_ids.values()),
+               "error": t.error_frames, "remote": t.remote_frames, "FD": t.fd_frames,
+               "dropped": t.dropcount}
+    bad = ", ".join(f"{k} {v}" for k, v in counted.items() if v)
+    if bad:
+        parts.append(f"counted: {bad}")
+    if missing:
+        parts.append(f"never seen: {', '.join(missing)}")
+    if extra:
+        parts.append(f"not in rig: {', '.join(extra)}")
+    stuck = [f"{c.name or c.camera_id} {c.stuck_axis}" for c in t.cameras if c.stuck_axis]
+    if stuck:
+        parts.append(f"stuck axis: {', '.join(stuck)}")
+    return "; ".join(parts)

@@ -1,0 +1,1 @@
+"""Test helpers shipped with the package (fake devices used by tests and benchmarks)."""
