@@ -33,6 +33,7 @@ lint: install
 
 schemas: install
 	$(PIXART) schema --write schemas
+	$(PIXART) dbc --rig samples/rig.json -o schemas/pixart.dbc
 
 samples: install
 	bash samples/make_samples.sh "$(PIXART)"
