@@ -1,0 +1,231 @@
+"""Solver benchmark: the 4-camera lab (~100 presses) and a 16-camera grid (~2,000 presses).
+
+For each problem, in the same run: pixart's Levenberg-Marquardt (analytic Jacobians, Schur
+complement on board poses), ``scipy.optimize.least_squares`` (trf, finite-difference Jacobian with
+the sparsity pattern of the layout, ``x_scale='jac'``) on the SAME residual function, and, when
+``pyceres`` is importable, Ceres (sparse Schur, Python cost functions with analytic Jacobians, one
+per camera and press) on the same model. Prints absolute times and final costs and the ratios.
+
+    .venv/bin/python -m bench solve            # default sizes, 1-3 minutes
+    PIXART_BENCH_SCIPY_NFEV=200 PIXART_BENCH_CERES_SECONDS=600 .venv/bin/python -m bench solve
+
+The baselines are capped (scipy: 300 evaluations on the lab, 30 on the grid; Ceres: 30 s on the
+grid), which the output says when it happens.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+# caps of the baselines (neither converges in reasonable time at tight tolerances)
+SCIPY_NFEV_LAB = int(os.environ.get("PIXART_BENCH_SCIPY_NFEV_LAB", "300"))
+SCIPY_NFEV_GRID = int(os.environ.get("PIXART_BENCH_SCIPY_NFEV", "30"))
+CERES_SECONDS_GRID = float(os.environ.get("PIXART_BENCH_CERES_SECONDS", "30"))
+
+
+def _problems():
+    from pixart_cli.solver.synthetic import lab_problem
+
+    lab = lab_problem(100, seed=0, n_side=2, spacing=1.0)
+    grid = lab_problem(2000, seed=0, n_side=4, spacing=0.8)
+    return [("lab 4 cameras", lab, SCIPY_NFEV_LAB, None),
+            ("grid 16 cameras", grid, SCIPY_NFEV_GRID, CERES_SECONDS_GRID)]
+
+
+def _copy(prob):
+    import copy
+
+    return copy.deepcopy(prob)
+
+
+def run_ours(prob):
+    from pixart_cli.solver import SolveOptions, solve
+
+    t = time.perf_counter()
+    sol = solve(prob, SolveOptions(outlier_rejection=False, compute_covariance=False))
+    t_solve = time.perf_counter() - t
+    return sol, t_solve
+
+
+def run_scipy(prob, max_nfev):
+    import scipy.optimize
+    import scipy.sparse as sp
+
+    from pixart_cli.solver.layout import Layout
+    from pixart_cli.solver.residuals import residual_vector
+
+    lay = Layout(prob)
+    st0 = lay.initial_state()
+    F = lay.n_global
+    seq_off = [F]
+    for k, d in zip(lay.seq_nfree, lay.seq_dof, strict=True):
+        seq_off.append(seq_off[-1] + k * d)
+    n = seq_off[-1]
+
+    def unpack(x):
+        db = []
+        for s, (k, d) in enumerate(zip(lay.seq_nfree, lay.seq_dof, strict=True)):
+            db.append(x[seq_off[s]:seq_off[s] + k * d].reshape(k, d) if d else None)
+        return x[:F], db
+
+    def fun(x):
+        dg, db = unpack(x)
+        return residual_vector(lay, lay.retract(st0, dg, db))
+
+    rows, cols = [], []
+    r0 = 0
+    for b, bi in enumerate(lay.blocks):
+        blk = prob.blocks[b]
+        m = len(blk.frame)
+        d = lay.seq_dof[blk.seq]
+        for i in range(m):
+            rr = [r0 + 2 * i, r0 + 2 * i + 1]
+            cc = list(bi.gcols)
+            if d and bi.bidx[i] >= 0:
+                cc += list(seq_off[blk.seq] + bi.bidx[i] * d + np.arange(d))
+            for r in rr:
+                rows += [r] * len(cc)
+                cols += cc
+        r0 += 2 * m
+    n_res = len(fun(np.zeros(n)))
+    sparsity = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_res, n)).tocsr()
+    t = time.perf_counter()
+    res = scipy.optimize.least_squares(fun, np.zeros(n), jac_sparsity=sparsity, method="trf",
+                                       x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                                       max_nfev=max_nfev)
+    return res, time.perf_counter() - t
+
+
+def run_ceres(prob, max_seconds=None):
+    """Ceres on the same model: parameters per camera (intrinsics), per camera pose and per board
+    pose as [t, rotation vector]; one Python cost function per (camera, press) with analytic
+    Jacobians. Only the synthetic chain [camera^-1, board] is supported."""
+    import pyceres
+
+    from pixart_cli import cameras
+    from pixart_cli.geometry import T_to_rt, rotvec_to_matrix, skew, so3_left_jacobian
+    from pixart_cli.solver.layout import Layout
+
+    lay = Layout(prob)
+    st = lay.initial_state()
+    cam_params = [v.copy() for v in st.values]
+    pose_params = [T_to_rt(T).copy() for T in st.T]
+    board_params = [T_to_rt(T).copy() for T in st.seqT[0]]
+
+    class Cost(pyceres.CostFunction):
+        def __init__(self, model, X, uv, sigma):
+            super().__init__()
+            self.model, self.X, self.uv, self.inv_s = model, X, uv, 1.0 / sigma
+            self.set_num_residuals(2 * len(X))
+            self.set_parameter_block_sizes([model.n_params, 6, 6])
+
+        def Evaluate(self, parameters, residuals, jacobians):   # noqa: N802 (Ceres' name)
+            v, pc, pb = parameters
+            Rc, tc = rotvec_to_matrix(pc[3:]), pc[:3]
+            Rb, tb = rotvec_to_matrix(pb[3:]), pb[:3]
+            Xw = self.X @ Rb.T + tb
+            Xc = (Xw - tc) @ Rc
+            uv, ok, JX, Jp = self.model.project_jacobian(v, Xc)
+            r = (self.uv - uv) * self.inv_s[:, None]
+            residuals[:] = r.ravel()
+            if jacobians is not None:
+                s = -self.inv_s[:, None, None]
+                if jacobians[0] is not None:
+                    jacobians[0][:] = (Jp * s).reshape(-1)
+                JXs = JX * s
+                if jacobians[1] is not None:
+                    # X_c = Rc^T (Xw - tc): d/dtc = -Rc^T; left perturbation of Rc then J_l
+                    J = np.zeros((len(Xc), 3, 6))
+                    J[:, :, :3] = -Rc.T
+                    J[:, :, 3:] = Rc.T @ skew(Xw - tc) @ so3_left_jacobian(pc[3:])
+                    jacobians[1][:] = (JXs @ J).reshape(-1)
+                if jacobians[2] is not None:
+                    J = np.zeros((len(Xc), 3, 6))
+                    J[:, :, :3] = Rc.T
+                    J[:, :, 3:] = -Rc.T @ skew(self.X @ Rb.T) @ so3_left_jacobian(pb[3:])
+                    jacobians[2][:] = (JXs @ J).reshape(-1)
+            return True
+
+    problem = pyceres.Problem()
+    costs = []
+    for b, blk in enumerate(prob.blocks):
+        model = cameras.get(prob.cameras[blk.camera].model)
+        used = lay.blocks[b].used
+        for k in np.unique(blk.frame[used]):
+            m = used & (blk.frame == k)
+            cost = Cost(model, blk.X[m], blk.uv[m], blk.sigma[m])
+            costs.append(cost)
+            problem.add_residual_block(cost, None, [cam_params[blk.camera],
+                                                    pose_params[blk.chain[0].index],
+                                                    board_params[k]])
+    for c, cam in enumerate(prob.cameras):
+        fixed = np.flatnonzero(cam.fixed)
+        if len(fixed) == len(cam.values):
+            problem.set_parameter_block_constant(cam_params[c])
+        elif len(fixed):
+            problem.set_manifold(cam_params[c],
+                                 pyceres.SubsetManifold(len(cam.values), fixed.tolist()))
+        lo, hi = cameras.get(cam.model).bounds()
+        for j in range(len(cam.values)):
+            if j not in fixed:
+                if np.isfinite(lo[j]):
+                    problem.set_parameter_lower_bound(cam_params[c], j, float(lo[j]))
+                if np.isfinite(hi[j]):
+                    problem.set_parameter_upper_bound(cam_params[c], j, float(hi[j]))
+    for i, p in enumerate(prob.poses):
+        if p.constant:
+            problem.set_parameter_block_constant(pose_params[i])
+    options = pyceres.SolverOptions()
+    options.linear_solver_type = pyceres.LinearSolverType.SPARSE_SCHUR
+    options.minimizer_progress_to_stdout = False
+    options.function_tolerance = 1e-10
+    options.parameter_tolerance = 1e-10
+    options.gradient_tolerance = 1e-10
+    options.max_num_iterations = 200
+    options.num_threads = 1
+    if max_seconds is not None:
+        options.max_solver_time_in_seconds = max_seconds
+    summary = pyceres.SolverSummary()
+    t = time.perf_counter()
+    pyceres.solve(options, problem, summary)
+    return summary, time.perf_counter() - t
+
+
+def main() -> None:
+    from pixart_cli.solver.synthetic import lab_problem
+
+    try:
+        import pyceres  # noqa: F401
+        have_ceres = True
+    except ImportError:
+        have_ceres = False
+    run_ours(lab_problem(20, seed=99)[0])        # warm-up: imports and caches out of the timing
+    print("same residuals (whitened, linear loss), same start; tolerances 1e-10; one BLAS thread")
+    print(f"{'problem':16s} {'solver':26s} {'points':>6s} {'press':>5s} {'time s':>8s} "
+          f"{'iters':>5s} {'final cost':>14s} {'t/t_ours':>8s} {'cost/ours':>10s}")
+
+    def row(name, solver, npts, K, t, it, cost, t0, c0, note):
+        print(f"{name:16s} {solver:26s} {npts:6d} {K:5d} {t:8.3f} {it:5d} {cost:14.6f} "
+              f"{t / t0:8.1f} {cost / c0:10.7f}  {note}", flush=True)
+
+    for name, (prob, _truth), nfev, ceres_s in _problems():
+        npts = sum(len(b.frame) for b in prob.blocks)
+        K = len(prob.sequences[0].T)
+        sol, t0 = run_ours(_copy(prob))
+        c0 = sol.final_cost
+        row(name, "pixart LM + Schur", npts, K, t0, sol.iterations, c0, t0, c0, sol.status)
+        res, t_sp = run_scipy(_copy(prob), nfev)
+        note = f"status {res.status}" + (f" (capped at {nfev} evaluations)" if res.nfev >= nfev
+                                         else "")
+        row(name, "scipy trf fd+sparsity", npts, K, t_sp, res.nfev, res.cost, t0, c0, note)
+        if have_ceres:
+            summary, t_c = run_ceres(_copy(prob), ceres_s)
+            it = summary.num_successful_steps + summary.num_unsuccessful_steps
+            cap = f" (capped at {ceres_s:g} s)" if ceres_s is not None else ""
+            row(name, "ceres sparse-schur (py)", npts, K, t_c, it, summary.final_cost, t0, c0,
+                f"{summary.termination_type.name}{cap}; Python cost functions")
+    print("scipy: iters = function evaluations (each Jacobian costs ~40 more by finite "
+          "differences); ceres: iterations; pixart: LM iterations")

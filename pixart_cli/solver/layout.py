@@ -1,0 +1,276 @@
+"""Packing of the free parameters of a :class:`Problem` and the solver's working state.
+
+Two groups of parameters (docs/solver.md):
+
+- *global* parameters, a dense vector of length ``n_global``: for each camera its free intrinsics
+  (registry order, fixed entries skipped), then for each non-constant global pose 6 components
+  ``[dtx, dty, dtz, drx, dry, drz]`` of the perturbation ``t <- t + dt``, ``R <- Exp(dr) R``;
+- *board* (sequence) parameters, eliminated by the Schur complement: for each non-constant
+  sequence, for each of its *free* frames, 6 such components, or 3 ``[dx, dy, dtheta]`` for a planar
+  sequence (the board stays at ``z = planar_z`` of the output frame, ``R <- Rz(dtheta) R``).
+
+A frame of a sequence is free when it is observed by enough points to fix it (3 points for a 6-DoF
+pose, 2 for a planar one); the observations of an under-observed frame are not used (reported in
+``Layout.dropped_frames``), since such a frame would make the normal equations singular.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from pixart_cli import cameras
+from pixart_cli.cameras.base import CameraModel
+from pixart_cli.solver.problem import Problem
+
+log = logging.getLogger(__name__)
+
+POSE_COMPONENTS = ("tx", "ty", "tz", "rx", "ry", "rz")
+PLANAR_COLUMNS = np.array([0, 1, 5])   # planar [x, y, theta] = columns of the 6-DoF perturbation
+MIN_POINTS = {6: 3, 3: 2}              # points needed to fix a board frame of 6 or 3 DoF
+
+
+@dataclass
+class State:
+    """The current values of all variables (copies; the Problem is not touched while solving).
+
+    ``values`` per camera (P,); ``T`` per global pose (4,4); ``seqT`` per sequence (K,4,4).
+    """
+
+    values: list[np.ndarray]
+    T: list[np.ndarray]
+    seqT: list[np.ndarray]
+
+    def copy(self) -> State:
+        return State([v.copy() for v in self.values], [t.copy() for t in self.T],
+                     [s.copy() for s in self.seqT])
+
+
+@dataclass
+class BlockIndex:
+    """Precomputed indexing of one observation block.
+
+    ``used`` (M,) bool: finite observation in a usable frame; ``gcols`` global columns of the
+    block's Jacobian (camera free intrinsics, then the non-constant poses of the chain, 6 each, in
+    first-appearance order); ``cam_cols`` positions in the camera's parameter vector of the free
+    intrinsics; ``link_cols[i]`` offset into ``gcols`` of chain link i's 6 columns (or -1);
+    ``bidx`` (M,) index of each observation's frame among the sequence's free frames (-1 if none);
+    ``kidx`` (K_b,) the distinct free frames the block sees (sorted), ``agg`` sparse (K_b, M)
+    matrix summing per-observation rows into those frames. ``X`` (M,3), ``uv`` (M,2) and
+    ``inv_s`` (M,) are the block's points, observations and 1/sigma, zero where not used.
+    """
+
+    used: np.ndarray
+    gcols: np.ndarray
+    cam_cols: np.ndarray
+    link_cols: list[int]
+    bidx: np.ndarray
+    kidx: np.ndarray
+    agg: sp.csr_matrix | None
+    X: np.ndarray
+    uv: np.ndarray
+    inv_s: np.ndarray
+
+
+class Layout:
+    """Parameter layout of a problem; see the module docstring."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self.models: list[CameraModel] = [cameras.get(c.model) for c in problem.cameras]
+        self._validate()
+        names: list[str] = []
+        self.cam_free: list[np.ndarray] = []
+        self.cam_offset: list[int] = []
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        for cam, model in zip(problem.cameras, self.models, strict=True):
+            free = np.flatnonzero(~np.asarray(cam.fixed, dtype=bool))
+            self.cam_free.append(free)
+            self.cam_offset.append(len(names))
+            lo, hi = model.bounds()
+            for j in free:
+                names.append(f"{cam.name}.{model.params[j]}")
+                self.lower.append(float(lo[j]))
+                self.upper.append(float(hi[j]))
+        self.pose_offset: list[int] = []
+        for pose in problem.poses:
+            if pose.constant:
+                self.pose_offset.append(-1)
+                continue
+            self.pose_offset.append(len(names))
+            names += [f"pose:{pose.name}.{c}" for c in POSE_COMPONENTS]
+            self.lower += [-np.inf] * 6
+            self.upper += [np.inf] * 6
+        self.names = names
+        self.n_global = len(names)
+        self.lower_arr = np.array(self.lower, dtype=float)
+        self.upper_arr = np.array(self.upper, dtype=float)
+        self.bounded = np.isfinite(self.lower_arr) | np.isfinite(self.upper_arr)
+
+        # board frames: count usable points per sequence frame
+        self.seq_dof: list[int] = []
+        counts = [np.zeros(len(s.T), dtype=np.int64) for s in problem.sequences]
+        base_used: list[np.ndarray] = []
+        for blk in problem.blocks:
+            frame = np.asarray(blk.frame, dtype=np.int64)
+            ok = (np.all(np.isfinite(blk.uv), axis=1) & np.all(np.isfinite(blk.X), axis=1)
+                  & np.isfinite(blk.sigma) & (blk.sigma > 0))
+            base_used.append(ok)
+            np.add.at(counts[blk.seq], frame[ok], 1)
+        self.seq_free: list[np.ndarray] = []
+        self.seq_bindex: list[np.ndarray] = []
+        self.dropped_frames: list[np.ndarray] = []
+        for s, seq in enumerate(problem.sequences):
+            dof = 0 if seq.constant else (3 if seq.planar_z is not None else 6)
+            self.seq_dof.append(dof)
+            if dof == 0:
+                fmask = np.zeros(len(seq.T), dtype=bool)
+                dropped = np.zeros(0, dtype=np.int64)
+            else:
+                fmask = counts[s] >= MIN_POINTS[dof]
+                dropped = np.flatnonzero((counts[s] > 0) & ~fmask)
+                if len(dropped):
+                    log.warning("sequence %s: %d frames seen by fewer than %d points are not used",
+                                seq.name, len(dropped), MIN_POINTS[dof])
+            self.seq_free.append(fmask)
+            bindex = np.full(len(seq.T), -1, dtype=np.int64)
+            bindex[fmask] = np.arange(int(fmask.sum()))
+            self.seq_bindex.append(bindex)
+            self.dropped_frames.append(dropped)
+        self.seq_nfree = [int(f.sum()) for f in self.seq_free]
+        self.n_board = sum(k * d for k, d in zip(self.seq_nfree, self.seq_dof, strict=True))
+
+        self.blocks: list[BlockIndex] = []
+        for blk, ok in zip(problem.blocks, base_used, strict=True):
+            frame = np.asarray(blk.frame, dtype=np.int64)
+            dof = self.seq_dof[blk.seq]
+            bidx = self.seq_bindex[blk.seq][frame]
+            used = ok.copy()
+            if dof:
+                used &= bidx >= 0
+            cam_cols = self.cam_free[blk.camera]
+            gcols = list(self.cam_offset[blk.camera] + np.arange(len(cam_cols)))
+            link_cols: list[int] = []
+            seen: dict[int, int] = {}
+            for link in blk.chain:
+                if link.kind == "pose" and self.pose_offset[link.index] >= 0:
+                    if link.index not in seen:
+                        seen[link.index] = len(gcols)
+                        gcols += list(self.pose_offset[link.index] + np.arange(6))
+                    link_cols.append(seen[link.index])
+                else:
+                    link_cols.append(-1)
+            agg = None
+            kidx = np.zeros(0, dtype=np.int64)
+            if dof:
+                m = np.flatnonzero(used)
+                kidx, local = np.unique(bidx[m], return_inverse=True)
+                agg = sp.csr_matrix((np.ones(len(m)), (local, m)), shape=(len(kidx), len(frame)))
+            X = np.where(used[:, None], np.asarray(blk.X, dtype=float), 0.0)
+            uv = np.where(used[:, None], np.asarray(blk.uv, dtype=float), 0.0)
+            inv_s = np.where(used, 1.0 / np.where(used, np.asarray(blk.sigma, dtype=float), 1.0),
+                             0.0)
+            self.blocks.append(BlockIndex(used, np.array(gcols, dtype=np.int64), cam_cols,
+                                          link_cols, np.where(used, bidx, -1), kidx, agg,
+                                          X, uv, inv_s))
+        # pairs of blocks on the same sequence that share board frames (for the Schur product)
+        self.pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        for a in range(len(self.blocks)):
+            for b in range(a, len(self.blocks)):
+                if problem.blocks[a].seq != problem.blocks[b].seq or not self.seq_dof[problem.blocks[a].seq]:
+                    continue
+                _, ia, ib = np.intersect1d(self.blocks[a].kidx, self.blocks[b].kidx,
+                                           assume_unique=True, return_indices=True)
+                if len(ia) and len(self.blocks[a].gcols) and len(self.blocks[b].gcols):
+                    self.pairs.append((a, b, ia, ib))
+        self.n_used = int(sum(b.used.sum() for b in self.blocks))
+
+    # ------------------------------------------------------------------ checks
+    def _validate(self) -> None:
+        p = self.problem
+        for i, (cam, model) in enumerate(zip(p.cameras, self.models, strict=True)):
+            if np.shape(cam.values) != (model.n_params,) or np.shape(cam.fixed) != (model.n_params,):
+                raise ValueError(f"camera {i} ({cam.name}): values/fixed must have "
+                                 f"{model.n_params} entries for model {cam.model}")
+        for i, blk in enumerate(p.blocks):
+            where = f"block {i} (camera {blk.camera})"
+            if not 0 <= blk.camera < len(p.cameras):
+                raise ValueError(f"{where}: camera index out of range")
+            if not 0 <= blk.seq < len(p.sequences):
+                raise ValueError(f"{where}: sequence index out of range")
+            seqs = [lk for lk in blk.chain if lk.kind == "seq"]
+            if len(seqs) != 1:
+                raise ValueError(f"{where}: the chain needs exactly one sequence link, has {len(seqs)}")
+            for lk in blk.chain:
+                if lk.kind == "pose" and not 0 <= lk.index < len(p.poses):
+                    raise ValueError(f"{where}: pose index {lk.index} out of range")
+                if lk.kind not in ("pose", "seq"):
+                    raise ValueError(f"{where}: unknown link kind {lk.kind!r}")
+            m = len(blk.frame)
+            if (np.shape(blk.X) != (m, 3) or np.shape(blk.uv) != (m, 2)
+                    or np.shape(blk.sigma) != (m,) or np.shape(blk.point) != (m,)):
+                raise ValueError(f"{where}: frame/point/X/uv/sigma shapes disagree")
+            if m and (np.min(blk.frame) < 0 or np.max(blk.frame) >= len(p.sequences[blk.seq].T)):
+                raise ValueError(f"{where}: frame index out of range of sequence "
+                                 f"{p.sequences[blk.seq].name}")
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self) -> State:
+        """Copy of the problem's values, planar sequences put on their plane."""
+        p = self.problem
+        st = State([np.asarray(c.values, dtype=float).copy() for c in p.cameras],
+                   [np.asarray(q.T, dtype=float).copy() for q in p.poses],
+                   [np.asarray(s.T, dtype=float).copy() for s in p.sequences])
+        for s, seq in enumerate(p.sequences):
+            if seq.planar_z is not None:
+                st.seqT[s][:, 2, 3] = seq.planar_z
+        for c, model in enumerate(self.models):
+            lo, hi = model.bounds()
+            st.values[c] = np.clip(st.values[c], lo, hi)
+        return st
+
+    def retract(self, st: State, dg: np.ndarray, db: list[np.ndarray | None]) -> State:
+        """New state from a step: ``dg`` (n_global,) and per sequence ``db[s]`` (K_free, dof)."""
+        from pixart_cli.geometry import rotvec_to_matrix
+
+        new = st.copy()
+        for c, free in enumerate(self.cam_free):
+            if len(free):
+                o = self.cam_offset[c]
+                v = new.values[c]
+                v[free] += dg[o:o + len(free)]
+                lo, hi = self.models[c].bounds()
+                new.values[c] = np.clip(v, lo, hi)
+        for i, o in enumerate(self.pose_offset):
+            if o < 0:
+                continue
+            T = new.T[i]
+            T[:3, 3] += dg[o:o + 3]
+            T[:3, :3] = rotvec_to_matrix(dg[o + 3:o + 6]) @ T[:3, :3]
+        for s, d in enumerate(db):
+            if d is None or not self.seq_dof[s]:
+                continue
+            T = new.seqT[s]
+            free = self.seq_free[s]
+            d6 = np.zeros((len(d), 6))
+            if self.seq_dof[s] == 3:
+                d6[:, PLANAR_COLUMNS] = d
+            else:
+                d6[:] = d
+            T[free, :3, 3] += d6[:, :3]
+            T[free, :3, :3] = rotvec_to_matrix(d6[:, 3:]) @ T[free, :3, :3]
+        return new
+
+    def write_back(self, st: State) -> None:
+        """Copy the state's values into the problem (in place)."""
+        p = self.problem
+        for c, cam in enumerate(p.cameras):
+            cam.values = st.values[c].copy()
+        for i, pose in enumerate(p.poses):
+            pose.T = st.T[i].copy()
+        for s, seq in enumerate(p.sequences):
+            seq.T = st.seqT[s].copy()

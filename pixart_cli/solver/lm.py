@@ -1,0 +1,298 @@
+"""Levenberg-Marquardt with the Schur complement on board frames, robust IRLS weights, projected
+bounds and iterative outlier rejection (docs/solver.md)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pixart_cli.solver import robust
+from pixart_cli.solver.layout import Layout, State
+from pixart_cli.solver.normal import NormalEquations, assemble
+from pixart_cli.solver.problem import Problem, Solution, SolveOptions
+from pixart_cli.solver.residuals import BlockEval, PriorEval, evaluate_block, evaluate_priors
+
+log = logging.getLogger(__name__)
+
+# median of the norm of a 2-D standard normal vector (Rayleigh): sqrt(2 ln 2)
+RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+# floor of the robust residual scale (whitened units) used for outlier rejection, so noise-free
+# data does not flag round-off as outliers
+MIN_OUTLIER_SCALE = 1e-3
+MAX_DAMPING = 1e16
+# smallest factor the damping shrinks by after a good step (Nielsen uses 1/3); ill-conditioned
+# directions (a rig-wide focal/scale trade at ratio ~1e-8) need a damping well below their
+# eigenvalue ratio before LM moves along them, so shrink faster
+LAMBDA_SHRINK = 0.1
+# a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
+# |g_i| / sqrt(H_ii 2 cost) is below this
+STALL_GTOL = 1e-4
+
+
+@dataclass
+class Evaluation:
+    """Everything known at one state: block and prior evaluations, point weights, robust cost."""
+
+    st: State
+    blocks: list[BlockEval]
+    prior: PriorEval
+    cost: float
+    n_valid: int
+
+
+@dataclass
+class LMResult:
+    ev: Evaluation
+    status: str
+    message: str
+    success: bool
+    iterations: int
+    initial_cost: float
+
+
+def _evaluate(layout: Layout, st: State, active: list[np.ndarray], jac: bool = True) -> Evaluation:
+    p = layout.problem
+    blocks = [evaluate_block(layout, st, b, jac) for b in range(len(p.blocks))]
+    prior = evaluate_priors(layout, st, jac)
+    cost = 0.5 * float(prior.r @ prior.r)
+    n_valid = 0
+    for e, a in zip(blocks, active, strict=True):
+        m = e.valid & a
+        z = np.einsum("mi,mi->m", e.r, e.r)[m]
+        cost += 0.5 * float(np.sum(robust.rho(p.loss, z, p.loss_scale)))
+        n_valid += int(m.sum())
+    return Evaluation(st, blocks, prior, cost, n_valid)
+
+
+def point_weights(problem: Problem, ev: Evaluation, active: list[np.ndarray]) -> list[np.ndarray]:
+    """IRLS weight per point (M,) per block, 0 for inactive (outlier/unused) or invalid points."""
+    out = []
+    for e, a in zip(ev.blocks, active, strict=True):
+        z = np.einsum("mi,mi->m", e.r, e.r)
+        w = robust.weight(problem.loss, z, problem.loss_scale)
+        out.append(np.where(e.valid & a, w, 0.0))
+    return out
+
+
+def _frozen(layout: Layout, st: State, gg: np.ndarray, Hdiag: np.ndarray) -> np.ndarray:
+    """Global parameters held for this step: at a bound with the descent direction pointing out,
+    or without any information."""
+    F = layout.n_global
+    fr = Hdiag <= 0.0
+    if not F:
+        return fr
+    x = np.zeros(F)
+    for c, free in enumerate(layout.cam_free):
+        o = layout.cam_offset[c]
+        x[o:o + len(free)] = st.values[c][free]
+    lo, hi = layout.lower_arr, layout.upper_arr
+    fr |= (x <= lo) & (gg > 0)
+    fr |= (x >= hi) & (gg < 0)
+    return fr
+
+
+def _x_norm(layout: Layout, st: State) -> float:
+    """Size of the current point for the xtol test: free intrinsics and translations, plus one
+    radian per rotation (a documented stand-in for the size of a rotation)."""
+    s = 0.0
+    for c, free in enumerate(layout.cam_free):
+        s += float(np.sum(st.values[c][free] ** 2))
+    for i, o in enumerate(layout.pose_offset):
+        if o >= 0:
+            s += float(np.sum(st.T[i][:3, 3] ** 2)) + 3.0
+    for k, dof in enumerate(layout.seq_dof):
+        if dof:
+            t = st.seqT[k][layout.seq_free[k], :3, 3]
+            s += float(np.sum(t**2)) + (3.0 if dof == 6 else 1.0) * len(t)
+    return float(np.sqrt(s))
+
+
+def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOptions,
+           it0: int = 0) -> LMResult:
+    """Levenberg-Marquardt from ``st`` with points ``active`` (per block (M,) bool)."""
+    p = layout.problem
+    ev = _evaluate(layout, st, active)
+    initial = ev.cost
+    lam = float(options.initial_damping)
+    nu = 2.0
+    status, message, success = "max_iterations", "maximum number of iterations reached", False
+    it = 0
+    if not np.isfinite(ev.cost):
+        return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial)
+    ne: NormalEquations | None = None
+    while it < options.max_iterations:
+        w = point_weights(p, ev, active)
+        ne = assemble(layout, ev.blocks, w, ev.prior)
+        g = np.concatenate(ne.gradient_parts())
+        Hd = np.concatenate(ne.diag_parts())
+        frozen = _frozen(layout, ev.st, ne.gg, np.diag(ne.Hgg))
+        free_all = np.concatenate([~frozen, np.ones(len(g) - len(frozen), dtype=bool)])
+        if ev.cost <= 0.0:
+            status, message, success = "converged_zero", "cost is zero", True
+            break
+        gnorm = np.abs(g) / np.sqrt(np.maximum(Hd, 1e-300) * 2.0 * ev.cost)
+        gnorm = np.where(free_all & (Hd > 0), gnorm, 0.0)
+        if gnorm.size == 0 or float(np.max(gnorm)) <= options.gtol:
+            status, message, success = "converged_gtol", "gradient below gtol", True
+            break
+        accepted = False
+        while not accepted:
+            hg, hbs, pred = ne.solve(lam, frozen)
+            new_st = layout.retract(ev.st, hg, hbs)
+            new = _evaluate(layout, new_st, active)
+            ok = np.isfinite(new.cost) and new.n_valid >= ev.n_valid and new.cost < ev.cost
+            if ok:
+                accepted = True
+                rho = (ev.cost - new.cost) / pred if pred > 0 else 0.0
+                lam *= max(LAMBDA_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)
+                lam = max(lam, 1e-15)
+                nu = 2.0
+            else:
+                lam *= nu
+                nu *= 2.0
+                if lam > MAX_DAMPING:
+                    break
+        it += 1
+        if not accepted:
+            if float(np.max(gnorm)) < STALL_GTOL:
+                status, success = "converged_stall", True
+                message = "no step decreases the cost (minimum reached to machine precision)"
+            else:
+                status, success = "stalled", False
+                message = (f"no step decreases the cost although the gradient is not small "
+                           f"(largest cosine {float(np.max(gnorm)):.2g})")
+            break
+        dcost = ev.cost - new.cost
+        step = float(np.sqrt(hg @ hg + sum(float(np.sum(h * h)) for h in hbs if h is not None)))
+        xnorm = _x_norm(layout, ev.st)
+        ev = new
+        if options.progress is not None:
+            options.progress(it0 + it, ev.cost)
+        log.debug("LM iteration %d: cost %.6g lambda %.3g step %.3g", it0 + it, ev.cost, lam, step)
+        if dcost <= options.ftol * ev.cost:
+            status, message, success = "converged_ftol", "relative cost decrease below ftol", True
+            break
+        if step <= options.xtol * (xnorm + options.xtol):
+            status, message, success = "converged_xtol", "relative step below xtol", True
+            break
+    return LMResult(ev, status, message, success, it, initial)
+
+
+def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
+    """Solve ``problem`` in place (its values/T are set to the solution) and return a Solution.
+
+    BLAS runs single-threaded inside (threadpoolctl, when installed): the matrices are small and
+    multi-threaded BLAS on a loaded machine is many times slower than one thread."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:   # pragma: no cover - optional
+        return _solve(problem, options)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve(problem, options)
+
+
+def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
+    from pixart_cli.solver.covariance import covariance_and_observability
+
+    options = options or SolveOptions()
+    if problem.loss not in robust.LOSSES:
+        raise ValueError(f"unknown loss {problem.loss!r}, choose one of {', '.join(robust.LOSSES)}")
+    t0 = time.perf_counter()
+    layout = Layout(problem)
+    st = layout.initial_state()
+    used = [b.used.copy() for b in layout.blocks]
+    outlier = [np.zeros_like(u) for u in used]
+    total_it = 0
+    rounds = 0
+    res: LMResult | None = None
+    user_loss = problem.loss
+    initial_cost = _evaluate(layout, st, used).cost
+    # with rejection on, a linear problem is first solved under the Cauchy loss (same scale) so
+    # that gross outliers neither drag the fit nor inflate the robust scale; that round's outliers
+    # start the rejection rounds, which (like the final solve) use the problem's own loss
+    pre_round = options.outlier_rejection and user_loss == "linear"
+    while True:
+        active = [u & ~o for u, o in zip(used, outlier, strict=True)]
+        round_loss = "cauchy" if pre_round else user_loss
+        problem.loss = round_loss
+        try:
+            res = run_lm(layout, st, active, options, total_it)
+        finally:
+            problem.loss = user_loss
+        total_it += res.iterations
+        st = res.ev.st
+        if not options.outlier_rejection:
+            break
+        if pre_round:
+            pre_round = False
+            outlier = find_outliers(res.ev, used, options.outlier_sigma)
+            continue
+        if rounds >= options.max_outlier_rounds:
+            break
+        new_out = find_outliers(res.ev, used, options.outlier_sigma)
+        if all(np.array_equal(a, b) for a, b in zip(new_out, outlier, strict=True)):
+            break
+        rounds += 1
+        log.info("outlier round %d: %d outliers", rounds, sum(int(o.sum()) for o in new_out))
+        outlier = new_out
+    assert res is not None and initial_cost is not None
+    ev = res.ev
+    active = [u & ~o for u, o in zip(used, outlier, strict=True)]
+    layout.write_back(st)
+    residuals = []
+    valid = []
+    for b, e in enumerate(ev.blocks):
+        sig = np.asarray(problem.blocks[b].sigma, dtype=float)
+        r = e.r * np.where(np.isfinite(sig) & (sig > 0), sig, 0.0)[:, None]
+        residuals.append(r)
+        valid.append(e.valid.copy())
+    cov = covariance_and_observability(layout, ev, active, options) if options.compute_covariance \
+        else None
+    seconds = time.perf_counter() - t0
+    names = list(layout.names)
+    F = layout.n_global
+    m_res = 2 * ev.n_valid + len(ev.prior.r)
+    n_free = F + layout.n_board
+    sol = Solution(
+        problem=problem, success=res.success, status=res.status, message=res.message,
+        iterations=total_it, initial_cost=float(initial_cost), final_cost=float(ev.cost),
+        seconds=seconds, residuals=residuals, valid=valid, outlier=outlier,
+        sigma2=cov.sigma2 if cov else float("nan"), param_names=names,
+        covariance=cov.covariance if cov else np.full((F, F), np.nan),
+        weak_directions=cov.weak if cov else [], outlier_rounds=rounds,
+        n_residuals=m_res, n_free=n_free,
+        extra={"dropped_frames": {problem.sequences[s].name: fr.tolist()
+                                  for s, fr in enumerate(layout.dropped_frames) if len(fr)},
+               "at_bound": _at_bound(layout, st),
+               "unobservable": cov.unobservable if cov else []},
+    )
+    log.info("solve: %s after %d iterations, cost %.6g -> %.6g, %.3f s", res.status, total_it,
+             initial_cost, ev.cost, seconds)
+    return sol
+
+
+def find_outliers(ev: Evaluation, used: list[np.ndarray], nsigma: float) -> list[np.ndarray]:
+    """Points whose whitened residual norm exceeds ``nsigma`` robust scales, the scale being the
+    median norm over used valid points divided by the Rayleigh median (so 1 for correct sigmas)."""
+    norms = [np.sqrt(np.einsum("mi,mi->m", e.r, e.r)) for e in ev.blocks]
+    pool = np.concatenate([n[e.valid & u] for n, e, u in zip(norms, ev.blocks, used, strict=True)]
+                          or [np.zeros(0)])
+    if not len(pool):
+        return [np.zeros_like(u) for u in used]
+    scale = max(float(np.median(pool)) / RAYLEIGH_MEDIAN, MIN_OUTLIER_SCALE)
+    return [u & e.valid & (n > nsigma * scale) for n, e, u in zip(norms, ev.blocks, used, strict=True)]
+
+
+def _at_bound(layout: Layout, st: State) -> list[str]:
+    out = []
+    for c, free in enumerate(layout.cam_free):
+        lo, hi = layout.models[c].bounds()
+        o = layout.cam_offset[c]
+        for k, j in enumerate(free):
+            v = st.values[c][j]
+            if v <= lo[j] or v >= hi[j]:
+                out.append(layout.names[o + k])
+    return out
