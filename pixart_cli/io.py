@@ -143,8 +143,24 @@ def _is_union_tag(part: int | str) -> bool:
                                       or part.startswith("function-"))
 
 
+def _expected_version(model: type[BaseModel]) -> str | None:
+    field = model.model_fields.get("schema_version")
+    args = getattr(field.annotation, "__args__", ()) if field is not None else ()
+    return str(args[0]) if len(args) == 1 else None
+
+
 def validate(model: type[M], data: Any, name: str) -> M:
-    """Validate parsed JSON against a model, mapping failures to one InvalidInput line."""
+    """Validate parsed JSON against a model, mapping failures to one InvalidInput line.
+
+    A file of another pipeline kind (another ``schema_version``) is named as such, with the stage
+    that makes the expected kind, instead of a list of field errors."""
+    expected = _expected_version(model)
+    if expected and isinstance(data, dict) and isinstance(data.get("schema_version"), str) \
+            and data["schema_version"] != expected:
+        raise InvalidInput(f"{name}: expected a {expected} file, got {data['schema_version']} "
+                           f"(wrong file for this stage?)")
+    if expected and isinstance(data, list):
+        raise InvalidInput(f"{name}: expected a {expected} file (a JSON object), got a JSON array")
     try:
         return model.model_validate(data)
     except ValidationError as exc:

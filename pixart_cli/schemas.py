@@ -69,7 +69,11 @@ def detect_and_validate(path: str) -> str:
     obj = io.parse_json(data, name)
     if isinstance(obj, dict) and "schema_version" in obj:
         version = obj["schema_version"]
-        model = by_schema_version().get(str(version))
+        known_versions = by_schema_version()
+        model = known_versions.get(str(version))
+        if model is None:  # another major version of a known kind: say which version is expected
+            kind = str(version).split("/")[0]
+            model = next((m for v, m in known_versions.items() if v.split("/")[0] == kind), None)
         if model is None:
             known = ", ".join(sorted(by_schema_version()))
             raise InvalidInput(f"{name}: schema_version: unknown format {version!r}, expected one of {known}")

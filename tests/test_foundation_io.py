@@ -114,3 +114,15 @@ def test_atomic_write_keeps_normal_permissions(tmp_path: Path) -> None:
     target.chmod(0o640)
     io.write_json(target, {"a": 2})
     assert target.stat().st_mode & 0o777 == 0o640
+
+
+def test_wrong_kind_of_file_is_named(tmp_path: Path) -> None:
+    from pixart_cli.models.sets import Sets
+
+    path = tmp_path / "blinks.json"
+    path.write_text('{"schema_version": "pixart.blinks/1", "session": "s", "blinks": []}')
+    with pytest.raises(InvalidInput, match=r"blinks\.json: expected a pixart\.sets/1 file, got pixart\.blinks/1"):
+        io.read_model(path, Sets)
+    path.write_text("[1, 2]")
+    with pytest.raises(InvalidInput, match="got a JSON array"):
+        io.read_model(path, Sets)

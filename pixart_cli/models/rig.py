@@ -105,6 +105,9 @@ class PoseGuess(Strict):
     def _check_len(cls, value: list[float]) -> list[float]:
         if len(value) not in TRANSFORM_LENGTHS:
             raise ValueError(f"expected 3, 6, 7 or 12 numbers, got {len(value)}")
+        from pixart_cli.geometry import parse_transform
+
+        parse_transform(value)  # ValueError (not a rotation, not finite, ...) names the problem
         return value
 
     @field_validator("sigma_m", "sigma_rad")
@@ -151,6 +154,10 @@ class RigCamera(Strict):
         n = cameras.MODELS[model].n_params
         if len(value) != n:
             raise ValueError(f"expected {n} numbers for {model}, got {len(value)}")
+        if info.field_name == "values":
+            cameras.get(model).check(value)  # bounds: ValueError names the parameter
+        elif any(s is not None and not s > 0 for s in value):
+            raise ValueError("prior sigmas must be > 0 (null for no prior)")
         return value
 
     @field_validator("fixed")
@@ -170,9 +177,9 @@ class Rig(Strict):
 
     schema_version: Literal["pixart.rig/1"] = Field(description="format and major version")
     name: str | None = Field(None, description="free-form rig name")
-    can: CanConfig = Field(default_factory=CanConfig, description="CAN mapping")
-    image: ImageSize = Field(default_factory=ImageSize, description="sensor resolution")
-    board: Board = Field(default_factory=Board, description="calibration board")
+    can: CanConfig = Field(description="CAN mapping")
+    image: ImageSize = Field(description="sensor resolution")
+    board: Board = Field(description="calibration board")
     sample_rate_hz: float = Field(100.0, gt=0, description="each sensor's nominal sample rate, Hz")
     cameras: list[RigCamera] = Field(min_length=1, description="cameras of the rig")
 
@@ -181,6 +188,11 @@ class Rig(Strict):
         seen_names: set[str] = set()
         seen_ids: set[int] = set()
         for i, cam in enumerate(self.cameras):
+            last_id = self.can.base_id + 2 * cam.camera_id + 1
+            if last_id > 0x7FF:
+                raise ValueError(
+                    f"cameras[{i}].camera_id: camera {cam.camera_id} would use CAN id {last_id:#x} "
+                    f"with base_id {self.can.base_id:#x}, beyond the 11-bit range (0x7ff)")
             if cam.name in seen_names:
                 raise ValueError(f"cameras[{i}].name: duplicate camera name {cam.name!r}")
             if cam.camera_id in seen_ids:
