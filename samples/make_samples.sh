@@ -37,4 +37,11 @@ chmod 644 "$HERE/capture.log.gz" "$HERE/truth.json"
 
 # --- later stages (capture, filter, merge, job, solve, export, report): lead appends below ------
 # ==== BEGIN later stages ====
+# Every stage's output on the sample capture, run from inside samples/ so the paths recorded in the
+# files are relative and stable. The big intermediate raw.json and the report are not kept.
+rm -rf "$HERE/out"
+(cd "$HERE" && bash ./pipeline.sh . out "$(command -v "$PIXART")")
+rm -rf "$HERE/out/raw.json" "$HERE/out/export" "$HERE/out/report.html"
+chmod -R u+rw,go+r "$HERE/out"
+"$PIXART" validate "$HERE"/out/{blinks,sets,job,result,points}.json
 # ==== END later stages ====
