@@ -25,7 +25,7 @@ test: install
 	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q
 
 bench: install
-	$(BIN)/python -m bench
+	PIXART_BENCH_FILTER_MINUTES=$${PIXART_BENCH_FILTER_MINUTES:-60} $(BIN)/python -m bench
 
 lint: install
 	$(BIN)/ruff check pixart_cli tests bench

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -46,3 +47,15 @@ def run_cli(args: list[str], expect: int = 0, input: str | bytes | None = None) 
 def pixart():
     """The run_cli helper as a fixture."""
     return run_cli
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  # type: ignore[no-untyped-def]
+    """Under CI (PIXART_NO_SKIP=1, set by .ci/run) a skipped test fails: the consumer parsers, the
+    browser and mrcal are installed there, so a skip would hide a test that did not run."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.skipped and os.environ.get("PIXART_NO_SKIP") == "1" and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped under PIXART_NO_SKIP=1 (CI must run every test): {reason}"

@@ -164,11 +164,13 @@ def test_camera_models_through_solver(model: str) -> None:
     _fd_check(_problem(model, CHAINS["inv_pose+seq"], False, seed=1))
 
 
-@pytest.mark.parametrize("chain", sorted(CHAINS))
-@pytest.mark.parametrize("planar", [False, True])
+CHAIN_CASES = [(c, p) for c in sorted(CHAINS) for p in (False, True)
+               # a conjugated planar pose cannot be placed in view by moving one link
+               if not (p and c == "repeated_pose")]
+
+
+@pytest.mark.parametrize("chain,planar", CHAIN_CASES)
 def test_chain_kinds(chain: str, planar: bool) -> None:
-    if planar and chain == "repeated_pose":
-        pytest.skip("a conjugated planar pose cannot be placed in view by moving one link")
     model = "eucm" if "eucm" in MODELS else MODELS[0]
     _fd_check(_problem(model, CHAINS[chain], planar, seed=2))
 
