@@ -169,3 +169,54 @@ def test_cli_writes_points_and_rejects_other_files(tmp_path: Path) -> None:
     res = run_cli(["localize", tmp_path / "result.json", "--calib", tmp_path / "result.json",
                    "-o", out], expect=3)
     assert "expected a capture file" in res.output
+
+
+def _renumbered(blinks: Blinks, offset: int) -> Blinks:
+    """The same blinks with every camera id shifted by ``offset`` (cameras of another rig)."""
+    return blinks.model_copy(update={"blinks": [b.model_copy(update={"camera_id": b.camera_id + offset})
+                                                for b in blinks.blinks]})
+
+
+def test_cameras_missing_from_the_calibration_are_named_in_a_warning(tmp_path: Path) -> None:
+    calib = sample_result()
+    good = blinks_of(calib, leds(10), 0.1)
+    # cameras 0-3 known, and the same blinks again as cameras 12-15 the calibration lacks
+    both = good.model_copy(update={"blinks": good.blinks + _renumbered(good, 12).blinks})
+    io.write_model(tmp_path / "result.json", calib)
+    io.write_model(tmp_path / "blinks.json", both)
+    pts = localize.run(str(tmp_path / "blinks.json"), calib)
+    assert pts.summary["unknown_camera_ids"] == [12, 13, 14, 15]
+    assert pts.summary["dropped"]["camera_not_in_calibration"] == len(good.blinks)
+    res = run_cli(["localize", tmp_path / "blinks.json", "--calib", tmp_path / "result.json",
+                   "-o", tmp_path / "points.json"])
+    warnings = [ln for ln in res.stderr.splitlines() if "WARNING" in ln]
+    assert len(warnings) == 1 and "camera id 12, 13, 14, 15" in warnings[0]
+    # a capture whose cameras all fit: no warning
+    io.write_model(tmp_path / "ok.json", good)
+    res = run_cli(["localize", tmp_path / "ok.json", "--calib", tmp_path / "result.json",
+                   "-o", tmp_path / "points.json"])
+    assert "WARNING" not in res.stderr
+
+
+def test_no_localised_led_is_a_runtime_failure(tmp_path: Path) -> None:
+    calib = sample_result()
+    io.write_model(tmp_path / "result.json", calib)
+    # every camera of another rig: nothing can be localised
+    io.write_model(tmp_path / "blinks.json", _renumbered(blinks_of(calib, leds(10), 0.1), 12))
+    out = tmp_path / "points.json"
+    res = run_cli(["localize", tmp_path / "blinks.json", "--calib", tmp_path / "result.json",
+                   "-o", out], expect=1)
+    errors = [ln for ln in res.stderr.splitlines() if "error" in ln]
+    assert len(errors) == 1 and "no LED could be localised" in errors[0]
+    assert "12, 13, 14, 15" in errors[0] and not out.exists()
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "11"])
+def test_height_must_be_a_finite_number_in_range(tmp_path: Path, value: str) -> None:
+    calib = sample_result()
+    io.write_model(tmp_path / "result.json", calib)
+    io.write_model(tmp_path / "blinks.json", blinks_of(calib, leds(5), 0.1))
+    res = run_cli(["localize", tmp_path / "blinks.json", "--calib", tmp_path / "result.json",
+                   "--height-m", value, "-o", tmp_path / "points.json"], expect=2)
+    assert "--height-m" in res.stderr and "internal error" not in res.output
+    assert not (tmp_path / "points.json").exists()

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import pytest
 
 from pixart_cli import io
+from pixart_cli.errors import InvalidInput
+from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import BlinkRecord, Blinks, TimingOnly
 from pixart_cli.models.rig import Rig
 from pixart_cli.stages import filter as filter_stage
 from pixart_cli.stages import merge
+from tests.conftest import run_cli
 from tests.synth_capture import Scene, write_capture
 
 P = 0.2  # LED period of the sample rig (on 0.1 + off 0.1), s
@@ -168,3 +172,97 @@ def test_two_presses_back_to_back_through_the_filter(tmp_path: Path, rig: Rig) -
         shift = (0.0, 0.0) if o.camera_id == 0 else (100.0, 50.0)
         for k, pt in enumerate(o.points):
             assert pt == pytest.approx([board[k][0] + shift[0], board[k][1] + shift[1]], abs=0.5)
+
+
+def _write(path: Path, blinks: Blinks) -> Path:
+    io.write_model(path, blinks)
+    return path
+
+
+def _error_lines(res) -> list[str]:
+    return [ln for ln in res.stderr.splitlines() if "error" in ln]
+
+
+def test_the_same_file_twice_is_refused(tmp_path: Path, sample_rig_path: Path) -> None:
+    one = _write(tmp_path / "blinks.json",
+                 _blinks(_press(10.0, {0: [0, 1, 2, 3], 1: [0, 1, 2, 3]}), session="raw"))
+    out = tmp_path / "sets.json"
+    run_cli(["merge", one, "--rig", sample_rig_path, "-o", out])
+    # once more through another path (./ prefix) and as a copy: same bytes, one capture
+    (tmp_path / "copy.json").write_bytes(one.read_bytes())
+    for second in (tmp_path / "." / "blinks.json", tmp_path / "copy.json"):
+        res = run_cli(["merge", one, second, "--rig", sample_rig_path, "-o", tmp_path / "x.json"],
+                      expect=3)
+        (line,) = _error_lines(res)
+        assert "blinks.json" in line and second.name in line and "twice" in line
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_two_blinks_files_of_one_capture_are_refused(rig: Rig) -> None:
+    # the same capture filtered twice under different session names: every press would count twice
+    src = InputFile(path="raw.json", sha256="ab" * 32)
+    a = _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="a").model_copy(update={"source": src})
+    b = _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="b").model_copy(update={"source": src})
+    with pytest.raises(InvalidInput, match="a.json and b.json: both are blinks of the same capture"):
+        merge.run([a, b], rig, names=["a.json", "b.json"])
+
+
+def test_equal_session_names_are_refused(tmp_path: Path, sample_rig_path: Path) -> None:
+    # two different captures both called raw.* give session "raw"
+    a = _write(tmp_path / "monday.json", _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="raw"))
+    b = _write(tmp_path / "tuesday.json", _blinks(_press(20.0, {1: [0, 1, 2, 3]}), session="raw"))
+    res = run_cli(["merge", a, b, "--rig", sample_rig_path, "-o", tmp_path / "sets.json"], expect=3)
+    (line,) = _error_lines(res)
+    assert "monday.json" in line and "tuesday.json" in line and "'raw'" in line
+    assert "pixart filter --session NAME" in line
+    # the advice works: the filter command has that option
+    assert "--session" in run_cli(["filter", "--help"]).output
+
+
+def test_cameras_missing_from_the_rig_warn_and_a_foreign_rig_fails(
+        tmp_path: Path, sample_rig_path: Path) -> None:
+    # a 16-camera capture merged against the 4-camera rig: cameras 4..15 are named once
+    views = {c: [0, 1, 2, 3] for c in range(16)}
+    path = _write(tmp_path / "b16.json", _blinks(_press(10.0, views)))
+    res = run_cli(["merge", path, "--rig", sample_rig_path, "-o", tmp_path / "sets.json"])
+    warnings = [ln for ln in res.stderr.splitlines() if "WARNING" in ln]
+    assert len(warnings) == 1 and "camera id 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15" in warnings[0]
+    # only cameras the rig lacks: exit 3, not a file with zero presses or an "unknown_camera" count
+    foreign = _write(tmp_path / "b_other.json",
+                     _blinks(_press(10.0, {c: [0, 1, 2, 3] for c in range(20, 24)})))
+    res = run_cli(["merge", foreign, "--rig", sample_rig_path, "-o", tmp_path / "o.json"], expect=3)
+    (line,) = _error_lines(res)
+    assert "b_other.json" in line and "20, 21, 22, 23" in line and "wrong --rig" in line
+    # the cameras all fit: no warning
+    ok = _write(tmp_path / "b4.json", _blinks(_press(10.0, {c: [0, 1, 2, 3] for c in range(4)})))
+    assert "WARNING" not in run_cli(["merge", ok, "--rig", sample_rig_path,
+                                     "-o", tmp_path / "s4.json"]).stderr
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "0", "-0.01"])
+def test_tolerance_must_be_finite_and_positive(tmp_path: Path, sample_rig_path: Path,
+                                               value: str) -> None:
+    path = _write(tmp_path / "b.json", _blinks(_press(10.0, {0: [0, 1, 2, 3]})))
+    res = run_cli(["merge", path, "--rig", sample_rig_path, "--tolerance-s", value,
+                   "-o", tmp_path / "sets.json"], expect=2)
+    assert "--tolerance-s" in res.stderr
+
+
+def test_byte_identical_captures_under_other_names_only_warn(rig: Rig, caplog) -> None:
+    # two captures with equal bytes but different names (a copy, or deterministic synthetic data):
+    # merged, with a warning that their presses may count twice
+    a = _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="monday").model_copy(
+        update={"source": InputFile(path="monday.json", sha256="cd" * 32)})
+    b = _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="tuesday").model_copy(
+        update={"source": InputFile(path="tuesday.json", sha256="cd" * 32)})
+    logger = logging.getLogger("pixart_cli")
+    old = logger.propagate
+    logger.propagate = True  # the CLI stops propagation; caplog listens at the root
+    try:
+        with caplog.at_level(logging.WARNING, logger="pixart_cli.stages.merge"):
+            sets = merge.run([a, b], rig, names=["a.json", "b.json"])
+    finally:
+        logger.propagate = old
+    assert len(sets.presses) == 2
+    assert any("same bytes" in r.getMessage() and "a.json" in r.getMessage()
+               for r in caplog.records)

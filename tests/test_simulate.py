@@ -16,7 +16,7 @@ from pixart_cli.errors import UsageError
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.truth import Truth
 from pixart_cli.stages import simulate
-from tests.test_simulate_helpers import parse_candump, project_truth, residuals
+from tests.test_simulate_helpers import parse_candump, points, project_truth, residuals
 
 ROOT = Path(__file__).resolve().parent.parent
 CLEAN = dict(glitch_rate=0.0, lost_rate=0.0, moving_fraction=0.0)
@@ -324,3 +324,47 @@ def test_candump_writer_matches_python_can(tmp_path: Path, t0_us: int) -> None:
     writer.stop()
     ref = [line.removesuffix(" R") for line in path.read_text().splitlines()]
     assert format_candump(frames).decode("ascii").splitlines() == ref
+
+
+@pytest.mark.parametrize("blink", [None, {"lead_s": 0.3, "on_s": 0.2, "off_s": 0.15}],
+                         ids=["default", "custom"])
+def test_led_windows_follow_the_rigs_blink_schedule(tmp_path: Path, blink: dict | None) -> None:
+    # The other timing checks compare logged points with the truth's own led_on_s/led_off_s, so a
+    # simulator with a wrong schedule (and a truth that agrees with it) would pass them. Here the
+    # windows come from the rig alone: LED k is on over [t_press + lead + k (on + off), + on).
+    rig = simulate.preset("ceiling4")
+    if blink is not None:
+        rig = rig.model_copy(update={"board": rig.board.model_copy(
+            update={"blink": rig.board.blink.model_validate(blink)})})
+    b = rig.board.blink
+    expected = (0.2, 0.1, 0.1) if blink is None else (0.3, 0.2, 0.15)
+    assert (b.lead_s, b.on_s, b.off_s) == expected  # the schedule the test believes in
+    truth = simulate.run(rig, tmp_path, presses=6, seed=3, **CLEAN)
+    n = len(rig.board.points_m)
+    # Unix times ~1.8e9 s: float64 resolution ~2.4e-7 s, so 1e-6 s is exact up to rounding
+    for p in truth.presses:
+        assert p.led_on_s is not None and p.led_off_s is not None
+        on = p.t_press_s + b.lead_s + np.arange(n) * (b.on_s + b.off_s)
+        assert np.allclose(p.led_on_s, on, rtol=0, atol=1e-6), (p.index, p.led_on_s, on)
+        assert np.allclose(p.led_off_s, on + b.on_s, rtol=0, atol=1e-6)
+    # and the logged points: every one lies in a window of the rig's schedule (camera latency
+    # removed), and a camera that saw an LED logged it for about on_s * rate samples
+    pts = points(parse_candump(tmp_path / "capture.log"), rig.can.base_id)
+    rate = rig.sample_rate_hz
+    counts: list[int] = []
+    for cam in truth.cameras:
+        sel = pts["cam"] == cam.camera_id
+        t = pts["t_us"][sel] / 1e6 - (cam.latency_s or 0.0)
+        led = np.full(t.shape, -1)
+        for p in truth.presses:
+            for k in range(n):
+                a = p.t_press_s + b.lead_s + k * (b.on_s + b.off_s)
+                inside = (t >= a - 1e-6) & (t < a + b.on_s + 1e-6)
+                led[inside] = k
+                if inside.any():
+                    counts.append(int(inside.sum()))
+        assert (led >= 0).all(), f"camera {cam.camera_id}: a point outside the rig's schedule"
+    # samples every 1/rate s (clean run: none lost): at most on_s * rate + 1 (phase) per window;
+    # an LED near a camera's cutoff angle is seen for fewer, but most are seen throughout
+    assert len(counts) > 20 and max(counts) <= b.on_s * rate + 1
+    assert abs(float(np.median(counts)) - b.on_s * rate) <= 1, counts

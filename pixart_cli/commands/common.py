@@ -54,3 +54,48 @@ def load_rig(path: str | None) -> Any:
 def is_tty() -> bool:
     """True when stderr is a terminal (progress bars only then; quiet under cron)."""
     return sys.stderr.isatty() and verbosity() >= 0
+
+
+class FiniteFloat(click.ParamType):
+    """A float option that rejects nan and +-inf (click's FloatRange lets nan through, since every
+    comparison with nan is false) and, optionally, values outside ``[min, max]`` (inclusive)."""
+
+    name = "float"
+
+    def __init__(self, min: float | None = None, max: float | None = None,
+                 min_open: bool = False) -> None:
+        self.min, self.max, self.min_open = min, max, min_open
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        import math
+
+        if isinstance(value, float) and math.isfinite(value):
+            number = value
+        else:
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        low_bad = self.min is not None and (number <= self.min if self.min_open
+                                            else number < self.min)
+        if low_bad or (self.max is not None and number > self.max):
+            self.fail(f"{number:g} is not in the range {self._range_text()}", param, ctx)
+        return number
+
+    def _range_text(self) -> str:
+        lo = "" if self.min is None else f"{self.min:g}{' <' if self.min_open else ' <='} "
+        hi = "" if self.max is None else f" <= {self.max:g}"
+        return f"{lo}x{hi}" if lo or hi else "finite"
+
+    def __repr__(self) -> str:
+        return f"FiniteFloat({self._range_text()})"
+
+
+def finite_float(min: float | None = None, max: float | None = None,
+                 min_open: bool = False) -> FiniteFloat:
+    """A click option type: a finite float (nan and inf rejected as usage errors, exit 2), with an
+    optional inclusive range ``[min, max]`` (``min_open``: min itself excluded), e.g.
+    ``click.option("--height-m", type=finite_float(-10, 10))``."""
+    return FiniteFloat(min, max, min_open)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import output_option, rig_option, summary, verbosity
+from pixart_cli.commands.common import finite_float, output_option, rig_option, summary, verbosity
 
-_POSITIVE = click.FloatRange(min=0, min_open=True)
+_POSITIVE = finite_float(min=0, min_open=True)
 
 
 @click.command("filter")
@@ -27,9 +27,9 @@ _POSITIVE = click.FloatRange(min=0, min_open=True)
               help="Drop samples farther than this many robust sigmas from the median [4].")
 @click.option("--drift-f", type=_POSITIVE, default=None,
               help="F statistic of the position trend above which a blink drifts [15].")
-@click.option("--drift-min-px", type=click.FloatRange(min=0), default=None,
+@click.option("--drift-min-px", type=finite_float(min=0), default=None,
               help="Drift over the blink always accepted below this, px [0.3].")
-@click.option("--stuck-px", type=click.FloatRange(min=0), default=None,
+@click.option("--stuck-px", type=finite_float(min=0), default=None,
               help="A coordinate constant within each blink and changing less than this across "
               "4 consecutive blinks is stuck, px [0.5].")
 @click.option("--param", "extra", multiple=True, metavar="NAME=VALUE",

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import output_option, rig_option, summary, verbosity
+from pixart_cli.commands.common import finite_float, output_option, rig_option, summary, verbosity
 
 
 @click.command("merge")
 @click.argument("blinks", nargs=-1, required=True, type=click.Path(dir_okay=False, allow_dash=True))
 @rig_option()
 @output_option("Sets file to write ('-' for stdout).")
-@click.option("--tolerance-s", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--tolerance-s", type=finite_float(min=0, min_open=True), default=None,
               help="Largest distance of a blink start from its schedule time, s [period / 4].")
 def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: float | None) -> None:
     """Group the blinks of every camera into presses by the blink schedule and write one board
@@ -19,20 +19,43 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
 
     Several files (sessions) merge into one; each press keeps its session. The summary gives, per
     camera, complete/partial observations and, per camera pair, shared presses (-v prints them
-    all). Exit 3 for an invalid blinks file, 1 when no press was found.
+    all). Exit 3 for an invalid blinks file, a file given twice (or two blinks files of one
+    capture), two files with one session name, or a rig without any of the blinks' cameras; 1
+    when no press was found.
     """
+    import os
+
     from pixart_cli import io
     from pixart_cli.commands.common import load_rig
-    from pixart_cli.errors import RuntimeFailure
+    from pixart_cli.errors import InvalidInput, RuntimeFailure
     from pixart_cli.models.base import InputFile
     from pixart_cli.models.blinks import Blinks
     from pixart_cli.stages import merge as stage
 
     rig = load_rig(rig_path)
     io.check_writable(output)
+    sources = [InputFile(**io.input_file(path)) for path in blinks]
+    seen: dict[tuple[str, object], int] = {}
+    for i, (path, src) in enumerate(zip(blinks, sources, strict=True)):
+        keys: list[tuple[str, object]] = [("sha", src.sha256)] if src.sha256 else []
+        if path == "-":
+            keys.append(("stdin", None))
+        else:
+            try:
+                st = os.stat(path)
+                keys.append(("inode", (st.st_dev, st.st_ino)))
+            except OSError:
+                pass  # read_model names the missing file
+        for key in keys:
+            if key in seen:
+                first = blinks[seen[key]]
+                raise InvalidInput(f"{io.display_name(first)} and {io.display_name(path)}: the "
+                                   "same blinks file given twice; give each once")
+            seen[key] = i
     inputs = [io.read_model(path, Blinks) for path in blinks]
-    sets = stage.run(inputs, rig, tol_s=tolerance_s)
-    sets.sources = [InputFile(**io.input_file(path)) for path in blinks]
+    sets = stage.run(inputs, rig, tol_s=tolerance_s,
+                     names=[io.display_name(path) for path in blinks])
+    sets.sources = sources
     if not sets.presses:
         raise RuntimeFailure(f"no press found in {len(blinks)} blinks file(s) "
                              f"({len(sets.rejected)} rejected)")

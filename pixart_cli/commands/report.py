@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import output_option, summary
+from pixart_cli.commands.common import finite_float, output_option, summary
 
 
 @click.command("report")
@@ -13,8 +13,9 @@ from pixart_cli.commands.common import output_option, summary
               help="Board observations (sets.json): image coverage when the result has no residuals.")
 @click.option("--localize", "points_path", type=click.Path(dir_okay=False),
               help="Localised points (points.json from pixart localize): cross-camera agreement.")
-@click.option("--board-height", "board_height_m", type=float, default=None,
-              help="Board plane height for the footprints, m (default: the job's, else 0.45).")
+@click.option("--board-height", "board_height_m", type=finite_float(-10.0, 10.0), default=None,
+              help="Board plane height for the footprints, m, -10..10 (default: the job's, else "
+              "0.45).")
 @output_option("Report file (HTML, '-' for stdout).")
 def command(result_path: str, sets_path: str | None, points_path: str | None,
             board_height_m: float | None, output: str) -> None:

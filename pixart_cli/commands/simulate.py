@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import is_tty, load_rig, rig_option, summary
+from pixart_cli.commands.common import finite_float, is_tty, load_rig, rig_option, summary
 
 
 @click.command("simulate")
@@ -15,38 +15,42 @@ from pixart_cli.commands.common import is_tty, load_rig, rig_option, summary
               help="Bundled rig instead of --rig: ceiling4 (the lab) or ceiling16 (4x4 grid).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Output folder (capture.<ext>, truth.json, rig.json).")
-@click.option("--presses", type=click.IntRange(min=0), default=80, show_default=True,
-              help="Board presses (poses).")
-@click.option("--duration-s", type=click.FloatRange(min=0, min_open=True),
+@click.option("--presses", type=click.IntRange(min=1), default=80, show_default=True,
+              help="Board presses (poses), at least 1 (ignored with --duration-s).")
+@click.option("--duration-s", type=finite_float(min=0, min_open=True),
               help="Capture length instead of --presses: as many presses as fit (benchmarks).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
-@click.option("--rate-hz", type=float, help="Camera sample rate, Hz [default: the rig's sample_rate_hz].")
-@click.option("--noise-px", type=float, default=0.4, show_default=True,
-              help="Gaussian pixel noise per coordinate.")
-@click.option("--glitch-rate", type=float, default=0.005, show_default=True,
-              help="Per-sample probability of a single-sample jump to a random place.")
-@click.option("--lost-rate", type=float, default=0.001, show_default=True,
-              help="Per-frame probability that a frame is never sent.")
+@click.option("--rate-hz", type=finite_float(1.0, 10_000.0),
+              help="Camera sample rate, 1..10000 Hz [default: the rig's sample_rate_hz].")
+@click.option("--noise-px", type=finite_float(min=0.0), default=0.4, show_default=True,
+              help="Gaussian pixel noise per coordinate, >= 0.")
+@click.option("--glitch-rate", type=finite_float(0.0, 1.0), default=0.005, show_default=True,
+              help="Per-sample probability of a single-sample jump to a random place, 0..1.")
+@click.option("--lost-rate", type=finite_float(0.0, 1.0), default=0.001, show_default=True,
+              help="Per-frame probability that a frame is never sent, 0..1.")
 @click.option("--sun", is_flag=True, help="A static false blob in slot 0 of one camera.")
 @click.option("--sun-camera", type=int, help="Camera id of the sun blob (implies --sun).")
 @click.option("--silent-camera", type=int, help="Camera id that goes silent for --silent-s.")
-@click.option("--silent-s", type=float, default=20.0, show_default=True, help="Silent time, s.")
+@click.option("--silent-s", type=finite_float(min=0.0), default=20.0, show_default=True,
+              help="Silent time, s (>= 0).")
 @click.option("--stuck-camera", type=int, help="Camera id with one axis stuck at a constant.")
 @click.option("--stuck-axis", type=click.Choice(["x", "y"]), default="x", show_default=True)
-@click.option("--moving-fraction", type=float, default=0.1, show_default=True,
-              help="Fraction of presses whose board is still moving at the start.")
-@click.option("--tilted-fraction", type=float, default=0.4, show_default=True,
-              help="Fraction of presses tilted by hand (the rest ride flat on the robot).")
-@click.option("--max-tilt-deg", type=float, default=40.0, show_default=True,
-              help="Largest hand tilt of the board, deg.")
-@click.option("--cutoff-deg", type=float, default=30.0, show_default=True,
-              help="A camera further off the LED axis than this does not see the LED.")
+@click.option("--moving-fraction", type=finite_float(0.0, 1.0), default=0.1, show_default=True,
+              help="Fraction of presses whose board is still moving at the start, 0..1.")
+@click.option("--tilted-fraction", type=finite_float(0.0, 1.0), default=0.4, show_default=True,
+              help="Fraction of presses tilted by hand (the rest ride flat on the robot), 0..1.")
+@click.option("--max-tilt-deg", type=finite_float(0.0, 80.0), default=40.0, show_default=True,
+              help="Largest hand tilt of the board, 0..80 deg.")
+@click.option("--cutoff-deg", type=finite_float(0.0, 90.0, min_open=True), default=30.0,
+              show_default=True,
+              help="A camera further off the LED axis than this (deg, below 90) does not see the LED.")
 @click.option("--exact", is_flag=True, help="Use the rig as the truth (no perturbation).")
 @click.option("--format", "fmt", type=click.Choice(["log", "asc", "blf"]), default="log",
               show_default=True, help="Capture format (asc, blf via python-can's writers).")
 @click.option("--gzip", "gz", is_flag=True, help="Write capture.log.gz.")
 @click.option("--capture-name", help="Capture file name in OUT (a name ending .gz is gzip-compressed).")
-@click.option("--start-time", type=float, help="Unix time of the capture start (default ~1765000000).")
+@click.option("--start-time", type=finite_float(min=0.0),
+              help="Unix time of the capture start, s (default ~1765000000).")
 def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int,
             duration_s: float | None, seed: int, rate_hz: float | None, noise_px: float, glitch_rate: float,
             lost_rate: float, sun: bool, sun_camera: int | None, silent_camera: int | None,

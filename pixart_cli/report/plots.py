@@ -36,6 +36,14 @@ class Image:
     alt: str
 
 
+def _legend(ax: Any, **kwargs: Any) -> None:
+    """Draw ``ax``'s legend only when it has labelled artists (matplotlib warns on an empty one,
+    e.g. footprints that all miss the board plane)."""
+    handles, _ = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(**kwargs)
+
+
 def new_figure(width_in: float, height_in: float) -> Figure:
     """A figure on the Agg canvas (independent of pyplot's global state)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -78,14 +86,14 @@ def camera_figure(name: str, res: dict[str, np.ndarray], size: tuple[int, int],
         if rms_px:
             t = np.linspace(0, 2 * np.pi, 100)
             ax1.plot(rms_px * np.cos(t), rms_px * np.sin(t), "k--", lw=0.8, label="RMS")
-        ax1.legend(fontsize=7, loc="upper right")
+        _legend(ax1, fontsize=7, loc="upper right")
         dist = np.hypot(du, dv)
         ax2.hist(dist[~out], bins=30, color=COLORS[0], alpha=0.8, label="inlier")
         if out.any():
             ax2.hist(dist[out], bins=30, color="#d62728", alpha=0.8, label="outlier")
         if rms_px:
             ax2.axvline(rms_px, color="k", ls="--", lw=0.8, label=f"RMS {rms_px:.3g} px")
-        ax2.legend(fontsize=7)
+        _legend(ax2, fontsize=7)
     else:
         for ax in (ax1, ax2):
             ax.text(0.5, 0.5, "no residuals in the result", ha="center", va="center",
@@ -149,7 +157,7 @@ def top_view(prints: list[Footprint], raster: np.ndarray, extent: tuple[float, f
            xlabel="x (m, reference frame)", ylabel="y (m)")
     ax.grid(alpha=0.3)
     if prints:
-        ax.legend(fontsize=7, loc="best")
+        _legend(ax, fontsize=7, loc="best")
     return to_image(fig, "top view of the rig")
 
 
@@ -179,7 +187,7 @@ def agreement_figure(spread_mm: np.ndarray, xy: np.ndarray, xy_spread: np.ndarra
         ax1.hist(spread_mm, bins=30, color=COLORS[1])
         ax1.axvline(float(np.median(spread_mm)), color="k", ls="--", lw=0.8,
                     label=f"median {np.median(spread_mm):.3g} mm")
-        ax1.legend(fontsize=8)
+        _legend(ax1, fontsize=8)
     else:
         ax1.text(0.5, 0.5, "no point seen by two cameras", ha="center", va="center",
                  transform=ax1.transAxes)
@@ -191,7 +199,7 @@ def agreement_figure(spread_mm: np.ndarray, xy: np.ndarray, xy_spread: np.ndarra
         if multi.any():
             sc = ax2.scatter(xy[multi, 0], xy[multi, 1], s=5, c=xy_spread[multi], cmap="viridis")
             fig.colorbar(sc, ax=ax2, label="spread (mm)")
-        ax2.legend(fontsize=7)
+        _legend(ax2, fontsize=7)
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.set(title="localised points", xlabel="x (m)", ylabel="y (m)")
     return to_image(fig, "cross-camera agreement")

@@ -60,8 +60,10 @@ def _camera_index(calib: Result) -> dict[int, int]:
     return {c.camera_id: i for i, c in enumerate(calib.cameras) if c.camera_id is not None}
 
 
-def read_capture_obs(path: str, calib: Result, dropped: dict[str, int]) -> Observations:
-    """Points of a capture file, grouped into windows of half a sample period."""
+def read_capture_obs(path: str, calib: Result, dropped: dict[str, int],
+                     unknown: set[int] | None = None) -> Observations:
+    """Points of a capture file, grouped into windows of half a sample period. Camera ids the
+    calibration lacks are added to ``unknown`` (their points are dropped)."""
     status = CaptureStatus()
     t_l, cid_l, x_l, y_l = [], [], [], []
     for chunk in iter_capture(path, status):
@@ -81,7 +83,7 @@ def read_capture_obs(path: str, calib: Result, dropped: dict[str, int]) -> Obser
     uv = np.stack([np.concatenate(x_l), np.concatenate(y_l)], axis=1)
     keep = np.isfinite(uv).all(axis=1) & np.isfinite(cid)
     t, cid, uv = t[keep], cid[keep].astype(int), uv[keep]
-    cam = _map_cameras(cid, calib, dropped)
+    cam = _map_cameras(cid, calib, dropped, unknown)
     ok = cam >= 0
     t, cam, uv = t[ok], cam[ok], uv[ok]
     order = np.argsort(t, kind="stable")
@@ -90,15 +92,17 @@ def read_capture_obs(path: str, calib: Result, dropped: dict[str, int]) -> Obser
     return Observations(t, t.copy(), cam, uv, group)
 
 
-def read_blink_obs(blinks: Blinks, calib: Result, dropped: dict[str, int]) -> Observations:
-    """Blinks as observations; blinks of different cameras whose intervals overlap share a group."""
+def read_blink_obs(blinks: Blinks, calib: Result, dropped: dict[str, int],
+                   unknown: set[int] | None = None) -> Observations:
+    """Blinks as observations; blinks of different cameras whose intervals overlap share a group.
+    Camera ids the calibration lacks are added to ``unknown`` (their blinks are dropped)."""
     if not blinks.blinks:
         return _empty()
     t0 = np.array([b.t_start_s for b in blinks.blinks])
     t1 = np.array([b.t_end_s for b in blinks.blinks])
     cid = np.array([b.camera_id for b in blinks.blinks])
     uv = np.array([[b.u, b.v] for b in blinks.blinks], dtype=float)
-    cam = _map_cameras(cid, calib, dropped)
+    cam = _map_cameras(cid, calib, dropped, unknown)
     ok = cam >= 0
     t0, t1, cam, uv = t0[ok], t1[ok], cam[ok], uv[ok]
     order = np.argsort(t0, kind="stable")
@@ -111,10 +115,14 @@ def _empty() -> Observations:
     return Observations(z, z, z.astype(int), np.zeros((0, 2)), z.astype(int))
 
 
-def _map_cameras(cid: np.ndarray, calib: Result, dropped: dict[str, int]) -> np.ndarray:
+def _map_cameras(cid: np.ndarray, calib: Result, dropped: dict[str, int],
+                 unknown: set[int] | None = None) -> np.ndarray:
+    """Calibration camera index per global camera id (-1: not in the calibration)."""
     index = _camera_index(calib)
     cam = np.array([index.get(int(c), -1) for c in cid], dtype=int)
     if (cam < 0).any():
+        if unknown is not None:
+            unknown.update(int(c) for c in np.unique(cid[cam < 0]))
         dropped["camera_not_in_calibration"] = dropped.get("camera_not_in_calibration", 0) + int(
             (cam < 0).sum())
     return cam
@@ -219,24 +227,34 @@ def _stats(values: list[float]) -> dict[str, Any]:
             "mean": round(float(a.mean()), 3)}
 
 
-def read_observations(source_path: str, calib: Result, dropped: dict[str, int]
-                      ) -> tuple[str, Observations]:
-    """("capture" | "blinks", the observations) of a capture or blinks file."""
+def read_observations(source_path: str, calib: Result, dropped: dict[str, int],
+                      unknown: set[int] | None = None) -> tuple[str, Observations]:
+    """("capture" | "blinks", the observations) of a capture or blinks file; camera ids the
+    calibration lacks are added to ``unknown``."""
     first = _first_line(source_path)
     if isinstance(first, dict) and first.get("type") == "header":
-        return "capture", read_capture_obs(source_path, calib, dropped)
+        return "capture", read_capture_obs(source_path, calib, dropped, unknown)
     data = io.read_json(source_path)
     name = io.display_name(source_path)
     if not (isinstance(data, dict) and data.get("schema_version") == "pixart.blinks/1"):
         raise InvalidInput(f"{name}: expected a capture file (JSON Lines with a header line) or a "
                            "blinks file (pixart.blinks/1)")
-    return "blinks", read_blink_obs(io.validate(Blinks, data, name), calib, dropped)
+    return "blinks", read_blink_obs(io.validate(Blinks, data, name), calib, dropped, unknown)
 
 
 def run(source_path: str, calib: Result, *, height_m: float = 0.45) -> Points:
-    """Localise every LED observation of a capture or blinks file with a calibration."""
+    """Localise every LED observation of a capture or blinks file with a calibration.
+
+    Cameras of the input that the calibration lacks are dropped with one warning naming their ids
+    (listed in ``summary["unknown_camera_ids"]``): usually a calibration of another rig."""
     dropped: dict[str, int] = {}
-    kind, obs = read_observations(source_path, calib, dropped)
+    unknown: set[int] = set()
+    kind, obs = read_observations(source_path, calib, dropped, unknown)
+    if unknown:
+        log.warning("%s: %d camera(s) not in the calibration, their points are dropped: "
+                    "camera id %s (calibration has %s)", io.display_name(source_path),
+                    len(unknown), ", ".join(map(str, sorted(unknown))),
+                    ", ".join(map(str, sorted(_camera_index(calib)))) or "none")
     c, d, valid = rays_of(calib, obs, dropped)
     names = [cam.name for cam in calib.cameras]
     points: list[LocalizedPoint] = []
@@ -249,6 +267,7 @@ def run(source_path: str, calib: Result, *, height_m: float = 0.45) -> Points:
             if pt is not None:
                 points.append(pt)
     summary = _summary(points, names, pairs, dropped)
+    summary["unknown_camera_ids"] = sorted(unknown)
     log.info("localized %d LEDs (%d triangulated), median spread %s mm", len(points),
              summary["n_triangulated"], summary["spread_mm"]["median"])
     return Points(schema_version="pixart.points/1", height_m=height_m, points=points, summary=summary,

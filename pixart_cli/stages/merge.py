@@ -26,6 +26,7 @@ import logging
 from collections import Counter
 from dataclasses import dataclass, field
 from itertools import combinations
+from pathlib import PurePath
 
 import numpy as np
 
@@ -249,8 +250,60 @@ def summarize(sets: Sets, rig: Rig) -> dict[str, object]:
             "sessions": dict(sessions), "cameras": per_cam, "pairs": pair_table}
 
 
-def run(blinks: list[Blinks], rig: Rig, *, tol_s: float | None = None) -> Sets:
-    """Merge blinks files (one per session) into board observations; see the module docstring."""
+def check_inputs(blinks: list[Blinks], rig: Rig, names: list[str] | None = None) -> None:
+    """Refuse inputs that would be counted twice or mixed up, and a rig that fits none of them.
+
+    ``names`` (one per input, for the messages; default ``input 1``, ...). InvalidInput when two
+    inputs come from the same capture (equal ``source.sha256`` and file name; equal bytes under
+    different names only warn), when two share a session name
+    (their presses would be one session), or when no camera of any blink is in the rig. Cameras
+    of the blinks that the rig lacks are logged as one warning naming their ids.
+    """
+    names = names or [f"input {i + 1}" for i in range(len(blinks))]
+    by_sha: dict[str, int] = {}
+    by_session: dict[str, int] = {}
+    for i, b in enumerate(blinks):
+        sha = b.source.sha256 if b.source is not None else None
+        if sha is not None and sha in by_sha:
+            first = blinks[by_sha[sha]].source
+            here = b.source.path if b.source else "?"
+            there = first.path if first else "?"
+            if PurePath(here).name == PurePath(there).name:
+                raise InvalidInput(f"{names[by_sha[sha]]} and {names[i]}: both are blinks of the "
+                                   f"same capture ({here}, sha256 {sha[:12]}); give each capture "
+                                   "once")
+            # byte-identical captures under different names: a copy, or synthetic data
+            log.warning("%s and %s: their captures %s and %s have the same bytes (sha256 %s): is "
+                        "one a copy of the other? Its presses would count twice", names[by_sha[sha]],
+                        names[i], there, here, sha[:12])
+        if b.session in by_session:
+            raise InvalidInput(f"{names[by_session[b.session]]} and {names[i]}: both have session "
+                               f"{b.session!r}; re-run `pixart filter --session NAME` on one of "
+                               "them so each session has its own name")
+        if sha is not None:
+            by_sha[sha] = i
+        by_session[b.session] = i
+    known = {c.camera_id for c in rig.cameras}
+    seen = {x.camera_id for b in blinks for x in b.blinks} | {
+        x.camera_id for b in blinks for x in b.timing_only}
+    unknown = sorted(seen - known)
+    if seen and not seen & known:
+        raise InvalidInput(f"{', '.join(names)}: none of the blinks' cameras "
+                           f"({', '.join(map(str, sorted(seen)))}) is in the rig (camera ids "
+                           f"{', '.join(map(str, sorted(known)))}): wrong --rig?")
+    if unknown:
+        log.warning("%d camera(s) of the blinks are not in the rig, their blinks are dropped: "
+                    "camera id %s (rig has %s)", len(unknown), ", ".join(map(str, unknown)),
+                    ", ".join(map(str, sorted(known))))
+
+
+def run(blinks: list[Blinks], rig: Rig, *, tol_s: float | None = None,
+        names: list[str] | None = None) -> Sets:
+    """Merge blinks files (one per session) into board observations; see the module docstring.
+
+    ``names``: the inputs' file names for messages. Duplicate inputs, duplicate session names and a
+    rig without any of the blinks' cameras are InvalidInput (see ``check_inputs``)."""
+    check_inputs(blinks, rig, names)
     sch = schedule(rig, tol_s)
     out = _Outcome()
     for b in blinks:
