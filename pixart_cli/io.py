@@ -145,7 +145,7 @@ def _is_union_tag(part: int | str) -> bool:
 
 def _expected_version(model: type[BaseModel]) -> str | None:
     field = model.model_fields.get("schema_version")
-    args = getattr(field.annotation, "__args__", ()) if field is not None else ()
+    args: tuple[Any, ...] = tuple(getattr(field.annotation, "__args__", ())) if field else ()
     return str(args[0]) if len(args) == 1 else None
 
 

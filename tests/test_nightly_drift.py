@@ -116,44 +116,37 @@ def test_only_common_cameras_are_judged() -> None:
     assert [d.camera for d in drifts] == ["c0", "c1", "c2"]
 
 
-def _with_gauge(poses: list[np.ndarray], priors: dict, rel_m: float, rel_rad: float,
-                sigma2: float) -> list[ResultCamera]:
-    """Cameras whose pose covariance is the frame's uncertainty (from the priors) plus an
-    independent relative part: what a solve anchored only by soft pose priors reports."""
-    from pixart_cli.stages.nightly import gauge_covariance
-
-    cams = [_cam(f"c{i}", T) for i, T in enumerate(poses)]
-    G = gauge_covariance(cams, priors, sigma2)
-    for cam, g in zip(cams, G, strict=True):
-        assert g is not None
-        C = g + np.diag([rel_m**2] * 3 + [rel_rad**2] * 3)
-        cam.pose_covariance = C.tolist()
-        cam.position_sigma_m = np.sqrt(np.diag(C)[:3]).tolist()
-        cam.rotation_sigma_rad = np.sqrt(np.diag(C)[3:]).tolist()
+def _with_frame(poses: list[np.ndarray], rel_m: float, rel_rad: float, *,
+                relative: bool = True) -> list[ResultCamera]:
+    """Cameras as a solve anchored only by soft pose priors reports them: absolute sigmas of
+    ~60 mm / 0.1 rad (mostly the frame's own uncertainty) and, with ``relative``, the relative
+    sigmas the solve computes with the common rigid motion removed."""
+    cams = [_cam(f"c{i}", T, sp=0.06, sr=0.1) for i, T in enumerate(poses)]
+    for cam in cams:
+        if relative:
+            cam.relative_position_sigma_m = [rel_m] * 3
+            cam.relative_rotation_sigma_rad = [rel_rad] * 3
     return cams
 
 
-def test_frame_uncertainty_is_removed_from_the_sigmas() -> None:
+def test_relative_sigmas_are_used_when_present() -> None:
     from pixart_cli.stages.nightly import pose_set
 
     poses = _ceiling(2)
-    # loose x, y and rotation priors, measured heights: the frame floats by ~5 cm in x, y
-    priors = {f"c{i}": (np.array([0.1, 0.1, 0.003]), np.array([0.2, 0.2, 0.2])) for i in range(4)}
-    cams = _with_gauge(poses, priors, rel_m=0.001, rel_rad=0.0005, sigma2=1.3)
-    assert min(c.position_sigma_m[0] for c in cams) > 0.04      # type: ignore[index]
-    ps = pose_set(cams, priors, 1.3)
-    assert np.allclose(ps.sp, 0.001, rtol=1e-6) and np.allclose(ps.sr, 0.0005, rtol=1e-6)
+    ps = pose_set(_with_frame(poses, rel_m=0.001, rel_rad=0.0005))
+    assert np.allclose(ps.sp, 0.001) and np.allclose(ps.sr, 0.0005)
+    old = pose_set(_with_frame(poses, 0.001, 0.0005, relative=False))   # an older result.json
+    assert np.allclose(old.sp[:, 0], 0.06) and np.allclose(old.sr, 0.1)
 
 
-def test_a_knock_hidden_by_the_frame_sigma_is_found_with_the_priors() -> None:
+def test_a_knock_hidden_by_the_frame_sigma_is_found_with_the_relative_sigmas() -> None:
     old = _ceiling(2)
     new = [T.copy() for T in old]
     new[3][:3, 3] += [0.0, 0.02, 0.0]
-    priors = {f"c{i}": (np.array([0.1, 0.1, 0.003]), np.array([0.2, 0.2, 0.2])) for i in range(4)}
-    a = _with_gauge(old, priors, 0.001, 0.0005, 1.0)
-    b = _with_gauge(new, priors, 0.001, 0.0005, 1.0)
-    # absolute sigmas (~5 cm in x, y) make a 2 cm knock look like noise ...
+    # absolute sigmas (~6 cm in x, y) make a 2 cm knock look like noise ...
+    a = _with_frame(old, 0.001, 0.0005, relative=False)
+    b = _with_frame(new, 0.001, 0.0005, relative=False)
     assert not any(d.moved for d in compare(a, b, GATES))
-    # ... the relative ones (1 mm) make it ~14 sigma
-    drifts = compare(a, b, GATES, priors, (1.0, 1.0))
+    # ... the relative ones (1 mm per solve, 1.4 mm combined) make it ~14 sigma, and only c3
+    drifts = compare(_with_frame(old, 0.001, 0.0005), _with_frame(new, 0.001, 0.0005), GATES)
     assert [d.camera for d in drifts if d.moved] == ["c3"] and drifts[3].significance > 10

@@ -153,6 +153,17 @@ def test_lab_recovers_truth(tmp_path: Path) -> None:
     sig = np.array([c["position_sigma_m"] for c in res["cameras"]])
     assert np.all(np.abs(err) < 3 * sig + 1e-3)
     assert np.abs(err).max() < 0.05   # a few cm for 120 presses (REFERENCE.md section 7)
+    # the rig's shape against the relative sigmas (frame removed, ~3 mm instead of ~60 mm), after
+    # the alignment they are defined by: 12 errors all within 4 sigma (p ~ 1e-3 of failing)
+    from pixart_cli.calib.relative import rigid_fit
+    est = np.array([c["T_ref_cam"] for c in res["cameras"]])
+    tru = np.asarray(poses)
+    G = rigid_fit(tru[:, :3, 3], tru[:, :3, :3], est[:, :3, 3], est[:, :3, :3],
+                  res["relative_pose"]["length_scale_m"])
+    rel_err = est[:, :3, 3] - (tru[:, :3, 3] @ G[:3, :3].T + G[:3, 3])
+    rel_sig = np.array([c["relative_position_sigma_m"] for c in res["cameras"]])
+    assert np.all(rel_sig < 0.2 * sig)
+    assert np.all(np.abs(rel_err) < 4 * rel_sig), np.abs(rel_err) / rel_sig
 
 
 def test_flat_boards_warn(tmp_path: Path) -> None:
@@ -229,6 +240,11 @@ def test_cross_validate(tmp_path: Path) -> None:
         # projections disagree by pixels, not hundreds; camera positions by centimetres
         assert c["projection_rms_px"] is not None and c["projection_rms_px"] < 60
         assert c["position_difference_mm"] < 150
+        # next to each figure, the disagreement the halves' own sigmas predict, and the ratio
+        # (its calibration against the truth: tests/test_relative_sigma.py)
+        assert c["position_difference_predicted_mm"] > 0 and c["projection_predicted_rms_px"] > 0
+        assert 0.05 < c["position_ratio"] < 5 and 0.05 < c["projection_ratio"] < 5
+    assert 0.2 < cv["position_ratio"] < 3 and 0.2 < cv["projection_ratio"] < 3
 
 
 @pytest.mark.slow

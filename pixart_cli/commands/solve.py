@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import argv, output_option, summary, verbosity
+from pixart_cli.commands.common import argv, finite_float, output_option, summary, verbosity
 
 INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.json beside the result
 
@@ -12,7 +12,7 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
 @click.command("solve")
 @click.argument("job_path", metavar="JOB", type=click.Path(dir_okay=False, allow_dash=True))
 @output_option("Result file to write (written even when rejected).")
-@click.option("--max-rms", "max_rms", type=float, help="Gate: reject when the overall RMS exceeds PX.")
+@click.option("--max-rms", "max_rms", type=finite_float(min=0, min_open=True), help="Gate: reject when the overall RMS exceeds PX.")
 @click.option("--min-observations", "min_obs", type=int, default=3, show_default=True,
               help="Gate: board observations each camera needs.")
 @click.option("--cross-validate", is_flag=True, help="Also solve even and odd presses apart and compare.")

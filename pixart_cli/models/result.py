@@ -70,10 +70,38 @@ class ResultCamera(Strict):
     rotation_sigma_rad: list[float] | None = Field(
         None, description="sigma of the camera rotation about reference x, y, z, rad"
     )
+    relative_pose_covariance: Matrix6 | None = Field(
+        None,
+        description="6x6 covariance of the camera pose relative to the rig: the pose covariance with "
+        "the common rigid motion of the whole rig removed (Result.relative_pose says which motions "
+        "and in which metric; docs/conventions.md); same order and perturbation as pose_covariance; "
+        "null when the camera's pose has no covariance or fewer than two cameras have one",
+    )
+    relative_position_sigma_m: list[float] | None = Field(
+        None, description="sigma of the camera position relative to the rig, along reference x, y, z, m"
+    )
+    relative_rotation_sigma_rad: list[float] | None = Field(
+        None, description="sigma of the camera rotation relative to the rig, about reference x, y, z, rad"
+    )
     rms_px: float | None = Field(description="RMS per-point reprojection distance of this camera, px")
     n_observations: int = Field(description="board observations (camera, press) used")
     n_points: int = Field(0, description="board points used (after outlier rejection)")
     n_outliers: int = Field(0, description="points rejected as outliers")
+
+
+class RelativePose(Strict):
+    """How the cameras' relative pose covariances were computed (docs/conventions.md)."""
+
+    definition: str = Field(description="one-line definition of the relative covariance")
+    removed: list[str] = Field(
+        description="rigid motions of the whole rig removed: tx ty tz rx ry rz (all six) or, for a "
+        "frame tied to the floor by flat board poses, tx ty tz rz"
+    )
+    length_scale_m: float = Field(
+        description="l of the alignment metric diag(1/m^2 per position axis, l^2 per rotation axis): "
+        "RMS distance of the cameras from their centroid, m"
+    )
+    cameras: list[str] = Field(description="the cameras aligned together (those with a pose covariance)")
 
 
 class Residual(Strict):
@@ -140,6 +168,9 @@ class Result(Strict):
     convergence: Convergence = Field(description="how the solver ended")
     cross_validation: dict[str, Any] | None = Field(
         None, description="disagreement between calibrations from two halves of the presses"
+    )
+    relative_pose: RelativePose | None = Field(
+        None, description="definition of the cameras' relative_pose_covariance (null when not computed)"
     )
     extra: dict[str, Any] = Field(default_factory=dict, description="further figures, documented in README")
     provenance: Provenance = Field(description="tool version, command line, input hashes")

@@ -9,7 +9,9 @@ one line to ``history.jsonl``. A lock file serialises runs. Layout and rules: do
 Drift judgement: the two sets of camera poses are related by a rigid motion (each solve fixes its
 reference frame only through soft pose priors), which is fitted robustly (leave-one-out, then a refit
 on the cameras that agree) by weighted Kabsch on camera positions and orientation axes. Each camera's
-remaining change is measured in mm and deg and in combined sigmas of the two solves.
+remaining change is measured in mm and deg and in combined sigmas of the two solves: their
+relative (gauge-free) pose sigmas, which the solve computes with the common rigid motion of the
+whole rig removed (calib/relative.py), combined as sqrt(sigma_old^2 + sigma_new^2) per axis.
 """
 
 from __future__ import annotations
@@ -53,8 +55,9 @@ HOOK_ENV = "PIXART_NIGHTLY_HOOK"
 @dataclass
 class PoseSet:
     """Camera poses of one calibration: ``names`` (N,), positions ``p`` (N, 3) m, rotations ``R``
-    (N, 3, 3) (camera to reference), per-axis sigmas ``sp`` (N, 3) m and ``sr`` (N, 3) rad in the
-    reference frame (0 where the calibration gives none)."""
+    (N, 3, 3) (camera to reference), per-axis sigmas ``sp`` (N, 3) m and ``sr`` (N, 3) rad along /
+    about the reference axes, relative to the rig where the result gives them (:func:`pose_set`),
+    0 where it gives none."""
 
     names: list[str]
     p: np.ndarray
@@ -63,68 +66,25 @@ class PoseSet:
     sr: np.ndarray
 
 
-Priors = dict[str, tuple[np.ndarray, np.ndarray]]
-"""camera name -> (position prior sigma (3,) m along reference axes, rotation prior sigma (3,) rad
-about the camera's axes): the rig's ``pose_guess`` sigmas, which fix each solve's reference frame."""
-
-
-def rig_priors(rig: Any) -> Priors:
-    """The pose prior sigmas of a rig's cameras (cameras without a pose guess are left out)."""
-    return {c.name: (np.asarray(c.pose_guess.sigma_m3(), dtype=float),
-                     np.asarray(c.pose_guess.sigma_rad3(), dtype=float))
-            for c in rig.cameras if c.pose_guess is not None}
-
-
-def gauge_covariance(cameras: Sequence[ResultCamera], priors: Priors, sigma2: float
-                     ) -> list[np.ndarray | None]:
-    """Per camera, the part (6, 6) of its pose covariance that is the uncertainty of the reference
-    frame itself (None when the priors do not fix all six degrees of freedom of the frame).
-
-    A rigid motion G = (dt, dtheta) of the whole scene changes no reprojection, so only the pose
-    priors fix it: its information is sum_i J_i^T W_i J_i with J_i = [[I, -[p_i]x], [0, I]] (how
-    camera i's pose [t, r] in the reference frame moves with G) and W_i the prior weights (the
-    rotation prior acts about the camera axes, so it is rotated into the reference frame). Solves
-    scale covariances by their residual variance factor ``sigma2``, so this part is scaled too.
-    """
-    H = np.zeros((6, 6))
-    Js: list[np.ndarray] = []
-    for cam in cameras:
-        T = np.asarray(cam.T_ref_cam, dtype=float)
-        J = np.eye(6)
-        px, py, pz = T[:3, 3]
-        J[:3, 3:] = -np.array([[0.0, -pz, py], [pz, 0.0, -px], [-py, px, 0.0]])
-        Js.append(J)
-        if cam.name in priors:
-            sm, sr = priors[cam.name]
-            W = np.zeros((6, 6))
-            W[:3, :3] = np.diag(1.0 / sm**2)
-            W[3:, 3:] = T[:3, :3] @ np.diag(1.0 / sr**2) @ T[:3, :3].T
-            H += J.T @ W @ J
-    if np.linalg.matrix_rank(H, tol=1e-9 * max(np.abs(H).max(), 1e-300)) < 6:
-        return [None] * len(Js)
-    SG = np.linalg.inv(H) * sigma2
-    return [J @ SG @ J.T for J in Js]
-
-
-def pose_set(cameras: Sequence[ResultCamera], priors: Priors | None = None,
-             sigma2: float = 1.0) -> PoseSet:
-    """The poses and per-axis sigmas of a result's cameras; with ``priors``, sigmas relative to the
-    reference frame (the frame's own uncertainty, :func:`gauge_covariance`, removed)."""
-    gauge = gauge_covariance(cameras, priors, sigma2) if priors else [None] * len(cameras)
+def pose_set(cameras: Sequence[ResultCamera]) -> PoseSet:
+    """The poses and per-axis sigmas of a result's cameras. The sigmas are the cameras' relative
+    ones (``relative_position_sigma_m`` / ``relative_rotation_sigma_rad``: the pose uncertainty
+    with the common rigid motion of the whole rig removed, computed by the solve), since the
+    drift is judged after a rigid alignment; a camera without them (a result written before they
+    existed) falls back to its absolute sigmas, which are larger (more conservative)."""
     names, ps, Rs, sps, srs = [], [], [], [], []
-    for cam, G in zip(cameras, gauge, strict=True):
+    for cam in cameras:
         T = np.asarray(cam.T_ref_cam, dtype=float)
         names.append(cam.name)
         ps.append(T[:3, 3])
         Rs.append(T[:3, :3])
-        if cam.pose_covariance is not None:
-            var = np.diag(np.asarray(cam.pose_covariance, dtype=float)).copy()
+        if cam.relative_position_sigma_m is not None and cam.relative_rotation_sigma_rad is not None:
+            sd = np.r_[cam.relative_position_sigma_m, cam.relative_rotation_sigma_rad]
+        elif cam.pose_covariance is not None:
+            sd = np.sqrt(np.clip(np.diag(np.asarray(cam.pose_covariance, dtype=float)), 0.0, None))
         else:
-            var = np.concatenate([np.square(cam.position_sigma_m or [0.0] * 3),
-                                  np.square(cam.rotation_sigma_rad or [0.0] * 3)])
-        if G is not None and cam.pose_covariance is not None:
-            var = var - np.diag(G)
-        sd = np.sqrt(np.clip(var, 0.0, None))
+            sd = np.r_[cam.position_sigma_m or [0.0] * 3, cam.rotation_sigma_rad or [0.0] * 3]
+        sd = np.asarray(sd, dtype=float)
         sps.append(sd[:3])
         srs.append(sd[3:])
     return PoseSet(names, np.array(ps).reshape(-1, 3), np.array(Rs).reshape(-1, 3, 3),
@@ -167,24 +127,23 @@ def _weights(old: PoseSet, new: PoseSet, gates: NightlyGates) -> tuple[np.ndarra
 
 
 def compare(old_cams: Sequence[ResultCamera], new_cams: Sequence[ResultCamera],
-            gates: NightlyGates, priors: Priors | None = None, sigma2: tuple[float, float] = (1.0, 1.0)
-            ) -> list[CameraDrift]:
+            gates: NightlyGates) -> list[CameraDrift]:
     """Per camera drift between two calibrations, after a rigid alignment robust to one moved camera.
 
     Only cameras present in both are judged (by name). With one common camera no alignment is
     fitted (the priors anchor both frames); with two, a plain fit (it cannot tell which moved);
     with three or more, the leave-one-out fit whose included cameras agree best, then refits on
-    the cameras below ``gates.drift_sigmas`` until the set is stable. ``priors`` (the rig's pose
-    prior sigmas) and ``sigma2`` (each result's residual variance factor, old and new) let the
-    judgement use sigmas relative to the reference frame: a solve whose frame is anchored only
-    loosely has large absolute sigmas that say nothing about one camera moving against the others.
+    the cameras below ``gates.drift_sigmas`` until the set is stable. Each camera's change is
+    judged against the combined relative sigmas of the two solves (:func:`pose_set`): a solve whose
+    frame is anchored only loosely has large absolute sigmas that say nothing about one camera
+    moving against the others.
     """
     by_new = {c.name: c for c in new_cams}
     common = [c for c in old_cams if c.name in by_new]
     if not common:
         return []
-    old = pose_set(common, priors, sigma2[0])
-    new = pose_set([by_new[c.name] for c in common], priors, sigma2[1])
+    old = pose_set(common)
+    new = pose_set([by_new[c.name] for c in common])
     n = len(common)
     wp, wr = _weights(old, new, gates)
     inl = np.ones(n, dtype=bool)
@@ -595,8 +554,7 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
     _hook("after_solve")
 
     if previous is not None:
-        line.cameras = compare(previous.cameras, result.cameras, gates, rig_priors(rig),
-                               (_sigma2(previous), _sigma2(result)))
+        line.cameras = compare(previous.cameras, result.cameras, gates)
     _gates(result, gates)  # a poor solve's drift is not news: judged only after the quality gates
     line.moved = [d.camera for d in line.cameras if d.moved]
     for d in line.cameras:
@@ -611,11 +569,6 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
                       f"{gates.max_moved_cameras}: the rig itself may have been disturbed",
                       ["max_moved_cameras"])
     _products(config, result, sets, work)
-
-
-def _sigma2(result: Any) -> float:
-    value = (result.extra or {}).get("sigma2")
-    return float(value) if isinstance(value, int | float) and np.isfinite(value) and value > 0 else 1.0
 
 
 def _capture(config: NightlyConfig, config_dir: Path, rig: Any, raw: Path, line: HistoryLine,

@@ -17,6 +17,7 @@ import numpy as np
 
 from pixart_cli import __version__, geometry
 from pixart_cli.calib import diagnose
+from pixart_cli.calib import relative as relmod
 from pixart_cli.calib.build import Mapping, build_problem
 from pixart_cli.calib.init import split_chain, starts
 from pixart_cli.calib.jobio import ParsedJob, parse
@@ -26,6 +27,7 @@ from pixart_cli.models.result import (
     BoardPose,
     Convergence,
     Gate,
+    RelativePose,
     Residual,
     Result,
     ResultCamera,
@@ -153,6 +155,22 @@ def camera_poses(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[int, tupl
     return out
 
 
+def floor_anchored(pj: ParsedJob) -> bool:
+    """True when flat board poses at a known height tie the frame to the floor (roll, pitch fixed)."""
+    return any(s.height_m is not None for s in pj.seqs.values())
+
+
+def relative(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, str | None]],
+             p_ref: np.ndarray | None = None, ell: float | None = None,
+             only: set[int] | None = None) -> relmod.RelativePoses | None:
+    """The cameras' relative (gauge-free) pose covariance (calib/relative.py): all six rigid
+    motions removed, or x, y, z and yaw for a floor-anchored frame."""
+    constant = {p.name for p in pj.poses.values() if p.constant}
+    names = {k: c.name for k, c in enumerate(pj.cams)}
+    return relmod.relative_poses(sol, poses, names, constant, relmod.removed_for(floor_anchored(pj)),
+                                 p_ref=p_ref, ell=ell, only=only)
+
+
 def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
              max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
              inputs: list[InputFile] | None) -> Result:
@@ -163,6 +181,8 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     weak_names = {n for w in sol.weak_directions if w.level == "unobservable"
                   for n, c in w.components if abs(c) > 0.3}
     poses = camera_poses(pj, problem, mp)
+    rel = relative(pj, sol, poses)
+    rel_of = {k: i for i, k in enumerate(rel.cams)} if rel is not None else {}
     residuals, per_cam = _residual_table(pj, sol, mp)
     warnings: list[Warning_] = []
     determined: list[dict[str, Any]] = []
@@ -190,12 +210,18 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
                 cov6 = C.tolist()
                 pos_s = np.sqrt(np.clip(np.diag(C)[:3], 0, None)).tolist()
                 rot_s = np.sqrt(np.clip(np.diag(C)[3:], 0, None)).tolist()
+        rcov = rpos = rrot = None
+        if rel is not None and k in rel_of:
+            B = rel.block(rel_of[k])
+            rcov = B.tolist()
+            rpos, rrot = relmod.sigmas(B)
         st = per_cam.get(k, {"rms": None, "obs": 0, "pts": 0, "out": 0})
         cams_out.append(ResultCamera(
             name=spec.name, camera_id=spec.camera_id, model=spec.model, params=params,
             values=[float(v) for v in vals], sigma=sg, fixed=[p for j, p in enumerate(params) if fx[j]],
             image_width=spec.width, image_height=spec.height, T_ref_cam=T_ref_cam.tolist(),
             pose_covariance=cov6, position_sigma_m=pos_s, rotation_sigma_rad=rot_s,
+            relative_pose_covariance=rcov, relative_position_sigma_m=rpos, relative_rotation_sigma_rad=rrot,
             rms_px=st["rms"], n_observations=st["obs"], n_points=st["pts"], n_outliers=st["out"]))
         if k in note_of and pk is not None:
             a, b = float(vals[0]), float(vals[1])
@@ -246,7 +272,10 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
                "rms_per_coordinate_px": None if rms is None else rms / np.sqrt(2.0),
                "loss": pj.loss, "outlier_rounds": int(sol.outlier_rounds)},
         provenance=Provenance(tool_version=__version__, argv=list(argv or []), inputs=list(inputs or [])),
-        job=None)
+        job=None,
+        relative_pose=None if rel is None else RelativePose(
+            definition=relmod.DEFINITION, removed=list(rel.removed), length_scale_m=float(rel.ell),
+            cameras=list(rel.names)))
     result.job = _solved_job(pj, problem, mp)
     return result
 
