@@ -66,6 +66,8 @@ def detect_and_validate(path: str) -> str:
             for _ in iter_capture(path, status, validate_chunks=True):
                 pass
             return f"{name}: valid capture ({status.describe()})"
+        if isinstance(obj, dict) and "schema_version" in obj and data.strip().count(b"\n") >= 1:
+            return _validate_json_lines(data, name)
     obj = io.parse_json(data, name)
     if isinstance(obj, dict) and "schema_version" in obj:
         version = obj["schema_version"]
@@ -83,3 +85,23 @@ def detect_and_validate(path: str) -> str:
         io.validate(artifacts()["job.visgeom"], obj, name)
         return f"{name}: valid visgeom job"
     raise InvalidInput(f"{name}: not a pixart file: no schema_version key (and not a visgeom job)")
+
+
+def _validate_json_lines(data: bytes, name: str) -> str:
+    """A JSON Lines file of one kind (e.g. nightly history.jsonl): every line against its model."""
+    versions = by_schema_version()
+    count = 0
+    kinds: set[str] = set()
+    for lineno, raw in enumerate(data.splitlines(), start=1):
+        if not raw.strip():
+            continue
+        where = f"{name}: line {lineno}"
+        obj = io.parse_json(raw, where)
+        version = obj.get("schema_version") if isinstance(obj, dict) else None
+        model = versions.get(str(version))
+        if model is None:
+            raise InvalidInput(f"{where}: schema_version: unknown format {version!r}")
+        io.validate(model, obj, where)
+        kinds.add(str(version))
+        count += 1
+    return f"{name}: valid JSON Lines, {count} lines of {', '.join(sorted(kinds))}"

@@ -63,3 +63,16 @@ def test_exit_codes_are_the_documented_ones() -> None:
     readme = (ROOT / "README.md").read_text()
     for code in ("0", "1", "2", "3", "4"):
         assert f"| {code} |" in readme
+
+
+def test_validate_checks_every_line_of_json_lines(tmp_path: Path) -> None:
+    import orjson
+
+    rig = orjson.loads((ROOT / "samples" / "rig.json").read_bytes())
+    path = tmp_path / "lines.jsonl"
+    bad = dict(rig, colour="red")
+    path.write_bytes(orjson.dumps(rig) + b"\n" + orjson.dumps(rig) + b"\n")
+    assert "valid JSON Lines, 2 lines of pixart.rig/1" in run_cli(["validate", str(path)]).output
+    path.write_bytes(orjson.dumps(rig) + b"\n" + orjson.dumps(bad) + b"\n")
+    result = run_cli(["validate", str(path)], expect=EXIT_INVALID_INPUT)
+    assert "lines.jsonl: line 2: colour: unknown key" in result.output
