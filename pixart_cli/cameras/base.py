@@ -46,13 +46,25 @@ class CameraModel(ABC):
         return v
 
     @abstractmethod
+    def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
+              ) -> tuple[Array, Mask, Array | None, Array | None]:
+        """The model's projection: (uv, valid, d(uv)/dX, d(uv)/d(values)); the Jacobians only when
+        ``jac`` (else None). Shapes as in project_jacobian."""
+
     def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
         """Project camera-frame points (N, 3) to pixels (N, 2) and a validity mask (N,):
         False where the model cannot project the point (uv is then undefined, but finite)."""
+        uv, valid, _, _ = self._eval(values, X, False)
+        return uv, valid
 
-    @abstractmethod
     def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
-        """As project, plus d(uv)/dX (N, 2, 3) and d(uv)/d(values) (N, 2, P)."""
+        """As project, plus d(uv)/dX (N, 2, 3) and d(uv)/d(values) (N, 2, P); both are exactly
+        zero at invalid points, so a solver can use them unmasked."""
+        uv, valid, JX, Jp = self._eval(values, X, True)
+        assert JX is not None and Jp is not None
+        JX[~valid] = 0.0
+        Jp[~valid] = 0.0
+        return uv, valid, JX, Jp
 
     @abstractmethod
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:

@@ -89,17 +89,6 @@ class DoubleSphere(CameraModel):
         Jp[:, 1, 4] = -fy * my * iD * dD_xi
         Jp[:, 0, 5] = -fx * mx * iD * dD_alpha
         Jp[:, 1, 5] = -fy * my * iD * dD_alpha
-        JX[~valid] = 0.0
-        Jp[~valid] = 0.0
-        return uv, valid, JX, Jp
-
-    def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
-        uv, valid, _, _ = self._eval(values, X, False)
-        return uv, valid
-
-    def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
-        uv, valid, JX, Jp = self._eval(values, X, True)
-        assert JX is not None and Jp is not None
         return uv, valid, JX, Jp
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:

@@ -108,17 +108,6 @@ class KannalaBrandt(CameraModel):
             Jp[:, 0, 4 + i] = fx * x * q * tp
             Jp[:, 1, 4 + i] = fy * y * q * tp
             tp = tp * t2
-        JX[~valid] = 0.0
-        Jp[~valid] = 0.0
-        return uv, valid, JX, Jp
-
-    def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
-        uv, valid, _, _ = self._eval(values, X, False)
-        return uv, valid
-
-    def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
-        uv, valid, JX, Jp = self._eval(values, X, True)
-        assert JX is not None and Jp is not None
         return uv, valid, JX, Jp
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:

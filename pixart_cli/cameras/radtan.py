@@ -87,17 +87,6 @@ class RadTan(CameraModel):
         Jp[:, :, 8] = Jkf[:, :, 2]
         Jp[:, :, 6] = Jkf[:, :, 3]
         Jp[:, :, 7] = Jkf[:, :, 4]
-        JX[~valid] = 0.0
-        Jp[~valid] = 0.0
-        return uv, valid, JX, Jp
-
-    def project(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask]:
-        uv, valid, _, _ = self._eval(values, X, False)
-        return uv, valid
-
-    def project_jacobian(self, values: ArrayLike, X: ArrayLike) -> tuple[Array, Mask, Array, Array]:
-        uv, valid, JX, Jp = self._eval(values, X, True)
-        assert JX is not None and Jp is not None
         return uv, valid, JX, Jp
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
