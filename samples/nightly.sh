@@ -12,12 +12,18 @@ cp "$S/nightly.json" "$S/rig.json" "$N/"
 cp "$S/capture.log.gz" "$N/logs/night.log.gz"
 
 night() {   # exit 0 accepted, 4 rejected (current kept): both are outcomes, not failures
-  echo "+ pixart nightly --config $N/nightly.json --now $1" >&2
-  rc=0; "$PIXART" nightly --config "$N/nightly.json" --now "$1" || rc=$?
+  echo "+ pixart nightly --config $N/nightly.json --now $*" >&2
+  rc=0; "$PIXART" nightly --config "$N/nightly.json" --now "$@" || rc=$?
   if [ "$rc" -ne 0 ] && [ "$rc" -ne 4 ]; then exit "$rc"; fi
 }
 night 2026-01-01T03:15:00Z
-night 2026-01-02T03:15:00Z
+# The samples hold one log: a second night on the same log is refused as stale (exit 1, a
+# "failed" history line, as when the lab's logger dies) ...
+echo "+ pixart nightly --config $N/nightly.json --now 2026-01-02T03:15:00Z  (same log: exit 1 expected)" >&2
+rc=0; "$PIXART" nightly --config "$N/nightly.json" --now 2026-01-02T03:15:00Z || rc=$?
+if [ "$rc" -ne 1 ]; then echo "expected exit 1 (stale log), got $rc" >&2; exit 1; fi
+# ... unless replayed on purpose with --force.
+night 2026-01-02T03:16:00Z --force
 echo "history ($N/calibrations/history.jsonl), last runs:" >&2
 "$PIXART" nightly --config "$N/nightly.json" --tail 5
 if [ -e "$N/calibrations/current" ]; then

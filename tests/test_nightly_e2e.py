@@ -9,6 +9,7 @@ One baseline night is solved once per module; every test copies its output folde
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import signal
@@ -114,7 +115,8 @@ def _current_ok(out: Path) -> Path:
     run = (out / "current").resolve()
     result = io.read_model(run / "result.json", Result)
     assert result.verdict.status == "accepted"
-    assert orjson.loads((run / "nightly.json").read_bytes())["verdict"] == "accepted"
+    assert orjson.loads((run / "run.json").read_bytes())["verdict"] == "accepted"
+    assert not (run / "nightly.json").exists()     # the run's line is run.json, not a config
     return run
 
 
@@ -135,6 +137,17 @@ def test_clean_night_is_accepted_with_no_camera_flagged(world: dict[str, Any], t
     assert len(last["cameras"]) == 4
     # same rig, new noise: every camera within a few relative sigmas and a few mm
     assert all(d["significance"] < 4 and d["drift_mm"] < 5 for d in last["cameras"])
+    # the log's identity is recorded (checked against hashlib on the file itself)
+    logfile = tmp_path / "logs" / "night.log"
+    assert last["source_file"]["sha256"] == hashlib.sha256(logfile.read_bytes()).hexdigest()
+    assert last["source_file"]["size"] == logfile.stat().st_size
+    # the logger died: the next night finds the same log; it is refused, not re-accepted at 0 mm
+    res = run_cli(["nightly", "--config", cfg], expect=1)
+    assert f"no new log in {tmp_path / 'logs'} since {last['date']} (newest: night.log)" in res.output
+    assert (out / "current").resolve() == run
+    stale = _history(out)[-1]
+    assert stale["verdict"] == "failed" and stale["stale"] and stale["run_dir"] is None
+    assert stale["source_file"] == last["source_file"]
 
 
 def test_knocked_camera_is_reported_by_name_and_only_it(world: dict[str, Any],
@@ -166,7 +179,7 @@ def test_poor_night_is_rejected_and_current_kept(world: dict[str, Any], tmp_path
     last = _history(out)[-1]
     assert last["verdict"] == "rejected" and last["exit_code"] == 4 and gate in last["failed_gates"]
     assert last["moved"] == []                  # a poor solve's drift is not reported as news
-    assert (out / last["run_dir"] / "nightly.json").is_file()
+    assert orjson.loads((out / last["run_dir"] / "run.json").read_bytes()) == last
 
 
 def _wait_for_lock(path: Path, pid: int, timeout: float = 60.0) -> None:
@@ -192,7 +205,8 @@ def test_overlapping_runs_refuse_or_wait_and_corrupt_nothing(world: dict[str, An
         assert "holds the lock" in res.output and f"pid {first.pid}" in res.output
         waiting = _config(tmp_path, world["root"] / "rig.json", world["logs"]["clean"],
                           name="waiting.json", lock_wait_s=300)
-        run_cli(["nightly", "--config", waiting])           # waits for the first, then runs
+        # waits for the first, then runs (the same log again: --force, else it is refused as stale)
+        run_cli(["nightly", "--config", waiting, "--force"])
     finally:
         first.wait(timeout=300)
     assert first.returncode == 0, first.stderr.read() if first.stderr else ""

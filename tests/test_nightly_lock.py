@@ -166,7 +166,8 @@ def test_a_run_that_cannot_start_exits_1_with_a_history_line(tmp_path: Path) -> 
     (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.exit_code == 1 and "no log matches" in (line.reason or "")
     assert not (tmp_path / "out" / "current").exists()
-    assert (tmp_path / "out" / line.run_dir / "nightly.json").is_file()  # type: ignore[operator]
+    # nothing but the history line to keep: no run folder (partial or final) is left behind
+    assert line.run_dir is None and list((tmp_path / "out" / "runs").iterdir()) == []
     bad = _cfg(tmp_path, {"log_dir": "logs"}, export_formats=["json", "nope"])
     res = run_cli(["nightly", "--config", bad], expect=3)
     assert "export_formats[1]: unknown export format 'nope'" in res.output
@@ -182,4 +183,126 @@ def test_live_source_with_a_silent_bus_fails_to_run(tmp_path: Path) -> None:
     assert "no frames of the rig's cameras" in res.output and ".partial" not in res.output
     (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.source == f"virtual:nightly-{os.getpid()}"
-    assert (tmp_path / "out" / line.run_dir / "raw.json").is_file()  # type: ignore[operator]
+    run_dir = tmp_path / "out" / line.run_dir  # type: ignore[operator]
+    assert (run_dir / "raw.json").is_file()     # a failed run with something to inspect keeps it
+    assert nightly.read_history(tmp_path / "out" / "history.jsonl") == [
+        io.read_model(run_dir / "run.json", HistoryLine)]
+    assert not (run_dir / "nightly.json").exists()   # the run's line is run.json, not a config name
+
+
+def test_help_documents_every_exit_code() -> None:
+    from tests.conftest import run_cli
+
+    text = " ".join(run_cli(["nightly", "--help"]).output.split())
+    for code in ("0 accepted", "4 rejected", "1 failed to run", "3 invalid config"):
+        assert code in text
+
+
+def _fingerprint(path: Path) -> dict[str, object]:
+    """The log's identity as the history must record it, computed independently with hashlib."""
+    import hashlib
+
+    st = path.stat()
+    return {"sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "size": st.st_size,
+            "mtime_unix": st.st_mtime}
+
+
+def _last_run(out: Path, log: Path, verdict: str = "accepted", date: str = "2026-01-01T03:15:00+00:00",
+              **fp: object) -> None:
+    """A history line of an earlier run that replayed ``log`` (as a real run would write it)."""
+    src = {"path": str(log), **_fingerprint(log), **fp}
+    src.setdefault("mtime_utc", "then")
+    nightly.append_history(out / "history.jsonl", HistoryLine.model_validate(
+        {"schema_version": "pixart.nightly-history/1", "date": date, "verdict": verdict,
+         "exit_code": {"accepted": 0, "rejected": 4}[verdict], "source": str(log),
+         "source_file": src}))
+
+
+@pytest.mark.parametrize("case", ["same", "same_content_touched", "older", "last_rejected"])
+def test_a_log_already_used_is_not_recalibrated_again(tmp_path: Path, case: str) -> None:
+    from tests.conftest import run_cli
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    log = logs / "night.log"
+    log.write_bytes(b"not a real log: a stale replay must never get as far as reading it\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    verdict = "rejected" if case == "last_rejected" else "accepted"
+    if case == "older":     # the last run used a newer log than anything in the folder now
+        _last_run(out, log, verdict, sha256="0" * 64, mtime_unix=log.stat().st_mtime + 3600)
+    else:
+        _last_run(out, log, verdict)
+    if case == "same_content_touched":  # copied again by the logger's rsync: same bytes, new mtime
+        os.utime(log, (time.time() + 60, time.time() + 60))
+    cfg = _cfg(tmp_path, {"log_dir": "logs"})
+    res = run_cli(["nightly", "--config", cfg, "--now", "2026-01-02T03:15:00Z"], expect=1)
+    err = res.output.strip().splitlines()
+    assert len(err) == 1 and f"no new log in {logs} since 2026-01-01T03:15:00+00:00 " \
+        f"(newest: night.log)" in err[0]
+    first, line = nightly.read_history(out / "history.jsonl")
+    assert line.verdict == "failed" and line.exit_code == 1 and line.stale and not line.forced
+    assert line.source_file is not None and line.source_file.sha256 == _fingerprint(log)["sha256"]
+    assert line.run_dir is None and not any((out / "runs").glob("*")) and not any(
+        (out / "runs").glob(".*"))
+    assert not (out / "current").exists()
+    # again the next night: still stale against the last run that used a log (not the stale line)
+    run_cli(["nightly", "--config", cfg, "--now", "2026-01-03T03:15:00Z"], expect=1)
+    assert [h.stale for h in nightly.read_history(out / "history.jsonl")] == [False, True, True]
+    # --force replays it anyway (here it then fails reading the fake log: not a stale refusal)
+    res = run_cli(["nightly", "--config", cfg, "--force"], expect=1)
+    assert "no new log" not in res.output
+    last = nightly.read_history(out / "history.jsonl")[-1]
+    assert last.forced and not last.stale and last.source_file is not None
+
+
+def test_a_new_log_is_not_stale(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    old = logs / "a.log"
+    old.write_bytes(b"last night\n")
+    os.utime(old, (time.time() - 86400, time.time() - 86400))
+    out = tmp_path / "out"
+    out.mkdir()
+    _last_run(out, old)
+    (logs / "b.log").write_bytes(b"tonight, not a real log either\n")
+    res = run_cli(["nightly", "--config", _cfg(tmp_path, {"log_dir": "logs"})], expect=1)
+    assert "no new log" not in res.output        # it went on to replay b.log (and failed there)
+    last = nightly.read_history(out / "history.jsonl")[-1]
+    assert not last.stale and last.source_file is not None and last.source_file.path.endswith("b.log")
+
+
+def test_partial_folders_of_killed_runs_are_removed_once_stale(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    (tmp_path / "logs").mkdir()
+    runs = tmp_path / "out" / "runs"
+    old, fresh, done = runs / ".2026-01-01T031500Z.partial", runs / ".2026-01-02T031500Z.partial", \
+        runs / "2025-12-01T031500Z"
+    for folder in (old, fresh, done):
+        folder.mkdir(parents=True)
+        (folder / "raw.json").write_text("{}")
+    then = time.time() - 7200             # older than the 1 h stale-after below
+    for p in (old / "raw.json", old, done / "raw.json", done):
+        os.utime(p, (then, then))
+    cfg = _cfg(tmp_path, {"log_dir": "logs"}, lock_stale_after_s=3600)
+    run_cli(["nightly", "--config", cfg], expect=1)   # no log: fails, but it took the lock first
+    assert sorted(p.name for p in runs.iterdir()) == [fresh.name, done.name]
+
+
+def test_a_damaged_history_is_refused_unless_forced(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "night.log").write_bytes(b"not a real log\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "history.jsonl").write_bytes(b"{broken\n{}\n")   # not the last line: not a torn write
+    cfg = _cfg(tmp_path, {"log_dir": "logs"})
+    res = run_cli(["nightly", "--config", cfg], expect=1)
+    assert "history.jsonl: line 1: not valid JSON" in res.output
+    res = run_cli(["nightly", "--config", cfg, "--force"], expect=1)   # then fails on the fake log
+    assert "history.jsonl" not in res.output

@@ -1,4 +1,4 @@
-"""``pixart nightly --config nightly.json [--now ISO]``: one unattended recalibration (for cron).
+"""``pixart nightly --config nightly.json [--now ISO] [--force]``: one unattended recalibration (for cron).
 
 Crontab line (every night at 03:15; cron mails whatever is printed, and this prints only news)::
 
@@ -21,12 +21,24 @@ from pixart_cli.commands.common import argv, summary, verbosity
               help="Time to stamp the run with (ISO 8601, default: now, UTC).")
 @click.option("--tail", "tail", type=click.IntRange(min=1), default=None, metavar="N",
               help="Only print the last N runs of the history (no run).")
-def command(config_path: str, now_text: str | None, tail: int | None) -> None:
+@click.option("--force", is_flag=True,
+              help="Replay the newest log even if the last run already used it (same SHA-256) or "
+              "it is older (tests, replays); without it such a night fails with exit 1.")
+def command(config_path: str, now_text: str | None, tail: int | None, force: bool) -> None:
     """Capture, filter, merge, solve from the last accepted calibration and gate the result.
 
     Accepted: the run is written into OUTPUT/runs/<UTC stamp>/ and OUTPUT/current switches to it.
     Rejected: current stays. Each run appends a line to OUTPUT/history.jsonl. Silent on success
-    (use -v) except for news: a camera that moved. Exit 0 accepted, 4 rejected, 1 failed to run.
+    (use -v) except for news: a camera that moved. A replayed log the last run already used (or
+    an older one) is not calibrated again: that night fails (stale) unless --force.
+
+    \b
+    Exit codes:
+      0 accepted
+      4 rejected (a gate failed; current kept)
+      1 failed to run (no new log, bus, lock held, disk; a history line says why)
+      3 invalid config (schema, unknown export format)
+      2 usage error (bad option)
     """
     import logging
     from pathlib import Path
@@ -48,7 +60,7 @@ def command(config_path: str, now_text: str | None, tail: int | None) -> None:
     if verbosity() == 0:  # cron: the stages' warnings stay in the run folder, out of the mail
         logger.setLevel(logging.ERROR)
     try:
-        outcome = nightly.run(config, config_dir, now=now, argv=argv())
+        outcome = nightly.run(config, config_dir, now=now, argv=argv(), force=force)
     finally:
         logger.setLevel(level)
     _report(outcome)

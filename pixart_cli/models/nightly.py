@@ -103,6 +103,16 @@ class CameraDrift(Strict):
     in_alignment: bool = Field(True, description="used to fit the rigid alignment (false: outlier)")
 
 
+class SourceFile(Strict):
+    """Identity of the log a run replayed, to tell a new night's log from one already used."""
+
+    path: str = Field(description="the log file replayed")
+    sha256: str = Field(description="SHA-256 of the file's bytes, hex")
+    size: int = Field(ge=0, description="file size, bytes")
+    mtime_unix: float = Field(description="modification time, s since the epoch")
+    mtime_utc: str = Field(description="modification time, ISO 8601 UTC")
+
+
 class HistoryLine(Strict):
     """One line of ``history.jsonl``: one nightly run."""
 
@@ -117,12 +127,19 @@ class HistoryLine(Strict):
     moved: list[str] = Field(default_factory=list, description="cameras reported as moved")
     failed_gates: list[str] = Field(default_factory=list, description="gates that failed")
     previous: str | None = Field(None, description="run folder of the calibration compared against")
-    run_dir: str | None = Field(None, description="run folder, relative to the output folder")
+    run_dir: str | None = Field(None, description="run folder, relative to the output folder (null: "
+                                "a failed run that left nothing but this line)")
     source: str | None = Field(None, description="log replayed, or the live channel")
     reason: str | None = Field(None, description="why it was rejected or failed; news when accepted")
     seconds: float | None = Field(None, description="wall time of the run, s")
     stale_lock: str | None = Field(
         None, description="the lock a dead or stale earlier run left, taken over by this run")
+    source_file: SourceFile | None = Field(
+        None, description="sha256, size and mtime of the log replayed (null: live capture)")
+    stale: bool = Field(
+        False, description="failed because the newest log is the one the last accepted or rejected "
+        "run used (same content) or older than it: nothing new to calibrate from")
+    forced: bool = Field(False, description="run with --force: a log already used was replayed again")
 
 
 ARTIFACTS = [("nightly.v1", NightlyConfig), ("nightly-history.v1", HistoryLine)]

@@ -19,9 +19,11 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import fcntl
+import hashlib
 import importlib.util
 import logging
 import os
+import shutil
 import signal
 import socket
 import time
@@ -36,7 +38,13 @@ from scipy.spatial.transform import Rotation
 
 from pixart_cli import io
 from pixart_cli.errors import GateFailed, PixartError, RuntimeFailure, SolveFailed
-from pixart_cli.models.nightly import CameraDrift, HistoryLine, NightlyConfig, NightlyGates
+from pixart_cli.models.nightly import (
+    CameraDrift,
+    HistoryLine,
+    NightlyConfig,
+    NightlyGates,
+    SourceFile,
+)
 from pixart_cli.models.result import ResultCamera
 
 log = logging.getLogger(__name__)
@@ -45,6 +53,7 @@ HISTORY = "history.jsonl"
 LOCK = "nightly.lock"
 CURRENT = "current"
 RUNS = "runs"
+RUN_LINE = "run.json"   # a run folder's own history line
 HOOK_ENV = "PIXART_NIGHTLY_HOOK"
 
 
@@ -414,6 +423,64 @@ def newest_log(folder: Path, pattern: str) -> Path:
     return max(logs, key=lambda p: (p.stat().st_mtime, p.name))
 
 
+def fingerprint(path: Path) -> SourceFile:
+    """The identity of a log file: its SHA-256 (read in 1 MiB blocks), size and mtime."""
+    try:
+        st = path.stat()
+        digest = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise RuntimeFailure(f"{path}: cannot read the log: {exc.strerror or exc}") from None
+    return SourceFile(path=str(path), sha256=digest.hexdigest(), size=st.st_size,
+                      mtime_unix=st.st_mtime,
+                      mtime_utc=dt.datetime.fromtimestamp(st.st_mtime, dt.UTC).isoformat())
+
+
+def last_replay(history: Sequence[HistoryLine]) -> HistoryLine | None:
+    """The last accepted or rejected run that recorded the log it replayed (failed runs, stale
+    ones included, calibrated nothing and do not count)."""
+    for h in reversed(history):
+        if h.verdict in ("accepted", "rejected") and h.source_file is not None:
+            return h
+    return None
+
+
+def stale_reason(history: Sequence[HistoryLine], folder: Path, new: SourceFile) -> str | None:
+    """Why ``new`` (the newest log in ``folder``) must not be calibrated again, or None when it is
+    new: same content as the last run's log (:func:`last_replay`), or older than it."""
+    last = last_replay(history)
+    if last is None or last.source_file is None:
+        return None
+    old = last.source_file
+    if new.sha256 != old.sha256 and new.mtime_unix >= old.mtime_unix:
+        return None
+    return f"no new log in {folder} since {last.date} (newest: {Path(new.path).name})"
+
+
+def clean_partials(runs: Path, older_than_s: float) -> list[Path]:
+    """Remove ``runs/.<stamp>.partial/`` folders left by killed runs whose newest entry is older
+    than ``older_than_s`` (the lock's stale-after: no live run can still own them). Returns them."""
+    if not runs.is_dir():
+        return []
+    limit = time.time() - older_than_s
+    removed = []
+    for folder in sorted(runs.glob(".*.partial")):
+        try:
+            if folder.is_symlink() or not folder.is_dir():
+                continue
+            newest = max([folder.stat().st_mtime] + [c.lstat().st_mtime for c in folder.iterdir()])
+        except OSError:
+            continue
+        if newest < limit:
+            log.warning("%s: removing the partial folder of a killed run (untouched for %.0f s)",
+                        folder, time.time() - newest)
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
 def _stamp(now: dt.datetime) -> str:
     return now.astimezone(dt.UTC).strftime("%Y-%m-%dT%H%M%SZ")
 
@@ -446,10 +513,11 @@ class _Reject(Exception):
 
 
 def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = None,
-        argv: list[str] | None = None) -> NightlyOutcome:
+        argv: list[str] | None = None, force: bool = False) -> NightlyOutcome:
     """One nightly run (see the module docstring). Never raises for a rejected calibration: the
     outcome's ``line.verdict`` says accepted / rejected; a failure to run raises RuntimeFailure
-    after its history line is written."""
+    after its history line is written. A replayed log that the last accepted or rejected run
+    already used (same SHA-256) or older than it is a failure (``line.stale``) unless ``force``."""
     output = resolve(config_dir, config.output)
     try:
         output.mkdir(parents=True, exist_ok=True)
@@ -459,6 +527,7 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
     now = now or dt.datetime.now(dt.UTC)
     with NightlyLock(output / LOCK, config.lock_stale_after_s, config.lock_wait_s) as lock:
         _hook("locked")
+        clean_partials(output / RUNS, config.lock_stale_after_s)
         final, partial = _new_run_dir(output / RUNS, _stamp(now))
         line = HistoryLine(schema_version="pixart.nightly-history/1", date=now.isoformat(),
                            verdict="failed", exit_code=1)
@@ -468,7 +537,7 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
         outcome = NightlyOutcome(line=line, run_dir=final, output=output)
         error: PixartError | None = None
         try:
-            _pipeline(config, config_dir, output, partial, line, outcome, argv or [])
+            _pipeline(config, config_dir, output, partial, line, outcome, argv or [], force)
             line.verdict, line.exit_code = "accepted", 0
         except _Reject as rej:
             line.verdict, line.exit_code = "rejected", 4
@@ -494,7 +563,9 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
             line.reason = f"{output}: cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
             error = RuntimeFailure(line.reason)
             with contextlib.suppress(OSError, RuntimeFailure):
-                io.write_model((final if final.exists() else partial) / "nightly.json", line)
+                io.write_model((final if final.exists() else partial) / RUN_LINE, line)
+        if line.run_dir is None:
+            outcome.run_dir = None
         append_history(output / HISTORY, line)
         if error is not None:
             raise error
@@ -502,8 +573,13 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
 
 
 def _finish(partial: Path, final: Path, output: Path, line: HistoryLine) -> None:
-    """Record the verdict in the run folder, publish the folder, switch current on accept."""
-    io.write_model(partial / "nightly.json", line)
+    """Record the verdict in the run folder, publish the folder, switch current on accept. A
+    failed run that left nothing in its folder has no folder: its history line says it all."""
+    if line.verdict == "failed" and not any(partial.iterdir()):
+        partial.rmdir()
+        line.run_dir = None
+        return
+    io.write_model(partial / RUN_LINE, line)
     os.rename(partial, final)
     io._fsync_dir(final.parent)
     if line.verdict == "accepted":
@@ -512,7 +588,7 @@ def _finish(partial: Path, final: Path, output: Path, line: HistoryLine) -> None
 
 
 def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path, line: HistoryLine,
-              outcome: NightlyOutcome, argv: list[str]) -> None:
+              outcome: NightlyOutcome, argv: list[str], force: bool = False) -> None:
     """capture -> filter -> merge -> job -> solve -> gates -> drift -> exports, all into ``work``."""
     from pixart_cli.models.result import Result
     from pixart_cli.models.rig import Rig
@@ -526,7 +602,7 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
         previous = io.read_model(prev_dir / "result.json", Result)
         line.previous = os.path.relpath(prev_dir, output)
     raw = work / "raw.json"
-    _capture(config, config_dir, rig, raw, line, capture)
+    _capture(config, config_dir, output, rig, raw, line, capture, force)
     _hook("after_capture")
     blinks = filter.run(str(raw), rig)
     io.write_model(work / "blinks.json", blinks)
@@ -571,12 +647,28 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
     _products(config, result, sets, work)
 
 
-def _capture(config: NightlyConfig, config_dir: Path, rig: Any, raw: Path, line: HistoryLine,
-             capture: Any) -> None:
+def _capture(config: NightlyConfig, config_dir: Path, output: Path, rig: Any, raw: Path,
+             line: HistoryLine, capture: Any, force: bool) -> None:
+    """Replay the newest log (refusing one already used, unless ``force``) or capture live."""
     src = config.source
     if src.log_dir is not None:
-        logfile = newest_log(resolve(config_dir, src.log_dir), src.pattern)
+        folder = resolve(config_dir, src.log_dir)
+        logfile = newest_log(folder, src.pattern)
         line.source = str(logfile)
+        line.source_file = fingerprint(logfile)
+        try:
+            history = read_history(output / HISTORY)
+        except RuntimeFailure:   # a damaged history: refuse (it says where) unless forced
+            if not force:
+                raise
+            history = []
+        stale = stale_reason(history, folder, line.source_file)
+        if stale is not None and not force:
+            line.stale = True
+            raise RuntimeFailure(stale)
+        if stale is not None:
+            line.forced = True
+            log.warning("--force: replaying a log already used: %s", stale)
         log.info("replaying %s", logfile)
         capture.replay(str(logfile), rig, str(raw))
     else:
@@ -644,5 +736,5 @@ def history_tail(output: Path, n: int = 5) -> Iterator[str]:
     """Short human lines for the last ``n`` runs (for ``make nightly``)."""
     for h in read_history(output / HISTORY)[-n:]:
         rms = f"{h.rms_px:.3f} px" if h.rms_px is not None else "-"
-        text = f"{h.date} {h.verdict:8s} rms {rms} moved [{', '.join(h.moved)}] {h.run_dir}"
+        text = f"{h.date} {h.verdict:8s} rms {rms} moved [{', '.join(h.moved)}] {h.run_dir or '-'}"
         yield text + (f": {h.reason}" if h.reason else "")
