@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from pixart_cli.exporters import fit as fitmod
 from pixart_cli.exporters.visgeom import fallback_solved_job
 from pixart_cli.models.result import Result
 from pixart_cli.stages import export
-from tests.conftest import run_cli
+from tests.conftest import SAMPLES, run_cli
 from tests.result_factory import make_result, project
 
 
@@ -40,14 +41,51 @@ def test_json_round_trip(tmp_path: Path) -> None:
     assert io.read_model(path, Result) == result
 
 
-def test_visgeom_job_has_solved_values(tmp_path: Path) -> None:
-    result = make_result(("eucm", "radtan"))
-    [path] = export.run(result, "visgeom", tmp_path)
-    job = json.loads(path.read_text())
-    solve = importlib.import_module("pixart_cli.stages.solve")
-    fn = getattr(solve, "solved_job", None) or fallback_solved_job
-    assert job == json.loads(io.dump_json(fn(result)))
+def test_visgeom_export_re_solves_to_the_same_result(tmp_path: Path) -> None:
+    """Solve the samples' job, export visgeom, re-solve the exported folder as it is: the same
+    problem from its own solution. Tolerances: intrinsics and camera positions within 1 % of their
+    sigma (measured ~1e-5 sigma; before the fix the focal lengths moved by 0.35 sigma since every
+    prior was re-centred on the solution and the partial-view presses restarted at identity),
+    every board pose within 1e-4 (m, rotation-matrix entries), the same presses, the same final
+    cost to 1e-6 relative. Iterations: the final LM after the probe takes 8 on the samples
+    (the probe slides along alpha-beta before beta is fixed); the first solve takes ~50, before
+    the fix the re-solve took 15: at most 12."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("job.json", "job_data.json"):
+        shutil.copy(SAMPLES / "out" / name, src / name)
+    run_cli(["solve", src / "job.json", "-o", tmp_path / "first.json"])
+    run_cli(["export", tmp_path / "first.json", "--format", "visgeom", "-o", tmp_path / "vg"])
+    job = json.loads((tmp_path / "vg" / "job.json").read_text())
+    first = json.loads((tmp_path / "first.json").read_text())
+    seq = next(t for t in job["transformations"] if not t["global"])
+    solved = {p["press"] for p in first["board_poses"]}
+    # every press the solve used has its value, the others null ("not solved, initialise")
+    assert seq["prior"] is True
+    assert {k for k, v in enumerate(seq["value"]) if v is not None} == solved
+    # the priors keep the original means (the rig's guesses), not the solved values
+    orig = json.loads((src / "job.json").read_text())
+    for t, o in zip(job["transformations"], orig["transformations"], strict=True):
+        if o.get("prior_sigma_m") is not None:
+            assert t["prior_value"] == o["value"] and t["value"] != o["value"]
+    run_cli(["solve", tmp_path / "vg" / "job.json", "-o", tmp_path / "again.json"])
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert again["convergence"]["iterations"] <= 12
+    assert again["convergence"]["final_cost"] == pytest.approx(first["convergence"]["final_cost"], rel=1e-6)
+    for a, b in zip(first["cameras"], again["cameras"], strict=True):
+        for va, vb, s in zip(a["values"], b["values"], a["sigma"], strict=True):
+            assert abs(vb - va) <= (0.01 * s if s is not None else 1e-9), (a["name"], va, vb, s)
+        da = np.asarray(b["T_ref_cam"])[:3, 3] - np.asarray(a["T_ref_cam"])[:3, 3]
+        assert np.all(np.abs(da) <= 0.01 * np.asarray(a["position_sigma_m"])), a["name"]
+    pa = {p["press"]: np.asarray(p["T_ref_board"]) for p in first["board_poses"]}
+    pb = {p["press"]: np.asarray(p["T_ref_board"]) for p in again["board_poses"]}
+    assert pa.keys() == pb.keys()
+    assert max(float(np.abs(pa[k] - pb[k]).max()) for k in pa) < 1e-4
+
+
+def test_visgeom_fallback_replacement() -> None:
     # the export's own replacement (used when the solve stage has no solved_job)
+    result = make_result(("eucm", "radtan"))
     fb = fallback_solved_job(result)
     for cam in result.cameras:
         jc = next(c for c in fb["cameras"] if c["name"] == cam.name)

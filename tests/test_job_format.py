@@ -108,6 +108,8 @@ BAD = {
     "constant without prior": (lambda j: j["transformations"][0].update(prior=False), "no prior"),
     "odometry block": (lambda j: j["data"].append({"type": "odometry", "transform": "A"}), "not supported"),
     "transform value count": (lambda j: j["transformations"][0].update(value=[1, 2, 3, 4]), "3, 6, 7 or 12"),
+    "constant sequence with null": (lambda j: j["transformations"][1].update(
+        constant=True, prior=True, value=[None] * 25), "needs every value"),
 }
 
 
@@ -326,3 +328,42 @@ def test_intrinsic_prior_and_fixing(tmp_path: Path) -> None:
     assert res.cameras[0].sigma[2] is None and res.cameras[0].fixed == ["cx"]
     assert abs(fy - PINHOLE[1]) < 0.05 * PINHOLE[1]   # pulled toward 810 by the views (fx is off)
     assert (res.rms_px or 0) > 0.01                    # the held values cost residual
+
+
+def test_sequence_values_with_null_start_there(tmp_path: Path) -> None:
+    """Extension: a sequence with ``prior: true`` starts each index from its value, ``null`` = not
+    solved, initialised from the data (what a solved job writes for a press the solve did not use).
+    The given values here are wrong by 5 cm for index 3 and the solve still ends at the exact poses;
+    null indices are initialised by PnP."""
+    from pixart_cli.stages.solve import run
+
+    job, seqT = _chain_job(6, tmp_path, (False, True))
+    vals: list[list[float] | None] = [_value(6, T[:3, :3], T[:3, 3]) for T in seqT]
+    vals[0] = vals[7] = None
+    moved = seqT[3].copy()
+    moved[:3, 3] += 0.05
+    vals[3] = _value(6, moved[:3, :3], moved[:3, 3])
+    job["transformations"][1].update(prior=True, value=vals)
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    assert "valid visgeom job" in run_cli(["validate", tmp_path / "job.json"]).output
+    res = run(job, tmp_path)
+    assert res.rms_px is not None and res.rms_px < 1e-5
+    assert {bp.press for bp in res.board_poses} == set(range(25))
+    for bp in res.board_poses:
+        assert np.allclose(bp.T_ref_board, seqT[bp.press], atol=1e-6)
+
+
+def test_solved_job_keeps_the_intrinsic_prior(tmp_path: Path) -> None:
+    """The solved job replaces ``value`` by the solution and keeps the values_sigma prior's mean in
+    ``prior_value``: re-solving it is the same problem (fx stays held at 780 by its prior)."""
+    from pixart_cli.stages.solve import run, solved_job
+
+    job = _good_job(tmp_path)
+    job["cameras"][0].update(value=[780.0, 790.0, 322.0, 250.0], values_sigma=[1e-6, None, None, None])
+    first = run(job, tmp_path)
+    sj = solved_job(first)
+    assert sj["cameras"][0]["prior_value"] == [780.0, 790.0, 322.0, 250.0]
+    assert sj["cameras"][0]["value"] == first.cameras[0].values
+    again = run(sj, tmp_path)
+    assert np.allclose(again.cameras[0].values, first.cameras[0].values, rtol=0, atol=1e-6)
+    assert again.convergence.iterations <= 3   # from its own solution

@@ -346,3 +346,139 @@ def test_noisy_views_retry_from_the_guesses(tmp_path: Path) -> None:
     assert 0.7 < res["extra"]["sigma2"] < 1.3
     assert np.abs(relative_position_errors(res, poses)).max() < 0.1
     assert "residuals_exceed_noise" not in {w["code"] for w in res["warnings"]}
+
+
+def test_partial_views_in_two_cameras_give_board_poses(tmp_path: Path) -> None:
+    """Presses every camera saw with only 3 LEDs: those seen by two or more cameras get a board pose
+    (P3P in each camera, chosen and refined over all of them); those seen by one camera do not
+    (3 points alone are ambiguous). The poses are checked against the truth in the camera frame
+    (the reference frame floats within the 0.1 m priors, the camera-board pose does not)."""
+    rig = lab_rig()
+    poses = true_poses(rig, 21)
+    sets, boards = make_sets(rig, poses, presses=90, tilted=0.6, seed=21)
+    by_press: dict[int, list[Observation]] = {}
+    for o in sets.observations:
+        by_press.setdefault(o.press, []).append(o)
+    multi = [p for p, obs in by_press.items() if sum(sum(x is not None for x in o.points) >= 3 for o in obs) >= 2]
+    partial = set(multi[::4][:12])    # ~12 presses made partial in every camera
+    obs_out = []
+    for o in sets.observations:
+        if o.press in partial:
+            pts = list(o.points)
+            seen = [k for k, x in enumerate(pts) if x is not None]
+            if len(seen) < 3:
+                continue   # keep only 3-LED views of these presses
+            for k in seen[3:]:
+                pts[k] = None
+            o = o.model_copy(update={"points": pts, "complete": False,
+                                     "stderr_px": [0.15 if x is not None else None for x in pts]})
+        obs_out.append(o)
+    sets = sets.model_copy(update={"observations": obs_out})
+    res = solve_cli(tmp_path, rig, sets)
+    two = {p for p in partial if sum(o.press == p for o in obs_out) >= 2}
+    assert len(two) >= 8
+    got = {b["press"]: np.asarray(b["T_ref_board"]) for b in res["board_poses"]}
+    assert two <= set(got), sorted(two - set(got))
+    cams = [np.asarray(c["T_ref_cam"]) for c in res["cameras"]]
+
+    def errors(p: int) -> tuple[float, float]:
+        """(position m, rotation deg) error of press p's board pose in the first camera that saw it."""
+        name = next(o.camera for o in obs_out if o.press == p)
+        k = next(i for i, c in enumerate(rig.cameras) if c.name == name)
+        est = geometry.invert(cams[k]) @ got[p]
+        tru = geometry.invert(poses[k]) @ boards[p]
+        ang = np.degrees(np.linalg.norm(geometry.matrix_to_rotvec(est[:3, :3].T @ tru[:3, :3])))
+        return float(np.linalg.norm(est[:3, 3] - tru[:3, 3])), float(ang)
+
+    full = np.array([errors(p) for p in got if p not in partial])
+    part = np.array([errors(p) for p in two])
+    # the camera-board pose errors follow the camera's focal-depth entanglement (~1 % in depth)
+    # for full presses too: a partial press must be as good as the full ones (within 1.5x their
+    # 95th percentile + 3 mm / 0.3 deg for its fewer points); a wrong P3P branch is tens of cm off
+    lim_t, lim_r = 1.5 * np.percentile(full, 95, axis=0) + [0.003, 0.3]
+    assert np.all(part[:, 0] < lim_t), (part[:, 0], lim_t)
+    assert np.all(part[:, 1] < lim_r), (part[:, 1], lim_r)
+
+
+def test_non_converged_solve_is_rejected(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The convergence gate: value 1 (converged) / 0, threshold 1, the solver status and iterations
+    as detail; an iteration limit rejects the result (exit 4) and says why."""
+    from pixart_cli.solver import SolveOptions
+    from pixart_cli.stages import solve as stage
+
+    rig = lab_rig()
+    sets, _ = make_sets(rig, true_poses(rig, 6), presses=40, seed=6)
+    (tmp_path / "ok").mkdir()
+    res = solve_cli(tmp_path / "ok", rig, sets)
+    gate = next(g for g in res["verdict"]["gates"] if g["name"] == "convergence")
+    assert gate["value"] == 1.0 and gate["threshold"] == 1 and gate["passed"]
+    assert f"after {res['convergence']['iterations']} iterations" in gate["detail"]
+    monkeypatch.setattr(stage, "default_options", lambda: SolveOptions(null_ratio=1e-12, max_iterations=2))
+    (tmp_path / "bad").mkdir()
+    rp, sp = write_inputs(tmp_path / "bad", rig, sets)
+    run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "bad" / "job.json"])
+    out = run_cli(["solve", tmp_path / "bad" / "job.json", "-o", tmp_path / "bad" / "r.json"], expect=4)
+    assert "did not converge" in out.output and "convergence" in out.output
+    bad = json.loads((tmp_path / "bad" / "r.json").read_text())
+    assert bad["verdict"]["status"] == "rejected" and "convergence" in bad["verdict"]["failed"]
+    gate = next(g for g in bad["verdict"]["gates"] if g["name"] == "convergence")
+    assert gate["value"] == 0.0 and not gate["passed"] and "max_iterations after" in gate["detail"]
+    assert not bad["convergence"]["success"]
+
+
+def test_min_observations_must_be_non_negative(tmp_path: Path) -> None:
+    rig = lab_rig()
+    sets, _ = make_sets(rig, true_poses(rig, 23), presses=20, seed=23)
+    rp, sp = write_inputs(tmp_path, rig, sets)
+    run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "job.json"])
+    out = run_cli(["solve", tmp_path / "job.json", "-o", tmp_path / "r.json", "--min-observations", "-1"],
+                  expect=2)
+    assert "--min-observations" in out.output and not (tmp_path / "r.json").exists()
+    # 0 is a valid gate (every camera passes), not replaced by the default 3
+    from pixart_cli.stages.solve import run
+    job = json.loads((tmp_path / "job.json").read_text())
+    r = run(job, tmp_path, min_observations=0)
+    assert {g.threshold for g in r.verdict.gates if g.name == "min_observations"} == {0}
+
+
+@pytest.mark.parametrize("shared_only", [False, True])
+def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: bool) -> None:
+    """No pose guesses (the first camera is the frame) and cam03 sees with at most 3 LEDs every
+    press (``shared_only=False``: no view for the spanning tree) or every press another camera saw
+    with 4 (True: its full views share no press, the overlap graph has it apart, which used to be
+    the "components" error): it is placed from the board points of the presses the others
+    initialised (resection) and its pose relative to cam00 comes out right. Bound: 5 cm and 3 deg
+    of the truth, when a camera left at identity is ~1.4 m off."""
+    data = json.loads((SAMPLES / "rig.json").read_text())
+    poses = true_poses(Rig.model_validate(data), 24)
+    for c in data["cameras"]:
+        c["pose_guess"] = None
+    rig = Rig.model_validate(data)
+    sets, _ = make_sets(rig, poses, presses=100, tilted=0.6, seed=24)
+    full = {o.press for o in sets.observations
+            if o.camera != "cam03" and sum(x is not None for x in o.points) >= 4}
+    obs = []
+    for o in sets.observations:
+        if o.camera == "cam03" and (not shared_only or o.press in full):
+            pts = list(o.points)
+            seen = [k for k, x in enumerate(pts) if x is not None]
+            for k in seen[3:]:
+                pts[k] = None
+            o = o.model_copy(update={"points": pts, "complete": False,
+                                     "stderr_px": [0.15 if x is not None else None for x in pts]})
+        obs.append(o)
+    sets = sets.model_copy(update={"observations": obs})
+    res = solve_cli(tmp_path, rig, sets, expect=None)
+    T = {c["name"]: np.asarray(c["T_ref_cam"]) for c in res["cameras"]}
+    tru = geometry.invert(poses[0]) @ poses[3]
+    assert res["cameras"][3]["n_observations"] > 10
+    # the initial value itself (the solver may recover from a bad start; the initialisation must
+    # not rely on it): before, cam03 started at the identity (at cam00, 1.4 m off)
+    from pixart_cli.calib.init import starts
+    from pixart_cli.calib.jobio import parse
+    pj = parse(json.loads((tmp_path / "job.json").read_text()), tmp_path, "job")
+    _, init_T, _ = starts(pj, [c.values.copy() for c in pj.cams])[0]
+    for est in (geometry.invert(T["cam00"]) @ T["cam03"], init_T["T_ref_cam03"]):
+        assert np.linalg.norm(est[:3, 3] - tru[:3, 3]) < 0.05
+        ang = np.degrees(np.linalg.norm(geometry.matrix_to_rotvec(est[:3, :3].T @ tru[:3, :3])))
+        assert ang < 3.0

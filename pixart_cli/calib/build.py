@@ -53,7 +53,8 @@ def build_problem(pj: ParsedJob, values: list[np.ndarray], fixed: list[np.ndarra
             cmap[b.camera] = len(cams)
             pm = ps = None
             if c.prior_sigma is not None and np.isfinite(c.prior_sigma).any():
-                pm, ps = c.values.copy(), c.prior_sigma.copy()
+                pm = (c.values if c.prior_mean is None else c.prior_mean).copy()
+                ps = c.prior_sigma.copy()
             cams.append(CameraVar(c.name, c.model, values[b.camera].copy(), fixed[b.camera].copy(), pm, ps))
         chain: list[Link] = []
         for name, is_seq, direct in b.chain:

@@ -37,6 +37,7 @@ class CamSpec:
     width: int | None = None
     height: int | None = None
     camera_id: int | None = None
+    prior_mean: np.ndarray | None = None   # the prior's mean when not ``values`` (P,)
 
 
 @dataclass
@@ -50,6 +51,7 @@ class PoseSpec:
     sigma_m: np.ndarray | None = None
     sigma_rad: np.ndarray | None = None
     fmt: int = 6
+    prior_value_T: np.ndarray | None = None   # ``prior_value``: the mean of any soft prior
 
 
 @dataclass
@@ -61,6 +63,7 @@ class SeqSpec:
     constant: bool
     height_m: float | None = None
     fmt: int = 6
+    prior: bool = False   # true: ``values`` are initial values (``null`` indices are initialised)
 
 
 @dataclass
@@ -198,8 +201,17 @@ def _cameras(job: Job, name: str) -> list[CamSpec]:
             prior = np.array([np.nan if s is None else s for s in c.values_sigma], dtype=float)
             if np.any(prior[np.isfinite(prior)] <= 0):
                 raise InvalidInput(f"{where}.values_sigma: sigmas must be > 0")
+        mean = None
+        if c.prior_value is not None:
+            if len(c.prior_value) != meta.n_params:
+                raise InvalidInput(f"{where}.prior_value: expected {meta.n_params} numbers, "
+                                   f"got {len(c.prior_value)}")
+            try:
+                mean = model.check(c.prior_value)
+            except ValueError as exc:
+                raise InvalidInput(f"{where}.prior_value: {exc}") from None
         out.append(CamSpec(c.name, c.type, values, fixed, prior, c.image_width, c.image_height,
-                           c.camera_id))
+                           c.camera_id, mean))
     return out
 
 
@@ -216,10 +228,12 @@ def _transformations(job: Job, name: str) -> tuple[dict[str, PoseSpec], dict[str
         if t.prior and t.value is None:
             raise InvalidInput(f"{where}.value: {t.name!r} has prior: true but no value")
         if t.global_:
-            if t.value is not None and t.value and isinstance(t.value[0], list):
+            if t.value is not None and t.value and not isinstance(t.value[0], int | float):
                 raise InvalidInput(f"{where}.value: a global transformation takes one value")
             T = _transform(t.value, f"{where}.value") if t.value is not None else None
             spec = PoseSpec(t.name, T, t.constant, fmt=len(t.value) if t.value else 6)
+            if t.prior_value is not None:
+                spec.prior_value_T = _transform(t.prior_value, f"{where}.prior_value")
             sm, sr = _sigma3(t.prior_sigma_m), _sigma3(t.prior_sigma_rad)
             if sm is not None or sr is not None:
                 mean = t.prior_value if t.prior_value is not None else t.value
@@ -233,14 +247,19 @@ def _transformations(job: Job, name: str) -> tuple[dict[str, PoseSpec], dict[str
             vals: dict[int, np.ndarray] = {}
             z = t.height_m or 0.0
             if t.value is not None:
-                items = t.value if t.value and isinstance(t.value[0], list) else None
+                items = t.value if all(v is None or isinstance(v, list) for v in t.value) else None
                 if items is None:
                     raise InvalidInput(f"{where}.value: a sequence takes a list of values, one per index")
                 for k, v in enumerate(items):
+                    if v is None:   # extension: not solved, initialise from the data
+                        if t.constant:
+                            raise InvalidInput(f"{where}.value[{k}]: a constant sequence needs every "
+                                               "value (null = initialise)")
+                        continue
                     vals[k] = _transform(v, f"{where}.value[{k}]", z=z)
             if t.constant and not vals:
                 raise InvalidInput(f"{where}: constant sequence {t.name!r} needs its values")
-            seqs[t.name] = SeqSpec(t.name, vals, t.constant, t.height_m)
+            seqs[t.name] = SeqSpec(t.name, vals, t.constant, t.height_m, prior=bool(t.prior))
     return poses, seqs
 
 
@@ -257,7 +276,7 @@ def _apply_prior_block(blk: TransformationPriorBlock, poses: dict[str, PoseSpec]
         raise InvalidInput(f"{where}.stiffness: expected numbers >= 0")
     with np.errstate(divide="ignore"):
         sig = np.where(stiff > 0, 1.0 / np.where(stiff > 0, stiff, 1.0), np.inf)
-    spec.prior_T = spec.T.copy()
+    spec.prior_T = (spec.T if spec.prior_value_T is None else spec.prior_value_T).copy()
     spec.sigma_m, spec.sigma_rad = sig[:3], sig[3:]
 
 

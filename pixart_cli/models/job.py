@@ -32,9 +32,10 @@ class Transformation(Strict):
                           "one transform per image / press index")
     constant: bool = Field(False, description="held fixed (visgeom requires prior: true then)")
     prior: bool = Field(False, description="true = 'value' gives the initial value (visgeom)")
-    value: list[float] | list[list[float]] | None = Field(
+    value: list[float] | list[list[float] | None] | None = Field(
         None, description="3 [x, y, theta], 6 [t, rotvec], 7 [t, qx, qy, qz, qw] or 12 (3x4 [R|t]) "
-        "numbers; for a sequence also a list of such values, one per index")
+        "numbers; for a sequence also a list of such values, one per index (extension: null = not "
+        "solved, initialise this index from the data)")
     prior_sigma_m: SigmaSpec | None = Field(
         None, description="extension: soft prior on the position, sigma m (one or per output axis)")
     prior_sigma_rad: SigmaSpec | None = Field(
@@ -66,6 +67,9 @@ class JobCamera(Strict):
     fixed: list[str] = Field(default_factory=list, description="extension: parameter names held fixed")
     values_sigma: list[float | None] | None = Field(
         None, description="extension: soft prior sigma per intrinsic (null = no prior), prior mean = value")
+    prior_value: list[float] | None = Field(
+        None, description="extension: mean of the values_sigma prior when it differs from 'value' "
+        "(a solved job keeps the original prior)")
     image_width: int | None = Field(None, gt=0, description="extension: image width, px")
     image_height: int | None = Field(None, gt=0, description="extension: image height, px")
     camera_id: int | None = Field(None, description="extension: bus camera id")

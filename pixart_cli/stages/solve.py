@@ -55,6 +55,9 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
     unknown = set(gates) - set(GATES)
     if unknown:
         raise UsageError(f"unknown gate {sorted(unknown)[0]!r}, choose from {', '.join(GATES)}")
+    mo = gates.get("min_observations")
+    if mo is not None and (isinstance(mo, bool) or not isinstance(mo, int | np.integer) or mo < 0):
+        raise UsageError(f"--min-observations: expected a whole number >= 0, got {mo!r}")
     pj = parse(job, Path(job_dir), name)
     if loss is not None:
         if loss not in ("linear", "huber", "cauchy"):
@@ -230,7 +233,8 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
             w, d = diagnose.alpha_beta_warning(spec.name, note_of[k], a, b, s_ab)
             warnings.append(w)
             determined.append(d)
-    min_obs = int(gates.get("min_observations") or DEFAULT_MIN_OBSERVATIONS)
+    mo = gates.get("min_observations")
+    min_obs = DEFAULT_MIN_OBSERVATIONS if mo is None else int(mo)
     for c in cams_out:
         if c.n_observations < min_obs:
             warnings.append(Warning_(
@@ -329,8 +333,10 @@ def _reference(pj: ParsedJob) -> str:
 
 def _verdict(rms: float | None, cams: list[ResultCamera], sol: Solution, max_rms_px: float | None,
              min_obs: int, gates: dict[str, Any]) -> Verdict:
-    out: list[Gate] = [Gate(name="convergence", value=float(sol.iterations), threshold=0,
-                            passed=bool(sol.success), detail=str(sol.status))]
+    conv = (f"solver status {sol.status} after {int(sol.iterations)} iterations"
+            + ("" if sol.success else f": did not converge ({sol.message})"))
+    out: list[Gate] = [Gate(name="convergence", value=1.0 if sol.success else 0.0, threshold=1,
+                            passed=bool(sol.success), detail=conv)]
     if max_rms_px is not None:
         out.append(Gate(name="max_rms_px", value=rms, threshold=max_rms_px,
                         passed=rms is not None and rms <= max_rms_px))
@@ -350,7 +356,8 @@ def _verdict(rms: float | None, cams: list[ResultCamera], sol: Solution, max_rms
     reason = None
     if failed:
         bad = [g for g in out if not g.passed]
-        reason = "; ".join(f"{g.name}{' ' + g.camera if g.camera else ''}: "
+        reason = "; ".join(f"convergence: {g.detail}" if g.name == "convergence" else
+                           f"{g.name}{' ' + g.camera if g.camera else ''}: "
                            f"{'n/a' if g.value is None else f'{g.value:.4g}'} vs {g.threshold:g}"
                            for g in bad[:4])
     return Verdict(status="rejected" if failed else "accepted", gates=out, failed=failed, reason=reason)
@@ -395,27 +402,43 @@ def _board_poses(problem: Problem, mp: Mapping) -> list[BoardPose]:
 
 
 def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
+    """The job with the solved values as initial values and the SAME problem: every prior keeps its
+    original mean (``prior_value`` written where ``value`` changes), sequences get ``prior: true``
+    and one value per index, ``null`` for an index the solve did not use (no initial pose: "not
+    solved, initialise"), so re-solving it starts at this solution."""
     job = copy.deepcopy(pj.raw)
     for k, c in enumerate(job.get("cameras", [])):
         pk = mp.cam.get(k)
         if pk is not None:
+            spec = pj.cams[k]
+            if spec.prior_sigma is not None and c.get("prior_value") is None:
+                c["prior_value"] = list(c["value"])
             c["value"] = [float(v) for v in problem.cameras[pk].values]
     for t in job.get("transformations", []):
         name = t.get("name")
         if name in mp.pose:
-            fmt = pj.poses[name].fmt if pj.poses[name].fmt in (6, 7, 12) else 6
+            spec_p = pj.poses[name]
+            if spec_p.prior_T is not None and t.get("prior_value") is None:
+                t["prior_value"] = list(t["value"])   # the prior's mean was the initial value
+            fmt = spec_p.fmt if spec_p.fmt in (6, 7, 12) else 6
             t["value"] = geometry.format_transform(problem.poses[mp.pose[name]].T, fmt)
             t["prior"] = True
         elif name in mp.seq:
-            seq = problem.sequences[mp.seq[name]]
+            si = mp.seq[name]
+            seq = problem.sequences[si]
+            used = {int(f) for blk in problem.blocks if blk.seq == si for f in blk.frame}
             fmt = 3 if seq.planar_z is not None else 6
-            vals = []
-            for Tf in seq.T:
+            vals: list[list[float] | None] = []
+            for f, Tf in enumerate(seq.T):
+                if f not in used:
+                    vals.append(None)
+                    continue
                 try:
                     vals.append(geometry.format_transform(Tf, fmt))
                 except ValueError:
                     vals.append(geometry.format_transform(Tf, 6))
             t["value"] = vals
+            t["prior"] = True
     return job
 
 
