@@ -9,8 +9,10 @@
 3. Peak memory (ru_maxrss of the capture subprocess) replaying two log sizes (BENCH_MEM_FRAMES,
    default 500,000 and 2,000,000; a 1-hour 16-camera capture is 11,520,000 frames).
 
-Every figure is the median of BENCH_RUNS runs (default 3; the live runs once per reader).
-Logs are generated (vectorised) under bench/out/.
+Every figure is the median of BENCH_RUNS runs (default 5 for the replay, 3 for memory; the live
+runs once per reader), with the load average printed before and after (the machine is shared).
+BENCH_PARTS picks the parts (default ``replay,live,memory``). Logs are generated (vectorised) under
+bench/out/.
 """
 
 from __future__ import annotations
@@ -26,7 +28,12 @@ import numpy as np
 
 OUT = Path(__file__).parent / "out"
 PIXART = Path(sys.executable).parent / "pixart"
-RUNS = int(os.environ.get("BENCH_RUNS", "3"))
+RUNS = int(os.environ.get("BENCH_RUNS", "0")) or None
+"""Runs per figure (None: 5 for the replay, 3 for memory)."""
+
+
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def make_log(path: Path, n: int, seed: int = 0, piece: int = 1_000_000) -> Path:
@@ -101,8 +108,10 @@ def bench_replay() -> None:
     n = int(os.environ.get("BENCH_REPLAY_FRAMES", "1000000"))
     log = make_log(OUT / f"replay_{n}.log", n)
     out = OUT / "replay.json"
+    runs = RUNS or 5
     cmd, lib, base = [], [], []
-    for _ in range(RUNS):
+    print(f"replay: {_load()} before")
+    for _ in range(runs):
         wall, _, _, rc = _run([str(PIXART), "-q", "capture", "--from-log", str(log), "-o", str(out)])
         assert rc == 0, "pixart capture failed"
         cmd.append(wall)
@@ -116,7 +125,7 @@ def bench_replay() -> None:
     c, li, b = statistics.median(cmd), statistics.median(lib), statistics.median(base)
     size = out.stat().st_size / 1e6
     print(f"replay {n:,} frames ({log.stat().st_size / 1e6:.0f} MB log -> {size:.0f} MB capture), "
-          f"median of {RUNS}:")
+          f"median of {runs} ({_load()} after):")
     print(f"  pixart capture (whole command)   {c:6.2f} s  {n / c / 1e6:5.2f} M frames/s  "
           f"x{b / c:4.1f} vs LogReader")
     print(f"  stages.capture.replay (library)  {li:6.2f} s  {n / li / 1e6:5.2f} M frames/s  "
@@ -161,7 +170,7 @@ def bench_memory() -> None:
     for n in sizes:
         log = make_log(OUT / f"replay_{n}.log", n, seed=1)
         peaks = []
-        for _ in range(RUNS):
+        for _ in range(RUNS or 3):
             _, _, rss, rc = _run([str(PIXART), "-q", "capture", "--from-log", str(log),
                                   "-o", str(OUT / "mem.json")])
             assert rc == 0
@@ -172,9 +181,10 @@ def bench_memory() -> None:
 
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    bench_replay()
-    bench_live()
-    bench_memory()
+    parts = os.environ.get("BENCH_PARTS", "replay,live,memory").split(",")
+    for name, fn in (("replay", bench_replay), ("live", bench_live), ("memory", bench_memory)):
+        if name in parts:
+            fn()
 
 
 if __name__ == "__main__":

@@ -66,60 +66,98 @@ def _int_table(width: int) -> Any:
     return table
 
 
-def _int_column(values: Any, null: Any) -> Any:
+def _null_bits(null: Any) -> Any:
+    """(N,) int64: 1 << 16 where ``null``, else 0 (for :func:`_int_column`)."""
+    import numpy as np
+
+    return np.asarray(null, dtype=bool).view(np.uint8).astype(np.int64) << 16
+
+
+def _int_column(values: Any, null: Any, bounds: tuple[int, int] | None = None,
+                null_bits: Any = None) -> Any:
     """JSON array of ints with nulls (bytes-like). Values 0..65535 are formatted by a table lookup in
-    fixed width (space padding between tokens is valid JSON); other values go through orjson."""
+    fixed width (space padding between tokens is valid JSON); other values go through orjson.
+
+    ``bounds`` (lowest, highest of all ``values``) and ``null_bits`` (:func:`_null_bits` of
+    ``null``) may be passed when the caller has them for several columns."""
     import numpy as np
 
     v = np.asarray(values, dtype=np.int64)
     if not null.any():
         return orjson.dumps(np.ascontiguousarray(v), option=orjson.OPT_SERIALIZE_NUMPY)
-    lo, hi = (int(v.min()), int(v.max())) if len(v) else (0, 0)
+    if bounds is not None:
+        lo, hi = bounds
+    else:
+        lo, hi = (int(v.min()), int(v.max())) if len(v) else (0, 0)
     if lo < 0 or hi > TABLE_MAX:  # only the non-null entries matter
         v = np.where(null, 0, v)
         lo, hi = int(v.min()), int(v.max())
         if lo < 0 or hi > TABLE_MAX:
             return orjson.dumps([None if m else int(x) for x, m in zip(v.tolist(), null.tolist(), strict=True)])
     width = 4 if hi < 10_000 else 5
+    # row index: the value, or the null row (TABLE_MAX + 1 = 1 << 16) where masked; branch-free
+    idx = v | (null_bits if null_bits is not None else _null_bits(null))
+    np.minimum(idx, TABLE_MAX + 1, out=idx)
+    table = _int_table(width)
+    rows = table.view(f"V{width + 1}").reshape(-1)  # one fixed-size item per table row
     out = np.empty((len(v) + 1) * (width + 1), dtype=np.uint8)
-    body = out[width + 1:].reshape(len(v), width + 1)
-    np.take(_int_table(width), np.where(null, TABLE_MAX + 1, v), axis=0, out=body)
-    body[-1, width] = ord("]")
+    np.take(rows, idx, out=out[width + 1:].view(f"V{width + 1}"))
+    out[-1] = ord("]")
     start = width  # the "[" goes right before the first entry
     out[start] = ord("[")
     return out.data[start:]
 
 
 _HEX_UPPER = b"0123456789ABCDEF"
-_HEX2: list[Any] = []
+_HEX4: list[Any] = []
+
+
+def _hex4_table() -> Any:
+    """(65536,) uint32: two payload bytes read as a little-endian uint16 -> their four upper-case
+    hex digits, as a uint32 whose memory order is the text order."""
+    import numpy as np
+
+    if not _HEX4:
+        digits = np.frombuffer(_HEX_UPPER, dtype=np.uint8).astype(np.uint32)
+        v = np.arange(65536)
+        b0, b1 = v & 255, v >> 8
+        _HEX4.append(digits[b0 >> 4] | (digits[b0 & 15] << 8) | (digits[b1 >> 4] << 16)
+                     | (digits[b1 & 15] << 24))
+    return _HEX4[0]
+
+
+_SEP = b'", "'
 
 
 def _hex_column(data: Any, dlc: Any) -> Any:
-    """JSON array of payload hex strings (2 digits per byte, upper case), fixed width."""
+    """JSON array of payload hex strings (2 digits per byte, upper case), fixed width.
+
+    Each frame is 20 bytes, ``", "`` (the previous string's end and the separator) then 16 hex
+    digits written as four uint32 from a 65,536-entry table (two payload bytes per lookup); a short
+    payload (DLC < 8) moves its digits right and pads before the opening quote. The first frame's
+    ``",`` becomes ``[ `` and ``"]`` closes the array."""
     import numpy as np
 
-    if not _HEX2:  # byte value -> its two hex digits as one uint16 (memory order = text order)
-        table = np.frombuffer(_HEX_UPPER, dtype=np.uint8)
-        b = np.arange(256)
-        pairs = np.ascontiguousarray(np.stack([table[b >> 4], table[b & 15]], axis=1).astype(np.uint8))
-        _HEX2.append(pairs.view(np.uint16).reshape(256))
-    d = np.asarray(data, dtype=np.uint8).reshape(-1, 8)
+    d = np.ascontiguousarray(data, dtype=np.uint8).reshape(-1, 8)
     n = d.shape[0]
     dl = np.asarray(dlc, dtype=np.int64)
-    flat = np.empty(n * 19 + 1, dtype=np.uint8)
-    flat[0] = ord("[")
-    out = flat[1:].reshape(n, 19)
-    out[:, 0] = ord('"')
-    out[:, 1:17] = np.take(_HEX2[0], d).view(np.uint8).reshape(n, 16)
-    out[:, 17] = ord('"')
+    flat = np.empty(n * 20 + 2, dtype=np.uint8)
+    words = flat[:n * 20].view(np.uint32).reshape(n, 5)
+    words[:, 0] = np.frombuffer(_SEP, dtype=np.uint32)[0]
+    words[:, 1:] = np.take(_hex4_table(), d.view("<u2"))
+    rows = flat[:n * 20].reshape(n, 20)
     short = np.flatnonzero(dl != 8)
     if len(short):
-        j = np.arange(17)[None, :]
-        length = 2 * dl[short][:, None]
-        body = out[short, 1:18]
-        out[short, 1:18] = np.where(j < length, body, np.where(j == length, ord('"'), ord(" ")))
-    out[:, 18] = ord(",")
-    out[-1, 18] = ord("]")
+        # row: '",' then spaces, '"' and 2 * dlc digits, right-aligned in the 20 bytes
+        j = np.arange(18)[None, :]
+        k = 2 * dl[short][:, None]
+        body = rows[short, 4:]  # the 16 digits of each short row
+        src = np.clip(j - (18 - k), 0, 15)
+        shifted = np.take_along_axis(body, src, axis=1)
+        quote = j == 17 - k
+        rows[short, 2:] = np.where(j > 17 - k, shifted, np.where(quote, ord('"'), ord(" ")))
+    flat[:2] = np.frombuffer(b"[ ", dtype=np.uint8)
+    flat[-2:] = np.frombuffer(b'"]', dtype=np.uint8)
     return flat.data
 
 
@@ -137,18 +175,24 @@ def encode_chunk_parts(seq: int, a: ChunkArrays) -> list[Any]:
     if not np.isfinite(t).all():
         raise ValueError("chunk t_s holds a non-finite time")
     p = np.asarray(a.points, dtype=np.int64).reshape(-1, 4)
+    n = len(t)
+    bounds = (int(p.min()), int(p.max())) if n else (0, 0)
+    bits_a = _null_bits(a.absent_a) if a.absent_a.any() else None
+    bits_b = _null_bits(a.absent_b) if a.absent_b.any() else None
+    dlc = np.ascontiguousarray(a.dlc, dtype=np.int64)
+    all8 = n > 0 and bool((dlc == 8).all())
     parts = [
         b'{"type":"chunk","seq":', str(int(seq)).encode(),
         b',"t_s":', orjson.dumps(t, option=opt),
         b',"can_id":', orjson.dumps(np.ascontiguousarray(a.can_id, dtype=np.int64), option=opt),
-        b',"dlc":', orjson.dumps(np.ascontiguousarray(a.dlc, dtype=np.int64), option=opt),
-        b',"data":', _hex_column(a.data, a.dlc),
+        b',"dlc":', b"[" + b"8," * (n - 1) + b"8]" if all8 else orjson.dumps(dlc, option=opt),
+        b',"data":', _hex_column(a.data, dlc),
         b',"camera_id":', _int_column(a.camera_id, a.not_camera),
         b',"slot":', _int_column(a.slot, a.not_camera),
-        b',"xa":', _int_column(p[:, 0], a.absent_a),
-        b',"ya":', _int_column(p[:, 1], a.absent_a),
-        b',"xb":', _int_column(p[:, 2], a.absent_b),
-        b',"yb":', _int_column(p[:, 3], a.absent_b),
+        b',"xa":', _int_column(p[:, 0], a.absent_a, bounds, bits_a),
+        b',"ya":', _int_column(p[:, 1], a.absent_a, bounds, bits_a),
+        b',"xb":', _int_column(p[:, 2], a.absent_b, bounds, bits_b),
+        b',"yb":', _int_column(p[:, 3], a.absent_b, bounds, bits_b),
         b"}\n",
     ]
     return parts
@@ -184,11 +228,18 @@ class CaptureStatus:
 class CaptureWriter:
     """Appends a capture file line by line. Use as a context manager or call close()."""
 
-    def __init__(self, path: str | os.PathLike[str], header: CaptureHeader, fsync: bool = True) -> None:
+    def __init__(self, path: str | os.PathLike[str], header: CaptureHeader, fsync: bool = True,
+                 background_sync: bool = False) -> None:
+        """``fsync``: fsync every line (live captures); otherwise once, in close(). With
+        ``background_sync`` (and not ``fsync``) a thread fsyncs after each chunk while the caller
+        goes on, so that the disk writes overlap the work and close() waits for little."""
         self.path = str(path)
         self._fsync = fsync
         self._seq = 0
         self.frames = 0
+        self._bg: Any = None
+        self._bg_wanted: Any = None
+        self._bg_stop = False
         try:
             if self.path == io.STDIO:
                 import sys
@@ -200,6 +251,23 @@ class CaptureWriter:
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
         self._line(header.model_dump(mode="json"))
+        if background_sync and not fsync and self.path != io.STDIO:
+            import threading
+
+            self._bg_wanted = threading.Event()
+            self._bg = threading.Thread(target=self._sync_loop, args=(self._fh.fileno(),),
+                                        name="pixart-capture-fsync", daemon=True)
+            self._bg.start()
+
+    def _sync_loop(self, fd: int) -> None:
+        """Background: fsync ``fd`` each time a chunk was written, until close()."""
+        while True:
+            self._bg_wanted.wait()
+            self._bg_wanted.clear()
+            if self._bg_stop:
+                return
+            with contextlib.suppress(OSError):
+                os.fsync(fd)
 
     def _line(self, obj: dict[str, Any]) -> None:
         try:
@@ -244,6 +312,8 @@ class CaptureWriter:
             self._fh.flush()
             if self._fsync and self.path != io.STDIO:
                 os.fsync(self._fh.fileno())
+            elif self._bg_wanted is not None:
+                self._bg_wanted.set()
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
 
@@ -260,6 +330,11 @@ class CaptureWriter:
         self._line(trailer.model_dump(mode="json"))
 
     def close(self) -> None:
+        if self._bg is not None:
+            self._bg_stop = True
+            self._bg_wanted.set()
+            self._bg.join()
+            self._bg = None
         if self.path != io.STDIO and not self._fh.closed:
             if not self._fsync:
                 with contextlib.suppress(OSError):

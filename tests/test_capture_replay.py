@@ -398,3 +398,62 @@ def test_health_does_not_depend_on_block_boundaries() -> None:
         assert c.first_s == t[sel][0] and c.last_s == t[sel][-1]
         gaps = np.diff(t[sel])
         assert c.silent_count == int((gaps > 0.05).sum())
+
+
+@pytest.mark.parametrize("int_digits", [1, 10, 11, 12])
+def test_fast_parser_timestamp_widths_equal_logreader(tmp_path: Path, int_digits: int) -> None:
+    """Equal-length blocks with 1..12 integer digits (8, 16 and 24-byte SWAR words): the times are
+    python-can's float(text) exactly; 12 digits reach past 2**53 us and take the per-line path."""
+    rng = np.random.default_rng(int_digits)
+    n = 400
+    whole = rng.integers(10 ** (int_digits - 1) if int_digits > 1 else 0, 10 ** int_digits, n)
+    frac = rng.integers(0, 1_000_000, n)
+    whole[:3] = 10 ** int_digits - 1  # the largest integer part, 999...9.999999
+    frac[:3] = 999_999
+    lines = [f"({w:0{int_digits}d}.{f:06d}) can0 {0x64 + k % 32:03X}#{int(rng.integers(0, 1 << 62)):016X}\n"
+             for k, (w, f) in enumerate(zip(whole.tolist(), frac.tolist(), strict=True))]
+    log = tmp_path / "w.log"
+    log.write_text("".join(lines))
+    ref = list(can.LogReader(str(log)))
+    blocks = list(iter_log(str(log), "candump"))
+    t = np.concatenate([b.t_s for b, _, _ in blocks])
+    assert len(ref) == n and t.tolist() == [m.timestamp for m in ref]
+    data = np.concatenate([b.data for b, _, _ in blocks])
+    assert [bytes(d) for d in data] == [bytes(m.data) for m in ref]
+
+
+def test_fast_parser_equals_line_parser_on_damaged_equal_length_lines() -> None:
+    """Blocks of equal-length lines with random damage (a wrong character anywhere, a newline inside
+    the interface name, CR, suffixes): the vectorised parse equals the per-line regular expression
+    (parse_line) applied to every line, frames and events alike."""
+    from pixart_cli.capture.candump import parse_block, parse_line
+    from pixart_cli.capture.sink import Event
+
+    rng = np.random.default_rng(21)
+    chars = b"0123456789abcdefABCDEFxX#()., \r\tRT\n"
+    for trial in range(150):
+        base = [bytearray(f"({1_700_000_000 + k}.{int(rng.integers(0, 10**6)):06d}) slcan0 "
+                          f"{int(rng.integers(0, 0x800)):03X}#{int(rng.integers(0, 1 << 63)):016X}".encode())
+                for k in range(40)]
+        for _ in range(int(rng.integers(0, 4))):
+            row = base[int(rng.integers(0, len(base)))]
+            row[int(rng.integers(0, len(row)))] = chars[int(rng.integers(0, len(chars)))]
+        if trial % 3 == 0:
+            base = [b + b" T" for b in base]
+        if trial % 5 == 0:
+            base = [b + b"\r" for b in base]
+        buf = b"\n".join(bytes(b) for b in base) + b"\n"
+        block, events, nlines = parse_block(buf, 1)
+        texts = buf.decode("latin-1").split("\n")[:-1]
+        assert nlines == len(texts)
+        want_frames, want_events = [], []
+        for i, text in enumerate(texts, start=1):
+            res = parse_line(text.rstrip("\r"), i)
+            if isinstance(res, Event):
+                want_events.append((res.where, res.kind, res.text, res.value))
+            elif res is not None:
+                want_frames.append((i, res[0], res[1], res[2]))
+        got = [(int(w), float(t), int(c), bytes(d[:k]))
+               for w, t, c, d, k in zip(block.where, block.t_s, block.can_id, block.data, block.dlc, strict=True)]
+        assert got == want_frames, trial
+        assert [(e.where, e.kind, e.text, e.value) for e in events] == want_events, trial

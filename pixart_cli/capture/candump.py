@@ -1,12 +1,14 @@
 """A fast, vectorised reader of candump ``-L`` logs (``(1525255426.863506) slcan0 068#0331027701B20273``).
 
-The file is read in blocks of a few MB. Within a block numpy finds every line's ``(``, ``)`` and ``#``
-and decodes, in bulk, the lines of the canonical shape: a 6-decimal timestamp, a 3-digit id, 16 hex
-digits of data, with or without candump ``-x``'s `` R``/`` T`` suffix. Every other line (another id
-width, another DLC, remote, FD, error frames, ``DROPCOUNT``, garbage) goes through
-:func:`parse_line`, one at a time, and is merged back in line order. Timestamps are computed as
-``int(micro-seconds) / 1e6``, which is the correctly rounded double of the decimal text, so they equal
-``float(text)`` (what python-can's reader returns) exactly.
+The file is read in blocks of a few MB into one reused buffer. A block of equal-length lines is
+viewed as a byte matrix (no copy), others are grouped by line length; the rows of the canonical
+shape (a 6-decimal timestamp, a 3-digit id, 16 hex digits of data, with or without candump ``-x``'s
+`` R``/`` T`` suffix) are checked column-wise and decoded in bulk: timestamp digits 8 at a time in
+uint64 words (SWAR), payload hex digits a pair at a time through a 65,536-entry table. Every other
+line (another id width, another DLC, remote, FD, error frames, ``DROPCOUNT``, garbage) goes through
+:func:`parse_line`, one at a time, and is merged back in line order. Timestamps are the exact
+integer of micro-seconds divided by 1e6, which is the correctly rounded double of the decimal text,
+so they equal ``float(text)`` (what python-can's reader returns) exactly.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pixart_cli.capture.sink import Block, Event
 log = logging.getLogger(__name__)
 
 BLOCK_BYTES = 4 << 20
-"""Bytes read per block (~60,000 lines); memory use does not depend on the log's length."""
+"""Bytes read per block (~87,000 lines of 48 bytes); memory use does not depend on the log's length."""
 
 CAN_ERR_FLAG = 0x20000000
 
@@ -33,12 +35,6 @@ for _i, _c in enumerate(b"0123456789abcdef"):
     _HEX[_c] = _i
 for _i, _c in enumerate(b"ABCDEF"):
     _HEX[_c] = 10 + _i
-_DEC = np.full(256, 255, dtype=np.uint8)
-for _i, _c in enumerate(b"0123456789"):
-    _DEC[_c] = _i
-
-_HEX_T = _HEX.tobytes()
-_DEC_T = _DEC.tobytes()
 
 _LINE = re.compile(r"\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]+)#(\S*)(?:\s+([RTrt]))?")
 _DROP = re.compile(r"DROPCOUNT:.*?dropped\s+(\d+)")
@@ -85,38 +81,44 @@ def parse_line(text: str, lineno: int) -> tuple[float, int, bytes] | Event | Non
     return t_s, can_id, bytes.fromhex(rest)
 
 
-def parse_block(buf: bytes, lineno0: int) -> tuple[Block, list[Event], int]:
-    """Parse whole lines (``buf`` ends with a newline). Returns frames, events, lines consumed.
+def parse_block(buf: bytes | bytearray, lineno0: int, end: int | None = None
+                ) -> tuple[Block, list[Event], int]:
+    """Parse the whole lines in ``buf[:end]`` (which ends with a newline; ``end`` None: all of it).
+    Returns frames, events, lines consumed. ``lineno0`` is the 1-based number of the first line.
 
-    ``lineno0`` is the 1-based number of the block's first line."""
-    a = np.frombuffer(buf, dtype=np.uint8)
-    nl = np.flatnonzero(a == 10)
-    n = len(nl)
-    if n == 0:
+    The frames are new arrays: nothing returned refers to ``buf``."""
+    size = len(buf) if end is None else end
+    length = buf.find(b"\n", 0, size) + 1
+    if length == 0:
         return Block.empty(), [], 0
-    starts = np.empty(n, dtype=np.int64)
-    starts[0] = 0
-    starts[1:] = nl[:-1] + 1
-    rowlen = nl - starts + 1
-    t = np.zeros(n, dtype=np.float64)
-    ids = np.zeros(n, dtype=np.int64)
-    data = np.zeros((n, 8), dtype=np.uint8)
-    ok = np.zeros(n, dtype=bool)
-    # every byte mapped to its hex / decimal digit value (255: not one) by bytes.translate, one C
-    # pass over the block, so the columns below are plain slices rather than table lookups
-    ah = np.frombuffer(buf.translate(_HEX_T), dtype=np.uint8)
-    ad = np.frombuffer(buf.translate(_DEC_T), dtype=np.uint8)
-    if (rowlen == rowlen[0]).all():
-        size = n * int(rowlen[0])
-        shape = (n, int(rowlen[0]))
-        _fast_rows(a[:size].reshape(shape), ah[:size].reshape(shape), ad[:size].reshape(shape),
-                   None, t, ids, data, ok)
-    else:
-        for length in np.unique(rowlen).tolist():
-            same = np.flatnonzero(rowlen == length)
-            if length >= 30 and len(same) >= 8:
-                idx = starts[same][:, None] + np.arange(length)[None, :]
-                _fast_rows(a[idx], ah[idx], ad[idx], same, t, ids, data, ok)
+    a = np.frombuffer(buf, dtype=np.uint8, count=size)
+    regular = size % length == 0 and bool((a[length - 1::length] == 10).all())
+    if regular:
+        # every line may have the first one's length: decode the block as an (n, length) byte
+        # matrix (no copy). It does when every row decodes (a decoded row holds no newline) or,
+        # failing that, when there are no other newlines
+        n = size // length
+        t, ids, data, ok = _columns(n)
+        _fast_rows(a.reshape(n, length), None, t, ids, data, ok)
+        if ok.all():
+            dlc = np.full(n, 8, dtype=np.int64)
+            return Block(t, ids, dlc, data, np.arange(lineno0, lineno0 + n, dtype=np.int64)), [], n
+        regular = buf.count(b"\n", 0, size) == n
+        starts = np.arange(n, dtype=np.int64) * length
+        nl = starts + (length - 1)
+    if not regular:
+        nl = np.flatnonzero(a == 10)
+        n = len(nl)
+        t, ids, data, ok = _columns(n)
+        starts = np.empty(n, dtype=np.int64)
+        starts[0] = 0
+        starts[1:] = nl[:-1] + 1
+        rowlen = nl - starts + 1
+        for size in np.unique(rowlen).tolist():
+            same = np.flatnonzero(rowlen == size)
+            if size >= 30 and len(same) >= 8:
+                idx = starts[same][:, None] + np.arange(size)[None, :]
+                _fast_rows(a[idx], same, t, ids, data, ok)
     ends = nl - ((nl > starts) & (a[np.maximum(nl - 1, 0)] == 13))
     blank = ends <= starts
     slow = np.flatnonzero(~ok & ~blank)
@@ -141,6 +143,12 @@ def parse_block(buf: bytes, lineno0: int) -> tuple[Block, list[Event], int]:
     return Block(t[sel], ids[sel], dlc[sel], data[sel], sel + lineno0), events, n
 
 
+def _columns(n: int) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.uint8], NDArray[np.bool_]]:
+    """Empty per-line outputs: times, ids, payloads (zeroed: bytes past the DLC are 0), decoded."""
+    return (np.empty(n, dtype=np.float64), np.empty(n, dtype=np.int64), np.zeros((n, 8), dtype=np.uint8),
+            np.zeros(n, dtype=bool))
+
+
 def _layout(row: NDArray[np.uint8]) -> tuple[int, int, int, int] | None:
     """Columns (close paren, hash, data end, CR 0/1) of a canonical line, or None."""
     r = row.tobytes()
@@ -154,83 +162,137 @@ def _layout(row: NDArray[np.uint8]) -> tuple[int, int, int, int] | None:
     return cp, hc, dend, len(r) - 1 - end
 
 
-_HIGH_NIBBLES = np.uint64(0xF0F0F0F0F0F0F0F0)
+_NAME_OK = np.ones(256, dtype=bool)
+"""Bytes the fast path takes in an interface name: any ASCII byte but whitespace (what Python's
+``split`` and ``\\s`` see, ``\\x1c``-``\\x1f`` included: python-can splits a line there). Other
+bytes send the line to :func:`parse_line`."""
+_NAME_OK[[9, 10, 11, 12, 13, 28, 29, 30, 31, 32]] = False
+_NAME_OK[128:] = False
+
+_U = np.uint64
+_ZEROS8 = _U(0x3030303030303030)
+_HIGH = _U(0x8080808080808080)
+_ADD46 = _U(0x4646464646464646)
+_M1 = _U(0x000000FF000000FF)
+_MUL1 = _U(100 + (1000000 << 32))
+_MUL2 = _U(1 + (10000 << 32))
+_HEX_BAD = _U(0xFF00FF00FF00FF00)
+_TWO53 = _U(1 << 53)
+
+# a pair of ASCII characters read as a little-endian uint16 (first character in the low byte) ->
+# the byte value they spell in hex, 0xFFFF when either is not a hex digit
+_HEXPAIR = np.where((_HEX[None, :] < 16) & (_HEX[:, None] < 16),  # [second char, first char]
+                    (_HEX[None, :].astype(np.uint16) << 4) | _HEX[:, None], 0xFFFF).astype(np.uint16).reshape(-1)
 
 
-def _gather_valid(gx: NDArray[np.uint8], cols: list[int]) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-    """Columns ``cols`` of the digit-value matrix ``gx`` -> (n, len(cols)) values and a per-row flag
-    saying every one was a digit (< 16; the tables map anything else to 255). Checked 8 bytes at a
-    time through a uint64 view."""
-    pad = (-len(cols)) % 8
-    vals = np.ascontiguousarray(np.take(gx, cols + [cols[0]] * pad, axis=1))
-    words = vals.view(np.uint64)
-    acc = words[:, 0].copy()
-    for k in range(1, words.shape[1]):
-        acc |= words[:, k]
-    return vals, (acc & _HIGH_NIBBLES) == 0
+def _decimal(digits: NDArray[np.uint8]) -> tuple[NDArray[np.uint64], NDArray[np.bool_]]:
+    """(m, 8K) ASCII bytes, K <= 3 -> (m,) the decimal integer they spell (uint64, exact up to 19
+    digits) and a per-row flag that every byte was a digit.
+
+    Eight digits at a time in one uint64 (SWAR): the word's bytes are in text order, first digit
+    lowest. A byte outside '0'..'9' sets its high bit in ``v - 0x30..``, ``v + 0x46..`` or ``v``
+    itself (ASCII bytes below 0x80 never carry into the next byte). Then '0' is subtracted, adjacent
+    digits fold into 2-digit numbers (``v * 10 + (v >> 8)``), and two multiplications combine the
+    four 2-digit numbers into the 8-digit value."""
+    w = digits.view("<u8")
+    bad = np.zeros(w.shape[0], dtype=np.uint64)
+    acc = np.zeros(w.shape[0], dtype=np.uint64)
+    for k in range(w.shape[1]):
+        v = w[:, k]
+        bad |= v | (v + _ADD46) | (v - _ZEROS8)
+        v = v - _ZEROS8
+        v = v * _U(10) + (v >> _U(8))
+        v = ((v & _M1) * _MUL1 + ((v >> _U(16)) & _M1) * _MUL2) >> _U(32)
+        acc = acc * _U(100_000_000) + v
+    return acc, (bad & _HIGH) == 0
 
 
-def _fast_rows(g: NDArray[np.uint8], gh: NDArray[np.uint8], gd: NDArray[np.uint8],
-               rows: NDArray[np.int64] | None, t: NDArray[np.float64], ids: NDArray[np.int64],
-               data: NDArray[np.uint8], ok: NDArray[np.bool_]) -> None:
-    """Decode the rows of ``g`` (equal-length lines, one per row, newline included; ``gh``/``gd``
-    the same bytes as hex / decimal digit values) that share the first row's canonical layout;
-    fill t, ids, data and ok at ``rows`` (None: all rows, in order)."""
+def _fast_rows(g: NDArray[np.uint8], rows: NDArray[np.int64] | None, t: NDArray[np.float64],
+               ids: NDArray[np.int64], data: NDArray[np.uint8], ok: NDArray[np.bool_]) -> None:
+    """Decode the rows of ``g`` (equal-length lines, one per row, newline included) that share the
+    first row's canonical layout; fill t, ids, data and ok at ``rows`` (None: all rows, in order).
+
+    Every row is checked column-wise: ``(`` ``.`` ``)`` and the spaces around the interface name
+    and ``#`` in place, digits and hex digits where they belong, the suffix and CR if the first row
+    has them. Timestamps: the digits as one integer of micro-seconds (exact below 2**53, checked)
+    divided by 1e6, the correctly rounded double of the text (= ``float(text)``)."""
     lay = _layout(g[0])
     if lay is None:
         lay = _layout(g[len(g) // 2])
     if lay is None:
         return
     cp, hc, dend, cr = lay
+    m = g.shape[0]
     good = ((g[:, 0] == ord("(")) & (g[:, cp] == ord(")")) & (g[:, cp - 7] == ord("."))
             & (g[:, cp + 1] == ord(" ")) & (g[:, hc - 4] == ord(" ")) & (g[:, hc] == ord("#")))
+    for col in range(cp + 2, hc - 4):  # the interface name: no whitespace (python-can splits there)
+        good &= _NAME_OK[g[:, col]]
     if cr:
         good &= g[:, -2] == 13
     if dend != g.shape[1] - 1 - cr:
-        good &= (g[:, dend] == ord(" ")) & np.isin(g[:, dend + 1], list(b"RTrt"))
+        low = g[:, dend + 1] | 0x20  # R T r t
+        good &= (g[:, dend] == ord(" ")) & ((low == ord("r")) | (low == ord("t")))
+    # timestamp: the integer and fraction digits right-aligned in 8K bytes after leading '0's
     w = cp - 8
-    dec, dec_ok = _gather_valid(gd, [*range(1, cp - 7), *range(cp - 6, cp)])
-    hexv, hex_ok = _gather_valid(gh, [*range(hc - 3, hc), *range(hc + 1, hc + 17)])
-    good &= dec_ok & hex_ok
-    # micro-seconds since the epoch: every partial sum is an integer below 2**53, so exact in float64
-    total = dec[:, :w + 6].astype(np.float64) @ (10.0 ** np.arange(w + 5, -1, -1))
-    good &= total < float(1 << 53)
+    width = 8 * ((w + 6 + 7) // 8)
+    pad = width - (w + 6)
+    dig = np.empty((m, width), dtype=np.uint8)
+    dig[:, :pad] = ord("0")
+    dig[:, pad:pad + w] = g[:, 1:cp - 7]
+    dig[:, pad + w:] = g[:, cp - 6:cp]
+    micros, dec_ok = _decimal(dig)
+    good &= dec_ok & (micros < _TWO53)
+    # payload: 8 hex pairs through the pair table; the id: 3 hex digits
+    pairs = np.take(_HEXPAIR, g[:, hc + 1:hc + 17].view("<u2"))
+    pw = pairs.view(np.uint64)
+    good &= ((pw[:, 0] | pw[:, 1]) & _HEX_BAD) == 0
+    h = np.take(_HEX, g[:, hc - 3:hc])
+    good &= ((h[:, 1] | h[:, 2]) < 16) & (h[:, 0] < 8)  # a standard id is at most 7FF
+    can_id = (h[:, 0].astype(np.int64) << 8) | (h[:, 1].astype(np.int64) << 4) | h[:, 2]
     if rows is None and good.all():
-        t[:] = total / 1e6
-        ids[:] = hexv[:, :3].astype(np.int64) @ np.array([256, 16, 1], dtype=np.int64)
-        data[:] = (hexv[:, 3:19:2] << 4) | hexv[:, 4:19:2]
+        t[:] = micros.astype(np.float64) / 1e6
+        ids[:] = can_id
+        data[:] = pairs
         ok[:] = True
         return
     if rows is None:
-        rows = np.arange(len(g))
+        rows = np.arange(m)
     sel = rows[good]
-    total, hexv = total[good], hexv[good]
-    t[sel] = total / 1e6
-    ids[sel] = hexv[:, :3].astype(np.int64) @ np.array([256, 16, 1], dtype=np.int64)
-    data[sel] = (hexv[:, 3:19:2] << 4) | hexv[:, 4:19:2]
+    t[sel] = micros[good].astype(np.float64) / 1e6
+    ids[sel] = can_id[good]
+    data[sel] = pairs[good]
     ok[sel] = True
 
 
 def iter_blocks(fh: IO[bytes], block_bytes: int = BLOCK_BYTES) -> Iterator[tuple[Block, list[Event], int]]:
-    """Yield (frames, events, lines) per block of a binary candump stream (read1: pipes stream)."""
-    rest = b""
+    """Yield (frames, events, lines) per block of a binary candump stream.
+
+    Reads with ``readinto1`` (pipes stream: whatever is available, at most a block) into one
+    buffer reused for every block, so the log's bytes are copied once and no fresh memory is
+    touched per block; the incomplete last line of a block moves to the buffer's front."""
+    buf = bytearray(block_bytes)
+    keep = 0  # bytes of an incomplete line at the buffer's front
     lineno = 1
-    reader = getattr(fh, "read1", fh.read)
+    reader = getattr(fh, "readinto1", None) or fh.readinto  # type: ignore[attr-defined]
     while True:
-        chunk = reader(block_bytes)
-        if not chunk:
-            break
-        buf = rest + chunk
-        cut = buf.rfind(b"\n")
-        if cut < 0:
-            rest = buf
-            if len(rest) > 16 * block_bytes:
+        if keep == len(buf):  # a line longer than the buffer
+            if len(buf) >= 16 * block_bytes:
                 raise ValueError("no line break in a very long stretch of input")
+            buf = buf + bytearray(len(buf))
+        with memoryview(buf) as view, view[keep:] as free:
+            got = reader(free)
+        if not got:
+            break
+        end = keep + got
+        cut = buf.rfind(b"\n", 0, end)
+        if cut < 0:
+            keep = end
             continue
-        rest = buf[cut + 1:]
-        block, events, nlines = parse_block(buf[:cut + 1], lineno)
+        block, events, nlines = parse_block(buf, lineno, cut + 1)
         lineno += nlines
+        keep = end - cut - 1
+        buf[:keep] = buf[cut + 1:end]
         yield block, events, nlines
-    if rest:
-        block, events, nlines = parse_block(rest + b"\n", lineno)
+    if keep:
+        block, events, nlines = parse_block(bytes(buf[:keep]) + b"\n", lineno)
         yield block, events, nlines

@@ -50,33 +50,52 @@ class HealthTracker:
 
     def add(self, t_s: NDArray[np.float64], cam: NDArray[np.int64], slot: NDArray[np.int64],
             pts: NDArray[np.int64], absent_a: NDArray[np.bool_], absent_b: NDArray[np.bool_]) -> None:
-        """One block of camera frames: times (N,) s, camera ids, first slots, (N, 4) points, masks."""
-        if len(t_s) == 0:
+        """One block of camera frames: times (N,) s, camera ids (>= 0), first slots, (N, 4) points
+        x_a y_a x_b y_b (0..65535), absent masks (N,) per slot pair."""
+        n = len(t_s)
+        if n == 0:
             return
-        # camera ids fit in 16 bits, where numpy's stable sort is a radix sort (linear time)
-        order = np.argsort(cam.astype(np.int16), kind="stable")
-        cs, t = cam[order], t_s[order]
-        n = len(cs)
-        starts = np.concatenate([[0], np.flatnonzero(np.diff(cs)) + 1])
-        ends = np.concatenate([starts[1:], [n]])
-        ids = cs[starts].tolist()
-        aa, ab = absent_a[order], absent_b[order]
-        p = pts[order]
-        absent = np.add.reduceat(aa.astype(np.int64) + ab, starts).tolist()
-        odd = np.add.reduceat((slot[order] == 2).astype(np.int64), starts).tolist()
-        big, small = np.int64(1 << 30), np.int64(-1)
-        lo = [np.minimum(np.minimum.reduceat(np.where(aa, big, p[:, k]), starts),
-                         np.minimum.reduceat(np.where(ab, big, p[:, k + 2]), starts)).tolist() for k in (0, 1)]
-        hi = [np.maximum(np.maximum.reduceat(np.where(aa, small, p[:, k]), starts),
-                         np.maximum.reduceat(np.where(ab, small, p[:, k + 2]), starts)).tolist() for k in (0, 1)]
+        c = np.asarray(cam).astype(np.intp)
+        size = int(c.max()) + 1
+        every = np.bincount(c, minlength=size)
+        present_ids = np.flatnonzero(every)
+        ids = present_ids.tolist()
+        counts = every[present_ids]
+        aa, ab = np.asarray(absent_a, dtype=bool), np.asarray(absent_b, dtype=bool)
+        # per camera sums and extremes straight from the frame order (bincount, ufunc.at): no gather
+        absent = np.bincount(c, weights=aa.view(np.uint8) + ab.view(np.uint8), minlength=size)
+        odd = np.bincount(c, weights=np.asarray(slot) == 2, minlength=size)
+        # lowest and highest present x and y over both slots, branch-free: an absent slot's value
+        # gets 2**30 added for the minimum and subtracted for the maximum (coordinates < 2**16)
+        q = np.asarray(pts).astype(np.int32)
+        fa = aa.view(np.uint8).astype(np.int32) << 30
+        fb = ab.view(np.uint8).astype(np.int32) << 30
+        lo_all = np.full((2, size), 1 << 30, dtype=np.int32)
+        hi_all = np.full((2, size), -1, dtype=np.int32)
+        for k in (0, 1):
+            va, vb = q[:, k], q[:, k + 2]
+            np.minimum.at(lo_all[k], c, np.minimum(va + fa, vb + fb))
+            np.maximum.at(hi_all[k], c, np.maximum(va - fa, vb - fb))
+        lo = lo_all[:, present_ids].T.tolist()
+        hi = hi_all[:, present_ids].T.tolist()
+        absent = absent[present_ids].astype(np.int64).tolist()
+        odd = odd[present_ids].astype(np.int64).tolist()
+        # frames of each camera in receive order (camera ids fit in 16 bits, where numpy's stable
+        # sort is a radix sort): times for first / last frame and the gaps between frames
+        order = np.argsort(c.astype(np.int16), kind="stable")
+        ends = np.cumsum(counts)
+        starts = ends - counts
+        cs = np.repeat(present_ids, counts)
+        counts = counts.tolist()
+        t = np.asarray(t_s, dtype=np.float64)[order]
         gap = np.empty(n)
-        gap[1:] = np.diff(t)
+        np.subtract(t[1:], t[:-1], out=gap[1:])
         gap[starts] = 0.0
-        for j, c in enumerate(ids):
-            st = self.cams.setdefault(int(c), _Cam())
+        for j, cid in enumerate(ids):
+            st = self.cams.setdefault(int(cid), _Cam())
             if st.last_s is not None:
                 gap[starts[j]] = t[starts[j]] - st.last_s
-            count = int(ends[j] - starts[j])
+            count = counts[j]
             st.frames += count
             st.absent += absent[j]
             st.points += 2 * count - absent[j]
@@ -85,9 +104,9 @@ class HealthTracker:
             if st.first_s is None:
                 st.first_s = float(t[starts[j]])
             st.last_s = float(t[ends[j] - 1])
-            st.lo = [min(st.lo[0], lo[0][j]), min(st.lo[1], lo[1][j])]
-            if hi[0][j] >= 0:
-                st.hi = [max(st.hi[0], hi[0][j]), max(st.hi[1], hi[1][j])]
+            st.lo = [min(st.lo[0], lo[j][0]), min(st.lo[1], lo[j][1])]
+            if hi[j][0] >= 0:  # some slot was present
+                st.hi = [max(st.hi[0], hi[j][0]), max(st.hi[1], hi[j][1])]
         for i in np.flatnonzero(gap > self.silence_s).tolist():
             st = self.cams[int(cs[i])]
             st.silent_count += 1

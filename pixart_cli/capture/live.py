@@ -16,12 +16,11 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
 from pixart_cli.capture.logs import messages_to_block
-from pixart_cli.capture.sink import Block, Event, Sink, Tally
+from pixart_cli.capture.sink import Block, Event, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone, ChunkedSlcan
 from pixart_cli.capturefile import CaptureWriter
 from pixart_cli.errors import PixartError, RuntimeFailure, UsageError
@@ -39,19 +38,6 @@ BACKOFF_S = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 READ_TIMEOUT_S = 0.05
 MAX_BATCH = 8192
 BATCH_WAIT_S = 0.02
-
-
-@dataclass
-class ProgressInfo:
-    """What a progress line shows."""
-
-    frames: int
-    elapsed_s: float
-    per_camera: dict[int, int]
-
-    @property
-    def rate_fps(self) -> float:
-        return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
 
 def kernel_filters(rig: Rig | None) -> list[dict[str, Any]]:

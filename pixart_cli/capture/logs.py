@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import gzip
 import logging
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -29,7 +29,7 @@ FAST_FORMATS = ("candump",)
 
 MESSAGES_PER_BLOCK = 50_000
 
-BlockIter = Iterator[tuple[Block, list[Event], int]]
+BlockIter = Generator[tuple[Block, list[Event], int], None, None]
 
 
 def python_can_formats() -> dict[str, Any]:

@@ -125,14 +125,28 @@ class Tally:
         log.debug("%s: %s", self.name, text)
 
 
+@dataclass
+class ProgressInfo:
+    """What a progress line shows."""
+
+    frames: int
+    elapsed_s: float
+    per_camera: dict[int, int]
+
+    @property
+    def rate_fps(self) -> float:
+        return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+
 class Sink:
     """Decodes blocks, keeps counts and health, buffers frames and writes them as chunks.
 
     ``rig`` None means the default mapping (base 0x64, 16 cameras, y1023). Camera ids are decoded
     for ``max(16, highest rig camera id + 1)`` cameras so that a camera missing from the rig is
-    still recognised (and reported with ``in_rig`` false)."""
+    still recognised (and reported with ``in_rig`` false). ``writer`` may be None until the first
+    :meth:`flush` (a replay opens its file once the log's hash is known)."""
 
-    def __init__(self, writer: CaptureWriter, rig: Rig | None, tally: Tally) -> None:
+    def __init__(self, writer: CaptureWriter | None, rig: Rig | None, tally: Tally) -> None:
         self.writer = writer
         self.tally = tally
         self.base_id = rig.can.base_id if rig is not None else protocol.Mapping().base_id
@@ -185,35 +199,57 @@ class Sink:
             other, counts = np.unique(ids[~is_cam], return_counts=True)
             for i, c in zip(other.tolist(), counts.tolist(), strict=True):
                 self.tally.unknown_ids[f"{i:03X}"] += c
-        cam, slot, _ = protocol.decode_ids(ids, self.base_id, self.n_ids)
-        pts = protocol.decode_payloads(block.data)
-        absent_a = np.asarray(protocol.is_absent(pts[:, 0], pts[:, 1], self.absent_rule)) | ~is_cam
-        absent_b = np.asarray(protocol.is_absent(pts[:, 2], pts[:, 3], self.absent_rule)) | ~is_cam
+        offset = ids - self.base_id
+        cam = offset >> 1  # floor division by 2 (arithmetic shift), as protocol.decode_ids
+        slot = (offset & 1) << 1
+        # (N, 8) bytes read as four big-endian uint16 per row (protocol.decode_payloads)
+        pts = np.ascontiguousarray(block.data, dtype=np.uint8).view(">u2").astype(np.int64)
+        absent_a = np.asarray(protocol.is_absent(pts[:, 0], pts[:, 1], self.absent_rule))
+        absent_b = np.asarray(protocol.is_absent(pts[:, 2], pts[:, 3], self.absent_rule))
+        all_cam = bool(is_cam.all())
+        if not all_cam:
+            absent_a = absent_a | ~is_cam
+            absent_b = absent_b | ~is_cam
         n_cam = int(is_cam.sum())
-        present = 2 * n_cam - int(absent_a[is_cam].sum()) - int(absent_b[is_cam].sum())
+        present = 2 * n_cam - int(np.count_nonzero(absent_a[is_cam] if not all_cam else absent_a)) \
+            - int(np.count_nonzero(absent_b[is_cam] if not all_cam else absent_b))
         self.points += present
         self.absent_points += 2 * n_cam - present
-        self.health.add(block.t_s[is_cam], cam[is_cam], slot[is_cam], pts[is_cam],
-                        absent_a[is_cam], absent_b[is_cam])
+        if all_cam:
+            self.health.add(block.t_s, cam, slot, pts, absent_a, absent_b)
+        else:
+            self.health.add(block.t_s[is_cam], cam[is_cam], slot[is_cam], pts[is_cam],
+                            absent_a[is_cam], absent_b[is_cam])
         self.frames += len(block)
         self.end_time_s = float(block.t_s[-1])
         self._pending.append(ChunkArrays(block.t_s, ids, block.dlc, block.data, cam, slot, pts,
                                          ~is_cam, absent_a, absent_b))
         self._pending_n += len(block)
 
-    def flush(self) -> None:
-        """Write the buffered frames as one chunk line."""
+    def flush(self, min_frames: int | None = None) -> None:
+        """Write the buffered frames as one chunk line; with ``min_frames``, as one chunk per run
+        of at least that many frames (in order; the rest goes into the last chunk)."""
         if not self._pending:
             return
-        parts = self._pending
-        if len(parts) == 1:
-            arrays = parts[0]
-        else:
-            arrays = ChunkArrays(*(np.concatenate([getattr(p, f) for p in parts])
-                                   for f in ChunkArrays.__dataclass_fields__))
+        if self.writer is None:
+            raise RuntimeError("Sink.flush before a writer was set")
+        groups: list[list[ChunkArrays]] = [[]]
+        count = 0
+        for part in self._pending:
+            if min_frames is not None and count >= min_frames:
+                groups.append([])
+                count = 0
+            groups[-1].append(part)
+            count += len(part.t_s)
         self._pending = []
         self._pending_n = 0
-        self.writer.write_chunk_arrays(arrays)
+        for parts in groups:
+            if len(parts) == 1:
+                arrays = parts[0]
+            else:
+                arrays = ChunkArrays(*(np.concatenate([getattr(p, f) for p in parts])
+                                       for f in ChunkArrays.__dataclass_fields__))
+            self.writer.write_chunk_arrays(arrays)
 
     def finish(self) -> None:
         """Write everything still buffered (call before the trailer)."""

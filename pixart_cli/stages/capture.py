@@ -10,16 +10,14 @@ from __future__ import annotations
 
 import itertools
 import logging
-import queue
 import threading
 import time
-from collections.abc import Callable, Generator, Iterator
+from collections.abc import Callable
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
-from pixart_cli.capture.live import ProgressInfo, live
 from pixart_cli.capture.logs import detect_format, iter_log
-from pixart_cli.capture.sink import Sink, Tally
+from pixart_cli.capture.sink import ProgressInfo, Sink, Tally
 from pixart_cli.capturefile import CaptureWriter
 from pixart_cli.errors import PixartError
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
@@ -31,6 +29,9 @@ __all__ = ["replay", "live", "make_header", "ProgressInfo", "CHUNK_FRAMES"]
 
 CHUNK_FRAMES = 65_536
 """Frames per chunk line when replaying a log."""
+
+MAX_WAIT_CHUNKS = 2
+"""Chunks a replay may buffer while the log's hash (needed for the header) is still computed."""
 
 
 def make_header(source: dict[str, Any], rig: Rig | None, start_time_s: float | None,
@@ -54,13 +55,34 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     trailer (``stop_reason`` ``invalid``)."""
     name = io.display_name(source)
     fmt = detect_format(source, fmt)
-    blocks = _prefetch(iter_log(source, fmt))
-    first = next(blocks, None)
+    # the log's SHA-256 (for the header) is computed in a thread while the first blocks are parsed
+    # and decoded (hashlib releases the GIL, so on two cores it costs little wall time); the file is
+    # opened, header first, when the first chunk is due
+    digest: list[str | None] = [None]
+
+    def hash_log() -> None:
+        digest[0] = io.sha256_file(source)
+
+    hasher = threading.Thread(target=hash_log, name="pixart-sha256", daemon=True)
+    hasher.start()
+    blocks = iter_log(source, fmt)
+    try:
+        first = next(blocks, None)  # an unreadable log fails here, before any file is written
+    except BaseException:
+        hasher.join()
+        raise
     start = float(first[0].t_s[0]) if first is not None and len(first[0]) else None
-    src = {"kind": "log", "path": name, "format": fmt, "sha256": io.sha256_file(source)}
     tally = Tally(name=name, unit="line" if fmt == "candump" else "message", strict=strict)
-    writer = CaptureWriter(output, make_header(src, rig, start, argv), fsync=False)
-    sink = Sink(writer, rig, tally)
+    sink = Sink(None, rig, tally)
+
+    def open_writer() -> CaptureWriter:
+        if sink.writer is None:
+            hasher.join()
+            src = {"kind": "log", "path": name, "format": fmt, "sha256": digest[0]}
+            sink.writer = CaptureWriter(output, make_header(src, rig, start, argv), fsync=False,
+                                        background_sync=True)
+        return sink.writer
+
     lines = 0
     t0 = time.monotonic()
     trailer: CaptureTrailer | None = None
@@ -68,11 +90,16 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         for block, events, n in itertools.chain([first] if first is not None else [], blocks):
             sink.add(block, events)
             lines += n
-            if sink.pending >= chunk_frames:
-                sink.flush()
+            # a chunk is due; while the hash is still running (and at most MAX_WAIT_CHUNKS are
+            # buffered) keep decoding, then write what is buffered as chunks of >= chunk_frames
+            if sink.pending >= chunk_frames and (sink.writer is not None or not hasher.is_alive()
+                                                 or sink.pending >= MAX_WAIT_CHUNKS * chunk_frames):
+                open_writer()
+                sink.flush(chunk_frames)
             if on_progress is not None:
                 on_progress(ProgressInfo(sink.frames, time.monotonic() - t0, dict(sink.health_counts())))
-        sink.finish()
+        open_writer()
+        sink.flush(chunk_frames)
         trailer = sink.trailer("end", lines=lines)
     except PixartError as exc:
         trailer = sink.trailer("invalid", lines=lines, error=str(exc))
@@ -82,7 +109,8 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         raise
     finally:
         blocks.close()
-        sink.finish()
+        writer = open_writer()
+        sink.flush(chunk_frames)
         if trailer is not None:  # an internal error leaves a file without trailer ("interrupted")
             writer.write_trailer(trailer)
         writer.close()
@@ -90,41 +118,17 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     return trailer
 
 
-_END = object()
+def live(interface: str, channel: str | None, rig: Rig | None, output: str, *,
+         bitrate: int | None = None, duration_s: float | None = None, max_frames: int | None = None,
+         strict: bool = False, reconnect: bool = False, slcan_reader: str = "chunked",
+         stop: threading.Event | None = None, on_progress: Callable[[ProgressInfo], None] | None = None,
+         flush_s: float = 1.0, bus_kwargs: dict[str, Any] | None = None, argv: list[str] | None = None,
+         use_filters: bool = True) -> CaptureTrailer:
+    """Capture a live bus into ``output``: :func:`pixart_cli.capture.live.live` (imported on first
+    use, so a replay does not load the live readers)."""
+    from pixart_cli.capture import live as live_mod
 
-
-def _prefetch(items: Iterator[Any], depth: int = 2) -> Generator[Any, None, None]:
-    """Run ``items`` (reading and parsing the log) in a thread, ``depth`` blocks ahead, so parsing
-    overlaps decoding and writing (numpy releases the GIL in its loops: ~20 % faster on 2 cores).
-    Exceptions are re-raised here; closing the generator stops the thread."""
-    q: queue.Queue[Any] = queue.Queue(maxsize=depth)
-    halt = threading.Event()
-
-    def run() -> None:
-        try:
-            for item in items:
-                while not halt.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if halt.is_set():
-                    return
-            q.put(_END)
-        except BaseException as exc:  # handed to the consumer, which re-raises it
-            q.put(exc)
-
-    thread = threading.Thread(target=run, name="pixart-replay-parse", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = q.get()
-            if item is _END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        halt.set()
-        thread.join(timeout=5)
+    return live_mod.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration_s,
+                         max_frames=max_frames, strict=strict, reconnect=reconnect,
+                         slcan_reader=slcan_reader, stop=stop, on_progress=on_progress, flush_s=flush_s,
+                         bus_kwargs=bus_kwargs, argv=argv, use_filters=use_filters)
