@@ -391,7 +391,12 @@ def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, full: boo
         if last and status.header is not None:
             status.torn_last_line = True
             return
+        if status.header is None:
+            raise InvalidInput(f"{name}: {_not_a_capture(raw)}") from None
         raise InvalidInput(f"{name}: line {lineno}: not valid JSON: {exc.msg}") from None
+    if status.header is None and isinstance(obj, dict) and "schema_version" in obj:
+        raise InvalidInput(f"{name}: expected a capture (pixart.capture/1 JSON Lines from "
+                           f"`pixart capture`), got a {obj['schema_version']} file")
     if not isinstance(obj, dict) or "type" not in obj:
         raise InvalidInput(f"{name}: line {lineno}: expected an object with a 'type' key")
     kind = obj["type"]
@@ -415,6 +420,18 @@ def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, full: boo
     else:
         raise InvalidInput(f"{name}: line {lineno}: type: unknown line type {kind!r}, "
                            "expected header, chunk or trailer")
+
+
+def _not_a_capture(first_line: bytes) -> str:
+    """Why a file whose first line is not JSON is not a capture, in words a user can act on."""
+    text = first_line.strip()
+    if text.startswith((b"(", b"date ", b"LOGG")) or b"#" in text[:40]:
+        hint = "it looks like a CAN log: run `pixart capture --from-log FILE -o raw.json` first"
+    elif text[:1] in (b"{", b"["):
+        hint = "it looks like a whole-document JSON file (blinks, sets, result, ...), not a capture"
+    else:
+        hint = "the first line is not JSON"
+    return f"not a capture file (JSON Lines written by `pixart capture`): {hint}"
 
 
 def _check_columns(obj: dict[str, Any], name: str, lineno: int) -> None:
