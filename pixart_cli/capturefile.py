@@ -394,7 +394,8 @@ def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, full: boo
         if status.header is None:
             raise InvalidInput(f"{name}: {_not_a_capture(raw)}") from None
         raise InvalidInput(f"{name}: line {lineno}: not valid JSON: {exc.msg}") from None
-    if status.header is None and isinstance(obj, dict) and "schema_version" in obj:
+    if status.header is None and isinstance(obj, dict) and "schema_version" in obj \
+            and obj.get("type") != "header":
         raise InvalidInput(f"{name}: expected a capture (pixart.capture/1 JSON Lines from "
                            f"`pixart capture`), got a {obj['schema_version']} file")
     if not isinstance(obj, dict) or "type" not in obj:
