@@ -56,11 +56,11 @@ def test_bad_inputs_exit_with_one_line(tmp_path: Path, sample_rig_path: Path) ->
     assert "empty file" in res.output and res.output.count("\n") == 1
     # a rig file is not a capture (indented: not JSON Lines; one line: no line type)
     res = run_cli(["filter", sample_rig_path, "--rig", sample_rig_path, "-o", out], expect=3)
-    assert "line 1: not valid JSON" in res.output
+    assert "not a capture file" in res.output and "whole-document JSON" in res.output
     one_line = tmp_path / "rig1.json"
     one_line.write_bytes(io.dump_json(io.read_json(sample_rig_path)).replace(b"\n", b"") + b"\n")
     res = run_cli(["filter", one_line, "--rig", sample_rig_path, "-o", out], expect=3)
-    assert "line 1: expected an object with a 'type' key" in res.output
+    assert "expected a capture (pixart.capture/1 JSON Lines" in res.output and "pixart.rig/1" in res.output
     # a capture whose only blob is static: no blink
     raw = _capture(tmp_path, sample_rig_path, Scene(blobs=[Blob(0, 0.0, 5.0, 100, 100)]))
     res = run_cli(["filter", raw, "--rig", sample_rig_path, "-o", out], expect=1)

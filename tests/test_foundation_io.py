@@ -131,7 +131,7 @@ def test_wrong_kind_of_file_is_named(tmp_path: Path) -> None:
 @pytest.mark.parametrize("content,expected", [
     (b'{\n  "schema_version": "pixart.sets/1"\n}\n', "looks like a whole-document JSON file"),
     (b"(1765000000.000001) slcan0 068#0331027701B20273\n", "looks like a CAN log: run `pixart capture"),
-    (b'{"schema_version": "pixart.rig/1"}\n', "expected a capture (pixart.capture/1 JSON Lines"),
+    (b'{"schema_version": "pixart.rig/1"}\n', r"expected a capture \(pixart.capture/1 JSON Lines"),
 ])
 def test_wrong_file_for_a_capture_reader_is_named(tmp_path: Path, content: bytes, expected: str) -> None:
     from pixart_cli.capturefile import read_capture
