@@ -1,8 +1,9 @@
 """``pixart solve``: a visgeom job to a calibration :class:`Result` (docs/job_solve.md).
 
 parse (calib.jobio, calib.images) -> initialise (calib.init: PnP with mirror choice, spanning tree)
--> Problem (calib.build) -> ``pixart_cli.solver.solve`` -> weak directions handled (beta fixed and
-re-solved where only alpha*beta is determined) -> Result with gates, warnings, residuals.
+-> Problem (calib.build) -> ``pixart_cli.solver.solve`` -> weak directions handled (EUCM beta fixed
+and re-solved where only alpha*beta is determined; on any model one parameter held per intrinsic
+direction that is flat in the image, calib.weak) -> Result with gates, warnings, residuals.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from pixart_cli import __version__, geometry
-from pixart_cli.calib import diagnose
+from pixart_cli.calib import diagnose, weak
 from pixart_cli.calib import relative as relmod
 from pixart_cli.calib.build import Mapping, build_problem
 from pixart_cli.calib.init import split_chain, starts
@@ -71,23 +72,23 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
             fixed[k][1] = True
             notes.append((k, "alpha_zero"))
     tried = starts(pj, values)
-    best: tuple[Solution, list[tuple[int, str]], Mapping, str] | None = None
+    best: tuple[Solution, list[tuple[int, str]], Mapping, str, list[weak.Hold]] | None = None
     for label, poses, seq_T in tried:
         problem, mp = build_problem(pj, values, fixed, poses, seq_T)
         if not problem.blocks:
             raise SolveFailed(f"{name}: no observation could be initialised (PnP failed everywhere)")
-        sol_k, refix_k = _solve_handled(problem, options)
+        sol_k, refix_k, holds_k = solve_handled(problem, options)
         log.info("start from %s: final cost %.6g, sigma2 %.3g", label, sol_k.final_cost, sol_k.sigma2)
         if best is None or sol_k.final_cost < best[0].final_cost:
-            best = (sol_k, refix_k, mp, label)
+            best = (sol_k, refix_k, mp, label, holds_k)
         if not sol_k.sigma2 > SIGMA2_RETRY:   # residuals at the stated noise: no other start needed
             break
     assert best is not None
-    sol, refixed, mp, _ = best
+    sol, refixed, mp, _, holds = best
     inv = {v: k for k, v in mp.cam.items()}
     notes += [(inv[k], why) for k, why in refixed]
     result = assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
-                      inputs=_inputs(pj, inputs))
+                      inputs=_inputs(pj, inputs), holds=holds)
     if cross_validate:
         result.cross_validation = _cross_validate(pj, sol, mp, options)
     return result
@@ -107,9 +108,15 @@ def _inputs(pj: ParsedJob, given: list[InputFile] | None) -> list[InputFile]:
     return out
 
 
-def _solve_handled(problem: Problem, options: SolveOptions | None) -> tuple[Solution, list[tuple[int, str]]]:
-    """Solve; where only alpha*beta (or nothing of beta) is determined, fix beta and re-solve."""
+def solve_handled(problem: Problem, options: SolveOptions | None
+                  ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
+    """Solve with the weak intrinsic directions handled: a probe solve, then EUCM beta fixed where
+    only alpha*beta (or nothing of beta) is determined (``(camera, reason)`` pairs), then on every
+    other camera one parameter held per entangled or unobservable intrinsic direction
+    (:mod:`pixart_cli.calib.weak`) unless the projections show it (then released: ``kept`` False);
+    re-solved when anything was held. ``problem`` is updated in place."""
     opts = options or default_options()
+    start = [np.asarray(c.values, dtype=float).copy() for c in problem.cameras]
     beta0 = [float(c.values[1]) if c.model == "eucm" else None for c in problem.cameras]
     probe = dataclasses.replace(opts, max_iterations=min(PROBE_ITERATIONS, opts.max_iterations))
     sol = solve(problem, probe)
@@ -129,8 +136,30 @@ def _solve_handled(problem: Problem, options: SolveOptions | None) -> tuple[Solu
             cam.values[0] = float(np.clip(cam.values[0] * cam.values[1] / b0, 0.0, 1.0))
             cam.values[1] = b0
         log.info("camera %s: beta fixed (%s), re-solving", cam.name, why)
-    if refix or not sol.success:
+    skip = {k for k, _ in refix}
+    holds: list[weak.Hold] = []
+    resolved = False   # sol is the solution of the current holds
+    for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
+        more = weak.plan(sol.problem, sol, start, skip=skip)
+        if not more:
+            break
+        weak.apply(sol.problem, more)
+        held = solve(sol.problem, probe)
+        bad = weak.costly(sol, held, more)   # the data measure these: the hold would bias the model
+        if bad:
+            weak.release(sol.problem, [h for h in more if h.camera in bad])
+            skip |= bad
+            held = solve(sol.problem, probe)
+        sol, resolved = held, True
+        holds += more
+    if refix or resolved or not sol.success:
         sol = solve(sol.problem, opts)
+    return sol, refix, holds
+
+
+def _solve_handled(problem: Problem, options: SolveOptions | None) -> tuple[Solution, list[tuple[int, str]]]:
+    """:func:`solve_handled` without the generic holds' list (kept for existing callers)."""
+    sol, refix, _ = solve_handled(problem, options)
     return sol, refix
 
 
@@ -176,8 +205,9 @@ def relative(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, st
 
 def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
              max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
-             inputs: list[InputFile] | None) -> Result:
-    """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job."""
+             inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None) -> Result:
+    """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
+    ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
     problem = sol.problem
     idx = diagnose.index_of(sol)
     sig = diagnose.sigmas(sol)
@@ -189,6 +219,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     residuals, per_cam = _residual_table(pj, sol, mp)
     warnings: list[Warning_] = []
     determined: list[dict[str, Any]] = []
+    removed: list[dict[str, Any]] = []   # extra.determined: every direction removed by a hold
     note_of = dict(notes)
     cams_out: list[ResultCamera] = []
     for k, spec in enumerate(pj.cams):
@@ -233,6 +264,14 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
             w, d = diagnose.alpha_beta_warning(spec.name, note_of[k], a, b, s_ab)
             warnings.append(w)
             determined.append(d)
+            removed.append({"camera": spec.name, "model": spec.model,
+                            "level": "unobservable" if note_of[k] == "alpha_zero" else "entangled",
+                            "held": "beta", "held_value": b, "combination": d["name"],
+                            "value": d["value"], "sigma": d["sigma"],
+                            "direction": None})
+    hold_w, hold_d = weak.report(holds or [], sol)
+    warnings += hold_w
+    removed += hold_d
     mo = gates.get("min_observations")
     min_obs = DEFAULT_MIN_OBSERVATIONS if mo is None else int(mo)
     for c in cams_out:
@@ -255,6 +294,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
                    "minimum shows this too: give better pose guesses or --init-from an earlier result",
             cameras=[]))
     explained = {f"{pj.cams[k].name}.{p}" for k, _ in notes for p in ("alpha", "beta")}
+    explained |= weak.explained(holds or [])
     warnings += diagnose.weak_warnings(sol, explained)
     used = [r for r in residuals if not r.outlier]
     d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
@@ -271,7 +311,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
                                 message=str(sol.message), iterations=int(sol.iterations),
                                 initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
                                 seconds=_finite(sol.seconds)),
-        extra={"determined_combinations": determined, "sigma2": _finite(sol.sigma2),
+        extra={"determined_combinations": determined, "determined": removed, "sigma2": _finite(sol.sigma2),
                "intrinsics_covariance": _intrinsics_covariance(pj, sol),
                "rms_per_coordinate_px": None if rms is None else rms / np.sqrt(2.0),
                "loss": pj.loss, "outlier_rounds": int(sol.outlier_rounds)},
