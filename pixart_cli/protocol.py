@@ -103,12 +103,3 @@ def id_mask_filters(lo: int, hi: int, id_bits: int = 11) -> list[tuple[int, int]
         pairs.append((lo, full & ~(size - 1)))
         lo += size
     return pairs
-
-
-def encode_payloads(points: NDArray[np.int64]) -> NDArray[np.uint8]:
-    """(N, 4) coordinates x_a, y_a, x_b, y_b -> (N, 8) big-endian payload bytes (inverse of decode_payloads)."""
-    p = np.asarray(points, dtype=np.int64).reshape(-1, 4)
-    out = np.empty((p.shape[0], 8), dtype=np.uint8)
-    out[:, 0::2] = (p >> 8) & 0xFF
-    out[:, 1::2] = p & 0xFF
-    return out

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
+from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.capture.logs import messages_to_block
 from pixart_cli.capture.sink import Block, Event, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone, ChunkedSlcan
@@ -33,7 +34,6 @@ FILTER_INTERFACES = frozenset({"socketcan", "kvaser", "pcan", "vector", "ixxat",
 """Interfaces whose ``can_filters`` run in the kernel or the adaptor (others would filter in Python,
 which saves nothing and hides ids missing from the rig)."""
 
-SLCAN_READERS = ("chunked", "python-can")
 BACKOFF_S = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 READ_TIMEOUT_S = 0.05
 MAX_BATCH = 8192

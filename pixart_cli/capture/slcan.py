@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from typing import Any
 
 import numpy as np
 
@@ -208,10 +207,3 @@ def _slow_line(line: bytes) -> tuple[int, bytes] | tuple[str, str, int] | None:
     except (ValueError, IndexError):
         return ("malformed", f"bad slcan line {text[:30]!r}", 0)
     return ("malformed", f"unknown slcan line {text[:30]!r}", 0)
-
-
-def open_python_can_slcan(channel: str, bitrate: int | None, **kwargs: Any) -> Any:
-    """python-can's own slcan bus (the byte-at-a-time reader), for comparison."""
-    import can
-
-    return can.Bus(interface="slcan", channel=channel, bitrate=bitrate, **kwargs)

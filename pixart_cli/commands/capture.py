@@ -6,7 +6,16 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import argv, is_tty, load_rig, output_option, rig_option, summary
+from pixart_cli.capture import SLCAN_READERS
+from pixart_cli.commands.common import (
+    argv,
+    finite_float,
+    is_tty,
+    load_rig,
+    output_option,
+    rig_option,
+    summary,
+)
 
 
 def _interfaces() -> list[str]:
@@ -29,14 +38,14 @@ def _interfaces() -> list[str]:
               help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...).")
 @click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0.")
 @click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s.")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), metavar="S",
+@click.option("--duration", type=finite_float(min=0, min_open=True), metavar="S",
               help="Live: stop after S seconds.")
 @click.option("--frames", "max_frames", type=click.IntRange(min=1), metavar="N",
               help="Live: stop after N frames stored.")
 @click.option("--strict", is_flag=True, help="Any malformed, remote, FD or error frame or DROPCOUNT "
                                                "line is fatal (exit 3, naming the line).")
 @click.option("--reconnect", is_flag=True, help="Live: reopen a lost bus with backoff instead of exit 1.")
-@click.option("--slcan-reader", type=click.Choice(["chunked", "python-can"]), default="chunked",
+@click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
               show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
 def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | None,
             interface: str | None, channel: str | None, bitrate: int | None, duration: float | None,

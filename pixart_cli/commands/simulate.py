@@ -7,11 +7,12 @@ from typing import Any
 import click
 
 from pixart_cli.commands.common import finite_float, is_tty, load_rig, rig_option, summary
+from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 
 
 @click.command("simulate")
 @rig_option(required=False)
-@click.option("--preset", type=click.Choice(["ceiling4", "ceiling16"]),
+@click.option("--preset", type=click.Choice(PRESET_NAMES),
               help="Bundled rig instead of --rig: ceiling4 (the lab) or ceiling16 (4x4 grid).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Output folder (capture.<ext>, truth.json, rig.json).")
@@ -45,7 +46,7 @@ from pixart_cli.commands.common import finite_float, is_tty, load_rig, rig_optio
               show_default=True,
               help="A camera further off the LED axis than this (deg, below 90) does not see the LED.")
 @click.option("--exact", is_flag=True, help="Use the rig as the truth (no perturbation).")
-@click.option("--format", "fmt", type=click.Choice(["log", "asc", "blf"]), default="log",
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="log",
               show_default=True, help="Capture format (asc, blf via python-can's writers).")
 @click.option("--gzip", "gz", is_flag=True, help="Write capture.log.gz.")
 @click.option("--capture-name", help="Capture file name in OUT (a name ending .gz is gzip-compressed).")

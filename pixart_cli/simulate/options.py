@@ -13,6 +13,7 @@ from pixart_cli.errors import UsageError
 log = logging.getLogger(__name__)
 
 FORMATS = ("log", "asc", "blf")
+PRESET_NAMES = ("ceiling4", "ceiling16")  # built by simulate/presets.py, one function each
 """Capture formats: candump ``-L`` (our fast writer), python-can's ASC and BLF writers."""
 
 START_TIME_S = 1_765_000_000.0

@@ -19,11 +19,6 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 
-def rotvec_matrix(rv: Sequence[float] | Array) -> Array:
-    """Rotation vector (3,) rad -> rotation matrix (3, 3)."""
-    return np.asarray(geometry.rotvec_to_matrix(np.asarray(rv, dtype=float)), dtype=float)
-
-
 def make_T(R: Array, t: Sequence[float] | Array) -> Array:
     """(3, 3) rotation and (3,) translation -> (4, 4) transform."""
     T = np.eye(4)
@@ -32,11 +27,6 @@ def make_T(R: Array, t: Sequence[float] | Array) -> Array:
     return T
 
 
-def pose_value_T(value: Sequence[float]) -> Array:
-    """A visgeom transform value (3, 6, 7 or 12 numbers) -> (4, 4) ``X_out = R X_in + t``."""
-    return np.asarray(geometry.parse_transform(value), dtype=float)
-
-
 def small_rotation(rng: np.random.Generator, max_rad: float) -> Array:
     """A random rotation matrix whose rotation vector has each component uniform in +-max_rad."""
-    return rotvec_matrix(rng.uniform(-max_rad, max_rad, size=3))
+    return geometry.rotvec_to_matrix(rng.uniform(-max_rad, max_rad, size=3))

@@ -8,6 +8,7 @@ from typing import Any
 
 from pixart_cli.errors import UsageError
 from pixart_cli.models.rig import Rig
+from pixart_cli.simulate.options import PRESET_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ def ceiling16() -> Rig:
     return _rig("ceiling grid, 16 cameras", cams)
 
 
-PRESETS = {"ceiling4": ceiling4, "ceiling16": ceiling16}
+PRESETS = dict(zip(PRESET_NAMES, (ceiling4, ceiling16), strict=True))
 
 
 def preset(name: str) -> Rig:

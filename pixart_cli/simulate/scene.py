@@ -16,9 +16,10 @@ from numpy.typing import NDArray
 
 from pixart_cli import cameras
 from pixart_cli.errors import InvalidInput, UsageError
+from pixart_cli.geometry import parse_transform, rotvec_to_matrix
 from pixart_cli.models.rig import Rig
 from pixart_cli.simulate.options import START_TIME_S, SimOptions
-from pixart_cli.simulate.poses import make_T, pose_value_T, rotvec_matrix, small_rotation
+from pixart_cli.simulate.poses import make_T, small_rotation
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ def true_cameras(rig: Rig, opts: SimOptions, rng: np.random.Generator) -> list[T
         if cam.pose_guess is None:
             raise InvalidInput(f"rig: cameras[{i}].pose_guess: camera {cam.name} has no pose; "
                                "the simulator needs one to place it")
-        T = pose_value_T(cam.pose_guess.value)
+        T = parse_transform(cam.pose_guess.value)
         model = cameras.get(cam.model)
         values = np.asarray(cam.values, dtype=float).copy()
         draws = rng.uniform(-1.0, 1.0, size=12)  # always drawn, so exact and perturbed runs share clocks
@@ -187,14 +188,14 @@ def draw_pose(rng: np.random.Generator, tilted: bool, lo: Array, hi: Array, cent
     ``max_tilt_deg`` at a height uniform in ``tilted_height_m``. Returns (T_ref_board, tilt deg)."""
     yaw = rng.uniform(-math.pi, math.pi)
     xy = rng.uniform(lo, hi)
-    R = rotvec_matrix([0.0, 0.0, yaw])
+    R = rotvec_to_matrix([0.0, 0.0, yaw])
     tilt = 0.0
     z = flat_height
     if tilted:
         tilt = rng.uniform(0.25, 1.0) * opts.max_tilt_deg
         direction = rng.uniform(-math.pi, math.pi)
         axis = np.array([math.cos(direction), math.sin(direction), 0.0])
-        R = rotvec_matrix(axis * math.radians(tilt)) @ R
+        R = rotvec_to_matrix(axis * math.radians(tilt)) @ R
         z = rng.uniform(*opts.tilted_height_m)
     centre = np.array([xy[0], xy[1], z])
     return make_T(R, centre - R @ centre_b), tilt
