@@ -7,7 +7,6 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import logging
 import sys
 import traceback
@@ -40,11 +39,11 @@ class LazyGroup(click.Group):
     """Loads a subcommand's module only when it is listed in help or invoked; maps errors to exits."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return [name for name, mod in COMMANDS.items() if _module_exists(mod)]
+        return list(COMMANDS)
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         mod = COMMANDS.get(cmd_name)
-        if mod is None or not _module_exists(mod):
+        if mod is None:
             return None
         module = importlib.import_module(f"pixart_cli.commands.{mod}")
         command: click.Command = module.command
@@ -64,10 +63,6 @@ class LazyGroup(click.Group):
                 traceback.print_exc()
             _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
                   EXIT_RUNTIME)
-
-
-def _module_exists(mod: str) -> bool:
-    return importlib.util.find_spec(f"pixart_cli.commands.{mod}") is not None
 
 
 def _fail(ctx: click.Context, message: str, code: int) -> None:

@@ -24,14 +24,15 @@ def listed_commands() -> list[str]:
 
 
 def test_every_registered_command_exists() -> None:
-    missing = [name for name in COMMANDS if name not in listed_commands()]
-    assert not missing, f"commands registered in cli.COMMANDS without a module: {missing}"
+    ctx = click.Context(cli)
+    for name in COMMANDS:
+        command = cli.get_command(ctx, name)
+        assert isinstance(command, click.Command) and command.name == name, name
+    assert listed_commands() == list(COMMANDS)
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_every_command_has_help_and_is_in_readme(name: str) -> None:
-    if name not in listed_commands():
-        pytest.skip(f"pixart {name} not built yet")
     out = run_cli([name, "--help"]).output
     assert "Usage: " in out and name in out
     readme = (ROOT / "README.md").read_text()
