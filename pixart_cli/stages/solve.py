@@ -20,7 +20,7 @@ from pixart_cli import __version__, geometry
 from pixart_cli.calib import diagnose, weak
 from pixart_cli.calib import relative as relmod
 from pixart_cli.calib.build import Mapping, build_problem
-from pixart_cli.calib.init import split_chain, starts
+from pixart_cli.calib.init import compose_links, split_chain, starts
 from pixart_cli.calib.jobio import ParsedJob, parse
 from pixart_cli.errors import SolveFailed, UsageError
 from pixart_cli.models.base import InputFile, Provenance
@@ -173,15 +173,14 @@ def default_options() -> SolveOptions:
 def camera_poses(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[int, tuple[np.ndarray, str | None]]:
     """Job camera index -> (T_ref_cam, pose name when the head is one inverted pose T_ref_cam)."""
     out: dict[int, tuple[np.ndarray, str | None]] = {}
+    T: dict[str, np.ndarray | None] = {n: problem.poses[i].T for n, i in mp.pose.items()}
     for jb in mp.block:
         b = pj.blocks[jb]
         if b.camera in out:
             continue
         head, _ = split_chain(b.chain)
-        T: dict[str, np.ndarray] = {n: problem.poses[i].T for n, i in mp.pose.items()}
-        A = np.eye(4)
-        for n, _, direct in head:
-            A = A @ (T[n] if direct else geometry.invert(T[n]))
+        A = compose_links(head, T)
+        assert A is not None  # every global pose of a solved problem has a value
         single = head[0][0] if len(head) == 1 and not head[0][2] else None
         out[b.camera] = (geometry.invert(A), single)
     return out
