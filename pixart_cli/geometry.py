@@ -32,7 +32,7 @@ __all__ = [
     "rt_to_T", "T_to_rt", "compose", "invert", "transform", "compose_rt", "invert_rt",
     "transform_rt", "transform_rt_jacobian",
     "rotation_difference", "so3_left_jacobian", "so3_left_jacobian_inv", "so3_right_jacobian",
-    "orthonormalize", "parse_transform", "format_transform", "rot_z",
+    "orthonormalize", "parse_transform", "format_transform", "rot_z", "matrix_to_rpy",
 ]
 
 # Below this angle (rad) the Rodrigues coefficients use their Taylor series (truncation < 1e-20).
@@ -153,6 +153,26 @@ def matrix_to_rotvec(R: ArrayLike) -> Array:
     q = matrix_to_quat(R.reshape(-1, 3, 3))
     r = _quat_to_rotvec(q)
     return r[0] if single else r
+
+
+def matrix_to_rpy(R: ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) rad with ``R = Rx(roll) @ Ry(pitch) @ Rz(yaw)`` (intrinsic x-y-z), (3, 3).
+
+    roll, yaw in (-pi, pi], pitch in [-pi/2, pi/2]. From the entries of that product:
+    ``R[0, 2] = sin(pitch)``, ``R[1, 2] = -sin(roll) cos(pitch)``, ``R[2, 2] = cos(roll) cos(pitch)``,
+    ``R[0, 1] = -cos(pitch) sin(yaw)``, ``R[0, 0] = cos(pitch) cos(yaw)``. At gimbal lock
+    (|cos(pitch)| < 1e-9) only roll + yaw (or roll - yaw) is defined: yaw is set to 0 and roll
+    taken from ``R = Rx(roll) Ry(pitch)`` (``R[2, 1] = sin(roll)``, ``R[1, 1] = cos(roll)``).
+    R should be orthonormal (see orthonormalize).
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
+    cp = math.hypot(R[0, 0], R[0, 1])  # |cos(pitch)|, better conditioned than asin near +-pi/2
+    pitch = math.atan2(R[0, 2], cp)
+    if cp < 1e-9:
+        return math.atan2(R[2, 1], R[1, 1]), pitch, 0.0
+    return math.atan2(-R[1, 2], R[2, 2]), pitch, math.atan2(-R[0, 1], R[0, 0])
 
 
 def rot_z(theta: float) -> Array:

@@ -276,3 +276,37 @@ def test_transform_rt_jacobian_against_finite_differences() -> None:
                          for e in np.eye(6)], axis=2)
         assert np.allclose(J, J_fd, atol=1e-7)
         assert np.allclose(R, g.rotvec_to_matrix(rv))
+
+
+def _rx_ry_rz(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rx(roll) @ Ry(pitch) @ Rz(yaw), built from the elementary matrices (independent of g)."""
+    c, s = math.cos, math.sin
+    Rx = np.array([[1, 0, 0], [0, c(roll), -s(roll)], [0, s(roll), c(roll)]])
+    Ry = np.array([[c(pitch), 0, s(pitch)], [0, 1, 0], [-s(pitch), 0, c(pitch)]])
+    Rz = np.array([[c(yaw), -s(yaw), 0], [s(yaw), c(yaw), 0], [0, 0, 1]])
+    out: np.ndarray = Rx @ Ry @ Rz
+    return out
+
+
+def test_matrix_to_rpy_round_trip_and_scipy() -> None:
+    # Random rotations plus ceiling-camera poses (roll ~ pi, looking down). Away from gimbal lock
+    # the angles come from atan2 of O(1) entries: a few ulp, so TIGHT holds for angles and rebuild.
+    Rs = list(Rotation.from_rotvec(random_rotvecs(200)).as_matrix())
+    Rs += [_rx_ry_rz(math.pi, 0.0, 0.3), _rx_ry_rz(-3.1, 0.02, -2.0), np.eye(3)]
+    for R in Rs:
+        roll, pitch, yaw = g.matrix_to_rpy(R)
+        assert -math.pi / 2 <= pitch <= math.pi / 2
+        assert np.allclose(_rx_ry_rz(roll, pitch, yaw), R, atol=TIGHT)
+        ref = Rotation.from_matrix(R).as_euler("XYZ")  # scipy's intrinsic x-y-z: same convention
+        # roll/yaw may be +-pi on either side of the cut: compare the wrapped difference
+        d = (np.array([roll, pitch, yaw]) - ref + math.pi) % (2 * math.pi) - math.pi
+        assert np.all(np.abs(d) < TIGHT), (R, (roll, pitch, yaw), ref)
+
+
+@pytest.mark.parametrize("pitch", [math.pi / 2, -math.pi / 2])
+def test_matrix_to_rpy_gimbal_lock(pitch: float) -> None:
+    # Only roll +- yaw is defined there: the result must still rebuild the matrix, with yaw = 0.
+    R = _rx_ry_rz(0.4, pitch, 1.1)
+    roll, p, yaw = g.matrix_to_rpy(R)
+    assert yaw == 0.0 and abs(p - pitch) < 1e-7
+    assert np.allclose(_rx_ry_rz(roll, p, yaw), R, atol=1e-12)

@@ -11,16 +11,19 @@ Poses: ``ResultCamera.T_ref_cam`` (4, 4) maps camera-frame points into the refer
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import re
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from contextvars import ContextVar
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pixart_cli import __version__, io
+from pixart_cli import __version__, geometry, io
 from pixart_cli.errors import InvalidInput, RuntimeFailure, UnsupportedInput
 from pixart_cli.exporters.fit import FitReport, exact_values, fit
 
@@ -31,6 +34,21 @@ log = logging.getLogger(__name__)
 
 DEFAULT_IMAGE = (1024, 768)
 """PixArt sensor resolution, used when neither the result nor its job gives one (px)."""
+
+
+_FIT_SINK: ContextVar[list[FitReport] | None] = ContextVar("pixart_fit_sink", default=None)
+
+
+@contextlib.contextmanager
+def collect_fits() -> Iterator[list[FitReport]]:
+    """Collect the fit reports :func:`intrinsics_as` makes inside the block, in writing order
+    (the same figures as the ``*.fit.json`` files, so nothing has to be read back)."""
+    sink: list[FitReport] = []
+    token = _FIT_SINK.set(sink)
+    try:
+        yield sink
+    finally:
+        _FIT_SINK.reset(token)
 
 
 class Exporter(ABC):
@@ -69,36 +87,21 @@ def T_ref_cam(cam: ResultCamera) -> np.ndarray:
 
 def T_cam_ref(cam: ResultCamera) -> np.ndarray:
     """(4, 4) reference-to-camera transform (the inverse of ``T_ref_cam``)."""
-    T = T_ref_cam(cam)
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
-    return out
-
-
-def nearest_rotation(R: np.ndarray) -> np.ndarray:
-    """The rotation matrix closest to ``R`` (3, 3) (removes rounding from stored matrices)."""
-    u, _, vt = np.linalg.svd(R)
-    out: np.ndarray = u @ np.diag([1.0, 1.0, float(np.linalg.det(u @ vt))]) @ vt
-    return out
+    return geometry.invert(T_ref_cam(cam))
 
 
 def quaternion_xyzw(R: np.ndarray) -> list[float]:
-    """Unit quaternion [qx, qy, qz, qw] of rotation ``R`` (3, 3), with qw >= 0."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternion [qx, qy, qz, qw] of rotation ``R`` (3, 3), with qw >= 0.
 
-    q = Rotation.from_matrix(nearest_rotation(R)).as_quat()
-    if q[3] < 0:
-        q = -q
+    ``R`` is first made exactly orthonormal (removes rounding from stored matrices).
+    """
+    q = geometry.matrix_to_quat(geometry.orthonormalize(R))
     return [float(x) for x in q]
 
 
 def rotation_vector(R: np.ndarray) -> list[float]:
-    """Rotation vector (axis * angle, rad, |r| <= pi) of ``R`` (3, 3)."""
-    from scipy.spatial.transform import Rotation
-
-    return [float(x) for x in Rotation.from_matrix(nearest_rotation(R)).as_rotvec()]
+    """Rotation vector (axis * angle, rad, |r| <= pi) of ``R`` (3, 3), made orthonormal first."""
+    return [float(x) for x in geometry.matrix_to_rotvec(geometry.orthonormalize(R))]
 
 
 def header(result: Result, fmt: str) -> list[str]:
@@ -139,6 +142,9 @@ def intrinsics_as(result: Result, cam: ResultCamera, target: str, out_dir: Path,
     path = out_dir / f"{stem or file_stem(cam.name)}.fit.json"
     io.write_json(path, report.to_dict())
     written.append(path)
+    sink = _FIT_SINK.get()
+    if sink is not None:
+        sink.append(report)
     return report.target_values, report
 
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pixart_cli import io
+from pixart_cli import geometry, io
 from pixart_cli.exporters import base
 
 if TYPE_CHECKING:
@@ -42,8 +42,8 @@ class OpenCVExporter(base.Exporter):
             fx, fy, cx, cy, k1, k2, p1, p2, k3 = values
             width, height = base.image_size(result, cam)
             T = base.T_cam_ref(cam)
-            R = base.nearest_rotation(T[:3, :3])
-            rvec, _ = cv2.Rodrigues(R)
+            R = geometry.orthonormalize(T[:3, :3])
+            rvec = geometry.matrix_to_rotvec(R)
             fs = cv2.FileStorage(f"{cam.name}.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
             for line in base.header(result, self.name):
                 fs.writeComment(line)
@@ -58,7 +58,7 @@ class OpenCVExporter(base.Exporter):
             fs.write("distortion_coefficients", np.array([[k1, k2, p1, p2, k3]]))
             fs.write("extrinsics", EXTRINSICS_NOTE)
             fs.write("R", R)
-            fs.write("rvec", np.asarray(rvec, dtype=float).reshape(3, 1))
+            fs.write("rvec", rvec.reshape(3, 1))
             fs.write("T", T[:3, 3].reshape(3, 1))
             fs.write("camera_position", base.T_ref_cam(cam)[:3, 3].reshape(3, 1))
             fs.write("reference_frame", result.reference_frame)

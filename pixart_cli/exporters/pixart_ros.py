@@ -18,21 +18,13 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pixart_cli import io
+from pixart_cli import geometry, io
 from pixart_cli.exporters import base
 
 if TYPE_CHECKING:
     from pixart_cli.models.result import Result
 
 log = logging.getLogger(__name__)
-
-
-def roll_pitch_yaw(R: object) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) rad with ``R = Rx(roll) Ry(pitch) Rz(yaw)`` (the node's convention)."""
-    from scipy.spatial.transform import Rotation
-
-    r, p, y = Rotation.from_matrix(base.nearest_rotation(R)).as_euler("XYZ")  # type: ignore[arg-type]
-    return float(r), float(p), float(y)
 
 
 class PixartROSExporter(base.Exporter):
@@ -49,8 +41,8 @@ class PixartROSExporter(base.Exporter):
             values, report = base.intrinsics_as(result, cam, "pinhole", out_dir, written, stem)
             fu, fv, u0, v0 = values
             T = base.T_ref_cam(cam)
-            R = base.nearest_rotation(T[:3, :3])
-            roll, pitch, yaw = roll_pitch_yaw(R)
+            R = geometry.orthonormalize(T[:3, :3])
+            roll, pitch, yaw = geometry.matrix_to_rpy(R)  # R = Rx(roll) Ry(pitch) Rz(yaw)
             x, y, z = (float(c) for c in T[:3, 3])
             comment = base.fit_comment(report, cam, "pinhole", stem)
             lines = [f"# {line}" for line in base.header(result, self.name)]
