@@ -482,3 +482,19 @@ def read_capture(path: str | os.PathLike[str]) -> tuple[CaptureStatus, list[dict
     status = CaptureStatus()
     chunks = list(iter_capture(path, status))
     return status, chunks
+
+
+def is_capture(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a capture file: its first line is a JSON ``{"type": "header", ...}``.
+
+    Reads one line only (``-``: consumes stdin's first line; gzip by magic bytes). A missing or
+    unreadable file is InvalidInput naming it; any other content (a JSON document, a CAN log) is
+    False.
+    """
+    with io.open_text(path) as fh:
+        line = fh.readline()
+    try:
+        obj = orjson.loads(line)
+    except orjson.JSONDecodeError:
+        return False
+    return isinstance(obj, dict) and obj.get("type") == "header"

@@ -156,3 +156,41 @@ def test_cli_export_refuses_rejected_and_bad_input(tmp_path: Path) -> None:
     res = run_cli(["export", bad, "-f", "json", "-o", tmp_path / "b"], expect=3)
     assert "bad.json" in res.output
     run_cli(["export", rpath, "-f", "nope", "-o", tmp_path / "b"], expect=2)
+
+
+def test_run_copies_the_residuals_sidecar_beside_the_json(tmp_path: Path) -> None:
+    """stages.export.run (what nightly calls) copies the sidecar, byte for byte, when told where the
+    result came from; without a source path, from stdin, or in another format, nothing is copied."""
+    result = make_result(("pinhole",), with_residuals=False)
+    result.residuals_file = "result.residuals.json"
+    src = tmp_path / "src"
+    src.mkdir()
+    io.write_model(src / "result.json", result)
+    side = b'{"rows": [[0, 1, 0.25]]}\n'
+    (src / "result.residuals.json").write_bytes(side)
+    paths = export.run(result, "json", tmp_path / "a", result_path=src / "result.json")
+    assert [p.name for p in paths] == ["result.json", "result.residuals.json"]
+    assert (tmp_path / "a" / "result.residuals.json").read_bytes() == side
+    for name, kwargs in (("b", {}), ("c", {"result_path": "-"})):
+        assert [p.name for p in export.run(result, "json", tmp_path / name, **kwargs)] == ["result.json"]
+        assert not (tmp_path / name / "result.residuals.json").exists()
+    opencv = export.run(result, "opencv", tmp_path / "d", result_path=src / "result.json")
+    assert not any(p.name == "result.residuals.json" for p in opencv)
+    (src / "result.residuals.json").unlink()  # a missing sidecar is not an error
+    assert len(export.run(result, "json", tmp_path / "e", result_path=src / "result.json")) == 1
+    (src / "result.residuals.json").write_bytes(side)  # the CLI passes its RESULT path
+    run_cli(["export", src / "result.json", "-f", "json", "-o", tmp_path / "f"])
+    assert (tmp_path / "f" / "result.residuals.json").read_bytes() == side
+
+
+def test_run_with_fits_returns_what_the_fit_files_hold(tmp_path: Path) -> None:
+    """The fit reports come back from the export itself, equal to the written *.fit.json files (an
+    independent read of the files); exact intrinsics (pinhole -> radtan) make no report."""
+    result = make_result(("eucm", "pinhole", "eucm"))
+    for fmt in ("opencv", "pixart-ros", "json"):
+        paths, fits = export.run_with_fits(result, fmt, tmp_path / fmt)
+        on_disk = [json.loads(p.read_text()) for p in paths if p.name.endswith(".fit.json")]
+        assert fits == on_disk
+        assert len(fits) == (0 if fmt == "json" else 2)  # the two eucm cameras
+        assert export.run(result, fmt, tmp_path / f"{fmt}-again") == [
+            tmp_path / f"{fmt}-again" / p.name for p in paths]

@@ -220,3 +220,28 @@ def test_height_must_be_a_finite_number_in_range(tmp_path: Path, value: str) -> 
                    "--height-m", value, "-o", tmp_path / "points.json"], expect=2)
     assert "--height-m" in res.stderr and "internal error" not in res.output
     assert not (tmp_path / "points.json").exists()
+
+
+def test_is_capture_tells_a_capture_from_other_files(tmp_path: Path) -> None:
+    """capturefile.is_capture: True for a file the capture writer made (also gzipped), False for a
+    blinks document, a CAN log line and an empty file; a missing file is InvalidInput naming it."""
+    import gzip
+
+    from pixart_cli.capturefile import is_capture
+    from pixart_cli.errors import InvalidInput
+
+    header = CaptureHeader(schema_version="pixart.capture/1", type="header", source={"kind": "test"},
+                           base_id=100, tool_version=__version__)
+    cap = tmp_path / "cap.json"
+    with CaptureWriter(cap, header, fsync=False):  # a header alone: killed at once
+        pass
+    (tmp_path / "cap.json.gz").write_bytes(gzip.compress(cap.read_bytes()))
+    blinks = tmp_path / "blinks.json"
+    blinks.write_text('{"schema_version": "pixart.blinks/1", "session": "s", "blinks": []}\n')
+    log = tmp_path / "can.log"
+    log.write_text("(1700000000.000000) can0 123#0011223344556677\n")
+    (tmp_path / "empty.json").write_text("")
+    assert is_capture(cap) and is_capture(tmp_path / "cap.json.gz")
+    assert not any(is_capture(p) for p in (blinks, log, tmp_path / "empty.json"))
+    with pytest.raises(InvalidInput, match="nope.json: no such file"):
+        is_capture(tmp_path / "nope.json")

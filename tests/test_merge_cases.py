@@ -266,3 +266,21 @@ def test_byte_identical_captures_under_other_names_only_warn(rig: Rig, caplog) -
     assert len(sets.presses) == 2
     assert any("same bytes" in r.getMessage() and "a.json" in r.getMessage()
                for r in caplog.records)
+
+
+def test_check_files_finds_one_file_under_two_names(tmp_path: Path) -> None:
+    """stages.merge.check_files: a hard link (same inode, hash unknown), stdin twice and equal
+    hashes are one file; distinct files and a missing one (left to the reader) pass."""
+    import os
+
+    a = _write(tmp_path / "a.json", _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="a"))
+    b = _write(tmp_path / "b.json", _blinks(_press(10.0, {0: [0, 1, 2, 3]}), session="b"))
+    os.link(a, tmp_path / "link.json")
+    merge.check_files([str(a), str(b), str(tmp_path / "missing.json")], [None, None, None])
+    with pytest.raises(InvalidInput, match=r"a\.json and .*link\.json: the same blinks file given "
+                                           "twice"):
+        merge.check_files([str(a), str(tmp_path / "link.json")], [None, None])
+    with pytest.raises(InvalidInput, match="<stdin> and <stdin>"):
+        merge.check_files(["-", "-"], [None, None])
+    with pytest.raises(InvalidInput, match=r"missing\.json and .*b\.json"):
+        merge.check_files([str(tmp_path / "missing.json"), str(b)], ["ab" * 32, "ab" * 32])

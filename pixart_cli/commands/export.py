@@ -28,6 +28,7 @@ def command(result_path: str, formats: tuple[str, ...], out_dir: str, require_ac
     """
     import logging
     from pathlib import Path
+    from typing import Any
 
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
@@ -45,15 +46,12 @@ def command(result_path: str, formats: tuple[str, ...], out_dir: str, require_ac
             "%s: exporting a REJECTED calibration (%s)", io.display_name(result_path), why)
     chosen = list(FORMATS) if "all" in formats else list(dict.fromkeys(formats))
     paths: list[Path] = []
+    fits: list[dict[str, Any]] = []
     for fmt in chosen:
         dest = Path(out_dir) if len(chosen) == 1 else Path(out_dir) / fmt
-        paths += export.run(result, fmt, dest)
-        side = Path(result_path).parent / (result.residuals_file or "")
-        if fmt == "json" and result.residuals_file and result_path != "-" and side.is_file():
-            # the residual table pixart solve wrote beside the result goes beside its copy
-            io.write_bytes_atomic(dest / result.residuals_file, side.read_bytes())
-            paths.append(dest / result.residuals_file)
-    fits = export.fit_reports(paths)
+        written, made = export.run_with_fits(result, fmt, dest, result_path=result_path)
+        paths += written
+        fits += made
     if fits:
         worst = max(fits, key=lambda f: f["max_px"])
         fit_text = (f"{len(fits)} lens-model fit(s), worst {worst['max_px']:.3g} px, rms "

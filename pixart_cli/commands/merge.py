@@ -23,11 +23,9 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
     capture), two files with one session name, or a rig without any of the blinks' cameras; 1
     when no press was found.
     """
-    import os
-
     from pixart_cli import io
     from pixart_cli.commands.common import load_rig
-    from pixart_cli.errors import InvalidInput, RuntimeFailure
+    from pixart_cli.errors import RuntimeFailure
     from pixart_cli.models.base import InputFile
     from pixart_cli.models.blinks import Blinks
     from pixart_cli.stages import merge as stage
@@ -35,23 +33,7 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
     rig = load_rig(rig_path)
     io.check_writable(output)
     sources = [InputFile(**io.input_file(path)) for path in blinks]
-    seen: dict[tuple[str, object], int] = {}
-    for i, (path, src) in enumerate(zip(blinks, sources, strict=True)):
-        keys: list[tuple[str, object]] = [("sha", src.sha256)] if src.sha256 else []
-        if path == "-":
-            keys.append(("stdin", None))
-        else:
-            try:
-                st = os.stat(path)
-                keys.append(("inode", (st.st_dev, st.st_ino)))
-            except OSError:
-                pass  # read_model names the missing file
-        for key in keys:
-            if key in seen:
-                first = blinks[seen[key]]
-                raise InvalidInput(f"{io.display_name(first)} and {io.display_name(path)}: the "
-                                   "same blinks file given twice; give each once")
-            seen[key] = i
+    stage.check_files(blinks, [src.sha256 for src in sources])
     inputs = [io.read_model(path, Blinks) for path in blinks]
     sets = stage.run(inputs, rig, tol_s=tolerance_s,
                      names=[io.display_name(path) for path in blinks])

@@ -19,10 +19,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import orjson
 
 from pixart_cli import cameras, io
-from pixart_cli.capturefile import CaptureStatus, iter_capture
+from pixart_cli.capturefile import CaptureStatus, is_capture, iter_capture
 from pixart_cli.errors import InvalidInput
 from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import Blinks
@@ -45,15 +44,6 @@ class Observations:
     cam: np.ndarray
     uv: np.ndarray
     group: np.ndarray
-
-
-def _first_line(path: str) -> Any:
-    with io.open_text(path) as fh:
-        line = fh.readline()
-    try:
-        return orjson.loads(line)
-    except orjson.JSONDecodeError:
-        return None
 
 
 def _camera_index(calib: Result) -> dict[int, int]:
@@ -231,8 +221,7 @@ def read_observations(source_path: str, calib: Result, dropped: dict[str, int],
                       unknown: set[int] | None = None) -> tuple[str, Observations]:
     """("capture" | "blinks", the observations) of a capture or blinks file; camera ids the
     calibration lacks are added to ``unknown``."""
-    first = _first_line(source_path)
-    if isinstance(first, dict) and first.get("type") == "header":
+    if is_capture(source_path):
         return "capture", read_capture_obs(source_path, calib, dropped, unknown)
     data = io.read_json(source_path)
     name = io.display_name(source_path)

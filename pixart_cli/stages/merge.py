@@ -23,13 +23,16 @@ All cameras share one clock, so a press is found once across cameras:
 from __future__ import annotations
 
 import logging
+import os
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import PurePath
 
 import numpy as np
 
+from pixart_cli import io
 from pixart_cli.errors import InvalidInput
 from pixart_cli.models.blinks import BlinkRecord, Blinks
 from pixart_cli.models.rig import Rig
@@ -248,6 +251,33 @@ def summarize(sets: Sets, rig: Rig) -> dict[str, object]:
             "complete": sum(o.complete for o in sets.observations),
             "partial": sum(not o.complete for o in sets.observations),
             "sessions": dict(sessions), "cameras": per_cam, "pairs": pair_table}
+
+
+def check_files(paths: Sequence[str], sha256s: Sequence[str | None]) -> None:
+    """Refuse a blinks file given twice, before anything is read.
+
+    ``paths``: the files as given (``-`` = stdin); ``sha256s``: their content hashes (None when
+    unknown, e.g. a missing file). Two inputs are the same file when their sha256 are equal, when
+    both are stdin, or when they are one file (device and inode: links, ``./a`` vs ``a``).
+    InvalidInput naming both. A missing file is left to the reader to name.
+    """
+    seen: dict[tuple[str, object], int] = {}
+    for i, (path, sha) in enumerate(zip(paths, sha256s, strict=True)):
+        keys: list[tuple[str, object]] = [("sha", sha)] if sha else []
+        if path == io.STDIO:
+            keys.append(("stdin", None))
+        else:
+            try:
+                st = os.stat(path)
+                keys.append(("inode", (st.st_dev, st.st_ino)))
+            except OSError:
+                pass  # read_model names the missing file
+        for key in keys:
+            if key in seen:
+                first = paths[seen[key]]
+                raise InvalidInput(f"{io.display_name(first)} and {io.display_name(path)}: the "
+                                   "same blinks file given twice; give each once")
+            seen[key] = i
 
 
 def check_inputs(blinks: list[Blinks], rig: Rig, names: list[str] | None = None) -> None:
