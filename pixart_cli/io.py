@@ -14,12 +14,13 @@ from __future__ import annotations
 import contextlib
 import gzip
 import hashlib
+import logging
 import os
 import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import IO, Any, NamedTuple, TypeVar
 
 import orjson
 from pydantic import BaseModel, ValidationError
@@ -27,6 +28,8 @@ from pydantic import BaseModel, ValidationError
 from pixart_cli.errors import InvalidInput, RuntimeFailure
 
 M = TypeVar("M", bound=BaseModel)
+
+log = logging.getLogger(__name__)
 
 STDIO = "-"
 
@@ -170,6 +173,46 @@ def validate(model: type[M], data: Any, name: str) -> M:
 def read_model(path: str | os.PathLike[str], model: type[M]) -> M:
     """Read and validate a whole-document JSON file."""
     return validate(model, read_json(path), display_name(path))
+
+
+class JsonLines(NamedTuple):
+    """The records of a JSON Lines file (:func:`parse_json_lines`) and the 1-based line number of
+    a torn last line that was skipped (None when the file ended cleanly)."""
+
+    items: list[Any]
+    torn_line: int | None
+
+
+def parse_json_lines(data: bytes, name: str, model: type[BaseModel]) -> JsonLines:
+    """Every line of a JSON Lines file of one model, validated (blank lines skipped).
+
+    A last line without its newline that is not valid JSON is a torn write (a writer killed
+    mid-line): it is skipped, logged as a warning and its number returned in ``torn_line``. Any
+    other line that is not valid JSON or fails the model -> InvalidInput naming ``name`` and the
+    line number."""
+    raw = data.split(b"\n")
+    items: list[Any] = []
+    torn: int | None = None
+    for i, text in enumerate(raw, start=1):
+        if not text.strip():
+            continue
+        try:
+            obj = orjson.loads(text)
+        except orjson.JSONDecodeError as exc:
+            if i == len(raw):
+                torn = i
+                log.warning("%s: line %d: torn last line (no newline, not valid JSON) ignored",
+                            name, i)
+                break
+            raise InvalidInput(f"{name}: line {i}: not valid JSON: {exc.msg}") from None
+        items.append(validate(model, obj, f"{name}: line {i}"))
+    return JsonLines(items, torn)
+
+
+def read_json_lines(path: str | os.PathLike[str], model: type[M]) -> list[M]:
+    """The validated records of a JSON Lines file of one model (:func:`parse_json_lines`: a torn
+    last line is skipped with a warning). Missing or unreadable file -> InvalidInput."""
+    return parse_json_lines(read_bytes(path), display_name(path), model).items
 
 
 def dump_json(obj: Any) -> bytes:

@@ -88,20 +88,16 @@ def detect_and_validate(path: str) -> str:
 
 
 def _validate_json_lines(data: bytes, name: str) -> str:
-    """A JSON Lines file of one kind (e.g. nightly history.jsonl): every line against its model."""
+    """A JSON Lines file of one kind (e.g. nightly history.jsonl): every line against the model of
+    the first line's ``schema_version`` (:func:`pixart_cli.io.parse_json_lines`; a torn last line
+    is tolerated and named in the description)."""
     versions = by_schema_version()
-    count = 0
-    kinds: set[str] = set()
-    for lineno, raw in enumerate(data.splitlines(), start=1):
-        if not raw.strip():
-            continue
-        where = f"{name}: line {lineno}"
-        obj = io.parse_json(raw, where)
-        version = obj.get("schema_version") if isinstance(obj, dict) else None
-        model = versions.get(str(version))
-        if model is None:
-            raise InvalidInput(f"{where}: schema_version: unknown format {version!r}")
-        io.validate(model, obj, where)
-        kinds.add(str(version))
-        count += 1
-    return f"{name}: valid JSON Lines, {count} lines of {', '.join(sorted(kinds))}"
+    first = data.split(b"\n", 1)[0]
+    obj = io.parse_json(first, f"{name}: line 1")
+    version = obj.get("schema_version") if isinstance(obj, dict) else None
+    model = versions.get(str(version))
+    if model is None:
+        raise InvalidInput(f"{name}: line 1: schema_version: unknown format {version!r}")
+    lines = io.parse_json_lines(data, name, model)
+    torn = f"; torn last line {lines.torn_line} ignored" if lines.torn_line is not None else ""
+    return f"{name}: valid JSON Lines, {len(lines.items)} lines of {version}{torn}"

@@ -1,4 +1,5 @@
-"""Robust rigid alignment and drift judgement of two calibrations, on constructed camera sets."""
+"""Robust rigid alignment and drift judgement of two calibrations (calib/drift.py, the weighted
+calib.relative.rigid_fit it uses), on constructed camera sets."""
 
 from __future__ import annotations
 
@@ -6,9 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pixart_cli.calib.drift import compare, fit, pose_set
+from pixart_cli.calib.relative import FLOOR4, RIGID6, rigid_fit
 from pixart_cli.models.nightly import NightlyGates
 from pixart_cli.models.result import ResultCamera
-from pixart_cli.stages.nightly import compare, kabsch
 
 
 def _cam(name: str, T: np.ndarray, sp: float = 0.002, sr: float = 0.001) -> ResultCamera:
@@ -42,15 +44,80 @@ def _apply(G: np.ndarray, poses: list[np.ndarray]) -> list[np.ndarray]:
 GATES = NightlyGates(drift_mm=10.0, drift_deg=0.5, drift_sigmas=4.0)
 
 
-def test_kabsch_recovers_a_known_motion() -> None:
+def test_weighted_rigid_fit_recovers_a_known_motion() -> None:
     rng = np.random.default_rng(0)
     a = rng.normal(size=(5, 3))
     Ra = Rotation.random(5, random_state=1).as_matrix()
     G = _T(np.array([0.1, -0.2, 0.3]), np.array([0.5, -1.0, 2.0]))
     b = a @ G[:3, :3].T + G[:3, 3]
     Rb = np.einsum("ij,njk->nik", G[:3, :3], Ra)
-    R, t = kabsch(a, b, Ra, Rb, np.ones(5), np.ones(5))
-    assert np.allclose(R, G[:3, :3], atol=1e-10) and np.allclose(t, G[:3, 3], atol=1e-10)
+    # exact data: any positive weights give the motion back to rounding (1e-10 is ~1e5 eps)
+    Gf = rigid_fit(a, Ra, b, Rb, 1.0, wp=rng.uniform(0.1, 10, 5), wr=rng.uniform(0.1, 10, 5))
+    assert np.allclose(Gf, G, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_weighted_rigid_fit_matches_scipy_align_vectors(seed: int) -> None:
+    """The weighted objective sum wp |pb - (R pa + t)|^2 + l^2/2 sum wr |Rb - R Ra|_F^2 is a
+    weighted Wahba problem over the wp-centred positions and the columns of the orientations;
+    scipy's align_vectors solves that independently (quaternion method)."""
+    rng = np.random.default_rng(seed)
+    n, ell = 6, 1.7
+    pa = rng.normal(size=(n, 3))
+    Ra = Rotation.random(n, random_state=seed).as_matrix()
+    G = _T(rng.normal(0, 0.5, 3), rng.normal(0, 1, 3))
+    pb = pa @ G[:3, :3].T + G[:3, 3] + rng.normal(0, 0.05, (n, 3))     # noisy: weights matter
+    Rb = np.einsum("ij,njk->nik", G[:3, :3], Ra) @ Rotation.from_rotvec(
+        rng.normal(0, 0.05, (n, 3))).as_matrix()
+    wp, wr = rng.uniform(0.1, 10, n), rng.uniform(0.1, 10, n)
+    Gf = rigid_fit(pa, Ra, pb, Rb, ell, wp=wp, wr=wr)
+    w = wp / wp.sum()
+    ca, cb = w @ pa, w @ pb
+    va = np.concatenate([pa - ca, Ra.transpose(0, 2, 1).reshape(-1, 3)])   # Ra columns
+    vb = np.concatenate([pb - cb, Rb.transpose(0, 2, 1).reshape(-1, 3)])
+    weights = np.concatenate([wp, np.repeat(0.5 * ell * ell * wr, 3)])
+    ref, _ = Rotation.align_vectors(vb, va, weights)
+    # both are the exact optimum of one well-conditioned problem: agree to ~1e-9
+    assert np.allclose(Gf[:3, :3], ref.as_matrix(), atol=1e-9)
+    assert np.allclose(Gf[:3, 3], cb - ref.as_matrix() @ ca, atol=1e-9)
+    # and the unweighted fit is a different one here (so the weights are really used)
+    assert not np.allclose(rigid_fit(pa, Ra, pb, Rb, ell)[:3, :3], Gf[:3, :3], atol=1e-6)
+
+
+@pytest.mark.parametrize("removed", [RIGID6, FLOOR4])
+def test_unit_weights_are_the_unweighted_fit(removed: tuple[str, ...]) -> None:
+    rng = np.random.default_rng(5)
+    pa, pb = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    Ra, Rb = Rotation.random(4, random_state=2).as_matrix(), Rotation.random(4, random_state=3).as_matrix()
+    ones = np.ones(4)
+    assert np.allclose(rigid_fit(pa, Ra, pb, Rb, 0.8, removed, wp=ones, wr=ones),
+                       rigid_fit(pa, Ra, pb, Rb, 0.8, removed), atol=1e-12)
+
+
+def test_drift_fit_ignores_a_camera_of_zero_rotation_and_tiny_position_weight() -> None:
+    """calib.drift.fit's objective (sum wp |dp|^2 + sum wr |dR|_F^2): a camera knocked 5 cm and
+    10 deg but given ~no weight leaves the others' alignment exact (to 1e-6 m: its 1e-9 share
+    of a 5 cm error is 5e-11 m; the rest is rounding)."""
+    old_T = _ceiling(2)
+    G = _T(np.array([0.01, -0.02, 0.03]), np.array([0.02, 0.01, -0.03]))
+    new_T = _apply(G, old_T)
+    new_T[1] = _T(Rotation.from_matrix(new_T[1][:3, :3]).as_rotvec() + [0.0, 0.0, 0.17],
+                  new_T[1][:3, 3] + [0.05, 0.0, 0.0])
+    old, new = pose_set([_cam(f"c{i}", T) for i, T in enumerate(old_T)]), \
+        pose_set([_cam(f"c{i}", T) for i, T in enumerate(new_T)])
+    wp, wr = np.array([1.0, 1e-9, 1.0, 1.0]), np.array([1.0, 0.0, 1.0, 1.0])
+    R, t = fit(old, new, np.ones(4, dtype=bool), wp, wr)
+    assert np.allclose(R, G[:3, :3], atol=1e-6) and np.allclose(t, G[:3, 3], atol=1e-6)
+
+
+def test_stages_nightly_re_exports_the_moved_names() -> None:
+    from pixart_cli import nightly_store
+    from pixart_cli.calib import drift
+    from pixart_cli.stages import nightly
+
+    assert nightly.compare is drift.compare and nightly.pose_set is drift.pose_set
+    assert nightly.NightlyLock is nightly_store.NightlyLock
+    assert nightly.read_history is nightly_store.read_history
 
 
 @pytest.mark.parametrize("n_side", [2, 3])
@@ -130,8 +197,6 @@ def _with_frame(poses: list[np.ndarray], rel_m: float, rel_rad: float, *,
 
 
 def test_relative_sigmas_are_used_when_present() -> None:
-    from pixart_cli.stages.nightly import pose_set
-
     poses = _ceiling(2)
     ps = pose_set(_with_frame(poses, rel_m=0.001, rel_rad=0.0005))
     assert np.allclose(ps.sp, 0.001) and np.allclose(ps.sr, 0.0005)

@@ -80,7 +80,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         logs[name] = root / name / "capture.log"
     base = root / "base_run"
     cfg = _config(base, root / "rig.json", logs["base"])
-    run_cli(["nightly", "--config", cfg, "--now", "2026-12-01T03:15:00Z"])
+    run_cli(["nightly", "--config", str(cfg), "--now", "2026-12-01T03:15:00Z"])
     assert (base / "out" / "current").is_symlink()
     return {"root": root, "logs": logs, "base": base}
 
@@ -123,7 +123,7 @@ def _current_ok(out: Path) -> Path:
 def test_clean_night_is_accepted_with_no_camera_flagged(world: dict[str, Any], tmp_path: Path) -> None:
     cfg = _night(world, tmp_path, "clean")
     before = (tmp_path / "out" / "current").resolve().name
-    res = run_cli(["nightly", "--config", cfg])
+    res = run_cli(["nightly", "--config", str(cfg)])
     assert res.output.strip() == ""          # quiet on success: cron mails nothing
     out = tmp_path / "out"
     run = _current_ok(out)
@@ -142,7 +142,7 @@ def test_clean_night_is_accepted_with_no_camera_flagged(world: dict[str, Any], t
     assert last["source_file"]["sha256"] == hashlib.sha256(logfile.read_bytes()).hexdigest()
     assert last["source_file"]["size"] == logfile.stat().st_size
     # the logger died: the next night finds the same log; it is refused, not re-accepted at 0 mm
-    res = run_cli(["nightly", "--config", cfg], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert f"no new log in {tmp_path / 'logs'} since {last['date']} (newest: night.log)" in res.output
     assert (out / "current").resolve() == run
     stale = _history(out)[-1]
@@ -153,7 +153,7 @@ def test_clean_night_is_accepted_with_no_camera_flagged(world: dict[str, Any], t
 def test_knocked_camera_is_reported_by_name_and_only_it(world: dict[str, Any],
                                                         tmp_path: Path) -> None:
     cfg = _night(world, tmp_path, "moved", keep_raw=False)
-    res = run_cli(["nightly", "--config", cfg])
+    res = run_cli(["nightly", "--config", str(cfg)])
     assert "camera cam02 moved" in res.output     # news even though the solve is good
     assert "cam00" not in res.output and "cam01" not in res.output and "cam03" not in res.output
     last = _history(tmp_path / "out")[-1]
@@ -172,7 +172,7 @@ def test_poor_night_is_rejected_and_current_kept(world: dict[str, Any], tmp_path
     cfg = _night(world, tmp_path, night)
     out = tmp_path / "out"
     before = os.readlink(out / "current")
-    res = run_cli(["nightly", "--config", cfg], expect=4)
+    res = run_cli(["nightly", "--config", str(cfg)], expect=4)
     assert "rejected" in res.output and "current still" in res.output
     assert os.readlink(out / "current") == before
     _current_ok(out)
@@ -201,12 +201,12 @@ def test_overlapping_runs_refuse_or_wait_and_corrupt_nothing(world: dict[str, An
                              stderr=subprocess.PIPE, text=True)
     try:
         _wait_for_lock(out / nightly.LOCK, first.pid)
-        res = run_cli(["nightly", "--config", cfg], expect=1)   # refuses at once, cleanly
+        res = run_cli(["nightly", "--config", str(cfg)], expect=1)   # refuses at once, cleanly
         assert "holds the lock" in res.output and f"pid {first.pid}" in res.output
         waiting = _config(tmp_path, world["root"] / "rig.json", world["logs"]["clean"],
                           name="waiting.json", lock_wait_s=300)
         # waits for the first, then runs (the same log again: --force, else it is refused as stale)
-        run_cli(["nightly", "--config", waiting, "--force"])
+        run_cli(["nightly", "--config", str(waiting), "--force"])
     finally:
         first.wait(timeout=300)
     assert first.returncode == 0, first.stderr.read() if first.stderr else ""
@@ -234,7 +234,7 @@ def test_killed_run_leaves_current_valid_and_its_lock_is_taken_over(
     assert len(_history(out)) == 1              # the killed run wrote no history line
     dead = orjson.loads((out / nightly.LOCK).read_bytes())
     assert dead["pid"] != os.getpid() and dead["host"]  # the dead run's content remains
-    run_cli(["nightly", "--config", cfg])       # the next night takes the stale lock over
+    run_cli(["nightly", "--config", str(cfg)])       # the next night takes the stale lock over
     last = _history(out)[-1]
     assert last["verdict"] == "accepted" and last["stale_lock"].startswith(f"pid {dead['pid']} ")
     _current_ok(out)

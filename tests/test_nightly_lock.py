@@ -97,7 +97,8 @@ def test_a_lock_held_too_long_is_broken_and_its_holder_loses_it(tmp_path: Path) 
         holder.wait()
 
 
-def test_history_appends_lines_and_skips_a_torn_last_line(tmp_path: Path) -> None:
+def test_history_appends_lines_and_skips_a_torn_last_line(tmp_path: Path,
+                                                           caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "history.jsonl"
     for verdict, code in (("accepted", 0), ("rejected", 4)):
         nightly.append_history(path, HistoryLine(schema_version="pixart.nightly-history/1",
@@ -105,8 +106,69 @@ def test_history_appends_lines_and_skips_a_torn_last_line(tmp_path: Path) -> Non
                                                  exit_code=code))
     with open(path, "ab") as fh:
         fh.write(b'{"schema_version": "pixart.nightly-hist')     # a writer killed mid-line
-    lines = nightly.read_history(path)
+    with caplog.at_level("WARNING", logger="pixart_cli.io"):
+        lines = nightly.read_history(path)
     assert [h.verdict for h in lines] == ["accepted", "rejected"]
+    assert "line 3: torn last line" in caplog.text          # skipped, and said so
+    # `pixart validate` reads it through the same function: valid, naming the torn line
+    from tests.conftest import run_cli
+
+    out = run_cli(["validate", str(path)]).output
+    assert "valid JSON Lines, 2 lines of pixart.nightly-history/1; torn last line 3 ignored" in out
+
+
+def test_history_damage_before_the_last_line_is_refused_with_its_line(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    path = tmp_path / "history.jsonl"
+    good = HistoryLine(schema_version="pixart.nightly-history/1", date="2026-01-01T00:00:00Z",
+                       verdict="accepted", exit_code=0)
+    nightly.append_history(path, good)
+    with open(path, "ab") as fh:
+        fh.write(b'{"schema_version": "pixart.nightly-hist\n')   # torn, but a line follows
+    nightly.append_history(path, good)
+    with pytest.raises(InvalidInput, match="history.jsonl: line 2: not valid JSON"):
+        nightly.read_history(path)
+    res = run_cli(["validate", str(path)], expect=3)
+    assert "history.jsonl: line 2: not valid JSON" in res.output
+    # a complete line that fails the model is no torn write either, even when it is the last one
+    path.write_bytes(orjson.dumps(good.model_dump(mode="json")) + b"\n"
+                     + orjson.dumps({**good.model_dump(mode="json"), "verdict": "maybe"}))
+    with pytest.raises(InvalidInput, match="history.jsonl: line 2: verdict"):
+        nightly.read_history(path)
+
+
+def _report_raising(monkeypatch: pytest.MonkeyPatch, exc: Exception) -> None:
+    from pixart_cli.stages import report
+
+    def render(*args: object, **kwargs: object) -> str:
+        raise exc
+
+    monkeypatch.setattr(report, "render", render)
+
+
+def test_a_report_that_cannot_be_made_is_a_warning(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    cfg = NightlyConfig.model_validate({"schema_version": "pixart.nightly/1", "rig": "rig.json",
+                                        "output": "out", "source": {"log_dir": "logs"}})
+    _report_raising(monkeypatch, RuntimeFailure("result.json: no cameras to plot"))
+    with caplog.at_level("WARNING", logger="pixart_cli.stages.nightly"):
+        nightly._products(cfg, None, None, tmp_path)
+    assert "report not written: result.json: no cameras to plot" in caplog.text
+    assert not (tmp_path / "report.html").exists()
+    _report_raising(monkeypatch, OSError(28, "No space left on device"))
+    nightly._products(cfg, None, None, tmp_path)
+    assert "No space left on device" in caplog.text
+
+
+def test_a_bug_in_the_report_fails_the_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = NightlyConfig.model_validate({"schema_version": "pixart.nightly/1", "rig": "rig.json",
+                                        "output": "out", "source": {"log_dir": "logs"}})
+    _report_raising(monkeypatch, KeyError("cameras"))
+    with pytest.raises(KeyError):     # not swallowed: run() turns it into a failed run, exit 1
+        nightly._products(cfg, None, None, tmp_path)
+    off = cfg.model_copy(update={"report": False})
+    nightly._products(off, None, None, tmp_path)     # no report asked: render is never called
 
 
 def test_current_switch_is_a_relative_symlink_replaced_in_place(tmp_path: Path) -> None:
@@ -161,7 +223,7 @@ def test_a_run_that_cannot_start_exits_1_with_a_history_line(tmp_path: Path) -> 
 
     (tmp_path / "logs").mkdir()
     cfg = _cfg(tmp_path, {"log_dir": "logs"})
-    res = run_cli(["nightly", "--config", cfg], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert "no log matches '*.log'" in res.output
     (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.exit_code == 1 and "no log matches" in (line.reason or "")
@@ -169,7 +231,7 @@ def test_a_run_that_cannot_start_exits_1_with_a_history_line(tmp_path: Path) -> 
     # nothing but the history line to keep: no run folder (partial or final) is left behind
     assert line.run_dir is None and list((tmp_path / "out" / "runs").iterdir()) == []
     bad = _cfg(tmp_path, {"log_dir": "logs"}, export_formats=["json", "nope"])
-    res = run_cli(["nightly", "--config", bad], expect=3)
+    res = run_cli(["nightly", "--config", str(bad)], expect=3)
     assert "export_formats[1]: unknown export format 'nope'" in res.output
 
 
@@ -179,7 +241,7 @@ def test_live_source_with_a_silent_bus_fails_to_run(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path, {"live": {"interface": "virtual", "channel": f"nightly-{os.getpid()}",
                                    "duration_s": 0.3}})
     # no frame at all: the bus or the cameras are down, a failure to run rather than a poor night
-    res = run_cli(["nightly", "--config", cfg], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert "no frames of the rig's cameras" in res.output and ".partial" not in res.output
     (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.source == f"virtual:nightly-{os.getpid()}"
@@ -236,7 +298,7 @@ def test_a_log_already_used_is_not_recalibrated_again(tmp_path: Path, case: str)
     if case == "same_content_touched":  # copied again by the logger's rsync: same bytes, new mtime
         os.utime(log, (time.time() + 60, time.time() + 60))
     cfg = _cfg(tmp_path, {"log_dir": "logs"})
-    res = run_cli(["nightly", "--config", cfg, "--now", "2026-01-02T03:15:00Z"], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg), "--now", "2026-01-02T03:15:00Z"], expect=1)
     err = res.output.strip().splitlines()
     assert len(err) == 1 and f"no new log in {logs} since 2026-01-01T03:15:00+00:00 " \
         f"(newest: night.log)" in err[0]
@@ -247,10 +309,10 @@ def test_a_log_already_used_is_not_recalibrated_again(tmp_path: Path, case: str)
         (out / "runs").glob(".*"))
     assert not (out / "current").exists()
     # again the next night: still stale against the last run that used a log (not the stale line)
-    run_cli(["nightly", "--config", cfg, "--now", "2026-01-03T03:15:00Z"], expect=1)
+    run_cli(["nightly", "--config", str(cfg), "--now", "2026-01-03T03:15:00Z"], expect=1)
     assert [h.stale for h in nightly.read_history(out / "history.jsonl")] == [False, True, True]
     # --force replays it anyway (here it then fails reading the fake log: not a stale refusal)
-    res = run_cli(["nightly", "--config", cfg, "--force"], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg), "--force"], expect=1)
     assert "no new log" not in res.output
     last = nightly.read_history(out / "history.jsonl")[-1]
     assert last.forced and not last.stale and last.source_file is not None
@@ -268,7 +330,7 @@ def test_a_new_log_is_not_stale(tmp_path: Path) -> None:
     out.mkdir()
     _last_run(out, old)
     (logs / "b.log").write_bytes(b"tonight, not a real log either\n")
-    res = run_cli(["nightly", "--config", _cfg(tmp_path, {"log_dir": "logs"})], expect=1)
+    res = run_cli(["nightly", "--config", str(_cfg(tmp_path, {"log_dir": "logs"}))], expect=1)
     assert "no new log" not in res.output        # it went on to replay b.log (and failed there)
     last = nightly.read_history(out / "history.jsonl")[-1]
     assert not last.stale and last.source_file is not None and last.source_file.path.endswith("b.log")
@@ -288,7 +350,7 @@ def test_partial_folders_of_killed_runs_are_removed_once_stale(tmp_path: Path) -
     for p in (old / "raw.json", old, done / "raw.json", done):
         os.utime(p, (then, then))
     cfg = _cfg(tmp_path, {"log_dir": "logs"}, lock_stale_after_s=3600)
-    run_cli(["nightly", "--config", cfg], expect=1)   # no log: fails, but it took the lock first
+    run_cli(["nightly", "--config", str(cfg)], expect=1)   # no log: fails, but it took the lock first
     assert sorted(p.name for p in runs.iterdir()) == [fresh.name, done.name]
 
 
@@ -302,7 +364,7 @@ def test_a_damaged_history_is_refused_unless_forced(tmp_path: Path) -> None:
     out.mkdir()
     (out / "history.jsonl").write_bytes(b"{broken\n{}\n")   # not the last line: not a torn write
     cfg = _cfg(tmp_path, {"log_dir": "logs"})
-    res = run_cli(["nightly", "--config", cfg], expect=1)
+    res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert "history.jsonl: line 1: not valid JSON" in res.output
-    res = run_cli(["nightly", "--config", cfg, "--force"], expect=1)   # then fails on the fake log
+    res = run_cli(["nightly", "--config", str(cfg), "--force"], expect=1)   # then fails on the fake log
     assert "history.jsonl" not in res.output

@@ -6,372 +6,52 @@ camera, moves against the last accepted calibration). An accepted run moves the 
 atomically to its dated folder; a rejected or failed one leaves ``current`` alone. Every run appends
 one line to ``history.jsonl``. A lock file serialises runs. Layout and rules: docs/nightly_localize.md.
 
-Drift judgement: the two sets of camera poses are related by a rigid motion (each solve fixes its
-reference frame only through soft pose priors), which is fitted robustly (leave-one-out, then a refit
-on the cameras that agree) by weighted Kabsch on camera positions and orientation axes. Each camera's
-remaining change is measured in mm and deg and in combined sigmas of the two solves: their
-relative (gauge-free) pose sigmas, which the solve computes with the common rigid motion of the
-whole rig removed (calib/relative.py), combined as sqrt(sigma_old^2 + sigma_new^2) per axis.
+Drift judgement (calib/drift.py): the two calibrations are aligned by a rigid motion fitted
+robustly to one moved camera, and each camera's remaining change is judged in mm, deg and combined
+relative sigmas. The lock, history and ``current`` pointer live in pixart_cli/nightly_store.py.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import fcntl
 import hashlib
-import importlib.util
 import logging
 import os
 import shutil
 import signal
-import socket
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import orjson
-from scipy.spatial.transform import Rotation
-
 from pixart_cli import io
-from pixart_cli.errors import GateFailed, PixartError, RuntimeFailure, SolveFailed
-from pixart_cli.models.nightly import (
-    CameraDrift,
-    HistoryLine,
-    NightlyConfig,
-    NightlyGates,
-    SourceFile,
+from pixart_cli.calib.drift import PoseSet, compare, pose_set
+from pixart_cli.errors import GateFailed, InvalidInput, PixartError, RuntimeFailure, SolveFailed
+from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
+from pixart_cli.nightly_store import (
+    CURRENT,
+    HISTORY,
+    LOCK,
+    NightlyLock,
+    append_history,
+    current_run,
+    read_history,
+    switch_current,
 )
-from pixart_cli.models.result import ResultCamera
 
 log = logging.getLogger(__name__)
 
-HISTORY = "history.jsonl"
-LOCK = "nightly.lock"
-CURRENT = "current"
+# names other modules and tests use from here (defined in calib/drift.py and nightly_store.py)
+__all__ = ["CURRENT", "HISTORY", "LOCK", "HOOK_ENV", "RUNS", "RUN_LINE", "NightlyLock", "NightlyOutcome",
+           "PoseSet", "append_history", "clean_partials", "compare", "current_run", "fingerprint",
+           "history_tail", "last_replay", "newest_log", "pose_set", "read_history", "resolve", "run",
+           "stale_reason", "switch_current"]
+
 RUNS = "runs"
 RUN_LINE = "run.json"   # a run folder's own history line
 HOOK_ENV = "PIXART_NIGHTLY_HOOK"
-
-
-# --------------------------------------------------------------------------------------------------
-# drift: robust rigid alignment of two calibrations and a per-camera judgement
-
-
-@dataclass
-class PoseSet:
-    """Camera poses of one calibration: ``names`` (N,), positions ``p`` (N, 3) m, rotations ``R``
-    (N, 3, 3) (camera to reference), per-axis sigmas ``sp`` (N, 3) m and ``sr`` (N, 3) rad along /
-    about the reference axes, relative to the rig where the result gives them (:func:`pose_set`),
-    0 where it gives none."""
-
-    names: list[str]
-    p: np.ndarray
-    R: np.ndarray
-    sp: np.ndarray
-    sr: np.ndarray
-
-
-def pose_set(cameras: Sequence[ResultCamera]) -> PoseSet:
-    """The poses and per-axis sigmas of a result's cameras. The sigmas are the cameras' relative
-    ones (``relative_position_sigma_m`` / ``relative_rotation_sigma_rad``: the pose uncertainty
-    with the common rigid motion of the whole rig removed, computed by the solve), since the
-    drift is judged after a rigid alignment; a camera without them (a result written before they
-    existed) falls back to its absolute sigmas, which are larger (more conservative)."""
-    names, ps, Rs, sps, srs = [], [], [], [], []
-    for cam in cameras:
-        T = np.asarray(cam.T_ref_cam, dtype=float)
-        names.append(cam.name)
-        ps.append(T[:3, 3])
-        Rs.append(T[:3, :3])
-        if cam.relative_position_sigma_m is not None and cam.relative_rotation_sigma_rad is not None:
-            sd = np.r_[cam.relative_position_sigma_m, cam.relative_rotation_sigma_rad]
-        elif cam.pose_covariance is not None:
-            sd = np.sqrt(np.clip(np.diag(np.asarray(cam.pose_covariance, dtype=float)), 0.0, None))
-        else:
-            sd = np.r_[cam.position_sigma_m or [0.0] * 3, cam.rotation_sigma_rad or [0.0] * 3]
-        sd = np.asarray(sd, dtype=float)
-        sps.append(sd[:3])
-        srs.append(sd[3:])
-    return PoseSet(names, np.array(ps).reshape(-1, 3), np.array(Rs).reshape(-1, 3, 3),
-                   np.array(sps).reshape(-1, 3), np.array(srs).reshape(-1, 3))
-
-
-def kabsch(a: np.ndarray, b: np.ndarray, Ra: np.ndarray, Rb: np.ndarray, wp: np.ndarray,
-           wr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid (R, t) minimising sum wp |b - (R a + t)|^2 + sum wr |Rb - R Ra|_F^2.
-
-    ``a``, ``b`` (N, 3) positions, ``Ra``, ``Rb`` (N, 3, 3) orientations, weights (N,).
-    """
-    w = wp / wp.sum()
-    ca, cb = w @ a, w @ b
-    H = ((a - ca) * wp[:, None]).T @ (b - cb) + np.einsum("n,nij,nkj->ik", wr, Ra, Rb)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
-    return R, cb - R @ ca
-
-
-def _residuals(old: PoseSet, new: PoseSet, R: np.ndarray, t: np.ndarray,
-               gates: NightlyGates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per camera: aligned position change (N,) m, rotation change (N,) rad, significance (N,)."""
-    dp = new.p - (old.p @ R.T + t)
-    dR = np.einsum("nij,nkj->nik", new.R, R @ old.R)  # R_new (R R_old)^T
-    dr = Rotation.from_matrix(dR).as_rotvec().reshape(-1, 3)
-    floor_p, floor_r = gates.sigma_floor_mm / 1000.0, np.radians(gates.sigma_floor_deg)
-    sp = np.maximum(np.hypot(old.sp, new.sp), floor_p)
-    sr = np.maximum(np.hypot(old.sr, new.sr), floor_r)
-    sig = np.maximum(np.linalg.norm(dp / sp, axis=1), np.linalg.norm(dr / sr, axis=1))
-    return np.linalg.norm(dp, axis=1), np.linalg.norm(dr, axis=1), sig
-
-
-def _weights(old: PoseSet, new: PoseSet, gates: NightlyGates) -> tuple[np.ndarray, np.ndarray]:
-    floor_p, floor_r = gates.sigma_floor_mm / 1000.0, np.radians(gates.sigma_floor_deg)
-    vp = np.maximum(np.mean(old.sp**2 + new.sp**2, axis=1), floor_p**2)
-    vr = np.maximum(np.mean(old.sr**2 + new.sr**2, axis=1), floor_r**2)
-    return 1.0 / vp, 0.5 / vr
-
-
-def compare(old_cams: Sequence[ResultCamera], new_cams: Sequence[ResultCamera],
-            gates: NightlyGates) -> list[CameraDrift]:
-    """Per camera drift between two calibrations, after a rigid alignment robust to one moved camera.
-
-    Only cameras present in both are judged (by name). With one common camera no alignment is
-    fitted (the priors anchor both frames); with two, a plain fit (it cannot tell which moved);
-    with three or more, the leave-one-out fit whose included cameras agree best, then refits on
-    the cameras below ``gates.drift_sigmas`` until the set is stable. Each camera's change is
-    judged against the combined relative sigmas of the two solves (:func:`pose_set`): a solve whose
-    frame is anchored only loosely has large absolute sigmas that say nothing about one camera
-    moving against the others.
-    """
-    by_new = {c.name: c for c in new_cams}
-    common = [c for c in old_cams if c.name in by_new]
-    if not common:
-        return []
-    old = pose_set(common)
-    new = pose_set([by_new[c.name] for c in common])
-    n = len(common)
-    wp, wr = _weights(old, new, gates)
-    inl = np.ones(n, dtype=bool)
-    if n == 1:
-        R, t = np.eye(3), np.zeros(3)
-    elif n == 2:
-        R, t = kabsch(old.p, new.p, old.R, new.R, wp, wr)
-    else:
-        best: tuple[float, int] | None = None
-        for k in range(n):
-            m = np.arange(n) != k
-            Rk, tk = kabsch(old.p[m], new.p[m], old.R[m], new.R[m], wp[m], wr[m])
-            sig = _residuals(old, new, Rk, tk, gates)[2]
-            cost = float(np.sum(sig[m] ** 2))
-            if best is None or cost < best[0]:
-                best = (cost, k)
-        assert best is not None
-        inl = np.arange(n) != best[1]
-        for _ in range(5):
-            R, t = kabsch(old.p[inl], new.p[inl], old.R[inl], new.R[inl], wp[inl], wr[inl])
-            sig = _residuals(old, new, R, t, gates)[2]
-            nxt = sig < gates.drift_sigmas
-            if nxt.sum() < 2:
-                break
-            if np.array_equal(nxt, inl):
-                break
-            inl = nxt
-        R, t = kabsch(old.p[inl], new.p[inl], old.R[inl], new.R[inl], wp[inl], wr[inl])
-    dpos, drot, sig = _residuals(old, new, R, t, gates)
-    out = []
-    for i, cam in enumerate(common):
-        mm, deg = float(dpos[i] * 1000.0), float(np.degrees(drot[i]))
-        moved = bool(sig[i] >= gates.drift_sigmas and (mm > gates.drift_mm or deg > gates.drift_deg))
-        out.append(CameraDrift(camera=cam.name, drift_mm=round(mm, 3), drift_deg=round(deg, 4),
-                               significance=round(float(sig[i]), 2), moved=moved,
-                               in_alignment=bool(inl[i])))
-    return out
-
-
-# --------------------------------------------------------------------------------------------------
-# lock
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-class NightlyLock:
-    """An exclusive ``fcntl.flock`` on ``path`` whose content names the holder (pid, host, time).
-
-    A lock whose holder died is free at once (the kernel drops a dead process's flock); the
-    content it left is reported as a stale lock taken over. A lock still held but stale (its pid
-    is dead on this host, or it is older than ``stale_after_s``) is broken: the file is unlinked
-    and a new one locked; the old holder then no longer owns the path (:meth:`owned` is false)
-    and must not commit.
-    """
-
-    def __init__(self, path: Path, stale_after_s: float, wait_s: float = 0.0) -> None:
-        self.path = path
-        self.stale_after_s = stale_after_s
-        self.wait_s = wait_s
-        self.fd: int | None = None
-        self.took_over: dict[str, Any] | None = None
-
-    def _read(self, fd: int) -> dict[str, Any] | None:
-        try:
-            data = os.pread(fd, 4096, 0)
-            info = orjson.loads(data) if data.strip() else None
-        except (OSError, orjson.JSONDecodeError):
-            return None
-        return info if isinstance(info, dict) else None
-
-    def _stale(self, info: dict[str, Any] | None) -> str | None:
-        if info is None:
-            return None
-        age = time.time() - float(info.get("started_unix", time.time()))
-        pid = int(info.get("pid", 0) or 0)
-        if info.get("host") == socket.gethostname() and pid > 0 and not _pid_alive(pid):
-            return f"its pid {pid} is dead"
-        if age > self.stale_after_s:
-            return f"it is {age:.0f} s old (stale after {self.stale_after_s:.0f} s)"
-        return None
-
-    def acquire(self) -> NightlyLock:
-        """Take the lock, waiting up to ``wait_s``; RuntimeFailure naming the holder otherwise."""
-        deadline = time.monotonic() + self.wait_s
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                info = self._read(fd)
-                why = self._stale(info)
-                os.close(fd)
-                if why is not None:
-                    log.warning("%s: taking over a stale lock held by pid %s on %s since %s: %s",
-                                self.path, info and info.get("pid"), info and info.get("host"),
-                                info and info.get("started_utc"), why)
-                    self.took_over = info
-                    with contextlib.suppress(FileNotFoundError):
-                        os.unlink(self.path)
-                    continue
-                if time.monotonic() < deadline:
-                    time.sleep(0.2)
-                    continue
-                holder = (f"pid {info.get('pid')} on {info.get('host')} since {info.get('started_utc')}"
-                          if info else "another process")
-                raise RuntimeFailure(
-                    f"{self.path}: another nightly run holds the lock ({holder})") from None
-            # locked; make sure the path still names the file we locked (a breaker may have unlinked it)
-            try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if not same:
-                os.close(fd)
-                continue
-            left = self._read(fd)
-            if left is not None:
-                log.warning("%s: previous run (pid %s on %s since %s) did not finish; lock taken over",
-                            self.path, left.get("pid"), left.get("host"), left.get("started_utc"))
-                self.took_over = left
-            now = time.time()
-            content = {"pid": os.getpid(), "host": socket.gethostname(), "started_unix": now,
-                       "started_utc": dt.datetime.fromtimestamp(now, dt.UTC).isoformat()}
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, orjson.dumps(content) + b"\n", 0)
-            os.fsync(fd)
-            self.fd = fd
-            return self
-
-    def owned(self) -> bool:
-        """True while the lock path still names the file this process locked."""
-        if self.fd is None:
-            return False
-        try:
-            return os.stat(self.path).st_ino == os.fstat(self.fd).st_ino
-        except FileNotFoundError:
-            return False
-
-    def release(self) -> None:
-        """Clear the content (a clean finish) and unlock."""
-        if self.fd is None:
-            return
-        with contextlib.suppress(OSError):
-            if self.owned():
-                os.ftruncate(self.fd, 0)
-                os.fsync(self.fd)
-        os.close(self.fd)
-        self.fd = None
-
-    def __enter__(self) -> NightlyLock:
-        return self.acquire()
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-
-# --------------------------------------------------------------------------------------------------
-# history and current pointer
-
-
-def append_history(path: Path, line: HistoryLine) -> None:
-    """Append one JSON line and flush + fsync it (the caller holds the lock)."""
-    data = orjson.dumps(line.model_dump(mode="json")) + b"\n"
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            os.write(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError as exc:
-        raise RuntimeFailure(f"{path}: cannot append: {exc.strerror or exc}") from None
-
-
-def read_history(path: Path) -> list[HistoryLine]:
-    """Every complete line of a history file (a torn last line from a killed writer is skipped)."""
-    if not path.exists():
-        return []
-    raw = path.read_bytes().split(b"\n")
-    out = []
-    for i, text in enumerate(raw, start=1):
-        if not text.strip():
-            continue
-        try:
-            obj = orjson.loads(text)
-        except orjson.JSONDecodeError:
-            if i == len(raw):
-                break
-            raise RuntimeFailure(f"{path}: line {i}: not valid JSON") from None
-        out.append(io.validate(HistoryLine, obj, f"{path}: line {i}"))
-    return out
-
-
-def switch_current(output: Path, run_dir: Path) -> None:
-    """Point ``output/current`` at ``run_dir`` atomically (a relative symlink swapped by os.replace)."""
-    target = os.path.relpath(run_dir, output)
-    tmp = output / f".{CURRENT}.{os.getpid()}.tmp"
-    with contextlib.suppress(FileNotFoundError):
-        os.unlink(tmp)
-    os.symlink(target, tmp)
-    os.replace(tmp, output / CURRENT)
-    io._fsync_dir(output)
-
-
-def current_run(output: Path) -> Path | None:
-    """The run folder ``current`` points at, or None when there is none (or it is dangling)."""
-    link = output / CURRENT
-    if not link.exists():
-        return None
-    return link.resolve()
 
 
 def _hook(point: str) -> None:
@@ -658,7 +338,7 @@ def _capture(config: NightlyConfig, config_dir: Path, output: Path, rig: Any, ra
         line.source_file = fingerprint(logfile)
         try:
             history = read_history(output / HISTORY)
-        except RuntimeFailure:   # a damaged history: refuse (it says where) unless forced
+        except (RuntimeFailure, InvalidInput):   # a damaged history: refuse (it says where) unless forced
             if not force:
                 raise
             history = []
@@ -717,19 +397,21 @@ def _gates(result: Any, gates: NightlyGates) -> None:
 
 
 def _products(config: NightlyConfig, result: Any, sets: Any, work: Path) -> None:
-    """Exports (every configured format) and the report (when the report stage exists)."""
+    """Exports (every configured format) and the report (``config.report``). A report that
+    cannot be made (PixartError, OSError) is a warning; any other exception is a bug and fails the
+    run."""
     if config.export_formats:
         from pixart_cli.stages import export
 
         for fmt in config.export_formats:
-            export.run(result, fmt, work / "export" / fmt)
-    if config.report and importlib.util.find_spec("pixart_cli.stages.report") is not None:
+            export.run(result, fmt, work / "export" / fmt, result_path=work / "result.json")
+    if config.report:
         from pixart_cli.stages import report
 
         try:
             io.write_text_atomic(work / "report.html", report.render(result, sets))
-        except Exception as exc:  # a report is a convenience; it must not block a calibration
-            log.warning("report not written: %s", exc)
+        except (PixartError, OSError) as exc:  # a report is a convenience; it must not block a calibration
+            log.warning("%s: report not written: %s", work / "report.html", exc)
 
 
 def history_tail(output: Path, n: int = 5) -> Iterator[str]:
