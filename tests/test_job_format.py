@@ -153,7 +153,7 @@ def test_job_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
     out = run_cli(["-v", "solve", "jobs/job.json", "-o", "result.json"])
     # -v: the visgeom-style summary names both RMS conventions; then the one summary line
     assert "per point (OpenCV)" in out.output and "per coordinate (visgeom" in out.output
-    assert out.output.strip().splitlines()[-1].startswith("pixart solve: result.json: accepted")
+    assert out.output.strip().splitlines()[-1].startswith("solve: result.json: accepted")
     res = json.loads((tmp_path / "result.json").read_text())
     assert res["job"]["cameras"][0]["value"] == res["cameras"][0]["values"]
     prov = {Path(i["path"]).name: i["sha256"] for i in res["provenance"]["inputs"]}

@@ -134,7 +134,7 @@ def _summary_line(output: str, source: str, t: Any) -> str:
     cams = sum(1 for c in t.cameras if c.seen)
     missing = [c.name or str(c.camera_id) for c in t.cameras if not c.seen]
     extra = [str(c.camera_id) for c in t.cameras if not c.in_rig]
-    parts = [f"{output}: {t.frames} frames from {source} ({t.points} points, {t.absent_points} absent, "
+    parts = [f"capture: {output}: {t.frames} frames from {source} ({t.points} points, {t.absent_points} absent, "
              f"{cams} cameras)", f"stop: {t.stop_reason}"]
     counted = {"malformed": t.malformed, "unknown ids": sum(t.unknown_ids.values()),
                "error": t.error_frames, "remote": t.remote_frames, "FD": t.fd_frames,

@@ -22,4 +22,4 @@ def command(rig_path: str | None, output: str) -> None:
     io.check_writable(output)
     text = dbc.render(rig)
     io.write_text_atomic(output, text)
-    summary(f"{io.display_name(output)}: DBC with {sum(line.startswith('BO_ ') for line in text.splitlines())} messages")
+    summary(f"dbc: {io.display_name(output)}: DBC with {sum(line.startswith('BO_ ') for line in text.splitlines())} messages")

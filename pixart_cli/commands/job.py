@@ -42,5 +42,5 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
         io.write_json(out.parent / name, content)
     io.write_json(out, job)
     n_obs = sum(len(f) for content in files.values() for f in content)
-    summary(f"pixart job: {out}: {len(job['cameras'])} cameras, {n_obs} observations in "
+    summary(f"job: {out}: {len(job['cameras'])} cameras, {n_obs} observations in "
             f"{max((len(c) for c in files.values()), default=0)} presses")

@@ -22,7 +22,7 @@ def command(name: str | None, write_dir: str | None, list_only: bool) -> None:
 
     if write_dir:
         names = write_all(write_dir)
-        summary(f"wrote {len(names)} schemas to {write_dir}")
+        summary(f"schema: wrote {len(names)} schemas to {write_dir}")
         return
     if list_only or name is None:
         click.echo("\n".join(artifacts()))

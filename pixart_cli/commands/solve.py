@@ -47,7 +47,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
         from pixart_cli.calib.visgeom_summary import render
         click.echo(render(result), err=True)
     rms = "n/a" if result.rms_px is None else f"{result.rms_px:.3f} px"
-    summary(f"pixart solve: {output}: {result.verdict.status}, {len(result.cameras)} cameras, rms {rms} "
+    summary(f"solve: {output}: {result.verdict.status}, {len(result.cameras)} cameras, rms {rms} "
             f"(per-point), {result.n_points} points, {len(result.warnings)} warnings, "
             f"{result.convergence.iterations} iterations")
     if result.verdict.status == "rejected":
