@@ -28,6 +28,10 @@ DEFAULT_VALUES: dict[str, list[float]] = {
     "eucm": [0.6, 1.05, 1210.0, 1212.0, 514.0, 383.0],
 }
 
+FISHEYE_VALUES = [612.5, 611.75, 514.25, 385.5, -0.021, 0.0034, -0.00052, 0.00011]
+"""A wide kb (Kannala-Brandt / cv2.fisheye) camera, ~80 deg horizontal field of view, for
+``make_result(..., values={"kb": FISHEYE_VALUES})``."""
+
 # T_ref_cam rotation vectors of the sample rig (camera z down, yaw 0, 90, 180, 270 deg)
 POSES = [([0.0, 0.0, 2.6], [0.0, -np.pi, 0.0]),
          ([1.0, 0.0, 2.62], [2.2214, -2.2214, 0.0]),
@@ -86,8 +90,12 @@ def board_poses(n: int, rng: np.random.Generator, tilted: float = 0.3) -> list[n
 
 def make_result(models: Sequence[str] = ("radtan",) * 4, n_presses: int = 30, seed: int = 0,
                 noise_px: float = 0.2, status: str = "accepted", with_job: bool = True,
-                with_residuals: bool = True, camera_ids: Sequence[int] | None = None) -> Result:
-    """A Result for ``len(models)`` cameras (up to 4 at the sample poses, more on a grid)."""
+                with_residuals: bool = True, camera_ids: Sequence[int] | None = None,
+                values: dict[str, list[float]] | None = None) -> Result:
+    """A Result for ``len(models)`` cameras (up to 4 at the sample poses, more on a grid).
+
+    ``values`` overrides the intrinsics of a model (model name -> values) for every camera of it.
+    """
     rng = np.random.default_rng(seed)
     boards = board_poses(n_presses, rng)
     cams: list[dict[str, Any]] = []
@@ -100,13 +108,14 @@ def make_result(models: Sequence[str] = ("radtan",) * 4, n_presses: int = 30, se
             t, rv = [0.5 * (i % 3), 0.5 * (i // 3), 2.6], [0.0, -np.pi, 0.0]
         T = transform(Rotation.from_rotvec(rv).as_matrix(), t)
         T_cam_ref = np.linalg.inv(T)
-        values = camera_values(model)
+        cam_values = (values or {}).get(model)
+        intrinsics = list(cam_values) if cam_values is not None else camera_values(model)
         err: list[float] = []
         presses = set()
         for k, Tb in enumerate(boards):
             Xr = BOARD @ Tb[:3, :3].T + Tb[:3, 3]
             Xc = Xr @ T_cam_ref[:3, :3].T + T_cam_ref[:3, 3]
-            uv, ok = project(model, values, Xc)
+            uv, ok = project(model, intrinsics, Xc)
             inside = ok & (uv[:, 0] >= 0) & (uv[:, 0] <= WIDTH - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= HEIGHT - 1)
             if not inside.all():
                 continue
@@ -119,12 +128,12 @@ def make_result(models: Sequence[str] = ("radtan",) * 4, n_presses: int = 30, se
                                   "outlier": False})
                 err.append(float(noise[p] @ noise[p]))
         params = list(cameras.MODELS[model].params)
-        sigma: list[float | None] = [abs(x) * 0.01 + 0.1 for x in values]
+        sigma: list[float | None] = [abs(x) * 0.01 + 0.1 for x in intrinsics]
         if model == "eucm":
             sigma[1] = None
         cams.append({
             "name": name, "camera_id": (camera_ids[i] if camera_ids else i), "model": model,
-            "params": params, "values": values, "sigma": sigma, "fixed": [],
+            "params": params, "values": intrinsics, "sigma": sigma, "fixed": [],
             "image_width": WIDTH, "image_height": HEIGHT, "T_ref_cam": T.tolist(),
             "position_sigma_m": [0.01, 0.012, 0.03], "rotation_sigma_rad": [0.002, 0.002, 0.001],
             "rms_px": float(np.sqrt(np.mean(err))) if err else None,

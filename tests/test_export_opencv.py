@@ -1,5 +1,6 @@
 """``opencv`` export read back with cv2.FileStorage; projections through the read-back camera
-(cv2.projectPoints of reference-frame points with the file's R, T) against the result's model."""
+(cv2.projectPoints of reference-frame points with the file's R, T, or cv2.fisheye.projectPoints for
+a kb camera) against the result's model."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from pixart_cli.stages import export
-from tests.result_factory import HEIGHT, WIDTH, make_result, project
+from tests.result_factory import FISHEYE_VALUES, HEIGHT, WIDTH, make_result, project
 
 
 def read_opencv(path: Path) -> dict:
@@ -23,6 +24,8 @@ def read_opencv(path: Path) -> dict:
     out["width"] = int(fs.getNode("image_width").real())
     out["height"] = int(fs.getNode("image_height").real())
     out["extrinsics"] = fs.getNode("extrinsics").string()
+    out["model"] = fs.getNode("model").string()  # "" when absent (every model but kb)
+    out["distortion_model"] = fs.getNode("distortion_model").string()
     fs.release()
     return out
 
@@ -86,7 +89,7 @@ def test_opencv_eucm_is_fitted_and_reported(tmp_path: Path) -> None:
         assert err.max() > fit["max_px"] * 0.2  # and the figure is not a vacuous over-estimate
 
 
-@pytest.mark.parametrize("model", ["ucm", "kb", "ds", "mei"])
+@pytest.mark.parametrize("model", ["ucm", "ds", "mei"])
 def test_opencv_other_models_fit(tmp_path: Path, model: str) -> None:
     result = make_result((model,))
     export.run(result, "opencv", tmp_path)
@@ -94,3 +97,58 @@ def test_opencv_other_models_fit(tmp_path: Path, model: str) -> None:
     assert fit["success"] and fit["n_invalid"] == 0
     # from_pinhole start values are close to a pinhole, which radtan represents (near) exactly
     assert fit["max_px"] < 0.5
+
+
+def kb_formula(values: list[float], X: np.ndarray) -> np.ndarray:
+    """Kannala-Brandt written out here (camera-frame points (N, 3), z > 0 -> pixels (N, 2)), a
+    second, independent statement of the model the result's kb camera stands for."""
+    fx, fy, cx, cy, k1, k2, k3, k4 = values
+    r = np.hypot(X[:, 0], X[:, 1])
+    th = np.arctan2(r, X[:, 2])
+    th_d = th * (1 + k1 * th**2 + k2 * th**4 + k3 * th**6 + k4 * th**8)
+    return np.column_stack([fx * th_d * X[:, 0] / r + cx, fy * th_d * X[:, 1] / r + cy])
+
+
+@pytest.mark.parametrize("values", [None, FISHEYE_VALUES], ids=["default", "wide"])
+def test_opencv_kb_is_exact_fisheye(tmp_path: Path, values: list[float] | None) -> None:
+    result = make_result(("kb", "radtan", "kb"), values=None if values is None else {"kb": values})
+    paths = export.run(result, "opencv", tmp_path)
+    # exact for every camera: no fit files
+    assert sorted(p.name for p in paths) == ["cam00.yaml", "cam01.yaml", "cam02.yaml"]
+    rng = np.random.default_rng(4)
+    for cam in result.cameras:
+        f = read_opencv(tmp_path / f"{cam.name}.yaml")
+        text = (tmp_path / f"{cam.name}.yaml").read_text()
+        X_ref, X_cam = view_points(cam, rng)
+        assert len(X_ref) > 100
+        uv_true, ok = project(cam.model, cam.values, X_cam)
+        assert ok.all()
+        if cam.model == "radtan":  # unchanged: plumb_bob, no fisheye marker
+            assert f["model"] == "" and f["distortion_model"] == "plumb_bob"
+            assert f["distortion_coefficients"].shape == (1, 5)
+            continue
+        assert f["model"] == "fisheye" and f["distortion_model"] == "fisheye"
+        assert "cv2.fisheye" in text and "intrinsics: exact" in text and "FITTED" not in text
+        D = f["distortion_coefficients"]
+        assert D.shape == (1, 4)
+        K = f["camera_matrix"]
+        fx, fy, cx, cy = cam.values[:4]
+        assert np.array_equal(K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]])  # written with full precision
+        uv_file, _ = cv2.fisheye.projectPoints(X_ref.reshape(-1, 1, 3), f["rvec"], f["T"], K, D)
+        uv_file = uv_file.reshape(-1, 2)
+        # exact: rounding only (the pose round trip R, T adds ~1e-12 px), 1e-6 px is far above it
+        assert np.abs(uv_file - uv_true).max() < 1e-6
+        assert np.abs(kb_formula(list(cam.values), X_cam) - uv_true).max() < 1e-6
+        if values is not None:
+            # the wide lens is a real fisheye: a pinhole through K is pixels off (the default kb
+            # values are from_pinhole's, a pinhole on purpose), so the check above is not vacuous
+            uv_pin, _ = cv2.projectPoints(X_ref, f["rvec"], f["T"], K, np.zeros(5))
+            assert np.abs(uv_pin.reshape(-1, 2) - uv_true).max() > 5.0
+
+
+def test_opencv_kb_fit_reports_empty(tmp_path: Path) -> None:
+    """run_with_fits makes no fit report for a kb camera (exact), but still one for eucm."""
+    result = make_result(("kb", "eucm"), values={"kb": FISHEYE_VALUES})
+    paths, fits = export.run_with_fits(result, "opencv", tmp_path)
+    assert [r["camera"] for r in fits] == ["cam01"]
+    assert not (tmp_path / "cam00.fit.json").exists() and (tmp_path / "cam01.fit.json") in paths

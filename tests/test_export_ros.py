@@ -16,8 +16,8 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from pixart_cli.stages import export
-from tests.result_factory import make_result, project
-from tests.test_export_opencv import view_points
+from tests.result_factory import FISHEYE_VALUES, make_result, project
+from tests.test_export_opencv import kb_formula, view_points
 
 SYSTEM_PYTHON = "/usr/bin/python3"
 
@@ -106,3 +106,34 @@ def test_ros_camera_info_and_transforms(tmp_path: Path, models: tuple[str, ...])
         else:
             fit = json.loads((tmp_path / f"{cam.name}.fit.json").read_text())
             assert err.max() <= fit["max_px"] * 1.05 + 1e-9  # 5 %: see test_export_opencv
+
+
+def test_ros_kb_is_exact_equidistant(tmp_path: Path) -> None:
+    """A kb camera becomes ``distortion_model: equidistant`` with D = k1 k2 k3 k4, unfitted; the
+    parser's K, D through cv2.fisheye (the model image_geometry uses for equidistant) reproduce
+    the result's kb projection; the radtan camera beside it stays plumb_bob."""
+    result = make_result(("kb", "radtan"), values={"kb": FISHEYE_VALUES})
+    paths, fits = export.run_with_fits(result, "ros", tmp_path)
+    assert fits == [] and not any(p.name.endswith(".fit.json") for p in paths)
+    infos = read_camera_info([tmp_path / "cam00.yaml", tmp_path / "cam01.yaml"])
+    assert infos["cam01.yaml"]["model"] == "plumb_bob" and len(infos["cam01.yaml"]["D"]) == 5
+    ci = infos["cam00.yaml"]
+    assert (ci["name"], ci["width"], ci["height"], ci["model"]) == ("cam00", 1024, 768, "equidistant")
+    assert ci["D"] == FISHEYE_VALUES[4:]  # full precision through the C++ parser
+    text = (tmp_path / "cam00.yaml").read_text()
+    assert "intrinsics: exact" in text and "FITTED" not in text
+    K = np.asarray(ci["K"]).reshape(3, 3)
+    assert np.allclose(np.asarray(ci["P"]).reshape(3, 4), np.hstack([K, np.zeros((3, 1))]))
+    cam = result.cameras[0]
+    _, T_ref_cam = launch_transforms(tmp_path / "transforms.launch")["cam00"]
+    X_ref, X_cam = view_points(cam, np.random.default_rng(5))
+    assert len(X_ref) > 100
+    T_cam_ref = np.linalg.inv(T_ref_cam)
+    rvec = cv2.Rodrigues(T_cam_ref[:3, :3])[0]
+    uv_ros, _ = cv2.fisheye.projectPoints(X_ref.reshape(-1, 1, 3), rvec, np.ascontiguousarray(T_cam_ref[:3, 3]),
+                                          K, np.asarray(ci["D"]).reshape(1, 4))
+    uv_true, ok = project("kb", cam.values, X_cam)
+    assert ok.all()
+    # exact: rounding only (numbers written with repr; the pose goes through a quaternion, ~1e-10 px)
+    assert np.abs(uv_ros.reshape(-1, 2) - uv_true).max() < 1e-6
+    assert np.abs(kb_formula(list(cam.values), X_cam) - uv_true).max() < 1e-6

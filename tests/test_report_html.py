@@ -175,3 +175,15 @@ def test_residuals_beside_the_result_are_used(tmp_path: Path) -> None:
     side.write_text('[{"press": "x"}]')
     res = run_cli(["report", rpath, "-o", out], expect=3)
     assert "result_residuals.json" in res.output
+
+
+def test_fidelity_table_says_kb_is_exported_exactly() -> None:
+    from pixart_cli.stages.report import render
+    from tests.result_factory import make_result
+
+    html = render(make_result(models=("kb", "eucm"), n_presses=10))
+    table = html[html.index("Export fidelity"):]
+    kb_row = table[table.index("<b>cam00</b>"):table.index("<b>cam01</b>")]
+    assert "exact (fisheye / equidistant)" in kb_row
+    eucm_row = table[table.index("<b>cam01</b>"):table.index("</table>")]
+    assert "exact (fisheye" not in eucm_row

@@ -28,9 +28,9 @@ FORMATS: dict[str, FormatInfo] = {
     info.name: info
     for info in (
         FormatInfo("opencv", "pixart_cli.exporters.opencv",
-                   "cv2.FileStorage YAML per camera: camera matrix, k1 k2 p1 p2 k3, R, T (solvePnP's)"),
+                   "cv2.FileStorage YAML per camera: camera matrix, k1 k2 p1 p2 k3 (kb: fisheye k1..k4), R, T (solvePnP's)"),
         FormatInfo("ros", "pixart_cli.exporters.ros",
-                   "ROS camera_info YAML per camera (plumb_bob) + static_transform_publisher launch "
+                   "ROS camera_info YAML per camera (plumb_bob; kb: equidistant) + static_transform_publisher launch "
                    "file and transforms YAML"),
         FormatInfo("pixart-ros", "pixart_cli.exporters.pixart_ros",
                    "the pixart ROS package's calib/NN.yaml per camera, with the full pose"),

@@ -158,6 +158,21 @@ def fit_comment(report: FitReport | None, cam: ResultCamera, target: str,
             f"(see {stem or file_stem(cam.name)}.fit.json)")
 
 
+FISHEYE_SOURCE = "kb"
+"""The model OpenCV's ``cv2.fisheye`` and ROS's ``equidistant`` camera_info represent exactly:
+Kannala-Brandt ``[fx, fy, cx, cy, k1, k2, k3, k4]`` (same parameters, same order of k)."""
+
+
+def fisheye_values(cam: ResultCamera) -> list[float] | None:
+    """``[fx, fy, cx, cy, k1, k2, k3, k4]`` of a kb camera (exact, no fit), else None."""
+    if cam.model != FISHEYE_SOURCE:
+        return None
+    values = [float(x) for x in cam.values]
+    if len(values) != 8:
+        raise InvalidInput(f"result: camera {cam.name}: kb needs 8 values, got {len(values)}")
+    return values
+
+
 def fmt_float(x: float) -> str:
     """Shortest round-tripping text of a float (YAML / XML)."""
     return repr(float(x))

@@ -5,7 +5,10 @@ Files:
 - ``<camera>.yaml``: ``image_width``, ``image_height``, ``camera_name``, ``camera_matrix``,
   ``distortion_model: plumb_bob``, ``distortion_coefficients`` (k1 k2 t1 t2 k3),
   ``rectification_matrix`` (identity) and ``projection_matrix`` (``[K | 0]``), as
-  ``camera_calibration_parsers`` reads and writes them. Non-radtan intrinsics are fitted.
+  ``camera_calibration_parsers`` reads and writes them. Non-radtan intrinsics are fitted, except
+  ``kb`` (Kannala-Brandt), written exactly as ``distortion_model: equidistant`` with
+  ``distortion_coefficients`` (1x4: k1 k2 k3 k4), the model ROS's image_geometry and OpenCV's
+  ``cv2.fisheye`` use.
 - ``transforms.launch``: a ROS launch file with one ``tf2_ros static_transform_publisher`` per
   camera, ``args="x y z qx qy qz qw world <camera>"``: the camera's pose in the reference frame
   (``T_ref_cam``); the camera frame is an optical frame (x right, y down, z forward).
@@ -36,15 +39,22 @@ def _matrix(name: str, rows: int, cols: int, data: list[float]) -> list[str]:
     return [f"{name}:", f"  rows: {rows}", f"  cols: {cols}", f"  data: {base.yaml_list(data)}"]
 
 
-def camera_info_yaml(result: Result, cam: ResultCamera, values: list[float], comment: str) -> str:
-    """The camera_info YAML text of one camera with radtan ``values`` (9,)."""
-    fx, fy, cx, cy, k1, k2, p1, p2, k3 = values
+def camera_info_yaml(result: Result, cam: ResultCamera, values: list[float], comment: str,
+                     distortion_model: str = "plumb_bob") -> str:
+    """The camera_info YAML text of one camera with ``values`` ``[fx, fy, cx, cy, *D]``: radtan
+    (9,) for ``plumb_bob`` (D = k1 k2 t1 t2 k3), kb (8,) for ``equidistant`` (D = k1 k2 k3 k4)."""
+    fx, fy, cx, cy = values[:4]
+    dist = [float(x) for x in values[4:]]
+    expected = {"plumb_bob": 5, "equidistant": 4}[distortion_model]
+    if len(dist) != expected:
+        raise ValueError(f"camera {cam.name}: {distortion_model} needs {expected} coefficients, "
+                         f"got {len(dist)}")
     width, height = base.image_size(result, cam)
     lines = [f"# {line}" for line in base.header(result, "ros")] + [f"# {comment}"]
     lines += [f"image_width: {width}", f"image_height: {height}", f"camera_name: {json.dumps(cam.name)}"]
     lines += _matrix("camera_matrix", 3, 3, [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
-    lines.append("distortion_model: plumb_bob")
-    lines += _matrix("distortion_coefficients", 1, 5, [k1, k2, p1, p2, k3])
+    lines.append(f"distortion_model: {distortion_model}")
+    lines += _matrix("distortion_coefficients", 1, len(dist), dist)
     lines += _matrix("rectification_matrix", 3, 3, [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
     lines += _matrix("projection_matrix", 3, 4, [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
     return "\n".join(lines) + "\n"
@@ -107,8 +117,14 @@ class ROSExporter(base.Exporter):
     def export(self, result: Result, out_dir: Path) -> list[Path]:
         written: list[Path] = []
         for cam in result.cameras:
-            values, report = base.intrinsics_as(result, cam, "radtan", out_dir, written)
-            text = camera_info_yaml(result, cam, values, base.fit_comment(report, cam, "radtan"))
+            fisheye = base.fisheye_values(cam)
+            if fisheye is not None:
+                comment = (base.fit_comment(None, cam, "equidistant")
+                           + "; D = k1 k2 k3 k4, Kannala-Brandt as cv2.fisheye uses it")
+                text = camera_info_yaml(result, cam, fisheye, comment, "equidistant")
+            else:
+                values, report = base.intrinsics_as(result, cam, "radtan", out_dir, written)
+                text = camera_info_yaml(result, cam, values, base.fit_comment(report, cam, "radtan"))
             path = out_dir / f"{base.file_stem(cam.name)}.yaml"
             io.write_text_atomic(path, text)
             written.append(path)

@@ -174,12 +174,16 @@ def _camera_table(result: Result, obs: dict[str, dict[str, np.ndarray]],
 
 def _fidelity(result: Result, sizes: dict[str, tuple[int, int]]) -> str:
     """How well the export formats' models hold each camera (the fits ``pixart export`` makes)."""
+    from pixart_cli.exporters.base import FISHEYE_SOURCE
     from pixart_cli.exporters.fit import exact_values, fit
 
     rows = []
     for cam in result.cameras:
         row = [f"<b>{_e(cam.name)}</b>", _e(cam.model)]
         for target in ("radtan", "pinhole"):
+            if target == "radtan" and cam.model == FISHEYE_SOURCE:
+                row.append("exact (fisheye / equidistant)")
+                continue
             if exact_values(cam.model, list(cam.values), target) is not None:
                 row.append("exact")
                 continue
@@ -191,7 +195,8 @@ def _fidelity(result: Result, sizes: dict[str, tuple[int, int]]) -> str:
                 row.append("n/a")
         rows.append(row)
     return ("<p>Worst / RMS error (px) over the image of the models the export formats write: "
-            "radtan for opencv and ros, pinhole for pixart-ros.</p>"
+            "radtan for opencv and ros (kb is written exactly as OpenCV fisheye / ROS equidistant), "
+            "pinhole for pixart-ros.</p>"
             + _table(["camera", "model", "radtan (opencv, ros)", "pinhole (pixart-ros)"], rows,
                      {2, 3}))
 
