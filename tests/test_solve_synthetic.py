@@ -482,3 +482,27 @@ def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: b
         assert np.linalg.norm(est[:3, 3] - tru[:3, 3]) < 0.05
         ang = np.degrees(np.linalg.norm(geometry.matrix_to_rotvec(est[:3, :3].T @ tru[:3, :3])))
         assert ang < 3.0
+
+
+def test_frame_left_bare_by_rejection_converges(tmp_path: Path) -> None:
+    """Lab seed 22, 40 presses: press 38 (4 LEDs in cam02, 1 in cam01) starts on the wrong mirror
+    pose (~20 deg off); the Cauchy round settles it where two of cam02's points are flagged, which
+    left the frame 3 points for its 6 DoF (no redundancy, no information on the cameras but a
+    barely determined, strongly nonlinear pose): LM crept at damping ~1 and hit the 400-iteration
+    limit (rejected). The solver now rejects every point of such a frame: converged, accepted,
+    and the truth within 3 sigma (intrinsics, camera positions)."""
+    rig = lab_rig()
+    poses = true_poses(rig, 22)
+    sets, _ = make_sets(rig, poses, presses=40, seed=22)
+    res = solve_cli(tmp_path, rig, sets)
+    assert res["convergence"]["success"] and res["verdict"]["status"] == "accepted"
+    assert res["convergence"]["iterations"] < 400
+    n_out = {c["name"]: c["n_outliers"] for c in res["cameras"]}
+    assert n_out["cam02"] >= 4 and n_out["cam01"] >= 1, n_out   # the whole of press 38
+    for c in res["cameras"]:
+        v, s = np.asarray(c["values"]), c["sigma"]
+        for j in (2, 3, 4, 5):   # fu fv u0 v0 within 3 sigma of the truth (12 values: p ~ 3 %)
+            assert s[j] is not None and abs(v[j] - TRUE_INTRINSICS[j]) < 3 * s[j] + 1e-9, (c["name"], j)
+    err = relative_position_errors(res, poses)
+    sig = np.array([c["position_sigma_m"] for c in res["cameras"]])
+    assert np.all(np.abs(err) < 3 * sig + 1e-3)

@@ -228,11 +228,11 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
             break
         if pre_round:
             pre_round = False
-            outlier = find_outliers(res.ev, used, options.outlier_sigma)
+            outlier = _drop_bare_frames(layout, used, find_outliers(res.ev, used, options.outlier_sigma))
             continue
         if rounds >= options.max_outlier_rounds:
             break
-        new_out = find_outliers(res.ev, used, options.outlier_sigma)
+        new_out = _drop_bare_frames(layout, used, find_outliers(res.ev, used, options.outlier_sigma))
         if all(np.array_equal(a, b) for a, b in zip(new_out, outlier, strict=True)):
             break
         rounds += 1
@@ -284,6 +284,38 @@ def find_outliers(ev: Evaluation, used: list[np.ndarray], nsigma: float) -> list
         return [np.zeros_like(u) for u in used]
     scale = max(float(np.median(pool)) / RAYLEIGH_MEDIAN, MIN_OUTLIER_SCALE)
     return [u & e.valid & (n > nsigma * scale) for n, e, u in zip(norms, ev.blocks, used, strict=True)]
+
+
+def _drop_bare_frames(layout: Layout, used: list[np.ndarray], outlier: list[np.ndarray]
+                      ) -> list[np.ndarray]:
+    """Outliers (per block (M,) bool) extended to every point of a board frame that rejection
+    left without redundancy (at most dof residuals: 3 points of a 6-DoF frame). Such a frame
+    absorbs its residuals exactly, so it carries no information on the global parameters (its
+    Schur contribution is zero), but its pose is barely determined and strongly nonlinear: LM
+    then crawls at high damping for hundreds of iterations (lab seed 22, docs/solver.md)."""
+    p = layout.problem
+    kept = [np.zeros(n, dtype=np.int64) for n in layout.seq_nfree]
+    lost = [np.zeros(n, dtype=bool) for n in layout.seq_nfree]
+    for j, (bi, u, o) in enumerate(zip(layout.blocks, used, outlier, strict=True)):
+        s = p.blocks[j].seq
+        if not layout.seq_dof[s]:
+            continue
+        m = u & (bi.bidx >= 0)
+        np.add.at(kept[s], bi.bidx[m & ~o], 1)
+        lost[s][bi.bidx[m & o]] = True
+    bare = [lost[s] & (2 * kept[s] <= layout.seq_dof[s]) for s in range(len(kept))]
+    if not any(b.any() for b in bare):
+        return outlier
+    out = []
+    for j, (bi, u, o) in enumerate(zip(layout.blocks, used, outlier, strict=True)):
+        s = p.blocks[j].seq
+        if layout.seq_dof[s]:
+            idx = np.where(bi.bidx >= 0, bi.bidx, 0)
+            o = o | (u & (bi.bidx >= 0) & bare[s][idx])
+        out.append(o)
+    log.info("%d board frames left without redundancy by the outlier rejection: all their points "
+             "rejected", sum(int(b.sum()) for b in bare))
+    return out
 
 
 def _at_bound(layout: Layout, st: State) -> list[str]:
