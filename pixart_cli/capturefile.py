@@ -362,7 +362,7 @@ def iter_capture(path: str | os.PathLike[str], status: CaptureStatus,
     Raises InvalidInput naming file and line for anything but a torn *last* line.
     """
     name = io.display_name(path)
-    with _open_binary(path) as fh:
+    with io.open_binary(path) as fh:
         lineno = 0
         pending: tuple[int, bytes] | None = None
         for raw in fh:
@@ -444,37 +444,6 @@ def _check_columns(obj: dict[str, Any], name: str, lineno: int) -> None:
                                    f"got {len(obj[col])}")
     except (KeyError, TypeError) as exc:
         raise InvalidInput(f"{name}: line {lineno}: chunk is missing column {exc}") from None
-
-
-class _open_binary:
-    """Open a capture (``-`` = stdin, gzip by magic) for binary line iteration."""
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = path
-        self.fh: IO[bytes] | None = None
-
-    def __enter__(self) -> IO[bytes]:
-        import gzip
-        import sys
-
-        name = io.display_name(self.path)
-        if str(self.path) == io.STDIO:
-            return sys.stdin.buffer
-        try:
-            with open(self.path, "rb") as probe:
-                magic = probe.read(2)
-            fh: IO[bytes] = (gzip.open(self.path, "rb") if magic == b"\x1f\x8b"  # type: ignore[assignment]
-                             else open(self.path, "rb"))  # noqa: SIM115
-            self.fh = fh
-        except FileNotFoundError:
-            raise InvalidInput(f"{name}: no such file") from None
-        except OSError as exc:
-            raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-        return fh
-
-    def __exit__(self, *exc: object) -> None:
-        if self.fh is not None:
-            self.fh.close()
 
 
 def read_capture(path: str | os.PathLike[str]) -> tuple[CaptureStatus, list[dict[str, list[Any]]]]:

@@ -304,23 +304,46 @@ def check_writable(path: str | os.PathLike[str]) -> None:
         raise RuntimeFailure(f"{target}: cannot write: {probe_dir} is not a directory")
 
 
+GZIP_MAGIC = b"\x1f\x8b"
+
+
+def _open_file(path: str | os.PathLike[str], binary: bool) -> IO[Any]:
+    """Open a file for reading, gunzipping by magic bytes; failures -> InvalidInput naming it."""
+    name = display_name(path)
+    try:
+        with open(path, "rb") as probe:
+            gz = probe.read(2) == GZIP_MAGIC
+        if binary:
+            raw: IO[bytes] = gzip.open(path, "rb") if gz else open(path, "rb")  # type: ignore[assignment]  # noqa: SIM115
+            return raw
+        if gz:
+            return gzip.open(path, "rt", encoding="utf-8", errors="replace")
+        return open(path, encoding="utf-8", errors="replace")  # noqa: SIM115
+    except FileNotFoundError:
+        raise InvalidInput(f"{name}: no such file") from None
+    except IsADirectoryError:
+        raise InvalidInput(f"{name}: is a directory, expected a file") from None
+    except OSError as exc:
+        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
+
+
 @contextlib.contextmanager
 def open_text(path: str | os.PathLike[str]) -> Iterator[IO[str]]:
     """Open a text file for reading (``-`` = stdin, ``.gz`` by magic bytes)."""
-    name = display_name(path)
     if str(path) == STDIO:
         yield sys.stdin
         return
-    try:
-        with open(path, "rb") as probe:
-            magic = probe.read(2)
-        fh: IO[str] = (gzip.open(path, "rt", encoding="utf-8", errors="replace") if magic == b"\x1f\x8b"
-                       else open(path, encoding="utf-8", errors="replace"))
-    except FileNotFoundError:
-        raise InvalidInput(f"{name}: no such file") from None
-    except OSError as exc:
-        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-    with fh:
+    with _open_file(path, binary=False) as fh:
+        yield fh
+
+
+@contextlib.contextmanager
+def open_binary(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
+    """Open a file for binary reading (``-`` = stdin, ``.gz`` by magic bytes)."""
+    if str(path) == STDIO:
+        yield sys.stdin.buffer
+        return
+    with _open_file(path, binary=True) as fh:
         yield fh
 
 

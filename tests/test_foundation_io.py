@@ -140,3 +140,13 @@ def test_wrong_file_for_a_capture_reader_is_named(tmp_path: Path, content: bytes
     path.write_bytes(content)
     with pytest.raises(InvalidInput, match=expected):
         read_capture(path)
+
+
+def test_open_binary_names_a_directory_and_reads_gzip(tmp_path: Path) -> None:
+    with pytest.raises(InvalidInput, match="is a directory, expected a file"):
+        with io.open_binary(tmp_path):
+            pass
+    path = tmp_path / "x.gz"
+    path.write_bytes(gzip.compress(b"hello\n"))
+    with io.open_binary(path) as fh:
+        assert fh.read() == b"hello\n"

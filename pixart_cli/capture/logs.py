@@ -8,12 +8,11 @@ vectorised parser of :mod:`pixart_cli.capture.candump`; every other format pytho
 
 from __future__ import annotations
 
-import contextlib
 import gzip
 import logging
-from collections.abc import Generator, Iterator
+from collections.abc import Generator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +83,7 @@ def detect_format(path: str, fmt: str | None) -> str:
 
 def _sniff_candump(path: str) -> bool:
     try:
-        with _open_binary(path) as fh:
+        with io.open_binary(path) as fh:
             for line in fh:
                 if line.strip():
                     return looks_like_candump(line)
@@ -94,32 +93,11 @@ def _sniff_candump(path: str) -> bool:
     return False
 
 
-@contextlib.contextmanager
-def _open_binary(path: str) -> Iterator[IO[bytes]]:
-    import sys
-
-    name = io.display_name(path)
-    if path == io.STDIO:
-        yield sys.stdin.buffer
-        return
-    try:
-        fh: IO[bytes] = (gzip.open(path, "rb") if _is_gzip(path)  # type: ignore[assignment]
-                         else open(path, "rb"))  # noqa: SIM115
-    except FileNotFoundError:
-        raise InvalidInput(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise InvalidInput(f"{name}: is a directory, expected a log file") from None
-    except OSError as exc:
-        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-    with fh:
-        yield fh
-
-
 def iter_log(path: str, fmt: str) -> BlockIter:
     """Blocks of frames from a log file of format ``fmt`` (see :func:`detect_format`)."""
     name = io.display_name(path)
     if fmt == "candump":
-        with _open_binary(path) as fh:
+        with io.open_binary(path) as fh:
             try:
                 yield from iter_blocks(fh)
             except (OSError, EOFError, ValueError) as exc:

@@ -118,17 +118,10 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     return trailer
 
 
-def live(interface: str, channel: str | None, rig: Rig | None, output: str, *,
-         bitrate: int | None = None, duration_s: float | None = None, max_frames: int | None = None,
-         strict: bool = False, reconnect: bool = False, slcan_reader: str = "chunked",
-         stop: threading.Event | None = None, on_progress: Callable[[ProgressInfo], None] | None = None,
-         flush_s: float = 1.0, bus_kwargs: dict[str, Any] | None = None, argv: list[str] | None = None,
-         use_filters: bool = True) -> CaptureTrailer:
-    """Capture a live bus into ``output``: :func:`pixart_cli.capture.live.live` (imported on first
-    use, so a replay does not load the live readers)."""
+def live(*args: Any, **kwargs: Any) -> CaptureTrailer:
+    """Capture a live bus into a capture file: :func:`pixart_cli.capture.live.live`, same arguments
+    (interface, channel, rig, output, bitrate=, duration_s=, max_frames=, strict=, reconnect=,
+    slcan_reader=, stop=, ...). Imported on first use, so a replay does not load the live readers."""
     from pixart_cli.capture import live as live_mod
 
-    return live_mod.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration_s,
-                         max_frames=max_frames, strict=strict, reconnect=reconnect,
-                         slcan_reader=slcan_reader, stop=stop, on_progress=on_progress, flush_s=flush_s,
-                         bus_kwargs=bus_kwargs, argv=argv, use_filters=use_filters)
+    return live_mod.live(*args, **kwargs)
