@@ -1,19 +1,38 @@
 """Numerical solver core: Levenberg-Marquardt with analytic Jacobians and a Schur complement over
-sequence poses (docs/solver.md, docs/solver_interface.md)."""
+sequence poses (docs/solver.md, docs/solver_interface.md).
+
+The package itself is light (no numpy until a name below is used), so the CLI can offer
+:data:`LOSSES` as choices without importing the numeric core.
+"""
 
 from __future__ import annotations
 
-from pixart_cli.solver.problem import (
-    CameraVar,
-    Link,
-    ObsBlock,
-    PoseVar,
-    Problem,
-    SequenceVar,
-    Solution,
-    SolveOptions,
-    WeakDirection,
-)
+import importlib
+from typing import TYPE_CHECKING, Any
+
+LOSSES = ("linear", "huber", "cauchy")   # robust losses (solver/robust.py): the one list of them
+
+if TYPE_CHECKING:
+    from pixart_cli.solver.problem import (
+        CameraVar,
+        Link,
+        ObsBlock,
+        PoseVar,
+        Problem,
+        SequenceVar,
+        Solution,
+        SolveOptions,
+        WeakDirection,
+    )
+
+_FROM_PROBLEM = ("CameraVar", "Link", "ObsBlock", "PoseVar", "Problem", "SequenceVar", "Solution",
+                 "SolveOptions", "WeakDirection")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_PROBLEM:
+        return getattr(importlib.import_module("pixart_cli.solver.problem"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
@@ -23,6 +42,6 @@ def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
 
 
 __all__ = [
-    "CameraVar", "Link", "ObsBlock", "PoseVar", "Problem", "SequenceVar", "Solution",
+    "LOSSES", "CameraVar", "Link", "ObsBlock", "PoseVar", "Problem", "SequenceVar", "Solution",
     "SolveOptions", "WeakDirection", "solve",
 ]

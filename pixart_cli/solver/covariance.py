@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pixart_cli.solver.evaluation import Evaluation, point_weights
 from pixart_cli.solver.layout import Layout
 from pixart_cli.solver.normal import assemble
 from pixart_cli.solver.observability import MIN_COMPONENT, analyse, intrinsic_entanglements
@@ -33,23 +34,17 @@ class CovarianceResult:
     information: np.ndarray
 
 
-def reduced_information(layout: Layout, ev: object, active: list[np.ndarray]) -> np.ndarray:
-    """Schur-reduced (F,F) information matrix at an evaluation (see :mod:`lm`)."""
-    from pixart_cli.solver.lm import Evaluation, point_weights
-
-    assert isinstance(ev, Evaluation)
+def reduced_information(layout: Layout, ev: Evaluation, active: list[np.ndarray]) -> np.ndarray:
+    """Schur-reduced (F,F) information matrix at an evaluation."""
     w = point_weights(layout.problem, ev, active)
     ne = assemble(layout, ev.blocks, w, ev.prior)
     S, _, _ = ne.schur(0.0, None, pinv_blocks=True)
     return 0.5 * (S + S.T)
 
 
-def covariance_and_observability(layout: Layout, ev: object, active: list[np.ndarray],
+def covariance_and_observability(layout: Layout, ev: Evaluation, active: list[np.ndarray],
                                  options: SolveOptions) -> CovarianceResult:
     """Scaled covariance, sigma2 and weak directions; see the module docstring."""
-    from pixart_cli.solver.lm import Evaluation
-
-    assert isinstance(ev, Evaluation)
     F = layout.n_global
     S = reduced_information(layout, ev, active)
     m = 2 * ev.n_valid + len(ev.prior.r)

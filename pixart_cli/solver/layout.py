@@ -24,6 +24,7 @@ import scipy.sparse as sp
 
 from pixart_cli import cameras
 from pixart_cli.cameras.base import CameraModel
+from pixart_cli.geometry import rotvec_to_matrix
 from pixart_cli.solver.problem import Problem
 
 log = logging.getLogger(__name__)
@@ -235,8 +236,6 @@ class Layout:
 
     def retract(self, st: State, dg: np.ndarray, db: list[np.ndarray | None]) -> State:
         """New state from a step: ``dg`` (n_global,) and per sequence ``db[s]`` (K_free, dof)."""
-        from pixart_cli.geometry import rotvec_to_matrix
-
         new = st.copy()
         for c, free in enumerate(self.cam_free):
             if len(free):

@@ -10,10 +10,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from pixart_cli.solver import robust
+from pixart_cli.solver.covariance import covariance_and_observability
+from pixart_cli.solver.evaluation import Evaluation, point_weights
+from pixart_cli.solver.evaluation import evaluate as _evaluate
 from pixart_cli.solver.layout import Layout, State
 from pixart_cli.solver.normal import NormalEquations, assemble
 from pixart_cli.solver.problem import Problem, Solution, SolveOptions
-from pixart_cli.solver.residuals import BlockEval, PriorEval, evaluate_block, evaluate_priors
 
 log = logging.getLogger(__name__)
 
@@ -33,17 +35,6 @@ STALL_GTOL = 1e-4
 
 
 @dataclass
-class Evaluation:
-    """Everything known at one state: block and prior evaluations, point weights, robust cost."""
-
-    st: State
-    blocks: list[BlockEval]
-    prior: PriorEval
-    cost: float
-    n_valid: int
-
-
-@dataclass
 class LMResult:
     ev: Evaluation
     status: str
@@ -51,30 +42,6 @@ class LMResult:
     success: bool
     iterations: int
     initial_cost: float
-
-
-def _evaluate(layout: Layout, st: State, active: list[np.ndarray], jac: bool = True) -> Evaluation:
-    p = layout.problem
-    blocks = [evaluate_block(layout, st, b, jac) for b in range(len(p.blocks))]
-    prior = evaluate_priors(layout, st, jac)
-    cost = 0.5 * float(prior.r @ prior.r)
-    n_valid = 0
-    for e, a in zip(blocks, active, strict=True):
-        m = e.valid & a
-        z = np.einsum("mi,mi->m", e.r, e.r)[m]
-        cost += 0.5 * float(np.sum(robust.rho(p.loss, z, p.loss_scale)))
-        n_valid += int(m.sum())
-    return Evaluation(st, blocks, prior, cost, n_valid)
-
-
-def point_weights(problem: Problem, ev: Evaluation, active: list[np.ndarray]) -> list[np.ndarray]:
-    """IRLS weight per point (M,) per block, 0 for inactive (outlier/unused) or invalid points."""
-    out = []
-    for e, a in zip(ev.blocks, active, strict=True):
-        z = np.einsum("mi,mi->m", e.r, e.r)
-        w = robust.weight(problem.loss, z, problem.loss_scale)
-        out.append(np.where(e.valid & a, w, 0.0))
-    return out
 
 
 def _frozen(layout: Layout, st: State, gg: np.ndarray, Hdiag: np.ndarray) -> np.ndarray:
@@ -195,8 +162,6 @@ def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
 
 
 def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
-    from pixart_cli.solver.covariance import covariance_and_observability
-
     options = options or SolveOptions()
     if problem.loss not in robust.LOSSES:
         raise ValueError(f"unknown loss {problem.loss!r}, choose one of {', '.join(robust.LOSSES)}")
