@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -249,9 +251,11 @@ def run_mrcal(payload: dict, workdir: Path) -> tuple[dict, float]:
     src = workdir / "mrcal_problem.json"
     dst = workdir / "mrcal_solution.json"
     src.write_text(json.dumps(payload))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}   # one BLAS thread, as pixart's solve runs
     t0 = time.perf_counter()
     r = subprocess.run([SYSTEM_PYTHON, "-I", str(DRIVER), str(src), str(dst)], capture_output=True,
-                       text=True, timeout=600)
+                       text=True, timeout=600, env=env)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise RuntimeError(f"mrcal driver failed (exit {r.returncode}): {r.stderr.strip()[-2000:]}")
@@ -419,6 +423,124 @@ def run_case(n_cameras: int, n_frames: int, seed: int, noise_px: float, model: s
           f"pixart/mrcal {t_px / mr['seconds']:.2f}")
 
 
+# ---------------------------------------------------------------- the lab's 4-point board geometry
+
+LAB_SPACING = 0.2        # m, side of the 2 x 2 square board used for the lab-geometry comparison
+
+
+def lab_square_problem(n_side: int, n_presses: int, seed: int = 0, model: str = "pinhole",
+                       noise_px: float = 0.15) -> Chessboard:
+    """The lab's geometry (``pixart_cli.testing.synthetic``: ceiling cameras on an ``n_side`` grid
+    looking down, boards at 0.45 m, 40 % tilted) with a 2 x 2 square board of ``LAB_SPACING``
+    (mrcal's calibration object must be a square-spaced grid; 4 points per board pose as the
+    lab's). Only complete views (all 4 points seen) are kept, board poses without one are dropped,
+    and the whole problem is expressed in camera 0's frame (camera 0 = mrcal's reference)."""
+    from pixart_cli import cameras
+    from pixart_cli.geometry import invert
+    from pixart_cli.solver import Link, ObsBlock
+    from pixart_cli.testing.synthetic import board_poses, lab_cameras, make_problem
+
+    rng = np.random.default_rng(seed)
+    spacing = 1.0 if n_side == 2 else 0.8
+    Tc = lab_cameras(n_side, spacing, 2.7, rng)
+    mdl = cameras.get(model)
+    values = [mdl.from_pinhole(f, f * rng.uniform(0.995, 1.005), 512 + rng.normal(0, 5),
+                               384 + rng.normal(0, 5)) for f in rng.uniform(1190, 1230, len(Tc))]
+    if model == "radtan":
+        for v in values:
+            v[4:6] = [rng.uniform(-0.05, -0.02), rng.uniform(0.0, 0.01)]
+    margin = -0.2 * spacing if n_side == 2 else 0.0
+    lo = np.array([-margin, -margin])
+    hi = np.array([(n_side - 1) * spacing + margin] * 2)
+    Tb = board_poses(int(n_presses * 2.0) + 20, lo, hi, 0.45, 0.4, rng)
+    X = board_points(2, 2, LAB_SPACING)
+    prob, truth = make_problem(Tc, model, values, Tb, rng, noise_px=noise_px, board=X,
+                               min_points=4)
+    # complete views only, in mrcal's order (by board pose, then camera)
+    views: dict[tuple[int, int], np.ndarray] = {}
+    for blk in prob.blocks:
+        for k in np.unique(blk.frame):
+            m = blk.frame == k
+            if m.sum() == 4 and np.array_equal(blk.point[m], np.arange(4)):
+                views[(int(k), blk.camera)] = blk.uv[m]
+    frames = sorted({k for k, _ in views})[:n_presses]
+    fmap = {k: i for i, k in enumerate(frames)}
+    obs = sorted((fmap[k], c) for k, c in views if k in fmap)
+    uv = np.array([views[(frames[k], c)] for k, c in obs]).reshape(len(obs), 2, 2, 2)
+    T0inv = invert(prob.poses[0].T)
+    for p in prob.poses:
+        p.T = T0inv @ p.T
+    seq = prob.sequences[0]
+    seq.T = T0inv @ seq.T[frames]
+    Tref_cam = np.array([T0inv @ T for T in truth.T_world_cam])
+    Tref_board = np.array([T0inv @ truth.T_world_board[k] for k in frames])
+    blocks = []
+    for c in range(len(prob.cameras)):
+        ks = [i for i, (_, cc) in enumerate(obs) if cc == c]
+        if not ks:
+            continue
+        frame = np.repeat([obs[i][0] for i in ks], 4).astype(np.int64)
+        point = np.tile(np.arange(4), len(ks)).astype(np.int64)
+        blocks.append(ObsBlock(camera=c, chain=[Link("pose", c, False), Link("seq", 0, True)],
+                               seq=0, frame=frame,
+                               point=point, X=X[point], uv=uv[ks].reshape(-1, 2),
+                               sigma=np.full(len(frame), noise_px)))
+    prob.blocks = blocks
+    return Chessboard(prob, model, np.array(truth.values), Tref_cam, Tref_board, obs, uv, 2, 2,
+                      LAB_SPACING, noise_px)
+
+
+def _cpu_ours(cb: Chessboard) -> tuple[Any, float]:
+    """Solve a copy of ``cb.problem`` as mrcal is run (no rejection, no covariance); returns the
+    Solution and the process CPU seconds of ``solve``."""
+    import copy
+
+    from pixart_cli.solver import SolveOptions, solve
+    prob = copy.deepcopy(cb.problem)
+    c0 = time.process_time()
+    sol = solve(prob, SolveOptions(outlier_rejection=False, compute_covariance=False))
+    return sol, time.process_time() - c0
+
+
+def lab_speed(n_side: int, n_presses: int, model: str, rounds: int = 3, seed: int = 0) -> dict:
+    """CPU seconds of pixart's solve and of mrcal.optimize on the same lab-geometry problem from
+    the same seed, ``rounds`` interleaved rounds; medians, final costs (px^2, unwhitened) and the
+    ratio."""
+    cb = lab_square_problem(n_side, n_presses, seed, model)
+    payload = to_mrcal(cb)
+    _cpu_ours(cb)                                           # warm-up (imports, caches)
+    ours, theirs = [], []
+    sol = mr = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(rounds):
+            sol, t = _cpu_ours(cb)
+            ours.append(t)
+            mr, _ = run_mrcal(payload, Path(tmp))
+            theirs.append(float(mr["cpu_seconds"]))
+    assert sol is not None and mr is not None
+    s2 = cb.noise_px ** 2
+    return {"cameras": n_side * n_side, "model": model, "frames": len(cb.T_ref_board),
+            "views": len(cb.obs), "points": 4 * len(cb.obs),
+            "ours_cpu": statistics.median(ours), "mrcal_cpu": statistics.median(theirs),
+            "ours_cost": float(sol.final_cost) * s2, "mrcal_cost": float(mr["cost"]),
+            "ours_iterations": sol.iterations, "ours_status": sol.status}
+
+
+def print_lab_speed(cases: list[tuple[int, int, str]], rounds: int = 3) -> None:
+    print(f"lab geometry, 2x2 square board ({LAB_SPACING * 1e3:.0f} mm), same seed and cost; CPU "
+          f"seconds, medians of {rounds} interleaved rounds, one BLAS thread each")
+    print(f"{'cams':>4s} {'model':8s} {'frames':>6s} {'points':>6s} {'pixart s':>9s} "
+          f"{'mrcal s':>8s} {'ratio':>6s} {'cost pixart':>12s} {'cost mrcal':>12s} {'rel dcost':>9s}")
+    for n_side, n_presses, model in cases:
+        r = lab_speed(n_side, n_presses, model, rounds)
+        d = abs(r["ours_cost"] - r["mrcal_cost"]) / r["mrcal_cost"]
+        print(f"{r['cameras']:4d} {model:8s} {r['frames']:6d} {r['points']:6d} "
+              f"{r['ours_cpu']:9.3f} {r['mrcal_cpu']:8.3f} {r['ours_cpu'] / r['mrcal_cpu']:6.2f} "
+              f"{r['ours_cost']:12.6f} {r['mrcal_cost']:12.6f} {d:9.1e}", flush=True)
+    print("  (ratio = pixart / mrcal CPU time; cost = 0.5 sum |q - q_obs|^2 in px^2 at each "
+          "solver's own final state)")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m bench mrcal")
     ap.add_argument("--cameras", type=int, default=4)
@@ -427,6 +549,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--noise", type=float, default=0.3)
     ap.add_argument("--model", choices=sorted(LENSMODELS), default=None,
                     help="default: radtan, then pinhole")
+    ap.add_argument("--lab-only", action="store_true",
+                    help="only the lab-geometry speed comparison (4 and 16 cameras)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of the lab speed comparison")
     args = ap.parse_args([] if argv is None else argv)
     reason = mrcal_unavailable()
     if reason is not None:
@@ -437,10 +562,12 @@ def main(argv: list[str] | None = None) -> None:
     except ImportError as exc:
         print(f"mrcal cross-check skipped: pixart_cli.solver.solve is not importable ({exc})")
         return
-    for model in [args.model] if args.model else ["radtan", "pinhole"]:
-        run_case(args.cameras, args.frames, args.seed, args.noise, model)
-    print("lab 4-LED board: skipped for mrcal (its board observations must be a regular W x H "
-          "grid; the lab board's 4 LEDs are a 0.262 x 0.12 m rectangle, not a square-spaced grid)")
+    models = [args.model] if args.model else ["radtan", "pinhole"]
+    if not args.lab_only:
+        for model in models:
+            run_case(args.cameras, args.frames, args.seed, args.noise, model)
+    print_lab_speed([(n_side, presses, model) for model in models
+                     for n_side, presses in ((2, 223), (4, 683))], args.rounds)
 
 
 if __name__ == "__main__":

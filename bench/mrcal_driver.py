@@ -27,6 +27,7 @@ Output JSON: the optimized ``intrinsics``, ``extrinsics_rt_fromref``, ``frames_r
 weighting, here weight 1 for every point); ``rms_px`` (per-point distance, sqrt(mean(du^2 + dv^2)),
 our convention) computed from mrcal's measurement vector and ``rms_px_reprojected`` recomputed with
 ``mrcal.project`` from the returned state; ``rms_px_seed`` the same at the seed (before solving); ``seconds`` (wall time of mrcal.optimize alone);
+``cpu_seconds`` (process CPU time of mrcal.optimize alone); ``cost`` (0.5 |x_board|^2, px^2);
 ``noutliers``; ``mrcal_version``; ``check_uv`` (Ncam, N, 2) if check_points were given.
 """
 
@@ -77,6 +78,7 @@ def run(problem: dict) -> dict:
 
     rms_seed = reprojection_rms(problem, intrinsics, extr, frames)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     stats = mrcal.optimize(
         intrinsics, extr, frames, None,
         obs, indices,
@@ -94,6 +96,7 @@ def run(problem: dict) -> dict:
         verbose=False,
     )
     seconds = time.perf_counter() - t0
+    cpu_seconds = time.process_time() - c0
 
     n_points = uv.shape[0] * H * W
     x = np.asarray(stats["x"], dtype=float)
@@ -116,6 +119,8 @@ def run(problem: dict) -> dict:
         "n_points": int(n_points),
         "noutliers": int(stats.get("Noutliers", 0)),
         "seconds": seconds,
+        "cpu_seconds": cpu_seconds,
+        "cost": 0.5 * float(xb @ xb),
     }
     if problem.get("check_points") is not None:
         P = np.array(problem["check_points"], dtype=float).reshape(-1, 3)
