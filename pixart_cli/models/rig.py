@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationInfo,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from pixart_cli import cameras
 from pixart_cli.models.base import Strict
@@ -172,6 +179,61 @@ class RigCamera(Strict):
         return value
 
 
+class RobotBlink(Strict):
+    """How a robot's LEDs blink: one code per LED, cycled with period ``slot_s * len(code)``.
+
+    A code is a string of ``1`` (lit) and ``0`` (dark), one character per ``slot_s``; a code of one
+    character is constant (``"1"``: always on). The codes of one robot share one clock (their phase
+    relative to the capture is unknown to the tracker, which finds it)."""
+
+    slot_s: float = Field(0.05, gt=0, description="duration of one code character, s")
+    codes: list[str] = Field(min_length=1, description="per LED (order of led_offsets_m): a string "
+                             "of 1 (lit) and 0 (dark), one character per slot_s; \"1\" = always on")
+
+    @field_validator("codes")
+    @classmethod
+    def _check_codes(cls, value: list[str]) -> list[str]:
+        lengths = {len(c) for c in value if len(c) != 1}
+        if len(lengths) > 1:
+            raise ValueError(f"codes longer than one character must share one length, got {sorted(lengths)}")
+        for i, code in enumerate(value):
+            if not code or set(code) - {"0", "1"}:
+                raise ValueError(f"codes[{i}]: expected a non-empty string of 0 and 1, got {code!r}")
+        return value
+
+    @property
+    def cycle(self) -> int:
+        """Characters per cycle (1 when every LED is constant)."""
+        return max(len(c) for c in self.codes)
+
+    def states(self) -> list[list[bool]]:
+        """Per LED, its lit state for each slot of one cycle."""
+        n = self.cycle
+        return [[c[k % len(c)] == "1" for k in range(n)] for c in self.codes]
+
+
+class Robot(Strict):
+    """A robot carrying IR LEDs in a line along its +x (forward) axis, for ``pixart track``."""
+
+    name: str = Field(min_length=1, description="unique robot name, e.g. tb1")
+    led_offsets_m: Annotated[list[float], Field(min_length=2)] = Field(
+        description="LED positions along the robot's +x axis from its reference point, m; unequal "
+        "spacings tell the front from the back")
+    height_m: float = Field(0.45, description="height of the LEDs above the floor (z of the "
+                            "calibration's reference frame), m")
+    blink: RobotBlink = Field(description="blink pattern (tells robots apart)")
+
+    @model_validator(mode="after")
+    def _check(self) -> Robot:
+        if len(self.blink.codes) != len(self.led_offsets_m):
+            raise ValueError(f"blink.codes: expected one code per LED ({len(self.led_offsets_m)}), "
+                             f"got {len(self.blink.codes)}")
+        offs = sorted(self.led_offsets_m)
+        if min(b - a for a, b in zip(offs, offs[1:], strict=False)) < 0.01:
+            raise ValueError("led_offsets_m: LEDs closer than 10 mm cannot be told apart")
+        return self
+
+
 class Rig(Strict):
     """``rig.json``: the hardware a capture came from."""
 
@@ -182,9 +244,14 @@ class Rig(Strict):
     board: Board = Field(description="calibration board")
     sample_rate_hz: float = Field(100.0, gt=0, description="each sensor's nominal sample rate, Hz")
     cameras: list[RigCamera] = Field(min_length=1, description="cameras of the rig")
+    robots: list[Robot] | None = Field(None, description="robots carrying LEDs, for pixart track")
 
     @model_validator(mode="after")
     def _unique(self) -> Rig:
+        names = [r.name for r in self.robots or []]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f"robots[{i}].name: duplicate robot name {name!r}")
         seen_names: set[str] = set()
         seen_ids: set[int] = set()
         for i, cam in enumerate(self.cameras):
@@ -200,6 +267,14 @@ class Rig(Strict):
             seen_names.add(cam.name)
             seen_ids.add(cam.camera_id)
         return self
+
+    @model_serializer(mode="wrap")
+    def _drop_absent_robots(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """A rig without robots is written as before (no ``robots`` key), so files stay unchanged."""
+        data: dict[str, Any] = handler(self)
+        if data.get("robots") is None:
+            data.pop("robots", None)
+        return data
 
     def camera_by_id(self) -> dict[int, RigCamera]:
         return {c.camera_id: c for c in self.cameras}

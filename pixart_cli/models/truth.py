@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import Field, SerializerFunctionWrapHandler, model_serializer
 
 from pixart_cli.models.base import Matrix4, Strict
 
@@ -58,6 +58,16 @@ class TruthFault(Strict):
     detail: str | None = Field(None, description="free text")
 
 
+class TruthRobot(Strict):
+    """The true path of one simulated robot."""
+
+    name: str = Field(description="robot name (as in the rig's robots)")
+    blink_phase_s: float | None = Field(None, description="time into its blink cycle at t_start_s, s")
+    trajectory: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
+        description="[t_s (Unix s), x_m, y_m, theta_rad] of the robot's reference point at the LED "
+        "height, reference frame, one row per sample of the truth rate (100 Hz)")
+
+
 class Truth(Strict):
     """``truth.json``: what really happened in a simulation."""
 
@@ -78,6 +88,15 @@ class Truth(Strict):
     n_frames: int | None = Field(None, description="CAN frames written")
     exact: bool | None = Field(None, description="true: the nominal rig was used as the truth")
     options: dict[str, Any] | None = Field(None, description="every simulator option, for reruns")
+    robots: list[TruthRobot] | None = Field(None, description="simulated robots and their true paths")
+
+    @model_serializer(mode="wrap")
+    def _drop_absent_robots(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """A run without robots is written as before (no ``robots`` key)."""
+        data: dict[str, Any] = handler(self)
+        if data.get("robots") is None:
+            data.pop("robots", None)
+        return data
 
 
 ARTIFACTS = [("truth.v1", Truth)]

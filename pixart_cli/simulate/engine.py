@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pixart_cli.protocol import ABSENT
+from pixart_cli.simulate.robots import fill_slots
 from pixart_cli.simulate.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -102,13 +103,20 @@ def _camera_block(scene: Scene, ci: int, b: int, tally: Tally) -> Frames:
     # which LED is lit
     w = np.searchsorted(scene.win_start, t, side="right") - 1
     wc = np.clip(w, 0, None)
-    lit = (w >= 0) & (t < scene.win_end[wc]) if scene.win_start.size else np.zeros(n, bool)
-    p, led = scene.win_press[wc], scene.win_led[wc]
-    detect = lit & scene.visible[p, ci, led] & (u_detect < scene.p_detect[p, ci, led])
-    uv = scene.uv[p, ci, led].copy()
-    moving = np.array([pr.moving for pr in scene.presses], dtype=bool)
-    t_stop = np.array([pr.t_stop_s for pr in scene.presses])
-    mv = detect & moving[p] & (t < t_stop[p])
+    if scene.win_start.size:
+        lit = (w >= 0) & (t < scene.win_end[wc])
+        p, led = scene.win_press[wc], scene.win_led[wc]
+    else:  # no presses (a driving run): nothing of the board is lit
+        lit, wc = np.zeros(n, bool), np.zeros(n, np.int64)
+        p = led = wc
+    if scene.presses:
+        detect = lit & scene.visible[p, ci, led] & (u_detect < scene.p_detect[p, ci, led])
+        uv = scene.uv[p, ci, led].copy()
+        moving = np.array([pr.moving for pr in scene.presses], dtype=bool)
+        t_stop = np.array([pr.t_stop_s for pr in scene.presses])
+        mv = detect & moving[p] & (t < t_stop[p])
+    else:
+        detect, uv, mv = np.zeros(n, bool), np.zeros((n, 2)), np.zeros(n, bool)
     if mv.any():
         uv[mv] = _moving_uv(scene, ci, p[mv], led[mv], t[mv] - t_stop[p[mv]])
 
@@ -118,6 +126,8 @@ def _camera_block(scene: Scene, ci: int, b: int, tally: Tally) -> Frames:
         slots[:, 0] = _pixels(scene.sun_uv + noise[:, 1], W, H)
         led_slot = 1
     slots[detect, led_slot] = _pixels(uv[detect] + noise[detect, 0], W, H)
+    if scene.robots:
+        fill_slots(scene, ci, b, t, slots)
 
     glitch = u_glitch < opts.glitch_rate
     target = np.where(detect, led_slot, 0)

@@ -76,6 +76,9 @@ class SimOptions:
     moving_px: float = 3.0
     max_fault_records: int = 20_000
     block_s: float = 10.0
+    # robots driving under the cameras (simulate/robots.py); with duration_s, presses is then a
+    # count (0: no calibration board) instead of "as many as fit"
+    robots: int = 0
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> SimOptions:
@@ -104,6 +107,10 @@ class SimOptions:
             bad("presses", "expected >= 0")
         if self.presses == 0 and self.duration_s is None:
             bad("presses", "expected >= 1 (or give duration_s)")
+        if self.robots < 0:
+            bad("robots", "expected >= 0")
+        if self.robots and self.duration_s is None:
+            bad("robots", "robots drive for duration_s: give it")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 10_000):
             bad("rate_hz", "expected 1..10000 Hz")
         if not (math.isfinite(self.noise_px) and self.noise_px >= 0):

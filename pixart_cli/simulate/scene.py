@@ -20,6 +20,7 @@ from pixart_cli.geometry import parse_transform, rotvec_to_matrix
 from pixart_cli.models.rig import Rig
 from pixart_cli.simulate.options import START_TIME_S, SimOptions
 from pixart_cli.simulate.poses import make_T, small_rotation
+from pixart_cli.simulate.robots import RobotSlots, SimRobot
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +90,8 @@ class Scene:
     sun_uv: Array | None = None  # (2,) px
     silent: tuple[int, float, float] | None = None  # (camera index, start, end) s after t0
     stuck: tuple[int, int, int] | None = None  # (camera index, axis 0=x 1=y, value)
+    robots: list[SimRobot] = field(default_factory=list)  # simulate/robots.py
+    robot_slots: RobotSlots = field(default_factory=RobotSlots)
 
 
 def true_cameras(rig: Rig, opts: SimOptions, rng: np.random.Generator) -> list[TrueCamera]:
@@ -225,11 +228,13 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
         if opts.duration_s is not None:
             if t + press_len + tail > opts.duration_s:
                 break
+            if opts.robots and len(starts) >= opts.presses:  # a driving run: presses is a count
+                break
         elif len(starts) >= opts.presses:
             break
         starts.append(t)
         t += press_len + rng_sched.uniform(*opts.gap_s)
-    if not starts:
+    if not starts and not (opts.robots and opts.presses == 0):
         raise UsageError(f"simulate: duration_s = {opts.duration_s} is too short for one press "
                          f"({opts.lead_in_s + press_len + tail:.1f} s)")
     t_end = opts.duration_s if opts.duration_s is not None else starts[-1] + press_len + tail
@@ -274,8 +279,18 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
         rig=rig, opts=opts, t0_s=float(t0), t_end_s=float(t_end), cams=cams, presses=presses,
         points_m=points, win_start=win_start, win_end=win_start + blink.on_s,
         win_press=np.repeat(np.arange(len(presses)), L), win_led=np.tile(np.arange(L), len(presses)),
-        uv=np.array(uvs), visible=np.array(viss), p_detect=np.array(pds), angle_deg=np.array(angs))
+        uv=np.array(uvs).reshape(-1, len(cams), L, 2), visible=np.array(viss, dtype=bool).reshape(-1, len(cams), L),
+        p_detect=np.array(pds).reshape(-1, len(cams), L), angle_deg=np.array(angs).reshape(-1, len(cams), L))
     _schedule_faults(scene, rng_fault)
+    if opts.robots:
+        from pixart_cli.simulate import robots as sim_robots
+
+        listed = list(rig.robots or [])
+        chosen = listed[:opts.robots] if listed else sim_robots.default_robots(opts.robots)
+        if len(chosen) < opts.robots:
+            raise UsageError(f"simulate: robots = {opts.robots}, but the rig describes only {len(listed)}")
+        lo_f, hi_f = sim_robots.floor_area(np.array([c.T_ref_cam[:2, 3] for c in cams]))
+        scene.robots = sim_robots.drive(chosen, scene.t_end_s, lo_f, hi_f, opts.seed)
     return scene
 
 

@@ -1,0 +1,116 @@
+"""The per-robot constant-velocity extended Kalman filter of ``pixart track``.
+
+State ``[x, y, theta, vx, vy, omega]`` (m, rad, m/s, rad/s) in the calibration's reference frame, at
+the robot's LED height. Assumptions (say so when they fail):
+
+- between two samples the robot moves with constant velocity and turn rate, disturbed by white
+  acceleration noise (``ACCEL_SIGMA`` m/s^2 per axis, ``ANG_ACCEL_SIGMA`` rad/s^2), i.e. speeds
+  change smoothly; a robot that bumps into something is followed after a few samples, not at once;
+- each LED sighting is the LED's true floor-plane position at the robot's LED height plus
+  independent isotropic noise (pixel noise times range over focal length, see ``track.stage``);
+  the calibration itself is taken as exact (its covariance is not propagated);
+- the robot drives along its heading (differential drive), so when no outer LED is seen and it
+  moves faster than ``MOTION_HEADING_SPEED``, the direction of motion (or its opposite, whichever is
+  nearer) is a measurement of the heading with ``MOTION_HEADING_SIGMA``;
+- the LEDs are rigid on the robot's +x axis at the offsets the rig gives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+ACCEL_SIGMA = 3.0
+ANG_ACCEL_SIGMA = 12.0
+MOTION_HEADING_SPEED = 0.08
+MOTION_HEADING_SIGMA = 0.15
+
+
+def wrap(a: float) -> float:
+    """Angle into (-pi, pi]."""
+    return -((-a + math.pi) % (2 * math.pi) - math.pi)
+
+
+class RobotFilter:
+    """EKF for one robot (see the module's assumptions)."""
+
+    def __init__(self, t: float, x: float, y: float, theta: float, sigma_xy: float,
+                 sigma_theta: float) -> None:
+        self.t = t
+        self.s = np.array([x, y, theta, 0.0, 0.0, 0.0])
+        self.P = np.diag([sigma_xy ** 2, sigma_xy ** 2, sigma_theta ** 2, 0.5 ** 2, 0.5 ** 2, 2.0 ** 2])
+
+    def predicted(self, t: float) -> tuple[Array, Array]:
+        """State and covariance predicted to ``t`` (not stored)."""
+        dt = max(t - self.t, 0.0)
+        if dt == 0.0:
+            return self.s.copy(), self.P.copy()
+        F = np.eye(6)
+        F[0, 3] = F[1, 4] = F[2, 5] = dt
+        q = np.array([ACCEL_SIGMA, ACCEL_SIGMA, ANG_ACCEL_SIGMA]) ** 2
+        Q = np.zeros((6, 6))
+        for i in range(3):
+            Q[i, i] = q[i] * dt ** 4 / 4
+            Q[i, i + 3] = Q[i + 3, i] = q[i] * dt ** 3 / 2
+            Q[i + 3, i + 3] = q[i] * dt ** 2
+        return F @ self.s, F @ self.P @ F.T + Q
+
+    def predict(self, t: float) -> None:
+        if t > self.t:
+            self.s, self.P = self.predicted(t)
+            self.t = t
+
+    @staticmethod
+    def led_positions(s: Array, offsets: Array) -> Array:
+        """(L, 2) plane positions of the LEDs for state ``s``."""
+        c, sn = math.cos(s[2]), math.sin(s[2])
+        return np.stack([s[0] + offsets * c, s[1] + offsets * sn], axis=1)
+
+    def update_leds(self, offsets: Array, z: Array, sigma: Array) -> None:
+        """Fuse LED sightings: offsets (K,) m, positions z (K, 2) m, isotropic sigmas (K,) m."""
+        s = self.s
+        c, sn = math.cos(s[2]), math.sin(s[2])
+        K = len(offsets)
+        H = np.zeros((2 * K, 6))
+        H[0::2, 0] = 1.0
+        H[1::2, 1] = 1.0
+        H[0::2, 2] = -offsets * sn
+        H[1::2, 2] = offsets * c
+        h = self.led_positions(s, offsets).reshape(-1)
+        R = np.diag(np.repeat(sigma ** 2, 2))
+        self._update(z.reshape(-1) - h, H, R)
+
+    def update_heading(self, theta: float, sigma: float) -> None:
+        H = np.zeros((1, 6))
+        H[0, 2] = 1.0
+        self._update(np.array([wrap(theta - self.s[2])]), H, np.array([[sigma ** 2]]))
+
+    def motion_heading(self) -> float | None:
+        """The heading the motion implies (the branch nearer the estimate), or None when too slow."""
+        vx, vy = self.s[3], self.s[4]
+        if math.hypot(vx, vy) < MOTION_HEADING_SPEED:
+            return None
+        a = math.atan2(vy, vx)
+        return a if abs(wrap(a - self.s[2])) <= math.pi / 2 else wrap(a + math.pi)
+
+    def _update(self, innov: Array, H: Array, R: Array) -> None:
+        S = H @ self.P @ H.T + R
+        Kg = np.linalg.solve(S, H @ self.P).T
+        self.s = self.s + Kg @ innov
+        IKH = np.eye(6) - Kg @ H
+        self.P = IKH @ self.P @ IKH.T + Kg @ R @ Kg.T
+        self.s[2] = wrap(float(self.s[2]))
+
+    def mahalanobis2(self, offsets: float, z: Array, sigma: float, s: Array, P: Array) -> float:
+        """Squared Mahalanobis distance of one LED sighting from the prediction ``s``, ``P``."""
+        c, sn = math.cos(s[2]), math.sin(s[2])
+        H = np.zeros((2, 6))
+        H[0, 0] = H[1, 1] = 1.0
+        H[0, 2], H[1, 2] = -offsets * sn, offsets * c
+        S = H @ P @ H.T + np.eye(2) * sigma ** 2
+        d = z - np.array([s[0] + offsets * c, s[1] + offsets * sn])
+        return float(d @ np.linalg.solve(S, d))
