@@ -92,10 +92,30 @@ class RobotFilter:
     def motion_heading(self) -> float | None:
         """The heading the motion implies (the branch nearer the estimate), or None when too slow."""
         vx, vy = self.s[3], self.s[4]
-        if math.hypot(vx, vy) < MOTION_HEADING_SPEED:
+        speed = math.hypot(vx, vy)
+        sigma_v = math.sqrt(max(self.P[3, 3] + self.P[4, 4], 0.0))
+        if speed < max(MOTION_HEADING_SPEED, 3.0 * sigma_v):
             return None
         a = math.atan2(vy, vx)
         return a if abs(wrap(a - self.s[2])) <= math.pi / 2 else wrap(a + math.pi)
+
+    def motion_heading_sigma(self) -> float:
+        """Sigma of :meth:`motion_heading`: the velocity's direction uncertainty, at least
+        MOTION_HEADING_SIGMA (robots do not drive exactly along their axis)."""
+        speed = max(math.hypot(self.s[3], self.s[4]), 1e-6)
+        sigma_v = math.sqrt(max(self.P[3, 3] + self.P[4, 4], 0.0))
+        return max(MOTION_HEADING_SIGMA, sigma_v / speed)
+
+    def reset_heading(self, theta: float, sigma: float) -> None:
+        """Take ``theta`` as the heading (a fresh sighting while the estimate was lost), forgetting
+        the heading's correlations with the rest of the state."""
+        self.s[2] = wrap(theta)
+        self.P[2, :] = 0.0
+        self.P[:, 2] = 0.0
+        self.P[5, :] = 0.0
+        self.P[:, 5] = 0.0
+        self.P[2, 2] = sigma ** 2
+        self.P[5, 5] = 2.0 ** 2
 
     def _update(self, innov: Array, H: Array, R: Array) -> None:
         S = H @ self.P @ H.T + R

@@ -55,6 +55,8 @@ PHASE_STEP_S = 0.005
 MISMATCH_FRAC = 0.05
 VERIFY_EVERY = 50
 HISTORY_CYCLES = 3
+LOST_HEADING_RAD = 0.05
+RING_TOL_M = 0.012
 
 
 @dataclass
@@ -93,6 +95,8 @@ class Track:
     notes: deque[tuple[float, int, bool]] = field(default_factory=deque)  # (t, led, lit)
     updates: int = 0
     t_first: float = 0.0
+    tentative: bool = False  # one of two readings of a two-LED start (see _start_pairs)
+    twin: Track | None = None
 
 
 @dataclass
@@ -165,8 +169,24 @@ class Tracker:
         self._drop_lost(s.t)
         blobs = [b for b in s.blobs if not self._is_static(s.cam, b)]
         preds = [(tr, *tr.f.predicted(s.t)) for tr in self.tracks]
-        pairs = self._associate(blobs, preds)
+        firm = [i for i, (tr, _, _) in enumerate(preds) if not tr.tentative]
+        pairs = self._associate(blobs, preds, firm, set())
         used = {bi for bi, _, _ in pairs}
+        for i in firm:
+            tr, sp, P = preds[i]
+            if P[2, 2] > LOST_HEADING_RAD ** 2:
+                have = {led for _, ti, led in pairs if ti == i}
+                for bi, _, led in self._ring(tr, blobs, used, sp, P):
+                    if led not in have:
+                        pairs.append((bi, i, led))
+                        used.add(bi)
+                        have.add(led)
+        taken = set(used)
+        for i, (tr, _, _) in enumerate(preds):  # each reading of a two-LED start on what is left
+            if tr.tentative:
+                got = self._associate(blobs, preds, [i], taken)
+                pairs += got
+                used |= {bi for bi, _, _ in got}
         by_track: dict[int, list[tuple[int, int]]] = {}
         for bi, ti, led in pairs:
             by_track.setdefault(ti, []).append((bi, led))
@@ -179,13 +199,15 @@ class Tracker:
             offs = self.shapes[tr.shape]
             h = self.shape_height[tr.shape]
             tr.f.predict(s.t)
+            if tr.f.P[2, 2] > LOST_HEADING_RAD ** 2:
+                self._regain_heading(tr, got, blobs, offs, h)
             tr.f.update_leds(offs[[led for _, led in got]], np.array([blobs[bi].xy[h] for bi, _ in got]),
                              np.array([blobs[bi].sigma_m[h] for bi, _ in got]))
             outer = [led for _, led in got if abs(offs[led]) > 1e-9]
             if not outer:
                 heading = tr.f.motion_heading()
                 if heading is not None:
-                    tr.f.update_heading(heading, 0.15)
+                    tr.f.update_heading(heading, tr.f.motion_heading_sigma())
             tr.t_seen = s.t
             tr.updates += 1
             tr.pending_cams.add(s.cam)
@@ -201,19 +223,24 @@ class Tracker:
         left = [b for i, b in enumerate(blobs) if i not in used]
         if left:
             left = self._start_tracks(s, left)
+        if len(left) >= 2:
+            left = self._start_pairs(s, left)
         self._static_candidates(s, left)
         return out
 
     # -- association --------------------------------------------------------------------------
 
-    def _associate(self, blobs: list[Blob], preds: list[tuple[Track, Array, Array]]
-                   ) -> list[tuple[int, int, int]]:
+    def _associate(self, blobs: list[Blob], preds: list[tuple[Track, Array, Array]], which: list[int],
+                   taken: set[int]) -> list[tuple[int, int, int]]:
         cand: list[tuple[float, int, int, int]] = []
-        for ti, (tr, sp, P) in enumerate(preds):
+        for ti in which:
+            tr, sp, P = preds[ti]
             offs = self.shapes[tr.shape]
             h = self.shape_height[tr.shape]
             leds = RobotFilter.led_positions(sp, offs)
             for bi, b in enumerate(blobs):
+                if bi in taken:
+                    continue
                 z = b.xy.get(h)
                 if z is None:
                     continue
@@ -233,6 +260,46 @@ class Tracker:
             taken_l.add((ti, led))
             out.append((bi, ti, led))
         return out
+
+    def _ring(self, tr: Track, blobs: list[Blob], taken: set[int], sp: Array, P: Array
+              ) -> list[tuple[int, int, int]]:
+        """While the heading is lost: outer LEDs found at their distance from the robot's position,
+        in any direction (no other robot's LED is that close)."""
+        offs = self.shapes[tr.shape]
+        h = self.shape_height[tr.shape]
+        tol = RING_TOL_M + 3.0 * math.sqrt(max(P[0, 0] + P[1, 1], 0.0))
+        out: list[tuple[float, int, int]] = []
+        for bi, b in enumerate(blobs):
+            z = b.xy.get(h)
+            if bi in taken or z is None:
+                continue
+            r = float(np.linalg.norm(z - sp[:2]))
+            for led, o in enumerate(offs.tolist()):
+                if abs(o) > 1e-9 and abs(r - abs(o)) < tol:
+                    out.append((abs(r - abs(o)), bi, led))
+        out.sort()
+        seen_b: set[int] = set()
+        seen_l: set[int] = set()
+        res = []
+        for _, bi, led in out:
+            if bi not in seen_b and led not in seen_l:
+                seen_b.add(bi)
+                seen_l.add(led)
+                res.append((bi, -1, led))
+        return res
+
+    def _regain_heading(self, tr: Track, got: list[tuple[int, int]], blobs: list[Blob], offs: Array,
+                        h: float) -> None:
+        """Reset a lost heading from the first outer LED sighting (relative to the middle one when
+        it was seen, else to the estimated position)."""
+        outer = [(bi, led) for bi, led in got if abs(offs[led]) > 1e-9]
+        if not outer:
+            return
+        zero = [bi for bi, led in got if abs(offs[led]) <= 1e-9]
+        ref = blobs[zero[0]].xy[h] if zero else tr.f.s[:2]
+        bi, led = outer[0]
+        d = (blobs[bi].xy[h] - ref) * (1.0 if offs[led] > 0 else -1.0)
+        tr.f.reset_heading(math.atan2(d[1], d[0]), 0.05)
 
     # -- new tracks ---------------------------------------------------------------------------
 
@@ -276,6 +343,48 @@ class Tracker:
                 return self._start_tracks(s, left)
         return left
 
+    def _start_pairs(self, s: Sample, left: list[Blob]) -> list[Blob]:
+        """Two left-over blobs whose distance matches one pair of a robot's LEDs start two tentative
+        tracks, one per reading (which blob is which LED); the blink codes keep the right one (the
+        other soon contradicts every robot: e.g. its always-on LED goes dark) and drop its twin."""
+        for shape, offs in enumerate(self.shapes):
+            h = self.shape_height[shape]
+            L = len(offs)
+            for i, j in itertools.combinations(range(len(left)), 2):
+                a, b = left[i].xy.get(h), left[j].xy.get(h)
+                if a is None or b is None:
+                    continue
+                dist = float(np.linalg.norm(b - a))
+                match = [(p, q) for p in range(L) for q in range(L)
+                         if p < q and abs(dist - abs(offs[q] - offs[p])) < INIT_TOL_M]
+                if len(match) != 1:
+                    continue
+                p, q = match[0]
+                made = []
+                for za, zb in ((a, b), (b, a)):  # za is LED p, zb LED q
+                    d = (zb - za) * (1.0 if offs[q] > offs[p] else -1.0)
+                    theta = math.atan2(d[1], d[0])
+                    u = np.array([math.cos(theta), math.sin(theta)])
+                    xy = ((za - offs[p] * u) + (zb - offs[q] * u)) / 2
+                    if any(np.linalg.norm(tr.f.s[:2] - xy) < INIT_CLEAR_M for tr in self.tracks):
+                        continue
+                    tr = Track(tid=self._next_id, robot=None, shape=shape, f=RobotFilter(
+                        s.t, float(xy[0]), float(xy[1]), theta, 0.005, 0.1), t_seen=s.t, t_first=s.t,
+                        tentative=True)
+                    tr.notes.extend([(s.t, p, True), (s.t, q, True)])
+                    self._next_id += 1
+                    made.append(tr)
+                if not made:
+                    continue
+                if len(made) == 2:
+                    made[0].twin, made[1].twin = made[1], made[0]
+                self.tracks.extend(made)
+                self.counts["tracks_started"] += len(made)
+                log.debug("tentative tracks %s started by camera %s", [t.tid for t in made], self.names[s.cam])
+                rest = [bl for k, bl in enumerate(left) if k not in (i, j)]
+                return self._start_pairs(s, rest) if len(rest) >= 2 else rest
+        return left
+
     def _drop_lost(self, t: float) -> None:
         keep = []
         for tr in self.tracks:
@@ -313,7 +422,8 @@ class Tracker:
 
     def _note(self, tr: Track, s: Sample, sp: Array, seen: set[int], n_blobs: int) -> None:
         offs = self.shapes[tr.shape]
-        dark_ok = s.complete and n_blobs < 4
+        # dark only where the LED surely is: a complete sample with a free slot and a known heading
+        dark_ok = s.complete and n_blobs < 4 and tr.f.P[2, 2] < LOST_HEADING_RAD ** 2
         missing = [led for led in range(len(offs)) if led not in seen]
         if missing and dark_ok and seen:
             h = self.shape_height[tr.shape]
@@ -340,7 +450,7 @@ class Tracker:
         notes = np.array(tr.notes, dtype=float)
         t, led, lit = notes[:, 0], notes[:, 1].astype(int), notes[:, 2] > 0.5
         cyc = self._cycle_s(r)
-        if t[-1] - t[0] < cyc or len(t) < 20:
+        if len(t) < 10:
             return None
         pat = self.patterns[r]
         slot = self.robots[r].blink.slot_s
@@ -351,7 +461,7 @@ class Tracker:
         return bool(miss.min() <= max(2, MISMATCH_FRAC * len(t)))
 
     def _identify(self, tr: Track) -> None:
-        held = {o.robot for o in self.tracks if o is not tr and o.robot is not None}
+        held = {o.robot for o in self.tracks if o is not tr and o.robot is not None and not o.tentative}
         if tr.robot is not None:
             if self._consistent(tr, tr.robot) is False:
                 log.warning("track %d: blinks no longer match %s; name withdrawn", tr.tid, self._name(tr))
@@ -367,10 +477,33 @@ class Tracker:
                 return
             if ok:
                 fits.append(r)
+        if not fits and tr.tentative and len(tr.notes) >= 20:  # a reading no robot's code fits
+            self._remove(tr)
+            return
+        if tr.tentative and (tr.twin is not None or tr.notes[-1][0] - tr.notes[0][0] < max(
+                self._cycle_s(r) for r in fits or [0])):
+            return  # a reading is named only once its twin is gone, after a whole blink cycle
         if len(fits) == 1:
             tr.robot = fits[0]
             self.counts["named"] += 1
             log.debug("track %d is %s", tr.tid, self._name(tr))
+            if tr.tentative:
+                tr.tentative = False
+                if tr.twin is not None:
+                    self._remove(tr.twin)
+                    tr.twin = None
+            # a tentative reading of the same robot elsewhere is now wrong
+            for o in list(self.tracks):
+                if o is not tr and o.tentative and o.robot == tr.robot:
+                    self._remove(o)
+
+    def _remove(self, tr: Track) -> None:
+        if tr in self.tracks:
+            self.tracks.remove(tr)
+            log.debug("track %d dropped (its reading fits no robot)", tr.tid)
+        if tr.twin is not None:
+            tr.twin.twin = None
+            tr.twin = None
 
     def _name(self, tr: Track) -> str:
         return self.robots[tr.robot].name if tr.robot is not None else f"track{tr.tid}"

@@ -1,0 +1,82 @@
+"""``pixart track``: robot poses (JSON Lines) from a live bus or a CAN log, a rig and a calibration."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from pixart_cli.capture import SLCAN_READERS
+from pixart_cli.commands.common import finite_float, load_rig, output_option, rig_option, summary
+
+
+@click.command("track")
+@rig_option(required=True)
+@click.option("--calib", "calib_path", type=click.Path(dir_okay=False, allow_dash=True), required=True,
+              help="Calibration (result.json): poses come out in its reference frame.")
+@output_option("Pose lines to write (JSON Lines, tracks.jsonl; '-' for stdout).")
+@click.option("--from-log", "log_path", type=click.Path(dir_okay=False, allow_dash=True),
+              help="Replay a CAN log (candump -L or any python-can format, .gz included).")
+@click.option("--format", "fmt", metavar="NAME", help="Log format instead of detection by suffix.")
+@click.option("--interface", metavar="NAME",
+              help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...).")
+@click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0.")
+@click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s.")
+@click.option("--duration", type=finite_float(min=0, min_open=True), metavar="S",
+              help="Live: stop after S seconds.")
+@click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
+              show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
+def command(rig_path: str, calib_path: str, output: str, log_path: str | None, fmt: str | None,
+            interface: str | None, channel: str | None, bitrate: int | None, duration: float | None,
+            slcan_reader: str) -> None:
+    """Localise the rig's robots (docs/track.md): one JSON line per robot and camera sample,
+    {t_s, robot, x_m, y_m, theta_rad, sigma_xy_mm, sigma_theta_rad, cameras, leds}.
+
+    Live runs until --duration, Ctrl-C or SIGTERM (exit 0); each read is tracked and its lines
+    flushed at once.
+    """
+    from pixart_cli import io
+    from pixart_cli.errors import UsageError
+    from pixart_cli.models.result import Result
+    from pixart_cli.track import stage
+
+    if (log_path is None) == (interface is None):
+        raise UsageError("give exactly one source: --from-log FILE or --interface NAME")
+    if log_path is not None and duration is not None:
+        raise UsageError("--duration applies to a live bus, not --from-log")
+    rig = load_rig(rig_path)
+    calib = io.read_model(calib_path, Result)
+    stage.check_inputs(rig, calib, io.display_name(rig_path), io.display_name(calib_path))
+    io.check_writable(output)
+    if log_path is not None:
+        run = stage.replay(log_path, rig, calib, output, fmt=fmt)
+        source = io.display_name(log_path)
+    else:
+        assert interface is not None
+        run = _live(interface, channel, rig, calib, output, bitrate, duration, slcan_reader)
+        source = f"{interface} {channel or ''}".strip()
+    robots = ", ".join(f"{k} {v}" for k, v in sorted(run.per_robot.items())) or "none"
+    summary(f"track: {io.display_name(output)}: {run.poses} poses from {source} ({run.frames} frames; "
+            f"{robots}); {run.tracker.get('tracks_started', 0)} tracks started, "
+            f"{run.tracker.get('static_blobs', 0)} static blobs ignored; {run.wall_s:.1f} s")
+
+
+def _live(interface: str, channel: str | None, rig: Any, calib: Any, output: str, bitrate: int | None,
+          duration: float | None, slcan_reader: str) -> Any:
+    import signal
+    import threading
+
+    from pixart_cli.commands.capture import _interfaces
+    from pixart_cli.errors import UsageError
+    from pixart_cli.track import stage
+
+    if interface not in _interfaces():
+        raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")
+    stop = threading.Event()
+    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return stage.live(interface, channel, rig, calib, output, bitrate=bitrate, duration_s=duration,
+                          slcan_reader=slcan_reader, stop=stop)
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
