@@ -103,7 +103,7 @@ def _run(args: list[str]) -> tuple[float, float, int, int]:
 def bench_replay() -> None:
     import can
 
-    from pixart_cli.stages.capture import replay
+    from pixart_cli.capture.stage import replay
 
     n = int(os.environ.get("BENCH_REPLAY_FRAMES", "1000000"))
     log = make_log(OUT / f"replay_{n}.log", n)
@@ -128,13 +128,13 @@ def bench_replay() -> None:
           f"median of {runs} ({_load()} after):")
     print(f"  pixart capture (whole command)   {c:6.2f} s  {n / c / 1e6:5.2f} M frames/s  "
           f"x{b / c:4.1f} vs LogReader")
-    print(f"  stages.capture.replay (library)  {li:6.2f} s  {n / li / 1e6:5.2f} M frames/s  "
+    print(f"  capture.stage.replay (library)  {li:6.2f} s  {n / li / 1e6:5.2f} M frames/s  "
           f"x{b / li:4.1f} vs LogReader")
     print(f"  python-can LogReader, iterating  {b:6.2f} s  {n / b / 1e6:5.2f} M frames/s  (baseline)")
 
 
 def bench_live() -> None:
-    from pixart_cli.capturefile import CaptureStatus, iter_capture
+    from pixart_cli.formats.capture import CaptureStatus, iter_capture
     from pixart_cli.testing.fake_slcan import FakeSlcan
 
     seconds = float(os.environ.get("BENCH_LIVE_S", "20"))

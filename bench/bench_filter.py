@@ -23,7 +23,9 @@ BASELINE_FRAMES = 300_000
 
 _CHILD = r"""
 import json, resource, sys, time
-from pixart_cli.stages import filter as F, merge as M, simulate
+from pixart_cli.filter import stage as F
+from pixart_cli.merge import stage as M
+from pixart_cli.simulate import stage as simulate
 rig = simulate.preset("ceiling16")
 t, c = time.perf_counter(), time.process_time()
 b = F.run(sys.argv[1], rig)
@@ -43,7 +45,7 @@ def naive_filter(path: str, max_frames: int, gate_px: float = 6.0, rate_hz: floa
     """A straightforward per-frame Python loop: nearest open track per point, mean per track.
 
     Returns the number of tracks of blink length found (frames read up to ``max_frames``)."""
-    from pixart_cli.capturefile import CaptureStatus, iter_capture
+    from pixart_cli.formats.capture import CaptureStatus, iter_capture
 
     open_tracks: dict[int, list[list[float]]] = {}  # camera -> tracks [t_last, x_sum, y_sum, n]
     done = 0
@@ -81,13 +83,14 @@ def naive_filter(path: str, max_frames: int, gate_px: float = 6.0, rate_hz: floa
 
 
 def _parse_only(path: str) -> int:
-    from pixart_cli.capturefile import CaptureStatus, iter_capture
+    from pixart_cli.formats.capture import CaptureStatus, iter_capture
 
     return sum(len(c["t_s"]) for c in iter_capture(path, CaptureStatus()))
 
 
 def main() -> None:
-    from pixart_cli.stages import capture, simulate
+    from pixart_cli.capture import stage as capture
+    from pixart_cli.simulate import stage as simulate
 
     minutes = float(os.environ.get("PIXART_BENCH_FILTER_MINUTES", "5"))
     rig = simulate.preset("ceiling16")

@@ -53,7 +53,7 @@ def bench_writer(n: int = 200_000) -> None:
 
 
 def bench_simulate(duration_s: float) -> None:
-    from pixart_cli.stages import simulate
+    from pixart_cli.simulate import stage as simulate
 
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()

@@ -27,7 +27,7 @@ CERES_SECONDS_GRID = float(os.environ.get("PIXART_BENCH_CERES_SECONDS", "30"))
 
 
 def _problems():
-    from pixart_cli.solver.synthetic import lab_problem
+    from pixart_cli.testing.synthetic import lab_problem
 
     lab = lab_problem(100, seed=0, n_side=2, spacing=1.0)
     grid = lab_problem(2000, seed=0, n_side=4, spacing=0.8)
@@ -195,7 +195,7 @@ def run_ceres(prob, max_seconds=None):
 
 
 def main() -> None:
-    from pixart_cli.solver.synthetic import lab_problem
+    from pixart_cli.testing.synthetic import lab_problem
 
     try:
         import pyceres  # noqa: F401

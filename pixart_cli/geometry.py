@@ -391,3 +391,48 @@ def format_transform(T: ArrayLike, n: int = 6) -> list[float]:
     if n == 12:
         return [float(x) for x in np.hstack([R, t[:, None]]).reshape(-1)]
     raise ValueError(f"transform format must have 3, 6, 7 or 12 numbers, got {n}")
+
+
+# Rigid alignment of two sets of camera poses (nightly drift, cross-validation, relative sigmas).
+RIGID6 = ("tx", "ty", "tz", "rx", "ry", "rz")   # all six rigid motions removed
+FLOOR4 = ("tx", "ty", "tz", "rz")               # a floor-anchored frame: translations and yaw only
+
+
+def rigid_fit(pa: np.ndarray, Ra: np.ndarray, pb: np.ndarray, Rb: np.ndarray, ell: float,
+              removed: tuple[str, ...] = RIGID6, *, wp: np.ndarray | None = None,
+              wr: np.ndarray | None = None) -> np.ndarray:
+    """The rigid motion G (4, 4) minimising ``sum |pb - (R pa + t)|^2 + l^2/2 |Rb - R Ra|_F^2`` (the
+    metric of :func:`residual_map`: for small angles ``|Rb - R Ra|_F^2 = 2 |dtheta|^2``), over all
+    rotations (``RIGID6``) or rotations about z only (``FLOOR4``). ``pa``, ``pb`` (N, 3), ``Ra``,
+    ``Rb`` (N, 3, 3). Apply as ``G @ T_a`` to bring calibration a onto b.
+
+    Optional per-camera weights (N,): ``wp`` on the position terms and ``wr`` on the orientation
+    terms, i.e. ``sum wp_n |pb_n - (R pa_n + t)|^2 + l^2/2 sum wr_n |Rb_n - R Ra_n|_F^2`` (the
+    centroids become ``wp``-weighted means); None is all ones (exactly the unweighted fit)."""
+    pa, pb = np.asarray(pa, dtype=float), np.asarray(pb, dtype=float)
+    if wp is None:
+        ca, cb = pa.mean(0), pb.mean(0)
+        M = (pb - cb).T @ (pa - ca)
+    else:
+        wp = np.asarray(wp, dtype=float)
+        w = wp / wp.sum()
+        ca, cb = w @ pa, w @ pb
+        M = ((pb - cb) * wp[:, None]).T @ (pa - ca)
+    if wr is None:
+        M = M + 0.5 * ell * ell * np.einsum("nij,nkj->ik", Rb, Ra)
+    else:
+        M = M + 0.5 * ell * ell * np.einsum("n,nij,nkj->ik", np.asarray(wr, dtype=float), Rb, Ra)
+    if tuple(removed) == RIGID6:
+        U, _, Vt = np.linalg.svd(M)
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+        Rg = U @ D @ Vt
+    elif tuple(removed) == FLOOR4:
+        th = np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+        c, s = np.cos(th), np.sin(th)
+        Rg = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    else:
+        raise ValueError(f"rigid_fit: unsupported set of removed motions {removed}")
+    G = np.eye(4)
+    G[:3, :3] = Rg
+    G[:3, 3] = cb - Rg @ ca
+    return G

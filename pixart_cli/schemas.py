@@ -60,7 +60,7 @@ def detect_and_validate(path: str) -> str:
         except orjson.JSONDecodeError:
             obj = None
         if isinstance(obj, dict) and obj.get("type") == "header":
-            from pixart_cli.capturefile import CaptureStatus, iter_capture
+            from pixart_cli.formats.capture import CaptureStatus, iter_capture
 
             status = CaptureStatus()
             for _ in iter_capture(path, status, validate_chunks=True):

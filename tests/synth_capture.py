@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pixart_cli.capturefile import CaptureWriter
+from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.models.capture import CaptureHeader, CaptureTrailer
 from pixart_cli.models.rig import Rig
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from pixart_cli.capturefile import CaptureStatus, iter_capture, read_capture
+from pixart_cli.formats.capture import CaptureStatus, iter_capture, read_capture
 from pixart_cli.testing.fake_slcan import FakeSlcan, sequence_index
 
 PIXART = Path(sys.executable).parent / "pixart"

@@ -12,9 +12,9 @@ import can
 import pytest
 
 from pixart_cli.capture.slcan import decode_lines
-from pixart_cli.capturefile import CaptureStatus, iter_capture, read_capture
+from pixart_cli.capture.stage import live
 from pixart_cli.errors import EXIT_RUNTIME, EXIT_USAGE, RuntimeFailure
-from pixart_cli.stages.capture import live
+from pixart_cli.formats.capture import CaptureStatus, iter_capture, read_capture
 from pixart_cli.testing.fake_slcan import FakeSlcan, sequence_frame, sequence_index, slcan_line
 from tests.conftest import run_cli
 

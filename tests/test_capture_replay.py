@@ -14,9 +14,9 @@ import pytest
 
 from pixart_cli import protocol
 from pixart_cli.capture.logs import iter_log
-from pixart_cli.capturefile import CaptureWriter, ChunkArrays, read_capture
+from pixart_cli.capture.stage import make_header, replay
 from pixart_cli.errors import EXIT_INVALID_INPUT, EXIT_RUNTIME, EXIT_USAGE
-from pixart_cli.stages.capture import make_header, replay
+from pixart_cli.formats.capture import CaptureWriter, ChunkArrays, read_capture
 from pixart_cli.testing.fake_slcan import sequence_frame, sequence_index
 from tests.conftest import run_cli
 

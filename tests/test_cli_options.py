@@ -13,7 +13,7 @@ import pytest
 from pixart_cli import io
 from pixart_cli.cli import cli
 from pixart_cli.commands.common import FiniteFloat, finite_float
-from pixart_cli.stages import report
+from pixart_cli.report import stage as report
 from tests.conftest import run_cli
 from tests.result_factory import make_result
 

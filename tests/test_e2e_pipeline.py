@@ -13,7 +13,7 @@ import pytest
 from tests.conftest import run_cli
 
 STAGES = ("simulate", "capture", "filter", "merge")
-MISSING = [s for s in STAGES if importlib.util.find_spec(f"pixart_cli.stages.{s}") is None]
+MISSING = [s for s in STAGES if importlib.util.find_spec(f"pixart_cli.{s}.stage") is None]
 
 
 def _pipeline(tmp_path: Path, preset: str, presses: int, seed: int) -> tuple[dict, dict]:

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pixart_cli import cameras, exporters, io
+from pixart_cli import cameras, io
+from pixart_cli import export as exporters
+from pixart_cli.cameras import fit as fitmod
 from pixart_cli.errors import UsageError
-from pixart_cli.exporters import fit as fitmod
-from pixart_cli.exporters.visgeom import fallback_solved_job
+from pixart_cli.export import stage as export
 from pixart_cli.models.result import Result
-from pixart_cli.stages import export
 from tests.conftest import SAMPLES, run_cli
 from tests.result_factory import make_result, project
 
@@ -83,22 +83,6 @@ def test_visgeom_export_re_solves_to_the_same_result(tmp_path: Path) -> None:
     assert max(float(np.abs(pa[k] - pb[k]).max()) for k in pa) < 1e-4
 
 
-def test_visgeom_fallback_replacement() -> None:
-    # the export's own replacement (used when the solve stage has no solved_job)
-    result = make_result(("eucm", "radtan"))
-    fb = fallback_solved_job(result)
-    for cam in result.cameras:
-        jc = next(c for c in fb["cameras"] if c["name"] == cam.name)
-        assert jc["value"] == cam.values
-        tr = next(t for t in fb["transformations"] if t["name"] == f"T_ref_{cam.name}")
-        T = np.asarray(cam.T_ref_cam)
-        from scipy.spatial.transform import Rotation
-
-        assert np.allclose(tr["value"][:3], T[:3, 3])
-        assert np.allclose(Rotation.from_rotvec(tr["value"][3:]).as_matrix(), T[:3, :3], atol=1e-12)
-    assert result.job is not None and result.job["cameras"][0]["value"] == [0.0] * 6  # not mutated
-
-
 def test_fit_recovers_a_representable_model_exactly() -> None:
     # EUCM with alpha = 0 is a pinhole: the radtan fit must find it with zero distortion
     values = [0.0, 1.0, 1203.0, 1207.0, 511.0, 380.0]
@@ -159,7 +143,7 @@ def test_cli_export_refuses_rejected_and_bad_input(tmp_path: Path) -> None:
 
 
 def test_run_copies_the_residuals_sidecar_beside_the_json(tmp_path: Path) -> None:
-    """stages.export.run (what nightly calls) copies the sidecar, byte for byte, when told where the
+    """export.stage.run (what nightly calls) copies the sidecar, byte for byte, when told where the
     result came from; without a source path, from stdin, or in another format, nothing is copied."""
     result = make_result(("pinhole",), with_residuals=False)
     result.residuals_file = "result.residuals.json"

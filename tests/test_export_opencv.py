@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pixart_cli.stages import export
+from pixart_cli.export import stage as export
 from tests.result_factory import FISHEYE_VALUES, HEIGHT, WIDTH, make_result, project
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from pixart_cli.stages import export
+from pixart_cli.export import stage as export
 from tests.result_factory import HEIGHT, WIDTH, make_result, project
 
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from pixart_cli.stages import export
+from pixart_cli.export import stage as export
 from tests.result_factory import FISHEYE_VALUES, make_result, project
 from tests.test_export_opencv import kb_formula, view_points
 

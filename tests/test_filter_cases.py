@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from pixart_cli import io
+from pixart_cli.filter import stage
+from pixart_cli.merge import stage as merge
 from pixart_cli.models.rig import Rig
-from pixart_cli.stages import filter as stage
-from pixart_cli.stages import merge
 from tests.synth_capture import Blob, Scene, write_capture
 
 TOL_PX = 0.5

@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from pixart_cli.stages import capture, merge, simulate
-from pixart_cli.stages import filter as stage
+from pixart_cli.capture import stage as capture
+from pixart_cli.filter import stage
+from pixart_cli.merge import stage as merge
+from pixart_cli.simulate import stage as simulate
 from tests.truth_eval import score
 
 CASES = [

@@ -134,7 +134,7 @@ def test_wrong_kind_of_file_is_named(tmp_path: Path) -> None:
     (b'{"schema_version": "pixart.rig/1"}\n', r"expected a capture \(pixart.capture/1 JSON Lines"),
 ])
 def test_wrong_file_for_a_capture_reader_is_named(tmp_path: Path, content: bytes, expected: str) -> None:
-    from pixart_cli.capturefile import read_capture
+    from pixart_cli.formats.capture import read_capture
 
     path = tmp_path / "in.json"
     path.write_bytes(content)

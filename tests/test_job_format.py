@@ -84,7 +84,7 @@ def _chain_job(fmt: int, tmp: Path, directs: tuple[bool, bool]) -> tuple[dict[st
 @pytest.mark.parametrize("fmt", [3, 6, 7, 12])
 @pytest.mark.parametrize("directs", [(False, True), (True, False)])
 def test_transform_formats_and_chains(tmp_path: Path, fmt: int, directs: tuple[bool, bool]) -> None:
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     job, seqT = _chain_job(fmt, tmp_path, directs)
     res = run(job, tmp_path)
@@ -159,7 +159,7 @@ def test_job_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
     prov = {Path(i["path"]).name: i["sha256"] for i in res["provenance"]["inputs"]}
     assert prov["job_data.json"] == io.sha256_file(sub / "job_data.json") and prov["job.json"]
     from pixart_cli.models.result import Result
-    from pixart_cli.stages.solve import solved_job
+    from pixart_cli.solve.stage import solved_job
     sj = solved_job(Result.model_validate(res))
     tr = {t["name"]: t for t in sj["transformations"]}
     T = np.asarray(res["cameras"][1]["T_ref_cam"])
@@ -178,7 +178,7 @@ def _parse6(v: list[float]) -> np.ndarray:
 def test_null_points_and_stderr(tmp_path: Path) -> None:
     """A null point is skipped; stderr weights the residuals (whitened); a missing stderr takes the
     median of the known ones."""
-    from pixart_cli.calib.jobio import parse
+    from pixart_cli.solve.jobio import parse
 
     job = _good_job(tmp_path)
     frames = json.loads((tmp_path / "d.json").read_text())
@@ -232,7 +232,7 @@ def test_every_registry_model_as_camera_type(tmp_path: Path, model: str) -> None
     """Any registry model works as a job camera ``type``: exact synthetic views of a 5x4 grid at
     varied poses, start 3 % off in focal length; the solve returns to the truth at ~zero residual."""
     from pixart_cli import cameras
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     cam = cameras.get(model)
     truth = cam.from_pinhole(800.0, 810.0, 320.0, 240.0)
@@ -269,7 +269,7 @@ def test_transformation_prior_block(tmp_path: Path, stiffness: float, stays: boo
     """visgeom's transformation_prior {transform, stiffness}: sigma = 1/stiffness around the value.
     Two cameras, the second's pose A = T_cam1_cam2 given 2 cm off: a stiff prior holds it there, a
     weak one lets the (exact) views put it back at the truth."""
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     rng = np.random.default_rng(3)
     A = _T(Rotation.from_rotvec([0.0, 0.1, 0.0]).as_matrix(), np.array([0.3, 0.0, 0.0]))
@@ -317,7 +317,7 @@ def test_validate_accepts_visgeom_odometry_but_solve_refuses(tmp_path: Path) -> 
 def test_intrinsic_prior_and_fixing(tmp_path: Path) -> None:
     """values_sigma: a tight prior holds fx at its (wrong) value; fixed: cx never moves; the free
     fy still returns to the truth of the exact views."""
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     job = _good_job(tmp_path)
     job["cameras"][0].update(value=[780.0, 790.0, 322.0, 250.0], values_sigma=[1e-6, None, None, None],
@@ -335,7 +335,7 @@ def test_sequence_values_with_null_start_there(tmp_path: Path) -> None:
     solved, initialised from the data (what a solved job writes for a press the solve did not use).
     The given values here are wrong by 5 cm for index 3 and the solve still ends at the exact poses;
     null indices are initialised by PnP."""
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     job, seqT = _chain_job(6, tmp_path, (False, True))
     vals: list[list[float] | None] = [_value(6, T[:3, :3], T[:3, 3]) for T in seqT]
@@ -356,7 +356,7 @@ def test_sequence_values_with_null_start_there(tmp_path: Path) -> None:
 def test_solved_job_keeps_the_intrinsic_prior(tmp_path: Path) -> None:
     """The solved job replaces ``value`` by the solution and keeps the values_sigma prior's mean in
     ``prior_value``: re-solving it is the same problem (fx stays held at 780 by its prior)."""
-    from pixart_cli.stages.solve import run, solved_job
+    from pixart_cli.solve.stage import run, solved_job
 
     job = _good_job(tmp_path)
     job["cameras"][0].update(value=[780.0, 790.0, 322.0, 250.0], values_sigma=[1e-6, None, None, None])

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from pixart_cli import __version__, io
+from pixart_cli.localize import stage as localize
 from pixart_cli.models.base import Provenance
 from pixart_cli.models.points import Points
 from pixart_cli.models.result import Convergence, Result, ResultCamera, Verdict
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.truth import Truth
-from pixart_cli.stages import localize
 from tests.conftest import SAMPLES
 
 
@@ -21,7 +21,9 @@ from tests.conftest import SAMPLES
 def sim(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """30 presses on the lab rig (true poses ~5 cm / 2 deg off the nominal rig), no glitches and
     no moving boards, so every LED's true position is the truth's board pose times the LED."""
-    from pixart_cli.stages import capture, filter, simulate
+    from pixart_cli.capture import stage as capture
+    from pixart_cli.filter import stage as filter
+    from pixart_cli.simulate import stage as simulate
 
     out = tmp_path_factory.mktemp("localize")
     rig = io.read_model(SAMPLES / "rig.json", Rig)

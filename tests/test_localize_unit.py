@@ -10,13 +10,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pixart_cli import __version__, cameras, io
-from pixart_cli.capturefile import CaptureWriter
+from pixart_cli.formats.capture import CaptureWriter
+from pixart_cli.localize import stage as localize
 from pixart_cli.models.base import Provenance
 from pixart_cli.models.blinks import BlinkRecord, Blinks
 from pixart_cli.models.capture import CaptureHeader, CaptureTrailer
 from pixart_cli.models.points import Points
 from pixart_cli.models.result import Convergence, Result, ResultCamera, Verdict
-from pixart_cli.stages import localize
 from tests.conftest import SAMPLES, run_cli
 
 VALUES = [0.55, 1.05, 1200.0, 1200.0, 512.0, 384.0]
@@ -223,12 +223,12 @@ def test_height_must_be_a_finite_number_in_range(tmp_path: Path, value: str) -> 
 
 
 def test_is_capture_tells_a_capture_from_other_files(tmp_path: Path) -> None:
-    """capturefile.is_capture: True for a file the capture writer made (also gzipped), False for a
+    """formats.capture.is_capture: True for a file the capture writer made (also gzipped), False for a
     blinks document, a CAN log line and an empty file; a missing file is InvalidInput naming it."""
     import gzip
 
-    from pixart_cli.capturefile import is_capture
     from pixart_cli.errors import InvalidInput
+    from pixart_cli.formats.capture import is_capture
 
     header = CaptureHeader(schema_version="pixart.capture/1", type="header", source={"kind": "test"},
                            base_id=100, tool_version=__version__)

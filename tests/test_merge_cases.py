@@ -9,11 +9,11 @@ import pytest
 
 from pixart_cli import io
 from pixart_cli.errors import InvalidInput
+from pixart_cli.filter import stage as filter_stage
+from pixart_cli.merge import stage as merge
 from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import BlinkRecord, Blinks, TimingOnly
 from pixart_cli.models.rig import Rig
-from pixart_cli.stages import filter as filter_stage
-from pixart_cli.stages import merge
 from tests.conftest import run_cli
 from tests.synth_capture import Scene, write_capture
 
@@ -259,7 +259,7 @@ def test_byte_identical_captures_under_other_names_only_warn(rig: Rig, caplog) -
     old = logger.propagate
     logger.propagate = True  # the CLI stops propagation; caplog listens at the root
     try:
-        with caplog.at_level(logging.WARNING, logger="pixart_cli.stages.merge"):
+        with caplog.at_level(logging.WARNING, logger="pixart_cli.merge.stage"):
             sets = merge.run([a, b], rig, names=["a.json", "b.json"])
     finally:
         logger.propagate = old
@@ -269,7 +269,7 @@ def test_byte_identical_captures_under_other_names_only_warn(rig: Rig, caplog) -
 
 
 def test_check_files_finds_one_file_under_two_names(tmp_path: Path) -> None:
-    """stages.merge.check_files: a hard link (same inode, hash unknown), stdin twice and equal
+    """merge.stage.check_files: a hard link (same inode, hash unknown), stdin twice and equal
     hashes are one file; distinct files and a missing one (left to the reader) pass."""
     import os
 

@@ -1,5 +1,5 @@
-"""Robust rigid alignment and drift judgement of two calibrations (calib/drift.py, the weighted
-calib.relative.rigid_fit it uses), on constructed camera sets."""
+"""Robust rigid alignment and drift judgement of two calibrations (nightly/drift.py, the weighted
+solve.relative.rigid_fit it uses), on constructed camera sets."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pixart_cli.calib.drift import compare, fit, pose_set
-from pixart_cli.calib.relative import FLOOR4, RIGID6, rigid_fit
 from pixart_cli.models.nightly import NightlyGates
 from pixart_cli.models.result import ResultCamera
+from pixart_cli.nightly.drift import compare, fit, pose_set
+from pixart_cli.solve.relative import FLOOR4, RIGID6, rigid_fit
 
 
 def _cam(name: str, T: np.ndarray, sp: float = 0.002, sr: float = 0.001) -> ResultCamera:
@@ -95,7 +95,7 @@ def test_unit_weights_are_the_unweighted_fit(removed: tuple[str, ...]) -> None:
 
 
 def test_drift_fit_ignores_a_camera_of_zero_rotation_and_tiny_position_weight() -> None:
-    """calib.drift.fit's objective (sum wp |dp|^2 + sum wr |dR|_F^2): a camera knocked 5 cm and
+    """nightly.drift.fit's objective (sum wp |dp|^2 + sum wr |dR|_F^2): a camera knocked 5 cm and
     10 deg but given ~no weight leaves the others' alignment exact (to 1e-6 m: its 1e-9 share
     of a 5 cm error is 5e-11 m; the rest is rounding)."""
     old_T = _ceiling(2)
@@ -111,9 +111,9 @@ def test_drift_fit_ignores_a_camera_of_zero_rotation_and_tiny_position_weight() 
 
 
 def test_stages_nightly_re_exports_the_moved_names() -> None:
-    from pixart_cli import nightly_store
-    from pixart_cli.calib import drift
-    from pixart_cli.stages import nightly
+    from pixart_cli.nightly import drift
+    from pixart_cli.nightly import stage as nightly
+    from pixart_cli.nightly import store as nightly_store
 
     assert nightly.compare is drift.compare and nightly.pose_set is drift.pose_set
     assert nightly.NightlyLock is nightly_store.NightlyLock

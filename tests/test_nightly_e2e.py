@@ -27,7 +27,7 @@ from pixart_cli import geometry, io
 from pixart_cli.models.nightly import NightlyConfig
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
-from pixart_cli.stages import nightly
+from pixart_cli.nightly import stage as nightly
 from tests.conftest import SAMPLES, run_cli
 
 pytestmark = pytest.mark.slow
@@ -66,7 +66,7 @@ def _rigs() -> tuple[Rig, Rig, Rig]:
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Simulated nights (capture logs) and an output folder holding one accepted baseline night."""
-    from pixart_cli.stages import simulate
+    from pixart_cli.simulate import stage as simulate
 
     root = tmp_path_factory.mktemp("nightly")
     true, lab, knocked = _rigs()

@@ -16,8 +16,8 @@ import pytest
 from pixart_cli import io
 from pixart_cli.errors import InvalidInput, RuntimeFailure
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig
-from pixart_cli.stages import nightly
-from pixart_cli.stages.nightly import NightlyLock
+from pixart_cli.nightly import stage as nightly
+from pixart_cli.nightly.stage import NightlyLock
 
 HOLDER = textwrap.dedent("""
     import fcntl, os, sys, time, orjson, socket
@@ -139,7 +139,7 @@ def test_history_damage_before_the_last_line_is_refused_with_its_line(tmp_path: 
 
 
 def _report_raising(monkeypatch: pytest.MonkeyPatch, exc: Exception) -> None:
-    from pixart_cli.stages import report
+    from pixart_cli.report import stage as report
 
     def render(*args: object, **kwargs: object) -> str:
         raise exc
@@ -152,7 +152,7 @@ def test_a_report_that_cannot_be_made_is_a_warning(tmp_path: Path, monkeypatch: 
     cfg = NightlyConfig.model_validate({"schema_version": "pixart.nightly/1", "rig": "rig.json",
                                         "output": "out", "source": {"log_dir": "logs"}})
     _report_raising(monkeypatch, RuntimeFailure("result.json: no cameras to plot"))
-    with caplog.at_level("WARNING", logger="pixart_cli.stages.nightly"):
+    with caplog.at_level("WARNING", logger="pixart_cli.nightly.stage"):
         nightly._products(cfg, None, None, tmp_path)
     assert "report not written: result.json: no cameras to plot" in caplog.text
     assert not (tmp_path / "report.html").exists()

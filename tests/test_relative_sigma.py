@@ -2,7 +2,7 @@
 
 The lab rig's pose priors (0.1 m, 0.2 rad) anchor the reference frame only loosely: absolute
 position sigmas are ~60 mm, almost all of it the frame's own uncertainty. The relative sigmas
-(calib/relative.py) remove the common rigid motion and must be honest against the truth after the
+(solve/relative.py) remove the common rigid motion and must be honest against the truth after the
 same rigid alignment.
 """
 
@@ -17,7 +17,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pixart_cli import geometry
-from pixart_cli.calib.relative import FLOOR4, RIGID6, residual_map, rigid_basis, rigid_fit
+from pixart_cli.solve.relative import FLOOR4, RIGID6, residual_map, rigid_basis, rigid_fit
 from tests.test_solve_synthetic import lab_rig, make_sets, true_poses
 
 
@@ -87,8 +87,8 @@ def test_frame_part_is_removed_whatever_its_size() -> None:
 
 
 def _solve(tmp: Path, seed: int, presses: int, **kw: Any) -> tuple[Any, list[np.ndarray]]:
-    from pixart_cli.stages.job import build
-    from pixart_cli.stages.solve import run
+    from pixart_cli.job.stage import build
+    from pixart_cli.solve.stage import run
 
     rig = lab_rig()
     poses = true_poses(rig, seed)
@@ -186,9 +186,9 @@ def test_floor_anchored_frame_removes_x_y_z_yaw_only(tmp_path: Path) -> None:
     only x, y, z and yaw are removed, so the relative roll / pitch sigmas equal the absolute ones,
     and the relative errors after a 4-DoF alignment to the truth are honest (5 seeds x 4 cameras
     x 6 components = 120 z-scores; measured RMS 1.11, 100 % within 3 sigma)."""
+    from pixart_cli.job.stage import build
     from pixart_cli.models.rig import Rig
-    from pixart_cli.stages.job import build
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
     from tests.test_solve_synthetic import TRUE_INTRINSICS
 
     z: list[float] = []

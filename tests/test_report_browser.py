@@ -132,7 +132,7 @@ needs_browser = pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exist
 @pytest.mark.slow
 def test_report_renders_in_headless_chromium(tmp_path: Path) -> None:
     from pixart_cli import io
-    from pixart_cli.stages import report
+    from pixart_cli.report import stage as report
     from tests.result_factory import make_result
 
     result = make_result(("eucm", "radtan", "pinhole", "eucm"), n_presses=30)

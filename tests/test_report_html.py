@@ -14,7 +14,7 @@ from pixart_cli import io
 from pixart_cli.models.points import Points
 from pixart_cli.models.result import Result
 from pixart_cli.models.sets import Sets
-from pixart_cli.stages import report
+from pixart_cli.report import stage as report
 from tests.conftest import run_cli
 from tests.result_factory import make_result
 
@@ -178,7 +178,7 @@ def test_residuals_beside_the_result_are_used(tmp_path: Path) -> None:
 
 
 def test_fidelity_table_says_kb_is_exported_exactly() -> None:
-    from pixart_cli.stages.report import render
+    from pixart_cli.report.stage import render
     from tests.result_factory import make_result
 
     html = render(make_result(models=("kb", "eucm"), n_presses=10))

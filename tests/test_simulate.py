@@ -15,7 +15,7 @@ from pixart_cli import cameras, io, protocol
 from pixart_cli.errors import UsageError
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.truth import Truth
-from pixart_cli.stages import simulate
+from pixart_cli.simulate import stage as simulate
 from tests.test_simulate_helpers import parse_candump, points, project_truth, residuals
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pixart_cli.models.truth import Truth
-from pixart_cli.stages import simulate
+from pixart_cli.simulate import stage as simulate
 from tests.test_simulate_helpers import led_at, parse_candump, points
 
 BASE = 100

@@ -67,8 +67,8 @@ def opencv_stereo() -> tuple[float, list[np.ndarray], np.ndarray]:
 def test_stereo_matches_opencv(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import os
 
+    from pixart_cli.solve.stage import run
     from pixart_cli.solver import SolveOptions
-    from pixart_cli.stages.solve import run
 
     # a relative images.prefix resolves against the job folder (tmp_path), not the working directory
     job = stereo_job(os.path.relpath(DATA, tmp_path))

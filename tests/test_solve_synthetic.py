@@ -155,7 +155,7 @@ def test_lab_recovers_truth(tmp_path: Path) -> None:
     assert np.abs(err).max() < 0.05   # a few cm for 120 presses (REFERENCE.md section 7)
     # the rig's shape against the relative sigmas (frame removed, ~3 mm instead of ~60 mm), after
     # the alignment they are defined by: 12 errors all within 4 sigma (p ~ 1e-3 of failing)
-    from pixart_cli.calib.relative import rigid_fit
+    from pixart_cli.solve.relative import rigid_fit
     est = np.array([c["T_ref_cam"] for c in res["cameras"]])
     tru = np.asarray(poses)
     G = rigid_fit(tru[:, :3, 3], tru[:, :3, :3], est[:, :3, 3], est[:, :3, :3],
@@ -252,8 +252,8 @@ def test_uncertainty_is_honest(tmp_path: Path) -> None:
     """Pooled over 4 cameras x (fu, fv, u0, v0, alpha*beta) x 6 seeds (120 errors), the RMS of
     error / reported sigma lies in [0.75, 1.33] and >= 95 % of the errors are within 3 sigma
     (the issue's acceptance band; measured 1.08 and 99 % for these seeds)."""
-    from pixart_cli.stages.job import build
-    from pixart_cli.stages.solve import run
+    from pixart_cli.job.stage import build
+    from pixart_cli.solve.stage import run
 
     z: list[float] = []
     for seed in range(20, 26):
@@ -314,9 +314,9 @@ def test_measured_heights_pin_the_rig(tmp_path: Path) -> None:
 def test_initialisation_picks_the_right_mirror(tmp_path: Path) -> None:
     """All boards tilted 20-40 deg: IPPE's two mirror solutions are nearly equally good per view;
     the consensus over cameras must still start (nearly) every board pose on the right side."""
-    from pixart_cli.calib.init import initialise
-    from pixart_cli.calib.jobio import parse
-    from pixart_cli.stages.job import build
+    from pixart_cli.job.stage import build
+    from pixart_cli.solve.init import initialise
+    from pixart_cli.solve.jobio import parse
 
     rig = lab_rig()
     sets, boards = make_sets(rig, true_poses(rig, 13), presses=60, tilted=1.0, noise=0.3, seed=13)
@@ -403,8 +403,8 @@ def test_partial_views_in_two_cameras_give_board_poses(tmp_path: Path) -> None:
 def test_non_converged_solve_is_rejected(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The convergence gate: value 1 (converged) / 0, threshold 1, the solver status and iterations
     as detail; an iteration limit rejects the result (exit 4) and says why."""
+    from pixart_cli.solve import handle
     from pixart_cli.solver import SolveOptions
-    from pixart_cli.stages import solve as stage
 
     rig = lab_rig()
     sets, _ = make_sets(rig, true_poses(rig, 6), presses=40, seed=6)
@@ -413,7 +413,7 @@ def test_non_converged_solve_is_rejected(tmp_path: Path, monkeypatch: pytest.Mon
     gate = next(g for g in res["verdict"]["gates"] if g["name"] == "convergence")
     assert gate["value"] == 1.0 and gate["threshold"] == 1 and gate["passed"]
     assert f"after {res['convergence']['iterations']} iterations" in gate["detail"]
-    monkeypatch.setattr(stage, "default_options", lambda: SolveOptions(null_ratio=1e-12, max_iterations=2))
+    monkeypatch.setattr(handle, "default_options", lambda: SolveOptions(null_ratio=1e-12, max_iterations=2))
     (tmp_path / "bad").mkdir()
     rp, sp = write_inputs(tmp_path / "bad", rig, sets)
     run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "bad" / "job.json"])
@@ -435,7 +435,7 @@ def test_min_observations_must_be_non_negative(tmp_path: Path) -> None:
                   expect=2)
     assert "--min-observations" in out.output and not (tmp_path / "r.json").exists()
     # 0 is a valid gate (every camera passes), not replaced by the default 3
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
     job = json.loads((tmp_path / "job.json").read_text())
     r = run(job, tmp_path, min_observations=0)
     assert {g.threshold for g in r.verdict.gates if g.name == "min_observations"} == {0}
@@ -474,8 +474,8 @@ def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: b
     assert res["cameras"][3]["n_observations"] > 10
     # the initial value itself (the solver may recover from a bad start; the initialisation must
     # not rely on it): before, cam03 started at the identity (at cam00, 1.4 m off)
-    from pixart_cli.calib.init import starts
-    from pixart_cli.calib.jobio import parse
+    from pixart_cli.solve.init import starts
+    from pixart_cli.solve.jobio import parse
     pj = parse(json.loads((tmp_path / "job.json").read_text()), tmp_path, "job")
     _, init_T, _ = starts(pj, [c.values.copy() for c in pj.cams])[0]
     for est in (geometry.invert(T["cam00"]) @ T["cam03"], init_T["T_ref_cam03"]):

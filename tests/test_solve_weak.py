@@ -1,4 +1,4 @@
-"""Entangled intrinsic directions (calib/weak.py): one parameter held per direction, reported, and
+"""Entangled intrinsic directions (solve/weak.py): one parameter held per direction, reported, and
 the model still right where the data are; no holds on well-determined data."""
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from pixart_cli import cameras
-from pixart_cli.calib import weak
-from pixart_cli.solver import Solution, synthetic
-from pixart_cli.stages.solve import solve_handled
+from pixart_cli.solve import weak
+from pixart_cli.solve.handle import solve_handled
+from pixart_cli.solver import Solution
+from pixart_cli.testing import synthetic
 from tests.test_solve_stereo import DATA, stereo_job
 from tests.test_solve_synthetic import lab_rig, make_sets, solve_cli, true_poses
 
@@ -149,7 +150,7 @@ def test_eucm_keeps_its_warnings(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not (DATA / "left01.jpg").exists(), reason=f"{DATA} not present")
 def test_well_determined_radtan_stereo_holds_nothing(tmp_path: Path) -> None:
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     res = run(stereo_job(str(DATA)), tmp_path)
     assert res.extra["determined"] == []
@@ -197,7 +198,7 @@ def job_of(prob: Any, truth: synthetic.Truth, folder: Path) -> dict[str, Any]:
 def test_kb_result_reports_the_hold(tmp_path: Path) -> None:
     """Through the stage (job, initialisation, result): the held k4 has a null sigma, sits in the
     camera's fixed list, and extra.determined and the warnings describe it."""
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     prob, truth = lab("kb", [1210.0, 1210.0, 512.0, 384.0, 0.30, 0.10, 0.02, 0.005],
                       {4: 1 / 3, 5: 2 / 15, 6: 17 / 315, 7: 62 / 2835}, seed=5)

@@ -1,4 +1,4 @@
-"""Solver core on synthetic problems with known truth (pixart_cli.solver.synthetic): Schur step vs
+"""Solver core on synthetic problems with known truth (pixart_cli.testing.synthetic): Schur step vs
 a dense solve, recovery of the truth within the reported sigmas, honest uncertainty over seeds,
 outliers, planar boards, inverse links, degenerate data and bounds."""
 
@@ -12,7 +12,7 @@ from pixart_cli.solver import Link, SolveOptions, solve
 from pixart_cli.solver.layout import Layout
 from pixart_cli.solver.lm import _evaluate, point_weights
 from pixart_cli.solver.normal import assemble
-from pixart_cli.solver.synthetic import lab_problem, make_problem
+from pixart_cli.testing.synthetic import lab_problem, make_problem
 
 
 def errors(prob, truth, sol) -> np.ndarray:
@@ -421,4 +421,7 @@ def test_sixteen_camera_grid() -> None:
     assert 0.75 < float(np.sqrt(np.mean(z**2))) < 1.33
     assert np.mean(np.abs(z) < 3) >= 0.95
     lay = Layout(prob)
-    assert len(lay.pairs) < 16 * 17 // 2             # far cameras share no press
+    vw = lay.views[0]
+    shared = {(int(a), int(b)) for a, b in zip(vw.block[vw.pa], vw.block[vw.pb], strict=True)}
+    shared |= {(b, b) for b in vw.blocks}
+    assert len(shared) < 16 * 17 // 2              # far cameras share no press

@@ -91,8 +91,10 @@ def main(argv: list[str]) -> int:
     from pathlib import Path
 
     from pixart_cli import io
-    from pixart_cli.stages import capture, merge, simulate
-    from pixart_cli.stages import filter as filter_stage
+    from pixart_cli.capture import stage as capture
+    from pixart_cli.filter import stage as filter_stage
+    from pixart_cli.merge import stage as merge
+    from pixart_cli.simulate import stage as simulate
 
     out, preset, presses, seed = Path(argv[0]), argv[1], int(argv[2]), int(argv[3])
     faults = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in argv[4:])}

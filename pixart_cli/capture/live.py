@@ -23,8 +23,8 @@ from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.capture.logs import messages_to_block
 from pixart_cli.capture.sink import Block, Event, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone, ChunkedSlcan
-from pixart_cli.capturefile import CaptureWriter
 from pixart_cli.errors import PixartError, RuntimeFailure, UsageError
+from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
 from pixart_cli.models.rig import Rig
 

@@ -5,7 +5,7 @@ over a :class:`Block` of classical standard-id data frames as numpy columns plus
 :class:`Event` for everything that is not such a frame (garbage, remote, FD, error, extended id,
 DROPCOUNT). :class:`Sink` decodes camera ids and points with :mod:`pixart_cli.protocol`, keeps the
 counts and per-camera health (:mod:`pixart_cli.capture.health`) and writes chunks through
-:class:`pixart_cli.capturefile.CaptureWriter`.
+:class:`pixart_cli.formats.capture.CaptureWriter`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from numpy.typing import NDArray
 
 from pixart_cli import protocol
 from pixart_cli.capture.health import HealthTracker
-from pixart_cli.capturefile import CaptureWriter, ChunkArrays
 from pixart_cli.errors import InvalidInput
+from pixart_cli.formats.capture import CaptureWriter, ChunkArrays
 from pixart_cli.models.capture import CaptureTrailer
 from pixart_cli.models.rig import Rig
 

@@ -77,7 +77,7 @@ def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | 
 
 
 def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:
-    from pixart_cli.stages import capture
+    from pixart_cli.capture import stage as capture
 
     progress = _Progress() if is_tty() else None
     try:
@@ -94,8 +94,8 @@ def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: i
     import signal
     import threading
 
+    from pixart_cli.capture import stage as capture
     from pixart_cli.errors import UsageError
-    from pixart_cli.stages import capture
 
     if interface not in _interfaces():
         raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")

@@ -16,7 +16,8 @@ def command(rig_path: str | None, output: str) -> None:
     Then `candump slcan0 | cantools decode pixart.dbc` shows points by camera; y == 1023 reads
     "absent".
     """
-    from pixart_cli import dbc, io
+    from pixart_cli import io
+    from pixart_cli.formats import dbc
 
     rig = load_rig(rig_path)
     io.check_writable(output)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from pixart_cli.commands.common import summary
-from pixart_cli.exporters import FORMATS
+from pixart_cli.export import FORMATS
 
 
 @click.command("export")
@@ -32,8 +32,8 @@ def command(result_path: str, formats: tuple[str, ...], out_dir: str, require_ac
 
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
+    from pixart_cli.export import stage as export
     from pixart_cli.models.result import Result
-    from pixart_cli.stages import export
 
     result = io.read_model(result_path, Result)
     rejected = result.verdict.status != "accepted"

@@ -46,7 +46,7 @@ def command(capture: str, rig_path: str, output: str, session: str | None, extra
     from pixart_cli import io
     from pixart_cli.commands.common import load_rig
     from pixart_cli.errors import RuntimeFailure
-    from pixart_cli.stages import filter as stage
+    from pixart_cli.filter import stage
 
     rig = load_rig(rig_path)
     io.check_writable(output)

@@ -26,9 +26,9 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
 
     from pixart_cli import io
     from pixart_cli.errors import UsageError
+    from pixart_cli.job.stage import build
     from pixart_cli.models.result import Result
     from pixart_cli.models.sets import Sets
-    from pixart_cli.stages.job import build
 
     if output == "-":
         raise UsageError("-o: the job needs a file path (its data file is written beside it)")

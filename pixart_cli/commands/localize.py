@@ -27,9 +27,9 @@ def command(source: str, calib_path: str, height_m: float, output: str) -> None:
     """
     from pixart_cli import __version__, io
     from pixart_cli.errors import RuntimeFailure
+    from pixart_cli.localize import stage as localize
     from pixart_cli.models.base import InputFile, Provenance
     from pixart_cli.models.result import Result
-    from pixart_cli.stages import localize
 
     io.check_writable(output)
     calib = io.read_model(calib_path, Result)

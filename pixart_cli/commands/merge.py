@@ -26,9 +26,9 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
     from pixart_cli import io
     from pixart_cli.commands.common import load_rig
     from pixart_cli.errors import RuntimeFailure
+    from pixart_cli.merge import stage
     from pixart_cli.models.base import InputFile
     from pixart_cli.models.blinks import Blinks
-    from pixart_cli.stages import merge as stage
 
     rig = load_rig(rig_path)
     io.check_writable(output)

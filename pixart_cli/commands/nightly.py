@@ -45,7 +45,7 @@ def command(config_path: str, now_text: str | None, tail: int | None, force: boo
 
     from pixart_cli import io
     from pixart_cli.models.nightly import NightlyConfig
-    from pixart_cli.stages import nightly
+    from pixart_cli.nightly import stage as nightly
 
     config = io.read_model(config_path, NightlyConfig)
     config_dir = Path(config_path).resolve().parent
@@ -68,7 +68,7 @@ def command(config_path: str, now_text: str | None, tail: int | None, force: boo
 
 def _check_formats(config_path: str, formats: list[str]) -> None:
     from pixart_cli.errors import InvalidInput
-    from pixart_cli.stages.export import FORMATS
+    from pixart_cli.export.stage import FORMATS
 
     for i, fmt in enumerate(formats):
         if fmt not in FORMATS:

@@ -28,7 +28,7 @@ def command(result_path: str, sets_path: str | None, points_path: str | None,
     from pixart_cli.models.points import Points
     from pixart_cli.models.result import Result
     from pixart_cli.models.sets import Sets
-    from pixart_cli.stages import report
+    from pixart_cli.report import stage as report
 
     io.check_writable(output)
     result = report.attach_residuals(io.read_model(result_path, Result), result_path)

@@ -68,7 +68,7 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
     from pathlib import Path
 
     from pixart_cli.errors import InvalidInput, UsageError
-    from pixart_cli.stages import simulate
+    from pixart_cli.simulate import stage as simulate
 
     if (rig_path is None) == (preset is None):
         raise UsageError("give exactly one of --rig RIG or --preset NAME")

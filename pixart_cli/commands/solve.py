@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from pixart_cli.commands.common import argv, finite_float, output_option, summary, verbosity
+from pixart_cli.solver.losses import LOSSES
 
 INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.json beside the result
 
@@ -16,7 +17,7 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
 @click.option("--min-observations", "min_obs", type=int, default=3, show_default=True,
               help="Gate: board observations each camera needs.")
 @click.option("--cross-validate", is_flag=True, help="Also solve even and odd presses apart and compare.")
-@click.option("--loss", type=click.Choice(["linear", "huber", "cauchy"]),
+@click.option("--loss", type=click.Choice(LOSSES),
               help="Robust loss (default: the job's, else huber), with 5-sigma outlier rejection.")
 def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cross_validate: bool,
             loss: str | None) -> None:
@@ -30,7 +31,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
     from pixart_cli.models.base import InputFile
-    from pixart_cli.stages.solve import run
+    from pixart_cli.solve.stage import run
 
     io.check_writable(output)
     job = io.read_json(job_path)
@@ -44,7 +45,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
         result.residuals, result.residuals_file = None, side.name
     io.write_model(output, result)
     if verbosity() >= 1:
-        from pixart_cli.calib.visgeom_summary import render
+        from pixart_cli.solve.visgeom_summary import render
         click.echo(render(result), err=True)
     rms = "n/a" if result.rms_px is None else f"{result.rms_px:.3f} px"
     summary(f"solve: {output}: {result.verdict.status}, {len(result.cameras)} cameras, rms {rms} "

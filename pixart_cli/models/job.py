@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 from pydantic import ConfigDict, Field, field_validator
 
 from pixart_cli.models.base import Strict
+from pixart_cli.solver.losses import LOSSES
 
 Number = float
 SigmaSpec = float | Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -158,7 +159,7 @@ class Job(Strict):
     transformations: list[Transformation] = Field(description="global transforms and sequences")
     cameras: list[JobCamera] = Field(description="cameras and their intrinsics")
     data: list[DataBlock] = Field(description="data blocks, in order")
-    loss: Literal["linear", "huber", "cauchy"] | None = Field(
+    loss: Literal[LOSSES] | None = Field(  # type: ignore[valid-type]
         None, description="extension: robust loss on each point's whitened residual norm")
     loss_scale: float | None = Field(None, gt=0, description="extension: loss scale, sigmas")
     comment: str | None = Field(None, description="extension: free text")

@@ -178,3 +178,18 @@ class Result(Strict):
 
 
 ARTIFACTS = [("result.v1", Result)]
+
+
+DEFAULT_IMAGE = (1024, 768)   # the PixArt sensor, when neither the result nor its job says
+
+
+def image_size(result: Result, cam: ResultCamera) -> tuple[int, int]:
+    """(width, height) px of a camera: the result's, else its job's ir_data block, else 1024 x 768."""
+    if cam.image_width and cam.image_height:
+        return cam.image_width, cam.image_height
+    for block in (result.job or {}).get("data", []):
+        if isinstance(block, dict) and block.get("camera") == cam.name:
+            w, h = block.get("image_width"), block.get("image_height")
+            if isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0:
+                return w, h
+    return DEFAULT_IMAGE

@@ -1,4 +1,4 @@
-"""The rig simulator behind ``pixart simulate`` (entry points in :mod:`pixart_cli.stages.simulate`).
+"""The rig simulator behind ``pixart simulate`` (entry points in :mod:`pixart_cli.simulate.stage`).
 
 Modules: ``options`` (parameters), ``presets`` (bundled rigs), ``poses`` (rotations and visgeom pose
 values), ``scene`` (true rig, press schedule, board poses, LED visibility), ``engine`` (per-block

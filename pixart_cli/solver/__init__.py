@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-LOSSES = ("linear", "huber", "cauchy")   # robust losses (solver/robust.py): the one list of them
+from pixart_cli.solver.losses import LOSSES
 
 if TYPE_CHECKING:
     from pixart_cli.solver.problem import (

@@ -17,9 +17,9 @@ import logging
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from pixart_cli.solver.losses import LOSSES  # noqa: F401  (the one list, re-exported)
 
-LOSSES = ("linear", "huber", "cauchy")
+log = logging.getLogger(__name__)
 
 
 def rho(loss: str, z: np.ndarray, k: float) -> np.ndarray:

@@ -1,1 +1,0 @@
-"""Calibration pieces of the solve stage: job reading, images, initialisation, diagnosis."""

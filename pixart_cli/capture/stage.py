@@ -1,0 +1,127 @@
+"""Stage ``capture``: CAN frames (a log file or a live bus) in, a capture file (JSON Lines) out.
+
+``replay`` reads a log (candump ``-L`` through the fast vectorised parser, any python-can format
+through its reader); ``live`` records a bus (see :mod:`pixart_cli.capture.live`). Both decode with
+the rig's CAN mapping, keep every valid frame, count everything else, and return the trailer they
+wrote. The file layout is described in :mod:`pixart_cli.models.capture`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pixart_cli import __version__, io, protocol
+from pixart_cli.capture.logs import detect_format, iter_log
+from pixart_cli.capture.sink import ProgressInfo, Sink, Tally
+from pixart_cli.errors import PixartError
+from pixart_cli.formats.capture import CaptureWriter
+from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
+from pixart_cli.models.rig import Rig
+
+log = logging.getLogger(__name__)
+
+__all__ = ["replay", "live", "make_header", "ProgressInfo", "CHUNK_FRAMES"]
+
+CHUNK_FRAMES = 65_536
+"""Frames per chunk line when replaying a log."""
+
+MAX_WAIT_CHUNKS = 2
+"""Chunks a replay may buffer while the log's hash (needed for the header) is still computed."""
+
+
+def make_header(source: dict[str, Any], rig: Rig | None, start_time_s: float | None,
+                argv: list[str] | None = None) -> CaptureHeader:
+    """The header line for a capture from ``source`` decoded with ``rig`` (None: default mapping)."""
+    return CaptureHeader(
+        schema_version=CAPTURE_VERSION, type="header", source=source, rig=rig,
+        base_id=rig.can.base_id if rig is not None else protocol.Mapping().base_id,
+        absent_rule=rig.can.absent_rule if rig is not None else "y1023",
+        start_time_s=start_time_s, tool_version=__version__, argv=list(argv or []),
+    )
+
+
+def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, fmt: str | None = None,
+           argv: list[str] | None = None, on_progress: Callable[[ProgressInfo], None] | None = None,
+           chunk_frames: int = CHUNK_FRAMES) -> CaptureTrailer:
+    """Replay the log ``source`` into the capture file ``output``; returns the trailer written.
+
+    Raises UnsupportedInput for an unknown format, InvalidInput for an unreadable log or (``strict``)
+    the first frame or line that is not a valid classical frame; the file then still ends with a
+    trailer (``stop_reason`` ``invalid``)."""
+    name = io.display_name(source)
+    fmt = detect_format(source, fmt)
+    # the log's SHA-256 (for the header) is computed in a thread while the first blocks are parsed
+    # and decoded (hashlib releases the GIL, so on two cores it costs little wall time); the file is
+    # opened, header first, when the first chunk is due
+    digest: list[str | None] = [None]
+
+    def hash_log() -> None:
+        digest[0] = io.sha256_file(source)
+
+    hasher = threading.Thread(target=hash_log, name="pixart-sha256", daemon=True)
+    hasher.start()
+    blocks = iter_log(source, fmt)
+    try:
+        first = next(blocks, None)  # an unreadable log fails here, before any file is written
+    except BaseException:
+        hasher.join()
+        raise
+    start = float(first[0].t_s[0]) if first is not None and len(first[0]) else None
+    tally = Tally(name=name, unit="line" if fmt == "candump" else "message", strict=strict)
+    sink = Sink(None, rig, tally)
+
+    def open_writer() -> CaptureWriter:
+        if sink.writer is None:
+            hasher.join()
+            src = {"kind": "log", "path": name, "format": fmt, "sha256": digest[0]}
+            sink.writer = CaptureWriter(output, make_header(src, rig, start, argv), fsync=False,
+                                        background_sync=True)
+        return sink.writer
+
+    lines = 0
+    t0 = time.monotonic()
+    trailer: CaptureTrailer | None = None
+    try:
+        for block, events, n in itertools.chain([first] if first is not None else [], blocks):
+            sink.add(block, events)
+            lines += n
+            # a chunk is due; while the hash is still running (and at most MAX_WAIT_CHUNKS are
+            # buffered) keep decoding, then write what is buffered as chunks of >= chunk_frames
+            if sink.pending >= chunk_frames and (sink.writer is not None or not hasher.is_alive()
+                                                 or sink.pending >= MAX_WAIT_CHUNKS * chunk_frames):
+                open_writer()
+                sink.flush(chunk_frames)
+            if on_progress is not None:
+                on_progress(ProgressInfo(sink.frames, time.monotonic() - t0, dict(sink.health_counts())))
+        open_writer()
+        sink.flush(chunk_frames)
+        trailer = sink.trailer("end", lines=lines)
+    except PixartError as exc:
+        trailer = sink.trailer("invalid", lines=lines, error=str(exc))
+        raise
+    except KeyboardInterrupt:
+        trailer = sink.trailer("signal", lines=lines)
+        raise
+    finally:
+        blocks.close()
+        writer = open_writer()
+        sink.flush(chunk_frames)
+        if trailer is not None:  # an internal error leaves a file without trailer ("interrupted")
+            writer.write_trailer(trailer)
+        writer.close()
+    log.info("%s: %d frames, %d lines", name, trailer.frames, lines)
+    return trailer
+
+
+def live(*args: Any, **kwargs: Any) -> CaptureTrailer:
+    """Capture a live bus into a capture file: :func:`pixart_cli.capture.live.live`, same arguments
+    (interface, channel, rig, output, bitrate=, duration_s=, max_frames=, strict=, reconnect=,
+    slcan_reader=, stop=, ...). Imported on first use, so a replay does not load the live readers."""
+    from pixart_cli.capture import live as live_mod
+
+    return live_mod.live(*args, **kwargs)

@@ -1,0 +1,1 @@
+"""The filter stage: capture -> averaged LED blinks per camera (entry point :mod:`.stage`)."""

@@ -1,0 +1,1 @@
+"""Readers and writers of pipeline files that are more than one JSON document: the capture JSON Lines file, the DBC."""

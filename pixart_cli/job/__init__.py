@@ -1,0 +1,1 @@
+"""The job stage: rig + sets -> a visgeom calibration job (entry point :mod:`.stage`)."""

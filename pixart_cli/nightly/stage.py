@@ -1,0 +1,426 @@
+"""Unattended recalibration: ``nightly.stage.run(config, config_dir) -> NightlyOutcome``.
+
+One run: capture (replay of the newest log, or a live bus for a while) -> filter -> merge -> job
+(initialised from the last accepted calibration) -> solve, then the gates (RMS, observations per
+camera, moves against the last accepted calibration). An accepted run moves the ``current`` symlink
+atomically to its dated folder; a rejected or failed one leaves ``current`` alone. Every run appends
+one line to ``history.jsonl``. A lock file serialises runs. Layout and rules: docs/nightly_localize.md.
+
+Drift judgement (nightly/drift.py): the two calibrations are aligned by a rigid motion fitted
+robustly to one moved camera, and each camera's remaining change is judged in mm, deg and combined
+relative sigmas. The lock, history and ``current`` pointer live in pixart_cli/nightly/store.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import logging
+import os
+import shutil
+import signal
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pixart_cli import io
+from pixart_cli.errors import GateFailed, InvalidInput, PixartError, RuntimeFailure, SolveFailed
+from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
+from pixart_cli.nightly.drift import PoseSet, compare, pose_set
+from pixart_cli.nightly.store import (
+    CURRENT,
+    HISTORY,
+    LOCK,
+    NightlyLock,
+    append_history,
+    current_run,
+    read_history,
+    switch_current,
+)
+
+log = logging.getLogger(__name__)
+
+# names other modules and tests use from here (defined in nightly/drift.py and nightly/store.py)
+__all__ = ["CURRENT", "HISTORY", "LOCK", "HOOK_ENV", "RUNS", "RUN_LINE", "NightlyLock", "NightlyOutcome",
+           "PoseSet", "append_history", "clean_partials", "compare", "current_run", "fingerprint",
+           "history_tail", "last_replay", "newest_log", "pose_set", "read_history", "resolve", "run",
+           "stale_reason", "switch_current"]
+
+RUNS = "runs"
+RUN_LINE = "run.json"   # a run folder's own history line
+HOOK_ENV = "PIXART_NIGHTLY_HOOK"
+
+
+def _hook(point: str) -> None:
+    """Test hook: ``PIXART_NIGHTLY_HOOK=point:kill`` or ``point:sleep:S`` (for crash / overlap tests)."""
+    spec = os.environ.get(HOOK_ENV, "")
+    for item in filter(None, spec.split(",")):
+        name, _, action = item.partition(":")
+        if name != point:
+            continue
+        log.debug("test hook at %s: %s", point, action)
+        if action == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        elif action.startswith("sleep:"):
+            time.sleep(float(action.split(":", 1)[1]))
+
+
+# --------------------------------------------------------------------------------------------------
+# the run
+
+
+@dataclass
+class NightlyOutcome:
+    """What one run did: its history line, run folder, the new result (if any) and news lines."""
+
+    line: HistoryLine
+    run_dir: Path | None
+    output: Path
+    result: Any = None
+    news: list[str] = field(default_factory=list)
+
+    @property
+    def accepted(self) -> bool:
+        return self.line.verdict == "accepted"
+
+
+def resolve(config_dir: Path, path: str) -> Path:
+    """A config path: absolute as given, relative to the config's folder otherwise."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else (config_dir / p)
+
+
+def newest_log(folder: Path, pattern: str) -> Path:
+    """The most recently modified file in ``folder`` matching ``pattern`` (name breaks ties)."""
+    if not folder.is_dir():
+        raise RuntimeFailure(f"{folder}: log folder does not exist")
+    logs = [p for p in folder.glob(pattern) if p.is_file()]
+    if not logs:
+        raise RuntimeFailure(f"{folder}: no log matches {pattern!r}")
+    return max(logs, key=lambda p: (p.stat().st_mtime, p.name))
+
+
+def fingerprint(path: Path) -> SourceFile:
+    """The identity of a log file: its SHA-256 (read in 1 MiB blocks), size and mtime."""
+    try:
+        st = path.stat()
+        digest = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise RuntimeFailure(f"{path}: cannot read the log: {exc.strerror or exc}") from None
+    return SourceFile(path=str(path), sha256=digest.hexdigest(), size=st.st_size,
+                      mtime_unix=st.st_mtime,
+                      mtime_utc=dt.datetime.fromtimestamp(st.st_mtime, dt.UTC).isoformat())
+
+
+def last_replay(history: Sequence[HistoryLine]) -> HistoryLine | None:
+    """The last accepted or rejected run that recorded the log it replayed (failed runs, stale
+    ones included, calibrated nothing and do not count)."""
+    for h in reversed(history):
+        if h.verdict in ("accepted", "rejected") and h.source_file is not None:
+            return h
+    return None
+
+
+def stale_reason(history: Sequence[HistoryLine], folder: Path, new: SourceFile) -> str | None:
+    """Why ``new`` (the newest log in ``folder``) must not be calibrated again, or None when it is
+    new: same content as the last run's log (:func:`last_replay`), or older than it."""
+    last = last_replay(history)
+    if last is None or last.source_file is None:
+        return None
+    old = last.source_file
+    if new.sha256 != old.sha256 and new.mtime_unix >= old.mtime_unix:
+        return None
+    return f"no new log in {folder} since {last.date} (newest: {Path(new.path).name})"
+
+
+def clean_partials(runs: Path, older_than_s: float) -> list[Path]:
+    """Remove ``runs/.<stamp>.partial/`` folders left by killed runs whose newest entry is older
+    than ``older_than_s`` (the lock's stale-after: no live run can still own them). Returns them."""
+    if not runs.is_dir():
+        return []
+    limit = time.time() - older_than_s
+    removed = []
+    for folder in sorted(runs.glob(".*.partial")):
+        try:
+            if folder.is_symlink() or not folder.is_dir():
+                continue
+            newest = max([folder.stat().st_mtime] + [c.lstat().st_mtime for c in folder.iterdir()])
+        except OSError:
+            continue
+        if newest < limit:
+            log.warning("%s: removing the partial folder of a killed run (untouched for %.0f s)",
+                        folder, time.time() - newest)
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
+def _stamp(now: dt.datetime) -> str:
+    return now.astimezone(dt.UTC).strftime("%Y-%m-%dT%H%M%SZ")
+
+
+def _new_run_dir(runs: Path, stamp: str) -> tuple[Path, Path]:
+    """(final, partial) folders for a run; a suffix keeps two runs in the same second apart."""
+    for k in range(1000):
+        name = stamp if k == 0 else f"{stamp}-{k}"
+        final, partial = runs / name, runs / f".{name}.partial"
+        if final.exists():
+            continue
+        try:
+            runs.mkdir(parents=True, exist_ok=True)
+            partial.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise RuntimeFailure(f"{runs}: cannot create a run folder: {exc.strerror}") from None
+        return final, partial
+    raise RuntimeFailure(f"{runs}: too many runs named {stamp}")
+
+
+class _Reject(Exception):
+    """A gate failed (internal; becomes a rejected verdict)."""
+
+    def __init__(self, reason: str, failed: list[str]) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.failed = failed
+
+
+def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = None,
+        argv: list[str] | None = None, force: bool = False) -> NightlyOutcome:
+    """One nightly run (see the module docstring). Never raises for a rejected calibration: the
+    outcome's ``line.verdict`` says accepted / rejected; a failure to run raises RuntimeFailure
+    after its history line is written. A replayed log that the last accepted or rejected run
+    already used (same SHA-256) or older than it is a failure (``line.stale``) unless ``force``."""
+    output = resolve(config_dir, config.output)
+    try:
+        output.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RuntimeFailure(f"{output}: cannot create the output folder: {exc.strerror}") from None
+    started = time.monotonic()
+    now = now or dt.datetime.now(dt.UTC)
+    with NightlyLock(output / LOCK, config.lock_stale_after_s, config.lock_wait_s) as lock:
+        _hook("locked")
+        clean_partials(output / RUNS, config.lock_stale_after_s)
+        final, partial = _new_run_dir(output / RUNS, _stamp(now))
+        line = HistoryLine(schema_version="pixart.nightly-history/1", date=now.isoformat(),
+                           verdict="failed", exit_code=1)
+        if lock.took_over is not None:
+            t = lock.took_over
+            line.stale_lock = f"pid {t.get('pid')} on {t.get('host')} since {t.get('started_utc')}"
+        outcome = NightlyOutcome(line=line, run_dir=final, output=output)
+        error: PixartError | None = None
+        try:
+            _pipeline(config, config_dir, output, partial, line, outcome, argv or [], force)
+            line.verdict, line.exit_code = "accepted", 0
+        except _Reject as rej:
+            line.verdict, line.exit_code = "rejected", 4
+            line.reason = rej.reason.replace(str(partial), str(final))
+            line.failed_gates = rej.failed
+        except PixartError as exc:
+            line.reason = str(exc).replace(str(partial), str(final))   # name the published folder
+            error = RuntimeFailure(line.reason)
+        except Exception as exc:  # a bug must still leave a history line and current intact
+            log.debug("nightly run failed", exc_info=True)
+            line.reason = f"internal error: {type(exc).__name__}: {exc}"
+            error = RuntimeFailure(line.reason)
+        line.seconds = round(time.monotonic() - started, 3)
+        line.run_dir = os.path.relpath(final, output)
+        if line.verdict == "accepted" and not lock.owned():
+            line.verdict, line.exit_code = "failed", 1
+            line.reason = "the lock was taken over by another run; current not switched"
+            error = RuntimeFailure(f"{output / LOCK}: {line.reason}")
+        try:
+            _finish(partial, final, output, line)
+        except (OSError, RuntimeFailure) as exc:   # e.g. `current` is a directory, a full disk
+            line.verdict, line.exit_code = "failed", 1
+            line.reason = f"{output}: cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
+            error = RuntimeFailure(line.reason)
+            with contextlib.suppress(OSError, RuntimeFailure):
+                io.write_model((final if final.exists() else partial) / RUN_LINE, line)
+        if line.run_dir is None:
+            outcome.run_dir = None
+        append_history(output / HISTORY, line)
+        if error is not None:
+            raise error
+        return outcome
+
+
+def _finish(partial: Path, final: Path, output: Path, line: HistoryLine) -> None:
+    """Record the verdict in the run folder, publish the folder, switch current on accept. A
+    failed run that left nothing in its folder has no folder: its history line says it all."""
+    if line.verdict == "failed" and not any(partial.iterdir()):
+        partial.rmdir()
+        line.run_dir = None
+        return
+    io.write_model(partial / RUN_LINE, line)
+    os.rename(partial, final)
+    io._fsync_dir(final.parent)
+    if line.verdict == "accepted":
+        _hook("before_switch")
+        switch_current(output, final)
+
+
+def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path, line: HistoryLine,
+              outcome: NightlyOutcome, argv: list[str], force: bool = False) -> None:
+    """capture -> filter -> merge -> job -> solve -> gates -> drift -> exports, all into ``work``."""
+    from pixart_cli.capture import stage as capture
+    from pixart_cli.filter import stage as filter
+    from pixart_cli.job import stage as job
+    from pixart_cli.merge import stage as merge
+    from pixart_cli.models.result import Result
+    from pixart_cli.models.rig import Rig
+    from pixart_cli.solve import stage as solve
+
+    gates = config.gates
+    rig = io.read_model(resolve(config_dir, config.rig), Rig)
+    prev_dir = current_run(output)
+    previous = None
+    if prev_dir is not None and (prev_dir / "result.json").exists():
+        previous = io.read_model(prev_dir / "result.json", Result)
+        line.previous = os.path.relpath(prev_dir, output)
+    raw = work / "raw.json"
+    _capture(config, config_dir, output, rig, raw, line, capture, force)
+    _hook("after_capture")
+    blinks = filter.run(str(raw), rig)
+    io.write_model(work / "blinks.json", blinks)
+    if not config.keep_raw:
+        raw.unlink()
+    sets = merge.run([blinks], rig)
+    io.write_model(work / "sets.json", sets)
+    line.n_presses = len(sets.presses)
+    _check_data(sets, rig, gates)
+
+    job_dict, data_files = job.build(rig, sets, init_from=previous, data_name="job_data.json")
+    io.write_json(work / "job.json", job_dict)
+    for name, content in data_files.items():
+        io.write_json(work / name, content)
+    try:
+        result = solve.run(job_dict, work, max_rms_px=gates.max_rms_px, argv=argv,
+                           min_observations=gates.min_observations)
+    except GateFailed as exc:
+        raise _Reject(f"solve: {exc}", ["solve"]) from None
+    except SolveFailed as exc:
+        raise _Reject(f"solve failed: {exc}", ["solve"]) from None
+    io.write_model(work / "result.json", result)
+    outcome.result = result
+    line.rms_px = result.rms_px
+    _hook("after_solve")
+
+    if previous is not None:
+        line.cameras = compare(previous.cameras, result.cameras, gates)
+    _gates(result, gates)  # a poor solve's drift is not news: judged only after the quality gates
+    line.moved = [d.camera for d in line.cameras if d.moved]
+    for d in line.cameras:
+        if d.moved:
+            outcome.news.append(f"camera {d.camera} moved {d.drift_mm:.1f} mm / {d.drift_deg:.2f} deg "
+                                f"({d.significance:.1f} sigma) since {line.previous}: it may have "
+                                "been knocked")
+    if line.moved:
+        line.reason = "moved: " + ", ".join(line.moved)
+    if gates.max_moved_cameras is not None and len(line.moved) > gates.max_moved_cameras:
+        raise _Reject(f"{len(line.moved)} cameras moved ({', '.join(line.moved)}), more than "
+                      f"{gates.max_moved_cameras}: the rig itself may have been disturbed",
+                      ["max_moved_cameras"])
+    _products(config, result, sets, work)
+
+
+def _capture(config: NightlyConfig, config_dir: Path, output: Path, rig: Any, raw: Path,
+             line: HistoryLine, capture: Any, force: bool) -> None:
+    """Replay the newest log (refusing one already used, unless ``force``) or capture live."""
+    src = config.source
+    if src.log_dir is not None:
+        folder = resolve(config_dir, src.log_dir)
+        logfile = newest_log(folder, src.pattern)
+        line.source = str(logfile)
+        line.source_file = fingerprint(logfile)
+        try:
+            history = read_history(output / HISTORY)
+        except (RuntimeFailure, InvalidInput):   # a damaged history: refuse (it says where) unless forced
+            if not force:
+                raise
+            history = []
+        stale = stale_reason(history, folder, line.source_file)
+        if stale is not None and not force:
+            line.stale = True
+            raise RuntimeFailure(stale)
+        if stale is not None:
+            line.forced = True
+            log.warning("--force: replaying a log already used: %s", stale)
+        log.info("replaying %s", logfile)
+        capture.replay(str(logfile), rig, str(raw))
+    else:
+        assert src.live is not None
+        line.source = f"{src.live.interface}:{src.live.channel}"
+        log.info("capturing %s for %.0f s", line.source, src.live.duration_s)
+        capture.live(interface=src.live.interface, channel=src.live.channel,
+                     bitrate=src.live.bitrate or rig.can.bitrate, rig=rig, output=str(raw),
+                     duration_s=src.live.duration_s)
+
+
+def _check_data(sets: Any, rig: Any, gates: NightlyGates) -> None:
+    """Reject before solving when some camera has too few board observations."""
+    counts = {c.camera_id: 0 for c in rig.cameras}
+    for obs in sets.observations:
+        if obs.camera_id in counts:
+            counts[obs.camera_id] += 1
+    names = {c.camera_id: c.name for c in rig.cameras}
+    short = [f"{names[k]} {n}" for k, n in counts.items() if n < gates.min_observations]
+    if not sets.presses or short:
+        raise _Reject(f"too little data: {len(sets.presses)} presses; observations below "
+                      f"{gates.min_observations}: {', '.join(short) or 'all cameras'}",
+                      ["min_observations"])
+
+
+def _gates(result: Any, gates: NightlyGates) -> None:
+    """The quality gates of a solve (_Reject naming every failed one)."""
+    failed: list[str] = []
+    why: list[str] = []
+    if result.verdict.status != "accepted":
+        failed.extend(result.verdict.failed or ["solve"])
+        why.append(result.verdict.reason or "the solver rejected it")
+    if not result.convergence.success:
+        failed.append("converged")
+        why.append(f"solver did not converge ({result.convergence.status})")
+    if result.rms_px is None or result.rms_px > gates.max_rms_px:
+        failed.append("max_rms_px")
+        why.append(f"RMS {result.rms_px} px > {gates.max_rms_px} px")
+    short = [f"{c.name} {c.n_observations}" for c in result.cameras
+             if c.n_observations < gates.min_observations]
+    if short:
+        failed.append("min_observations")
+        why.append(f"observations below {gates.min_observations}: {', '.join(short)}")
+    if failed:
+        raise _Reject("; ".join(dict.fromkeys(why)), list(dict.fromkeys(failed)))
+
+
+def _products(config: NightlyConfig, result: Any, sets: Any, work: Path) -> None:
+    """Exports (every configured format) and the report (``config.report``). A report that
+    cannot be made (PixartError, OSError) is a warning; any other exception is a bug and fails the
+    run."""
+    if config.export_formats:
+        from pixart_cli.export import stage as export
+
+        for fmt in config.export_formats:
+            export.run(result, fmt, work / "export" / fmt, result_path=work / "result.json")
+    if config.report:
+        from pixart_cli.report import stage as report
+
+        try:
+            io.write_text_atomic(work / "report.html", report.render(result, sets))
+        except (PixartError, OSError) as exc:  # a report is a convenience; it must not block a calibration
+            log.warning("%s: report not written: %s", work / "report.html", exc)
+
+
+def history_tail(output: Path, n: int = 5) -> Iterator[str]:
+    """Short human lines for the last ``n`` runs (for ``make nightly``)."""
+    for h in read_history(output / HISTORY)[-n:]:
+        rms = f"{h.rms_px:.3f} px" if h.rms_px is not None else "-"
+        text = f"{h.date} {h.verdict:8s} rms {rms} moved [{', '.join(h.moved)}] {h.run_dir or '-'}"
+        yield text + (f": {h.reason}" if h.reason else "")

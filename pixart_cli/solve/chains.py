@@ -1,0 +1,39 @@
+"""Transform chains of a job's blocks: ``X_cam = A S B X_board`` with ``A``, ``B`` products of
+global transforms (inverted where a link is not direct) around the block's one sequence ``S``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pixart_cli import geometry
+
+Link = tuple[str, bool, bool]   # (transform name, is a sequence, direct)
+
+
+def split_chain(chain: list[Link]) -> tuple[list[Link], list[Link]]:
+    """(links before the sequence, links after it)."""
+    k = next(i for i, (_, is_seq, _) in enumerate(chain) if is_seq)
+    return chain[:k], chain[k + 1:]
+
+
+def compose_links(links: list[Link], T: dict[str, np.ndarray | None]) -> np.ndarray | None:
+    """Product of the links' transforms (inverse where not direct); None if one is unknown."""
+    out = np.eye(4)
+    for name, _, direct in links:
+        Ti = T.get(name)
+        if Ti is None:
+            return None
+        out = out @ (Ti if direct else geometry.invert(Ti))
+    return out
+
+
+def flatten_pose(S: np.ndarray, z: float) -> np.ndarray:
+    """The nearest pose flat at height z: board z along +/- output z, rotated about z."""
+    R = S[:3, :3]
+    flip = R[2, 2] < 0
+    Rf = R @ np.diag([1.0, -1.0, -1.0]) if flip else R
+    theta = float(np.arctan2(Rf[1, 0], Rf[0, 0]))
+    out = np.eye(4)
+    out[:3, :3] = geometry.rot_z(theta) @ (np.diag([1.0, -1.0, -1.0]) if flip else np.eye(3))
+    out[:3, 3] = [S[0, 3], S[1, 3], z]
+    return out

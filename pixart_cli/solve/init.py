@@ -1,0 +1,394 @@
+"""Initial values without good guesses (docs/job_solve.md, "Initialisation").
+
+1. Per observation (block, frame) the board pose in the camera from PnP on the points undistorted by
+   the camera model's ``unproject`` (normalised coordinates, identity K): ``cv2.solvePnPGeneric`` with
+   ``SOLVEPNP_IPPE`` returns the two mirror solutions of a small planar board; both are kept.
+2. Per sequence, the overlap graph of the blocks (an edge = frames seen by both) is split into
+   components; more than one component that is not held by constant transforms is an error naming
+   the cameras of each component. A maximum spanning tree (weights = shared frames) gives each block's
+   chain head ``A`` (the product of the links before the sequence) relative to the root, from the
+   consensus of the 2x2 mirror combinations over the shared frames.
+3. The tree is placed in the reference frame: through constant transforms when the root has them,
+   else by the mean offset to the transforms with a value (the rig's pose guesses).
+4. Each frame's sequence pose is the candidate (over cameras and mirror solutions) with the smallest
+   reprojection error over every camera that saw it.
+5. Cameras the tree could not place (only partial views, or a component linked to the others only
+   by partial views) are placed by resection from the board points of the initialised frames;
+   frames seen only partially (3 LEDs) by two or more cameras get a pose from P3P, refined over all
+   their views (:func:`_partial_frames`).
+
+Chains: ``X_cam = A S B X_board`` with ``A``, ``B`` products of global transforms (or inverses).
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections import defaultdict
+
+import numpy as np
+
+from pixart_cli import cameras, geometry
+from pixart_cli.errors import SolveFailed
+from pixart_cli.solve import consensus as consensus_mod
+from pixart_cli.solve.chains import Link, compose_links, flatten_pose, split_chain
+from pixart_cli.solve.consensus import consensus, mean_transform, rot_angle
+from pixart_cli.solve.jobio import ParsedJob
+from pixart_cli.solve.partial import partial_frames, reprojection_rms, resect_unplaced, score_frames
+
+log = logging.getLogger(__name__)
+
+
+
+
+def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
+    """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
+    import cv2
+
+    cam = cameras.get(model)
+    rays, ok = cam.unproject(values, uv)
+    ok = ok & (rays[:, 2] > 1e-6)
+    if ok.sum() < 4:
+        return []
+    xn = rays[ok, :2] / rays[ok, 2:3]
+    try:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            X[ok].astype(np.float64), xn.reshape(-1, 1, 2).astype(np.float64), np.eye(3), None,
+            flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return []
+    out = []
+    for r, t in zip(rvecs[:n], tvecs[:n], strict=False):
+        T = geometry.rt_to_T(np.concatenate([np.ravel(t), np.ravel(r)]))
+        if geometry.transform(T, X[ok])[:, 2].min() > 0:
+            out.append(T)
+    return out
+
+
+def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
+    """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP."""
+    out: list[dict[int, list[np.ndarray]]] = []
+    for b in pj.blocks:
+        cand: dict[int, list[np.ndarray]] = {}
+        out.append(cand)
+        if not len(b.frame):
+            continue
+        order = np.argsort(b.frame, kind="stable")
+        frames, starts = np.unique(b.frame[order], return_index=True)
+        ends = list(starts[1:]) + [len(order)]
+        for f, s, e in zip(frames, starts, ends, strict=True):
+            idx = order[s:e]
+            if len(idx) >= 4:
+                c = pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[idx], b.uv[idx])
+                if c:
+                    cand[int(f)] = c
+    return out
+
+
+
+
+def _components(nodes: list[int], weight: dict[tuple[int, int], int]) -> list[list[int]]:
+    parent = {n: n for n in nodes}
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for (a, b), w in weight.items():
+        if w > 0:
+            parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = defaultdict(list)
+    for n in nodes:
+        groups[find(n)].append(n)
+    return sorted(groups.values(), key=lambda g: (-len(g), g))
+
+
+Start = tuple[str, dict[str, np.ndarray], dict[str, dict[int, np.ndarray]]]
+
+
+def initialise(pj: ParsedJob, values: list[np.ndarray]) -> tuple[dict[str, np.ndarray],
+                                                                   dict[str, dict[int, np.ndarray]]]:
+    """Initial pose T per global transformation and per sequence {frame: T} (the best start).
+    Raises SolveFailed for a disconnected camera-overlap graph."""
+    _, poses, seq_T = starts(pj, values)[0]
+    return poses, seq_T
+
+
+def starts(pj: ParsedJob, values: list[np.ndarray]) -> list[Start]:
+    """The initial values to try, best first: ``("spanning tree", ...)`` from the data, and, when
+    every transform of the chains has a value (the rig's guesses), ``("pose values", ...)``; ordered
+    by their capped reprojection score (few or noisy shared views can mislead the tree)."""
+    ext = [np.ptp(b.X, axis=0).max() for b in pj.blocks if len(b.X)]
+    consensus_mod.set_scale_hint(float(np.median(ext)) if ext else 1.0)
+    cands = observation_candidates(pj, values)
+    hard = {n for n, p in pj.poses.items() if p.constant}
+    data_T, data_seq, data_score = _initialise_with(pj, values, cands, hard, use_data=True)
+    out: list[tuple[float, Start]] = [(data_score, ("spanning tree", data_T, data_seq))]
+    valued = all(pj.poses[name].T is not None for b in pj.blocks for name, is_seq, _ in b.chain
+                 if not is_seq)
+    if valued and any(p.prior_T is not None for p in pj.poses.values()):
+        prior_T, prior_seq, prior_score = _initialise_with(pj, values, cands, hard, use_data=False)
+        log.debug("initial reprojection score: spanning tree %.4g, pose values %.4g", data_score,
+                  prior_score)
+        out.append((prior_score, ("pose values", prior_T, prior_seq)))
+    seqs_used = {b.seq for b in pj.blocks}
+    if valued and seqs_used and all(pj.seqs[s].prior and pj.seqs[s].values for s in seqs_used):
+        # a solved job (pixart export --format visgeom): start where the earlier solve ended
+        job_T, job_seq, job_score = _initialise_with(pj, values, cands, hard, use_data=False,
+                                                     seq_values=True)
+        log.debug("initial reprojection score: job values %.4g", job_score)
+        out.append((job_score, ("job values", job_T, job_seq)))
+    out.sort(key=lambda x: x[0])
+    return [s for _, s in out]
+
+
+def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]],
+                     hard: set[str], use_data: bool, seq_values: bool = False
+                     ) -> tuple[dict[str, np.ndarray], dict[str, dict[int, np.ndarray]], float]:
+    """One start. ``use_data``: place the cameras by the spanning tree (else keep the transforms'
+    values); ``seq_values``: frames with a value in the job start from it (a solved job). Frames no
+    camera saw with 4 or more points are initialised from their partial views (:func:`_partial_frames`).
+    Returns (poses, sequence frames, capped reprojection score over every initialised frame)."""
+    T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
+    assigned: set[str] = set(hard) if use_data else set(T)
+    seq_T: dict[str, dict[int, np.ndarray]] = {}
+    total = 0.0
+    for seq in pj.seqs:
+        blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+        for i, b in enumerate(pj.blocks):
+            if use_data and b.seq == seq and not cands[i]:
+                log.warning("camera %s: no view with 4 or more points in data[%d]: it cannot be placed",
+                            pj.cams[b.camera].name, b.index)
+        if not blocks:
+            continue
+        detached, msg = _init_sequence(pj, seq, blocks, cands, T, hard, assigned, place=use_data)
+        every = blocks
+        blocks = [i for i in blocks if i not in detached]
+        if seq_values:
+            frames, _ = _init_frames(pj, seq, blocks, cands, values, T)
+            observed = {int(f) for b in pj.blocks if b.seq == seq for f in b.frame}
+            frames.update({f: S for f, S in pj.seqs[seq].values.items() if f in observed})
+        else:
+            frames, _ = _refine(pj, seq, blocks, cands, values, T, hard)
+        if use_data:
+            resect_unplaced(pj, seq, values, T, assigned, frames)
+        if detached:
+            if any(split_chain(pj.blocks[i].chain)[0][0][0] not in assigned for i in detached):
+                raise SolveFailed(msg)
+            more, _ = _init_frames(pj, seq, every, cands, values, T)   # the detached cameras' own views
+            frames = {**more, **frames}
+        frames = partial_frames(pj, seq, values, T, frames)
+        seq_T[seq] = frames
+        total += score_frames(pj, seq, values, T, frames)
+    poses = {n: (t if t is not None else np.eye(4)) for n, t in T.items()}
+    return poses, seq_T, total
+
+
+REFINE_ROUNDS = 3
+
+
+def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
+            values: list[np.ndarray], T: dict[str, np.ndarray | None], hard: set[str]
+            ) -> tuple[dict[int, np.ndarray], float]:
+    """Alternate: frames from the cameras, then each camera (a chain head of one free transform)
+    from the frames it saw (its mirror candidate nearest the current frame pose, chordal mean)."""
+    frames, score = _init_frames(pj, seq, blocks, cands, values, T)
+    for _ in range(REFINE_ROUNDS):
+        saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
+        moved = False
+        for i in blocks:
+            head, tail = split_chain(pj.blocks[i].chain)
+            if len(head) != 1 or head[0][0] in hard or T.get(head[0][0]) is None:
+                continue
+            name, _, direct = head[0]
+            Bi = compose_links(tail, T)
+            Bi = np.eye(4) if Bi is None else Bi
+            Tn = T[name]
+            assert Tn is not None
+            A = Tn if direct else geometry.invert(Tn)
+            implied = []
+            for f, cs in cands[i].items():
+                if f not in frames:
+                    continue
+                opts = [c @ geometry.invert(Bi) @ geometry.invert(frames[f]) for c in cs]
+                d = [float(rot_angle(A[:3, :3], o[None, :3, :3])[0]) for o in opts]
+                implied.append(opts[int(np.argmin(d))])
+            if len(implied) >= 2:
+                A_new = mean_transform(implied)
+                T[name] = A_new if direct else geometry.invert(A_new)
+                moved = True
+        if not moved:
+            break
+        new_frames, new_score = _init_frames(pj, seq, blocks, cands, values, T)
+        if new_score >= score:
+            T.update(saved)   # no better: keep the previous cameras
+            break
+        frames, score = new_frames, new_score
+    return frames, score
+
+
+def _is_hard(links: list[Link], hard: set[str]) -> bool:
+    return all(name in hard for name, _, _ in links)
+
+
+def _init_sequence(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
+                   T: dict[str, np.ndarray | None], hard: set[str], assigned: set[str],
+                   place: bool = True) -> tuple[list[int], str]:
+    """Check the overlap graph and (``place``) place its components. Returns the blocks detached
+    from it and the error to raise if they cannot be placed otherwise: when placing, the blocks of
+    the extra components not held by constant transforms whose chain head is one free transform
+    are detached (their cameras may still be placed from partial views, :func:`_resect_unplaced`);
+    any other disconnected graph raises SolveFailed naming the components."""
+    heads = {i: split_chain(pj.blocks[i].chain) for i in blocks}
+    weight: dict[tuple[int, int], int] = {}
+    for a_i, a in enumerate(blocks):
+        for b in blocks[a_i + 1:]:
+            weight[(a, b)] = len(cands[a].keys() & cands[b].keys())
+    comps = _components(blocks, weight)
+    soft = [c for c in comps if not all(_is_hard(heads[i][0], hard) for i in c)]
+    names = ["{" + ", ".join(sorted({pj.cams[pj.blocks[i].camera].name for i in c})) + "}" for c in comps]
+    msg = (f"sequence {seq!r}: the cameras do not form one connected overlap graph "
+           f"(no board pose seen by cameras of two groups): components {' '.join(names)}")
+    detached: list[int] = []
+    if place and len(comps) > 1:
+        for c in comps[1:]:
+            if c in soft and all(len(heads[i][0]) == 1 and heads[i][0][0][0] not in hard for i in c):
+                detached += c
+        comps = [c for c in comps if not set(c) <= set(detached)]
+        soft = [c for c in soft if c in comps]
+    if len(comps) > 1 and soft:
+        raise SolveFailed(msg)
+    if place:
+        for comp in comps:
+            _place_component(pj, comp, heads, weight, cands, T, hard, assigned)
+    return detached, msg
+
+
+def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list[Link], list[Link]]],
+                     weight: dict[tuple[int, int], int], cands: list[dict[int, list[np.ndarray]]],
+                     T: dict[str, np.ndarray | None], hard: set[str], assigned: set[str]) -> None:
+    hard_blocks = [i for i in comp if _is_hard(heads[i][0], hard)]
+    root = hard_blocks[0] if hard_blocks else max(comp, key=lambda i: (len(cands[i]), -i))
+    B: dict[int, np.ndarray] = {}
+    for i in comp:
+        Bi = compose_links(heads[i][1], T)
+        if Bi is None:
+            log.warning("block data[%d]: transforms after the sequence have no value: identity used",
+                        pj.blocks[i].index)
+            Bi = np.eye(4)
+        B[i] = Bi
+    A: dict[int, np.ndarray] = {}
+    root_A = compose_links(heads[root][0], T)
+    A[root] = root_A if root_A is not None and hard_blocks else np.eye(4)
+    # Prim's maximum spanning tree over shared frames
+    heap: list[tuple[int, int, int]] = []
+    def push(a: int) -> None:
+        for b in comp:
+            if b not in A:
+                w = weight.get((a, b), weight.get((b, a), 0))
+                if w > 0:
+                    heapq.heappush(heap, (-w, a, b))
+    push(root)
+    while heap:
+        _, a, b = heapq.heappop(heap)
+        if b in A:
+            continue
+        if _is_hard(heads[b][0], hard) and hard_blocks:
+            A[b] = compose_links(heads[b][0], T)  # type: ignore[assignment]
+        else:
+            shared = sorted(cands[a].keys() & cands[b].keys())
+            Bb, Ba = B[b], B[a]
+            per = [[Tb @ geometry.invert(Bb) @ Ba @ geometry.invert(Ta)
+                    for Tb in cands[b][f] for Ta in cands[a][f]] for f in shared]
+            M, n_in = consensus(per)
+            log.debug("edge %s -> %s: %d of %d shared frames agree", pj.cams[pj.blocks[a].camera].name,
+                      pj.cams[pj.blocks[b].camera].name, n_in, len(shared))
+            A[b] = M @ A[a]
+        push(b)
+    if not hard_blocks:
+        offsets = []
+        for i in comp:
+            val = compose_links(heads[i][0], T)
+            if val is not None and heads[i][0]:
+                offsets.append(geometry.invert(A[i]) @ val)
+        if offsets:
+            G = mean_transform(offsets)
+            A = {i: a @ G for i, a in A.items()}
+    order = [root] + [i for i in A if i != root]
+    for i in order:
+        _assign_head(heads[i][0], A[i], T, assigned)
+
+
+def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | None],
+                 assigned: set[str]) -> None:
+    free = [k for k, (name, _, _) in enumerate(links) if name not in assigned]
+    if not free:
+        return
+    last = free[-1]
+    for k in free[:-1]:
+        name = links[k][0]
+        if T.get(name) is None:
+            T[name] = np.eye(4)
+        assigned.add(name)
+    pre = compose_links(links[:last], T)
+    post = compose_links(links[last + 1:], T)
+    assert pre is not None and post is not None
+    P = geometry.invert(pre) @ A @ geometry.invert(post)
+    name, _, direct = links[last]
+    T[name] = P if direct else geometry.invert(P)
+    assigned.add(name)
+
+
+def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
+                 values: list[np.ndarray], T: dict[str, np.ndarray | None]
+                 ) -> tuple[dict[int, np.ndarray], float]:
+    """Each frame's pose (the best candidate) and the summed capped reprojection score."""
+    spec = pj.seqs[seq]
+    heads = {i: split_chain(pj.blocks[i].chain) for i in blocks}
+    A: dict[int, np.ndarray] = {}
+    B: dict[int, np.ndarray] = {}
+    for i in blocks:
+        ta, tb = compose_links(heads[i][0], T), compose_links(heads[i][1], T)
+        A[i] = ta if ta is not None else np.eye(4)
+        B[i] = tb if tb is not None else np.eye(4)
+    by_frame: dict[int, list[int]] = defaultdict(list)
+    rows: dict[tuple[int, int], np.ndarray] = {}
+    for i in blocks:
+        b = pj.blocks[i]
+        for f in np.unique(b.frame):
+            by_frame[int(f)].append(i)
+            rows[(i, int(f))] = np.flatnonzero(b.frame == f)
+    out: dict[int, np.ndarray] = {}
+    total = 0.0
+    for f, obs in by_frame.items():
+        if spec.constant and f in spec.values:
+            out[f] = spec.values[f]
+            continue
+        options = [geometry.invert(A[i]) @ c @ geometry.invert(B[i]) for i in obs for c in cands[i].get(f, [])]
+        if not options:
+            continue
+        if spec.height_m is not None:
+            options = [flatten_pose(S, spec.height_m) for S in options]
+        scores = [sum(reprojection_rms(pj.blocks[i], rows[(i, f)], A[i] @ S @ B[i], pj.cams[pj.blocks[i].camera].model,
+                              values[pj.blocks[i].camera]) for i in obs) for S in options]
+        best = int(np.argmin(scores))
+        out[f] = options[best]
+        total += scores[best]
+    return out, total
+
+
+
+
+
+
+                            # or within 3x the RMS of the frames initialised from full views
+
+
+
+
+
+
+
+

@@ -1,0 +1,285 @@
+"""Reading a visgeom job into plain arrays: transforms, cameras, observation blocks (docs/job_solve.md).
+
+Everything a job refers to is checked here with one-line errors naming the JSON path: unknown camera
+types, wrong value counts, chains without exactly one sequence, missing data files, constant without
+prior, unsupported blocks. Relative paths resolve against the job's folder first, then the cwd.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pixart_cli import cameras, geometry, io
+from pixart_cli.errors import InvalidInput, UnsupportedInput
+from pixart_cli.models.job import ImagesBlock, IrDataBlock, Job, TransformationPriorBlock
+from pixart_cli.solve.images import images_block
+from pixart_cli.solve.specs import BlockSpec, CamSpec, ParsedJob, PoseSpec, SeqSpec, resolve_path
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LOSS = "huber"   # when the job names none (visgeom has no robust loss; linear is selectable)
+KNOWN_BLOCKS = ("images", "ir_data", "transformation_prior")
+UNSUPPORTED_BLOCKS = ("odometry",)
+
+
+def _sigma3(value: float | list[float] | None) -> np.ndarray | None:
+    if value is None:
+        return None
+    return np.asarray(value if isinstance(value, list) else [value] * 3, dtype=float)
+
+
+def _transform(values: Any, where: str, z: float = 0.0) -> np.ndarray:
+    try:
+        return geometry.parse_transform(values, z=z)
+    except ValueError as exc:
+        raise InvalidInput(f"{where}: {exc}") from None
+
+
+def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
+    """Validate a job dict and load its data (images are detected here)."""
+    if not isinstance(raw, dict):
+        raise InvalidInput(f"{name}: expected a JSON object with transformations, cameras, data")
+    blocks_raw = raw.get("data")
+    for i, blk in enumerate(blocks_raw if isinstance(blocks_raw, list) else []):
+        if not isinstance(blk, dict):
+            continue   # the schema check below names it
+        kind = blk.get("type")
+        if kind is None:
+            raise InvalidInput(f"{name}: data[{i}].type: missing block type "
+                               f"(one of {', '.join(KNOWN_BLOCKS)})")
+        if kind in UNSUPPORTED_BLOCKS:
+            raise UnsupportedInput(f"{name}: data[{i}]: {kind!r} blocks are not supported by pixart solve")
+        if kind not in KNOWN_BLOCKS:
+            raise UnsupportedInput(f"{name}: data[{i}].type: block type {kind!r} is not supported "
+                                   f"(choose one of {', '.join(KNOWN_BLOCKS)})")
+    job = io.validate(Job, raw, name)
+    cams = _cameras(job, name)
+    cam_index = {c.name: i for i, c in enumerate(cams)}
+    poses, seqs = _transformations(job, name)
+    for i, blk in enumerate(job.data):
+        if isinstance(blk, TransformationPriorBlock):
+            _apply_prior_block(blk, poses, f"{name}: data[{i}]")
+    blocks: list[BlockSpec] = []
+    for i, blk in enumerate(job.data):
+        if isinstance(blk, ImagesBlock | IrDataBlock):
+            where = f"{name}: data[{i}]"
+            if blk.camera not in cam_index:
+                raise InvalidInput(f"{where}.camera: unknown camera {blk.camera!r}")
+            chain, seq = _chain(blk.transform_chain, poses, seqs, where)
+            if isinstance(blk, IrDataBlock):
+                block = _ir_block(blk, i, cams, cam_index, job_dir, where)
+            else:
+                block = images_block(blk, i, cam_index[blk.camera], cams, job_dir, where)
+            block.chain, block.seq = chain, seq
+            blocks.append(block)
+    if not blocks:
+        raise InvalidInput(f"{name}: data: no images or ir_data block, nothing to solve")
+    loss = job.loss or DEFAULT_LOSS
+    return ParsedJob(job, raw, cams, poses, seqs, blocks, loss, job.loss_scale or 3.0)
+
+
+def _cameras(job: Job, name: str) -> list[CamSpec]:
+    out: list[CamSpec] = []
+    seen: set[str] = set()
+    for i, c in enumerate(job.cameras):
+        where = f"{name}: cameras[{i}]"
+        if c.name in seen:
+            raise InvalidInput(f"{where}.name: duplicate camera {c.name!r}")
+        seen.add(c.name)
+        try:
+            meta = cameras.info(c.type)
+        except KeyError as exc:
+            raise InvalidInput(f"{where}.type: {exc.args[0]}") from None
+        model = cameras.get(c.type)
+        if len(c.value) != meta.n_params:
+            raise InvalidInput(f"{where}.value: expected {meta.n_params} numbers for {c.type} "
+                               f"({', '.join(meta.params)}), got {len(c.value)}")
+        try:
+            values = model.check(c.value)
+        except ValueError as exc:
+            raise InvalidInput(f"{where}.value: {exc}") from None
+        fixed = np.full(meta.n_params, bool(c.constant))
+        for p in c.fixed:
+            if p not in meta.params:
+                raise InvalidInput(f"{where}.fixed: unknown parameter {p!r} for {c.type}, "
+                                   f"choose from {', '.join(meta.params)}")
+            fixed[meta.params.index(p)] = True
+        prior = None
+        if c.values_sigma is not None:
+            if len(c.values_sigma) != meta.n_params:
+                raise InvalidInput(f"{where}.values_sigma: expected {meta.n_params} entries, "
+                                   f"got {len(c.values_sigma)}")
+            prior = np.array([np.nan if s is None else s for s in c.values_sigma], dtype=float)
+            if np.any(prior[np.isfinite(prior)] <= 0):
+                raise InvalidInput(f"{where}.values_sigma: sigmas must be > 0")
+        mean = None
+        if c.prior_value is not None:
+            if len(c.prior_value) != meta.n_params:
+                raise InvalidInput(f"{where}.prior_value: expected {meta.n_params} numbers, "
+                                   f"got {len(c.prior_value)}")
+            try:
+                mean = model.check(c.prior_value)
+            except ValueError as exc:
+                raise InvalidInput(f"{where}.prior_value: {exc}") from None
+        out.append(CamSpec(c.name, c.type, values, fixed, prior, c.image_width, c.image_height,
+                           c.camera_id, mean))
+    return out
+
+
+def _transformations(job: Job, name: str) -> tuple[dict[str, PoseSpec], dict[str, SeqSpec]]:
+    poses: dict[str, PoseSpec] = {}
+    seqs: dict[str, SeqSpec] = {}
+    for i, t in enumerate(job.transformations):
+        where = f"{name}: transformations[{i}]"
+        if t.name in poses or t.name in seqs:
+            raise InvalidInput(f"{where}.name: duplicate transformation {t.name!r}")
+        if t.constant and not t.prior:
+            raise InvalidInput(f"{where}: {t.name!r} is constant but has no prior (visgeom needs "
+                               "prior: true and a value for a constant transformation)")
+        if t.prior and t.value is None:
+            raise InvalidInput(f"{where}.value: {t.name!r} has prior: true but no value")
+        if t.global_:
+            if t.value is not None and t.value and not isinstance(t.value[0], int | float):
+                raise InvalidInput(f"{where}.value: a global transformation takes one value")
+            T = _transform(t.value, f"{where}.value") if t.value is not None else None
+            spec = PoseSpec(t.name, T, t.constant, fmt=len(t.value) if t.value else 6)
+            if t.prior_value is not None:
+                spec.prior_value_T = _transform(t.prior_value, f"{where}.prior_value")
+            sm, sr = _sigma3(t.prior_sigma_m), _sigma3(t.prior_sigma_rad)
+            if sm is not None or sr is not None:
+                mean = t.prior_value if t.prior_value is not None else t.value
+                if mean is None:
+                    raise InvalidInput(f"{where}: prior_sigma_m/prior_sigma_rad need a value")
+                spec.prior_T = _transform(mean, f"{where}.prior_value")
+                spec.sigma_m = sm if sm is not None else np.full(3, np.inf)
+                spec.sigma_rad = sr if sr is not None else np.full(3, np.inf)
+            poses[t.name] = spec
+        else:
+            vals: dict[int, np.ndarray] = {}
+            z = t.height_m or 0.0
+            if t.value is not None:
+                items = t.value if all(v is None or isinstance(v, list) for v in t.value) else None
+                if items is None:
+                    raise InvalidInput(f"{where}.value: a sequence takes a list of values, one per index")
+                for k, v in enumerate(items):
+                    if v is None:   # extension: not solved, initialise from the data
+                        if t.constant:
+                            raise InvalidInput(f"{where}.value[{k}]: a constant sequence needs every "
+                                               "value (null = initialise)")
+                        continue
+                    vals[k] = _transform(v, f"{where}.value[{k}]", z=z)
+            if t.constant and not vals:
+                raise InvalidInput(f"{where}: constant sequence {t.name!r} needs its values")
+            seqs[t.name] = SeqSpec(t.name, vals, t.constant, t.height_m, prior=bool(t.prior))
+    return poses, seqs
+
+
+def _apply_prior_block(blk: TransformationPriorBlock, poses: dict[str, PoseSpec], where: str) -> None:
+    spec = poses.get(blk.transform)
+    if spec is None:
+        raise InvalidInput(f"{where}.transform: unknown global transformation {blk.transform!r}")
+    if spec.T is None:
+        raise InvalidInput(f"{where}: {blk.transform!r} needs a value for a transformation_prior")
+    if spec.prior_T is not None:
+        raise InvalidInput(f"{where}: {blk.transform!r} already has a soft prior (prior_sigma_*)")
+    stiff = np.asarray(blk.stiffness, dtype=float)
+    if np.any(stiff < 0):
+        raise InvalidInput(f"{where}.stiffness: expected numbers >= 0")
+    with np.errstate(divide="ignore"):
+        sig = np.where(stiff > 0, 1.0 / np.where(stiff > 0, stiff, 1.0), np.inf)
+    spec.prior_T = (spec.T if spec.prior_value_T is None else spec.prior_value_T).copy()
+    spec.sigma_m, spec.sigma_rad = sig[:3], sig[3:]
+
+
+def _chain(links: list[Any], poses: dict[str, PoseSpec], seqs: dict[str, SeqSpec],
+           where: str) -> tuple[list[tuple[str, bool, bool]], str]:
+    chain: list[tuple[str, bool, bool]] = []
+    seq_names: list[str] = []
+    for j, link in enumerate(links):
+        if link.name in seqs:
+            chain.append((link.name, True, link.direct))
+            seq_names.append(link.name)
+        elif link.name in poses:
+            chain.append((link.name, False, link.direct))
+        else:
+            raise InvalidInput(f"{where}.transform_chain[{j}].name: unknown transformation {link.name!r}")
+    if len(seq_names) != 1:
+        raise InvalidInput(f"{where}.transform_chain: expected exactly one sequence transformation "
+                           f"in the chain, got {len(seq_names)}")
+    return chain, seq_names[0]
+
+
+def board_points(obj: Any, where: str) -> np.ndarray:
+    """(N,3) board points of an ir_data object."""
+    if not obj.points:
+        raise InvalidInput(f"{where}.object.points: the ir_data object needs its board points")
+    pts = np.zeros((len(obj.points), 3))
+    for k, p in enumerate(obj.points):
+        pts[k, : len(p)] = p
+    return pts
+
+
+def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict[str, int],
+              job_dir: Path, where: str) -> BlockSpec:
+    pts = board_points(blk.object, where)
+    path = resolve_path(blk.data_file, job_dir)
+    if path is None:
+        raise InvalidInput(f"{where}.data_file: {blk.data_file}: no such file (looked in {job_dir} "
+                           "and the working directory)")
+    data = io.read_json(path)
+    if not isinstance(data, list):
+        raise InvalidInput(f"{path}: expected a JSON array, one entry per frame")
+    cam = cam_index[blk.camera]
+    fr, pt, uv, sg = [], [], [], []
+    for f, entry in enumerate(data):
+        if not isinstance(entry, list):
+            raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
+        for j, ob in enumerate(entry):
+            loc = f"{path}: [{f}][{j}]"
+            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
+                raise InvalidInput(f"{loc}: expected {{camera, points: [[u, v] | null, ...]}}")
+            c = ob["camera"]
+            if isinstance(c, bool) or not isinstance(c, str | int):
+                raise InvalidInput(f"{loc}.camera: expected a camera name or index")
+            if isinstance(c, int):
+                if not 0 <= c < len(cams):
+                    raise InvalidInput(f"{loc}.camera: camera index {c} out of range")
+                c = cams[c].name
+            if c != blk.camera:
+                continue
+            points, stderr = ob["points"], ob.get("stderr")
+            if not isinstance(points, list) or len(points) != len(pts):
+                raise InvalidInput(f"{loc}.points: expected {len(pts)} points, got "
+                                   f"{len(points) if isinstance(points, list) else type(points).__name__}")
+            if stderr is not None and (not isinstance(stderr, list) or len(stderr) != len(pts)):
+                raise InvalidInput(f"{loc}.stderr: expected {len(pts)} entries")
+            for k, p in enumerate(points):
+                if p is None:
+                    continue
+                if (not isinstance(p, list) or len(p) != 2
+                        or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
+                    raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
+                s = stderr[k] if stderr is not None else None
+                if s is not None and not (isinstance(s, int | float) and s > 0):
+                    raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0 or null")
+                fr.append(f)
+                pt.append(k)
+                uv.append(p)
+                sg.append(float(s) if s is not None else np.nan)
+    if not fr:
+        log.warning("%s: camera %s has no points in %s", where, blk.camera, path)
+    sga = np.asarray(sg, dtype=float)
+    known = sga[np.isfinite(sga)]
+    # a point without stderr gets the median of the block's known ones (1 px when none is known)
+    sga[~np.isfinite(sga)] = float(np.median(known)) if len(known) else 1.0
+    if blk.image_width and cams[cam].width is None:
+        cams[cam].width, cams[cam].height = blk.image_width, blk.image_height
+    pidx = np.asarray(pt, dtype=int)
+    return BlockSpec(index, cam, [], "", np.asarray(fr, dtype=int), pidx,
+                     pts[pidx] if len(pidx) else np.zeros((0, 3)),
+                     np.asarray(uv, dtype=float).reshape(-1, 2), sga, len(pts),
+                     [f"press {f}" for f in range(len(data))], [str(path)])

@@ -1,0 +1,316 @@
+"""The Result of a solution (result.json): cameras, residuals, warnings, gates and verdict,
+relative poses, provenance and the solved job."""
+
+from __future__ import annotations
+
+import copy
+import logging
+from typing import Any
+
+import numpy as np
+
+from pixart_cli import __version__, geometry
+from pixart_cli.models.base import InputFile, Provenance
+from pixart_cli.models.result import (
+    BoardPose,
+    Convergence,
+    Gate,
+    RelativePose,
+    Residual,
+    Result,
+    ResultCamera,
+    Verdict,
+    Warning_,
+)
+from pixart_cli.solve import diagnose, weak
+from pixart_cli.solve import relative as relmod
+from pixart_cli.solve.build import Mapping
+from pixart_cli.solve.jobio import ParsedJob
+from pixart_cli.solve.poses import camera_poses, relative
+from pixart_cli.solver import Problem, Solution
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MIN_OBSERVATIONS = 3
+SIGMA2_RETRY = 1.5      # residual variance factor above which other starts are tried (stage) and noise is flagged
+N_WORST = 20
+GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m")
+
+
+def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
+             max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
+             inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None) -> Result:
+    """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
+    ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
+    problem = sol.problem
+    idx = diagnose.index_of(sol)
+    sig = diagnose.sigmas(sol)
+    weak_names = {n for w in sol.weak_directions if w.level == "unobservable"
+                  for n, c in w.components if abs(c) > 0.3}
+    poses = camera_poses(pj, problem, mp)
+    rel = relative(pj, sol, poses)
+    rel_of = {k: i for i, k in enumerate(rel.cams)} if rel is not None else {}
+    residuals, per_cam = _residual_table(pj, sol, mp)
+    warnings: list[Warning_] = []
+    determined: list[dict[str, Any]] = []
+    removed: list[dict[str, Any]] = []   # extra.determined: every direction removed by a hold
+    note_of = dict(notes)
+    cams_out: list[ResultCamera] = []
+    for k, spec in enumerate(pj.cams):
+        pk = mp.cam.get(k)
+        from pixart_cli import cameras as registry
+        params = list(registry.info(spec.model).params)
+        if pk is None:
+            vals, fx = spec.values, np.ones(len(params), dtype=bool)
+        else:
+            vals, fx = problem.cameras[pk].values, np.asarray(problem.cameras[pk].fixed, dtype=bool)
+        sg: list[float | None] = []
+        for j, p in enumerate(params):
+            key = f"{spec.name}.{p}"
+            s = sig[idx[key]] if key in idx and not fx[j] else np.nan
+            sg.append(None if not np.isfinite(s) or key in weak_names else float(s))
+        T_ref_cam, pose_name = poses.get(k, (np.eye(4), None))
+        cov6 = pos_s = rot_s = None
+        if pose_name is not None and f"pose:{pose_name}.tx" in idx:
+            ii = [idx[f"pose:{pose_name}.{c}"] for c in ("tx", "ty", "tz", "rx", "ry", "rz")]
+            C = np.asarray(sol.covariance)[np.ix_(ii, ii)]
+            if np.all(np.isfinite(C)):
+                cov6 = C.tolist()
+                pos_s = np.sqrt(np.clip(np.diag(C)[:3], 0, None)).tolist()
+                rot_s = np.sqrt(np.clip(np.diag(C)[3:], 0, None)).tolist()
+        rcov = rpos = rrot = None
+        if rel is not None and k in rel_of:
+            B = rel.block(rel_of[k])
+            rcov = B.tolist()
+            rpos, rrot = relmod.sigmas(B)
+        st = per_cam.get(k, {"rms": None, "obs": 0, "pts": 0, "out": 0})
+        cams_out.append(ResultCamera(
+            name=spec.name, camera_id=spec.camera_id, model=spec.model, params=params,
+            values=[float(v) for v in vals], sigma=sg, fixed=[p for j, p in enumerate(params) if fx[j]],
+            image_width=spec.width, image_height=spec.height, T_ref_cam=T_ref_cam.tolist(),
+            pose_covariance=cov6, position_sigma_m=pos_s, rotation_sigma_rad=rot_s,
+            relative_pose_covariance=rcov, relative_position_sigma_m=rpos, relative_rotation_sigma_rad=rrot,
+            rms_px=st["rms"], n_observations=st["obs"], n_points=st["pts"], n_outliers=st["out"]))
+        if k in note_of and pk is not None:
+            a, b = float(vals[0]), float(vals[1])
+            key = f"{spec.name}.alpha"
+            s_ab = float(b * sig[idx[key]]) if key in idx and np.isfinite(sig[idx[key]]) else None
+            w, d = diagnose.alpha_beta_warning(spec.name, note_of[k], a, b, s_ab)
+            warnings.append(w)
+            determined.append(d)
+            removed.append({"camera": spec.name, "model": spec.model,
+                            "level": "unobservable" if note_of[k] == "alpha_zero" else "entangled",
+                            "held": "beta", "held_value": b, "combination": d["name"],
+                            "value": d["value"], "sigma": d["sigma"],
+                            "direction": None})
+    hold_w, hold_d = weak.report(holds or [], sol)
+    warnings += hold_w
+    removed += hold_d
+    mo = gates.get("min_observations")
+    min_obs = DEFAULT_MIN_OBSERVATIONS if mo is None else int(mo)
+    for c in cams_out:
+        if c.n_observations < min_obs:
+            warnings.append(Warning_(
+                code="too_few_observations",
+                message=f"{c.name}: only {c.n_observations} board observations (need {min_obs}); its "
+                        "intrinsics and pose are not determined by the data",
+                advice="drive the board under this camera (tilted and flat poses across its image), "
+                       "or check that the camera is alive", cameras=[c.name]))
+    pose_of = {pk: poses[k][1] for k, pk in mp.cam.items() if k in poses and poses[k][1]}
+    sizes = {pk: (pj.cams[k].width, pj.cams[k].height) for k, pk in mp.cam.items()}
+    warnings += diagnose.focal_height(problem, sol, pose_of, sizes)  # type: ignore[arg-type]
+    if np.isfinite(sol.sigma2) and sol.sigma2 > SIGMA2_RETRY:
+        warnings.append(Warning_(
+            code="residuals_exceed_noise",
+            message=f"the residuals are {np.sqrt(sol.sigma2):.2f} times the stated point errors "
+                    f"(variance factor {sol.sigma2:.3g}); sigmas are scaled up by it",
+            advice="check the point standard errors, outliers and the camera model; a wrong local "
+                   "minimum shows this too: give better pose guesses or --init-from an earlier result",
+            cameras=[]))
+    explained = {f"{pj.cams[k].name}.{p}" for k, _ in notes for p in ("alpha", "beta")}
+    explained |= weak.explained(holds or [])
+    warnings += diagnose.weak_warnings(sol, explained)
+    used = [r for r in residuals if not r.outlier]
+    d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
+    rms = float(np.sqrt(d2.mean())) if len(d2) else None
+    verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
+    worst = sorted(residuals, key=lambda r: -(r.du ** 2 + r.dv ** 2))[:N_WORST]
+    ref = pj.job.reference_frame or _reference(pj)
+    board = _board_poses(problem, mp)
+    result = Result(
+        schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(used),
+        verdict=verdict, warnings=warnings, cameras=cams_out, board_poses=board, residuals=residuals,
+        worst_residuals=worst, correlations=diagnose.correlations(sol),
+        convergence=Convergence(success=bool(sol.success), status=str(sol.status),
+                                message=str(sol.message), iterations=int(sol.iterations),
+                                initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
+                                seconds=_finite(sol.seconds)),
+        extra={"determined_combinations": determined, "determined": removed, "sigma2": _finite(sol.sigma2),
+               "intrinsics_covariance": _intrinsics_covariance(pj, sol),
+               "rms_per_coordinate_px": None if rms is None else rms / np.sqrt(2.0),
+               "loss": pj.loss, "outlier_rounds": int(sol.outlier_rounds)},
+        provenance=Provenance(tool_version=__version__, argv=list(argv or []), inputs=list(inputs or [])),
+        job=None,
+        relative_pose=None if rel is None else RelativePose(
+            definition=relmod.DEFINITION, removed=list(rel.removed), length_scale_m=float(rel.ell),
+            cameras=list(rel.names)))
+    result.job = _solved_job(pj, problem, mp)
+    return result
+
+
+def _intrinsics_covariance(pj: ParsedJob, sol: Solution) -> dict[str, list[list[float]]]:
+    """Per camera the (P, P) covariance of its intrinsics in registry order; rows and columns of
+    fixed or undetermined parameters are 0."""
+    from pixart_cli import cameras as registry
+
+    idx = diagnose.index_of(sol)
+    cov = np.asarray(sol.covariance, dtype=float)
+    out: dict[str, list[list[float]]] = {}
+    for spec in pj.cams:
+        names = [f"{spec.name}.{p}" for p in registry.info(spec.model).params]
+        rows = [idx.get(n, -1) for n in names]
+        if all(r < 0 for r in rows):
+            continue
+        C = np.zeros((len(rows), len(rows)))
+        for a, ra in enumerate(rows):
+            for b, rb in enumerate(rows):
+                if ra >= 0 and rb >= 0 and np.isfinite(cov[ra, rb]):
+                    C[a, b] = cov[ra, rb]
+        out[spec.name] = C.tolist()
+    return out
+
+
+def _finite(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
+def _reference(pj: ParsedJob) -> str:
+    anchored = [p.name for p in pj.poses.values() if p.constant]
+    priors = [p.name for p in pj.poses.values() if p.prior_T is not None]
+    floor = [s.name for s in pj.seqs.values() if s.height_m is not None]
+    parts = []
+    if floor:
+        parts.append(f"floor plane of the board poses ({', '.join(floor)})")
+    if priors:
+        parts.append("the pose priors")
+    if anchored:
+        parts.append(f"constant transforms {', '.join(anchored)}")
+    if not parts:
+        first = pj.cams[pj.blocks[0].camera].name
+        return f"output frame of the board sequence (camera {first} when its chain has no other transform)"
+    return "rig frame, anchored by " + " and ".join(parts)
+
+
+def _verdict(rms: float | None, cams: list[ResultCamera], sol: Solution, max_rms_px: float | None,
+             min_obs: int, gates: dict[str, Any]) -> Verdict:
+    conv = (f"solver status {sol.status} after {int(sol.iterations)} iterations"
+            + ("" if sol.success else f": did not converge ({sol.message})"))
+    out: list[Gate] = [Gate(name="convergence", value=1.0 if sol.success else 0.0, threshold=1,
+                            passed=bool(sol.success), detail=conv)]
+    if max_rms_px is not None:
+        out.append(Gate(name="max_rms_px", value=rms, threshold=max_rms_px,
+                        passed=rms is not None and rms <= max_rms_px))
+    for c in cams:
+        out.append(Gate(name="min_observations", value=c.n_observations, threshold=min_obs,
+                        passed=c.n_observations >= min_obs, camera=c.name))
+        lim = gates.get("max_camera_rms_px")
+        if lim is not None:
+            out.append(Gate(name="max_camera_rms_px", value=c.rms_px, threshold=lim, camera=c.name,
+                            passed=c.rms_px is not None and c.rms_px <= lim))
+        lim = gates.get("max_position_sigma_m")
+        if lim is not None and c.position_sigma_m is not None:
+            v = max(c.position_sigma_m)
+            out.append(Gate(name="max_position_sigma_m", value=v, threshold=lim, camera=c.name,
+                            passed=v <= lim))
+    failed = sorted({g.name for g in out if not g.passed})
+    reason = None
+    if failed:
+        bad = [g for g in out if not g.passed]
+        reason = "; ".join(f"convergence: {g.detail}" if g.name == "convergence" else
+                           f"{g.name}{' ' + g.camera if g.camera else ''}: "
+                           f"{'n/a' if g.value is None else f'{g.value:.4g}'} vs {g.threshold:g}"
+                           for g in bad[:4])
+    return Verdict(status="rejected" if failed else "accepted", gates=out, failed=failed, reason=reason)
+
+
+def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping
+                    ) -> tuple[list[Residual], dict[int, dict[str, Any]]]:
+    rows: list[Residual] = []
+    acc: dict[int, dict[str, Any]] = {}
+    for bi, jb in enumerate(mp.block):
+        blk = sol.problem.blocks[bi]
+        cam = pj.blocks[jb].camera
+        name = pj.cams[cam].name
+        res = np.asarray(sol.residuals[bi])
+        ok = np.asarray(sol.valid[bi], dtype=bool)
+        out = np.asarray(sol.outlier[bi], dtype=bool)
+        a = acc.setdefault(cam, {"d2": [], "frames": set(), "out": 0})
+        for m in np.flatnonzero(ok):
+            du, dv = float(res[m, 0]), float(res[m, 1])
+            rows.append(Residual(press=int(blk.frame[m]), camera=name, point=int(blk.point[m]),
+                                 u=float(blk.uv[m, 0]), v=float(blk.uv[m, 1]), du=du, dv=dv,
+                                 outlier=bool(out[m])))
+            if out[m]:
+                a["out"] += 1
+            else:
+                a["d2"].append(du * du + dv * dv)
+                a["frames"].add(int(blk.frame[m]))
+    per = {k: {"rms": float(np.sqrt(np.mean(v["d2"]))) if v["d2"] else None, "obs": len(v["frames"]),
+               "pts": len(v["d2"]), "out": v["out"]} for k, v in acc.items()}
+    return rows, per
+
+
+def _board_poses(problem: Problem, mp: Mapping) -> list[BoardPose]:
+    if not problem.sequences:
+        return []
+    seen: set[int] = set()
+    for blk in problem.blocks:
+        if blk.seq == 0:
+            seen.update(int(f) for f in blk.frame)
+    T = problem.sequences[0].T
+    return [BoardPose(press=f, T_ref_board=T[f].tolist()) for f in sorted(seen)]
+
+
+def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
+    """The job with the solved values as initial values and the SAME problem: every prior keeps its
+    original mean (``prior_value`` written where ``value`` changes), sequences get ``prior: true``
+    and one value per index, ``null`` for an index the solve did not use (no initial pose: "not
+    solved, initialise"), so re-solving it starts at this solution."""
+    job = copy.deepcopy(pj.raw)
+    for k, c in enumerate(job.get("cameras", [])):
+        pk = mp.cam.get(k)
+        if pk is not None:
+            spec = pj.cams[k]
+            if spec.prior_sigma is not None and c.get("prior_value") is None:
+                c["prior_value"] = list(c["value"])
+            c["value"] = [float(v) for v in problem.cameras[pk].values]
+    for t in job.get("transformations", []):
+        name = t.get("name")
+        if name in mp.pose:
+            spec_p = pj.poses[name]
+            if spec_p.prior_T is not None and t.get("prior_value") is None:
+                t["prior_value"] = list(t["value"])   # the prior's mean was the initial value
+            fmt = spec_p.fmt if spec_p.fmt in (6, 7, 12) else 6
+            t["value"] = geometry.format_transform(problem.poses[mp.pose[name]].T, fmt)
+            t["prior"] = True
+        elif name in mp.seq:
+            si = mp.seq[name]
+            seq = problem.sequences[si]
+            used = {int(f) for blk in problem.blocks if blk.seq == si for f in blk.frame}
+            fmt = 3 if seq.planar_z is not None else 6
+            vals: list[list[float] | None] = []
+            for f, Tf in enumerate(seq.T):
+                if f not in used:
+                    vals.append(None)
+                    continue
+                try:
+                    vals.append(geometry.format_transform(Tf, fmt))
+                except ValueError:
+                    vals.append(geometry.format_transform(Tf, 6))
+            t["value"] = vals
+            t["prior"] = True
+    return job
