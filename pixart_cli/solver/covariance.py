@@ -37,7 +37,7 @@ class CovarianceResult:
 def reduced_information(layout: Layout, ev: Evaluation, active: list[np.ndarray]) -> np.ndarray:
     """Schur-reduced (F,F) information matrix at an evaluation."""
     w = point_weights(layout.problem, ev, active)
-    ne = assemble(layout, ev.blocks, w, ev.prior)
+    ne = assemble(layout, ev.blocks, w, ev.prior, ev.groups)
     S, _, _ = ne.schur(0.0, None, pinv_blocks=True)
     return 0.5 * (S + S.T)
 

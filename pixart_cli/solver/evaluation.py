@@ -15,7 +15,7 @@ import numpy as np
 from pixart_cli.solver import robust
 from pixart_cli.solver.layout import Layout, State
 from pixart_cli.solver.problem import Problem
-from pixart_cli.solver.residuals import BlockEval, PriorEval, evaluate_block, evaluate_priors
+from pixart_cli.solver.residuals import BlockEval, PriorEval, evaluate_blocks, evaluate_priors
 
 log = logging.getLogger(__name__)
 
@@ -30,13 +30,14 @@ class Evaluation:
     prior: PriorEval
     cost: float
     n_valid: int
+    groups: list[BlockEval] | None = None   # the same, stacked per layout.groups
 
 
 def evaluate(layout: Layout, st: State, active: list[np.ndarray], jac: bool = True) -> Evaluation:
     """Evaluate every block and the priors at ``st``; only ``active`` points (per block (M,)
     bool) count in the cost."""
     p = layout.problem
-    blocks = [evaluate_block(layout, st, b, jac) for b in range(len(p.blocks))]
+    blocks, groups = evaluate_blocks(layout, st, jac)
     prior = evaluate_priors(layout, st, jac)
     cost = 0.5 * float(prior.r @ prior.r)
     n_valid = 0
@@ -45,7 +46,7 @@ def evaluate(layout: Layout, st: State, active: list[np.ndarray], jac: bool = Tr
         z = np.einsum("mi,mi->m", e.r, e.r)[m]
         cost += 0.5 * float(np.sum(robust.rho(p.loss, z, p.loss_scale)))
         n_valid += int(m.sum())
-    return Evaluation(st, blocks, prior, cost, n_valid)
+    return Evaluation(st, blocks, prior, cost, n_valid, groups)
 
 
 def point_weights(problem: Problem, ev: Evaluation, active: list[np.ndarray]) -> list[np.ndarray]:

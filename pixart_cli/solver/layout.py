@@ -76,6 +76,175 @@ class BlockIndex:
     inv_s: np.ndarray
 
 
+@dataclass
+class SeqViews:
+    """The views of one non-constant sequence: every (block, free frame) pair of a block with
+    global columns, in block order and within a block in ``BlockIndex.kidx`` order (so block b's
+    views are ``offset[b]:offset[b] + len(kidx)``).
+
+    ``block`` (V,) and ``frame`` (V,) index the views; ``gpad`` (V, G) the global columns of each
+    view's block padded with ``n_global`` (a dummy column dropped after accumulation), G the
+    largest block width; ``pa``, ``pb`` (P,) every pair of distinct views of the same frame
+    (``pa < pb``); ``blocks`` the blocks with views and ``scatter`` the flat indices into the
+    padded (F+1, F+1) matrix of first each block's (G, G) self-product (its views with
+    themselves), then each pair's (G, G) product; ``to_frame`` sparse (K, V) sums view rows into
+    frames.
+    Sizes are linear in the number of observations: no (frames x frames) or (cameras^2 x frames)
+    array exists."""
+
+    block: np.ndarray
+    frame: np.ndarray
+    offset: dict[int, int]
+    gpad: np.ndarray
+    G: int
+    pa: np.ndarray
+    pb: np.ndarray
+    blocks: list[int]
+    scatter: np.ndarray
+    to_frame: sp.csr_matrix
+
+
+def _seq_views(layout: Layout, s: int) -> SeqViews:
+    """Build the :class:`SeqViews` of sequence ``s``."""
+    F = layout.n_global
+    blocks = [b for b, blk in enumerate(layout.problem.blocks)
+              if blk.seq == s and len(layout.blocks[b].gcols)]
+    G = max((len(layout.blocks[b].gcols) for b in blocks), default=0)
+    offset: dict[int, int] = {}
+    vb: list[np.ndarray] = []
+    vf: list[np.ndarray] = []
+    n = 0
+    for b in blocks:
+        kidx = layout.blocks[b].kidx
+        offset[b] = n
+        n += len(kidx)
+        vb.append(np.full(len(kidx), b, dtype=np.int64))
+        vf.append(kidx)
+    block = np.concatenate(vb) if vb else np.zeros(0, dtype=np.int64)
+    frame = np.concatenate(vf) if vf else np.zeros(0, dtype=np.int64)
+    gpad = np.full((n, G), F, dtype=np.int64)
+    for b in blocks:
+        gc = layout.blocks[b].gcols
+        o = offset[b]
+        gpad[o:o + len(layout.blocks[b].kidx), :len(gc)] = gc
+    # unordered pairs of distinct views on the same frame: sort by frame, pair each view with
+    # the ones after it in its run (runs are at most the number of blocks long)
+    order = np.argsort(frame, kind="stable")
+    fs = frame[order]
+    pa_l: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
+    pb_l: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
+    d = 1
+    while d < len(fs):
+        same = np.flatnonzero(fs[d:] == fs[:-d])
+        if not len(same):
+            break
+        pa_l.append(order[same])
+        pb_l.append(order[same + d])
+        d += 1
+    pa = np.concatenate(pa_l)
+    pb = np.concatenate(pb_l)
+    swap = pa > pb
+    pa, pb = np.where(swap, pb, pa), np.where(swap, pa, pb)
+    n1 = F + 1
+    gb = np.full((len(blocks), G), F, dtype=np.int64)
+    for i, b in enumerate(blocks):
+        gb[i, :len(layout.blocks[b].gcols)] = layout.blocks[b].gcols
+    scatter = np.concatenate([(gb[:, :, None] * n1 + gb[:, None, :]).ravel(),
+                              (gpad[pa][:, :, None] * n1 + gpad[pb][:, None, :]).ravel()])
+    K = layout.seq_nfree[s]
+    to_frame = sp.csr_matrix((np.ones(n), (frame, np.arange(n))), shape=(K, n))
+    return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, scatter, to_frame)
+
+
+@dataclass
+class BlockGroup:
+    """Blocks evaluated together: same sequence and the same chain shape (link kinds and
+    directions), their observations concatenated in block order (block ``blocks[i]`` holds
+    ``start[i]:start[i + 1]``). ``pose_index[i]`` (N,) is the global pose of chain link i per
+    observation (None for the sequence link); ``link_col[i]`` (N,) the offset of that link's 6
+    columns in the observation's block columns, -1 when the pose is constant. ``frame``, ``X``,
+    ``uv``, ``inv_s``, ``used`` are the blocks' arrays concatenated; ``G`` the widest block."""
+
+    blocks: list[int]
+    start: np.ndarray
+    chain: list[tuple[str, bool]]
+    seq: int
+    dof: int
+    pose_index: list[np.ndarray | None]
+    link_col: list[np.ndarray]
+    frame: np.ndarray
+    X: np.ndarray
+    uv: np.ndarray
+    inv_s: np.ndarray
+    used: np.ndarray
+    G: int
+    gidx: np.ndarray | None = None                 # (N, G) global column per observation
+    hgg_scatter: np.ndarray | None = None          # (n_blocks * G * G,) into the (F+1)^2 matrix
+    to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
+    to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
+
+
+def _group_indices(layout: Layout, g: BlockGroup) -> None:
+    """The precomputed scatter indices of a group (needs ``layout.views``)."""
+    F = layout.n_global
+    N = len(g.frame)
+    gb = np.full((len(g.blocks), g.G), F, dtype=np.int64)
+    for i, b in enumerate(g.blocks):
+        gb[i, :len(layout.blocks[b].gcols)] = layout.blocks[b].gcols
+    g.gidx = np.repeat(gb, np.diff(g.start), axis=0)
+    g.hgg_scatter = (gb[:, :, None] * (F + 1) + gb[:, None, :]).ravel()
+    vw = layout.views[g.seq]
+    if not g.dof or vw is None:
+        return
+    bidx = np.concatenate([layout.blocks[b].bidx for b in g.blocks])
+    m = np.flatnonzero(bidx >= 0)
+    K = layout.seq_nfree[g.seq]
+    g.to_frame = sp.csr_matrix((np.ones(len(m)), (bidx[m], m)), shape=(K, N))
+    rows: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    for i, b in enumerate(g.blocks):
+        if b not in vw.offset:
+            continue
+        bi = layout.blocks[b]
+        mb = np.flatnonzero(bi.bidx >= 0)
+        pos = np.searchsorted(bi.kidx, bi.bidx[mb])
+        rows.append(vw.offset[b] + pos)
+        cols.append(int(g.start[i]) + mb)
+    r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+    c = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
+    g.to_view = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(vw.frame), N))
+
+
+def _groups(layout: Layout) -> list[BlockGroup]:
+    """Blocks grouped by sequence and chain shape, in first-appearance order."""
+    p = layout.problem
+    keys: dict[tuple, list[int]] = {}
+    for b, blk in enumerate(p.blocks):
+        key = (blk.seq, tuple((lk.kind, bool(lk.direct)) for lk in blk.chain))
+        keys.setdefault(key, []).append(b)
+    out = []
+    for (seq, chain), bs in keys.items():
+        sizes = [len(p.blocks[b].frame) for b in bs]
+        start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        pose_index: list[np.ndarray | None] = []
+        link_col: list[np.ndarray] = []
+        for i, (kind, _) in enumerate(chain):
+            if kind == "seq":
+                pose_index.append(None)
+                link_col.append(np.full(int(start[-1]), -1, dtype=np.int64))
+                continue
+            pose_index.append(np.repeat([p.blocks[b].chain[i].index for b in bs], sizes))
+            link_col.append(np.repeat([layout.blocks[b].link_cols[i] for b in bs], sizes))
+
+        def cat(name: str, bs: list[int] = bs) -> np.ndarray:
+            return np.concatenate([getattr(layout.blocks[b], name) for b in bs])
+        frame = np.concatenate([np.asarray(p.blocks[b].frame, dtype=np.int64) for b in bs])
+        out.append(BlockGroup(bs, start, list(chain), seq, layout.seq_dof[seq], pose_index,
+                              link_col, frame, cat("X"), cat("uv"), cat("inv_s"), cat("used"),
+                              max(len(layout.blocks[b].gcols) for b in bs)))
+    return out
+
+
 class Layout:
     """Parameter layout of a problem; see the module docstring."""
 
@@ -178,16 +347,12 @@ class Layout:
             self.blocks.append(BlockIndex(used, np.array(gcols, dtype=np.int64), cam_cols,
                                           link_cols, np.where(used, bidx, -1), kidx, agg,
                                           X, uv, inv_s))
-        # pairs of blocks on the same sequence that share board frames (for the Schur product)
-        self.pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
-        for a in range(len(self.blocks)):
-            for b in range(a, len(self.blocks)):
-                if problem.blocks[a].seq != problem.blocks[b].seq or not self.seq_dof[problem.blocks[a].seq]:
-                    continue
-                _, ia, ib = np.intersect1d(self.blocks[a].kidx, self.blocks[b].kidx,
-                                           assume_unique=True, return_indices=True)
-                if len(ia) and len(self.blocks[a].gcols) and len(self.blocks[b].gcols):
-                    self.pairs.append((a, b, ia, ib))
+        self.groups = _groups(self)
+        # the views (block, frame) of each non-constant sequence, for the batched Schur product
+        self.views: list[SeqViews | None] = [
+            _seq_views(self, s) if dof else None for s, dof in enumerate(self.seq_dof)]
+        for g in self.groups:
+            _group_indices(self, g)
         self.n_used = int(sum(b.used.sum() for b in self.blocks))
 
     # ------------------------------------------------------------------ checks

@@ -92,7 +92,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
     ne: NormalEquations | None = None
     while it < options.max_iterations:
         w = point_weights(p, ev, active)
-        ne = assemble(layout, ev.blocks, w, ev.prior)
+        ne = assemble(layout, ev.blocks, w, ev.prior, ev.groups)
         g = np.concatenate(ne.gradient_parts())
         Hd = np.concatenate(ne.diag_parts())
         frozen = _frozen(layout, ev.st, ne.gg, np.diag(ne.Hgg))
@@ -174,7 +174,7 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     rounds = 0
     res: LMResult | None = None
     user_loss = problem.loss
-    initial_cost = _evaluate(layout, st, used).cost
+    initial_cost = _evaluate(layout, st, used, jac=False).cost
     # with rejection on, a linear problem is first solved under the Cauchy loss (same scale) so
     # that gross outliers neither drag the fit nor inflate the robust scale; that round's outliers
     # start the rejection rounds, which (like the final solve) use the problem's own loss

@@ -7,10 +7,14 @@ d x d block per frame, d = 6 or 3; no coupling between frames), the Gauss-Newton
     [ Hbg  Hbb ] [hb] = - [gb]
 
 are solved by eliminating hb: ``S = Hgg - Hgb Hbb^-1 Hbg`` (the reduced camera system),
-``S hg = -(gg - Hgb Hbb^-1 gb)``, then ``hb = -Hbb^-1 (gb + Hbg hg)`` frame by frame. ``Hbb^-1`` is
-a stack of (K,d,d) inverses. ``Hgb`` is sparse (a frame couples only to the cameras that see it)
-and is kept per observation block, ``W_b`` (K_b, nb, d); the Schur product is accumulated over the
-pairs of blocks that share frames, ``sum_k W_a[k] Hbb_k^-1 W_b[k]^T`` (one tensordot per pair).
+``S hg = -(gg - Hgb Hbb^-1 gb)``, then ``hb = -Hbb^-1 (gb + Hbg hg)`` for all frames at once.
+``Hbb^-1`` is a stack of (K,d,d) inverses. ``Hgb`` is sparse (a frame couples only to the cameras
+that see it) and is kept per *view* (one block's observations of one frame), stacked over all
+views of a sequence as ``Wv`` (V, G, d) with padded column indices (``layout.views``). The Schur
+product ``sum_k W_a[k] Hbb_k^-1 W_b[k]^T`` is formed for every pair of views of the same frame in
+one batched matmul and scattered into ``S`` with one ``bincount``; nothing in an iteration loops
+over frames, views or observations in Python, and no array grows with frames x frames or
+cameras^2 x frames (docs/solver.md).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from pixart_cli.solver.layout import Layout
+from pixart_cli.solver.layout import BlockGroup, Layout, SeqViews
 from pixart_cli.solver.residuals import BlockEval, PriorEval
 
 log = logging.getLogger(__name__)
@@ -40,13 +44,15 @@ class NormalEquations:
     """``H = J^T W J`` and ``g = J^T W r`` in arrow form; ``seq[s]`` is None for constant
     sequences. The coupling ``Hgb`` is kept per observation block: ``W[b]`` (K_b, nb, d) over the
     block's global columns ``layout.blocks[b].gcols`` and its frames ``layout.blocks[b].kidx``
-    (None for blocks on a constant sequence)."""
+    (None for blocks on a constant sequence), and the same numbers stacked over all views of a
+    sequence, ``Wv[s]`` (V, G, d) in the order of ``layout.views[s]`` (zero in the padding)."""
 
     layout: Layout
     Hgg: np.ndarray
     gg: np.ndarray
     seq: list[SeqNormal | None]
     W: list[np.ndarray | None]
+    Wv: list[np.ndarray | None]     # per sequence: the couplings of its views (V, G, d), padded
 
     @property
     def n_global(self) -> int:
@@ -89,25 +95,14 @@ class NormalEquations:
                 db = np.einsum("kii->ki", B)
                 db += lam * np.maximum(db, _floor(db))
             invs.append(_block_pinv(B) if pinv_blocks else _block_inv(B))
-        Y: dict[int, np.ndarray] = {}
-        for b, gcols, kidx, s in self._blocks():
-            Binv = invs[s]
-            sq = self.seq[s]
-            assert Binv is not None and sq is not None
-            Wb = self.W[b]
-            assert Wb is not None
-            Yb = np.matmul(Wb, Binv[kidx])                                 # (K_b, nb, d)
-            Y[b] = Yb
-            rhs[gcols] += (Yb @ sq.gb[kidx][:, :, None]).sum(axis=0)[:, 0]
-        for a, b, ia, ib in self.layout.pairs:
-            Wb = self.W[b]
-            assert Wb is not None
-            P = np.tensordot(Y[a][ia], Wb[ib], axes=([0, 2], [0, 2]))       # (nb_a, nb_b)
-            ga = self.layout.blocks[a].gcols
-            gb_ = self.layout.blocks[b].gcols
-            S[np.ix_(ga, gb_)] -= P
-            if a != b:
-                S[np.ix_(gb_, ga)] -= P.T
+        for s, (sq, Binv, Wv) in enumerate(zip(self.seq, invs, self.Wv, strict=True)):
+            vw = self.layout.views[s]
+            if sq is None or Binv is None or Wv is None or vw is None or not len(vw.frame):
+                continue
+            Y = np.matmul(Wv, Binv[vw.frame])                          # (V, G, d)
+            yg = np.einsum("vgd,vd->vg", Y, sq.gb[vw.frame])            # (V, G)
+            rhs += np.bincount(vw.gpad.ravel(), yg.ravel(), minlength=F + 1)[:F]
+            S -= _pair_products(Y, Wv, vw, F)
         if frozen is not None and frozen.any():
             S[frozen, :] = 0.0
             S[:, frozen] = 0.0
@@ -122,11 +117,13 @@ class NormalEquations:
         S, rhs, invs = self.schur(lam, frozen)
         hg = _spd_solve(S, rhs)
         rbs: list[np.ndarray | None] = [None if sq is None else -sq.gb.copy() for sq in self.seq]
-        for b, gcols, kidx, s in self._blocks():
-            rb = rbs[s]
-            Wb = self.W[b]
-            assert rb is not None and Wb is not None
-            rb[kidx] -= Wb.transpose(0, 2, 1) @ hg[gcols]
+        hgp = np.append(hg, 0.0)                                            # dummy column: 0
+        for s, (rb, Wv) in enumerate(zip(rbs, self.Wv, strict=True)):
+            vw = self.layout.views[s]
+            if rb is None or Wv is None or vw is None or not len(vw.frame):
+                continue
+            per_view = np.einsum("vgd,vg->vd", Wv, hgp[vw.gpad])              # (V, d)
+            rb -= vw.to_frame @ per_view
         dg = np.diag(self.Hgg)
         Dg = np.maximum(dg, _floor(dg))
         pred = 0.5 * float(lam * hg @ (Dg * hg) - self.gg @ hg)
@@ -135,7 +132,7 @@ class NormalEquations:
             if sq is None or Binv is None or rb is None:
                 hbs.append(None)
                 continue
-            hb = (Binv @ rb[:, :, None])[:, :, 0]
+            hb = np.einsum("kij,kj->ki", Binv, rb)
             db = np.einsum("kii->ki", sq.Hbb)
             Db = np.maximum(db, _floor(db))
             pred += 0.5 * float(lam * np.sum(hb * Db * hb) - np.sum(sq.gb * hb))
@@ -184,6 +181,26 @@ class NormalEquations:
         return np.concatenate(parts)
 
 
+def _pair_products(Y: np.ndarray, W: np.ndarray, vw: SeqViews, F: int) -> np.ndarray:
+    """``Hgb Hbb^-1 Hbg`` of one sequence, (F, F): ``sum_k W_a[k] Hbb_k^-1 W_b[k]^T`` over every
+    pair of views ``a``, ``b`` of the same frame k, given ``Y = W Hbb^-1`` per view. A view with
+    itself is summed per block (one (G, K_b d) x (K_b d, G) product each); pairs of distinct views
+    in one batched matmul; both are scattered into the matrix by one ``bincount`` over the
+    precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the self-products halved."""
+    G = Y.shape[1]
+    n1 = F + 1
+    own = np.empty((len(vw.blocks), G, G))
+    for i, b in enumerate(vw.blocks):
+        o = vw.offset[b]
+        k = len(vw.block) if i + 1 == len(vw.blocks) else vw.offset[vw.blocks[i + 1]]
+        own[i] = 0.5 * np.tensordot(Y[o:k], W[o:k], axes=([0, 2], [0, 2]))
+    cross = np.matmul(Y[vw.pa], W[vw.pb].transpose(0, 2, 1))                    # (P, G, G)
+    vals = np.concatenate([own.ravel(), cross.ravel()])
+    Q = np.bincount(vw.scatter, vals, minlength=n1 * n1).reshape(n1, n1)[:F, :F]
+    out: np.ndarray = Q + Q.T
+    return out
+
+
 def _floor(d: np.ndarray) -> float:
     """Smallest damping weight: keeps the damped matrix definite for zero-information entries."""
     m = float(np.max(d)) if d.size else 0.0
@@ -225,11 +242,18 @@ def _spd_solve(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
-             prior: PriorEval) -> NormalEquations:
-    """Normal equations of the weighted whitened residuals (weights (M,) per block, per point)."""
+             prior: PriorEval, groups: list[BlockEval] | None = None) -> NormalEquations:
+    """Normal equations of the weighted whitened residuals (weights (M,) per block, per point).
+
+    Formed per group of blocks (``layout.groups``) on the stacked observations: the per-point
+    products are summed into frames and views by precomputed sparse matrices and into ``Hgg`` by
+    one ``bincount``; only the (2 M_b, G) x (G, 2 M_b) products of ``Hgg`` run per block.
+    ``groups`` are the per-group evaluations (:func:`residuals.evaluate_blocks`); without them
+    they are stacked from ``evals``."""
     F = layout.n_global
-    Hgg = np.zeros((F, F))
-    gg = np.zeros(F)
+    n1 = F + 1
+    Hflat = np.zeros(n1 * n1)
+    ggp = np.zeros(n1)
     seq: list[SeqNormal | None] = []
     for s, dof in enumerate(layout.seq_dof):
         if dof:
@@ -237,36 +261,63 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             seq.append(SeqNormal(np.zeros((K, dof, dof)), np.zeros((K, dof))))
         else:
             seq.append(None)
-    W: list[np.ndarray | None] = []
-    for b, (e, w) in enumerate(zip(evals, weights, strict=True)):
-        bi = layout.blocks[b]
-        blk = layout.problem.blocks[b]
-        assert e.Jg is not None
-        ww = np.where(e.valid, w, 0.0)
-        nb = len(bi.gcols)
-        wr = e.r * ww[:, None]                      # (M,2)
-        Jgw = e.Jg * ww[:, None, None]
-        if nb:
-            A = e.Jg.reshape(-1, nb)
-            Aw = Jgw.reshape(-1, nb)
-            Hgg[np.ix_(bi.gcols, bi.gcols)] += Aw.T @ A
-            gg[bi.gcols] += Aw.T @ e.r.ravel()
-        sq = seq[blk.seq]
-        if sq is None or e.Js is None or bi.agg is None:
-            W.append(None)
+    Wv: list[np.ndarray | None] = [
+        None if vw is None else np.zeros((len(vw.frame), vw.G, layout.seq_dof[s]))
+        for s, vw in enumerate(layout.views)]
+    for gi, g in enumerate(layout.groups):
+        e = groups[gi] if groups is not None else _stack(layout, g, evals)
+        assert e.Jg is not None and g.gidx is not None and g.hgg_scatter is not None
+        ww = np.concatenate([weights[b] for b in g.blocks])
+        ww = np.where(e.valid, ww, 0.0)
+        wr = e.r * ww[:, None]                                         # (N, 2)
+        Jgw = e.Jg * ww[:, None, None]                                 # (N, 2, G)
+        G = g.G
+        own = np.empty((len(g.blocks), G, G))
+        for i in range(len(g.blocks)):
+            lo, hi = int(g.start[i]), int(g.start[i + 1])
+            own[i] = Jgw[lo:hi].reshape(-1, G).T @ e.Jg[lo:hi].reshape(-1, G)
+        Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
+        ggp += np.bincount(g.gidx.ravel(), np.einsum("nig,ni->ng", e.Jg, wr).ravel(),
+                           minlength=n1)
+        sq = seq[g.seq]
+        if sq is None or e.Js is None or g.to_frame is None:
             continue
         d = e.Js.shape[2]
-        m = len(ww)
-        JsT = e.Js.transpose(0, 2, 1)                                  # (M,d,2)
-        hbb = ((JsT * ww[:, None, None]) @ e.Js).reshape(m, d * d)
-        sq.Hbb[bi.kidx] += (bi.agg @ hbb).reshape(-1, d, d)
-        sq.gb[bi.kidx] += bi.agg @ (JsT @ wr[:, :, None])[:, :, 0]
-        if nb:
-            hgb = (Jgw.transpose(0, 2, 1) @ e.Js).reshape(m, nb * d)
-            W.append((bi.agg @ hgb).reshape(-1, nb, d))
-        else:
-            W.append(None)
+        N = len(ww)
+        JsT = e.Js.transpose(0, 2, 1)                                  # (N, d, 2)
+        hbb = ((JsT * ww[:, None, None]) @ e.Js).reshape(N, d * d)
+        sq.Hbb += (g.to_frame @ hbb).reshape(-1, d, d)
+        sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
+        wv = Wv[g.seq]
+        if wv is not None and g.to_view is not None and G:
+            hgb = (Jgw.transpose(0, 2, 1) @ e.Js).reshape(N, G * d)
+            wv[:, :G] += (g.to_view @ hgb).reshape(-1, G, d)
+    Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
+    gg = ggp[:F].copy()
     if prior.J is not None and len(prior.r):
         Hgg += prior.J.T @ prior.J
         gg += prior.J.T @ prior.r
-    return NormalEquations(layout, Hgg, gg, seq, W)
+    W: list[np.ndarray | None] = []
+    for b, bi in enumerate(layout.blocks):
+        s = layout.problem.blocks[b].seq
+        vw, wv = layout.views[s], Wv[s]
+        if vw is None or wv is None or b not in vw.offset:
+            W.append(None)
+            continue
+        o = vw.offset[b]
+        W.append(wv[o:o + len(bi.kidx), :len(bi.gcols)])
+    return NormalEquations(layout, Hgg, gg, seq, W, Wv)
+
+
+def _stack(layout: Layout, g: BlockGroup, evals: list[BlockEval]) -> BlockEval:
+    """The evaluation of group ``g`` stacked from its blocks' evaluations (Jg padded to G)."""
+    N = len(g.frame)
+    Jg = np.zeros((N, 2, g.G))
+    for i, b in enumerate(g.blocks):
+        e = evals[b]
+        assert e.Jg is not None
+        Jg[int(g.start[i]):int(g.start[i + 1]), :, :e.Jg.shape[2]] = e.Jg
+    js = [evals[b].Js for b in g.blocks]
+    Js = None if any(j is None for j in js) else np.concatenate(js)   # type: ignore[arg-type]
+    return BlockEval(np.concatenate([evals[b].r for b in g.blocks]),
+                     np.concatenate([evals[b].valid for b in g.blocks]), Jg, Js)

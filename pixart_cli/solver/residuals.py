@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pixart_cli.geometry import matrix_to_rotvec, skew
-from pixart_cli.solver.layout import PLANAR_COLUMNS, Layout, State
+from pixart_cli.solver.layout import PLANAR_COLUMNS, BlockGroup, Layout, State
+from pixart_cli.solver.stacked import bmv, btmv, cross_rows
 
 log = logging.getLogger(__name__)
 
@@ -141,6 +142,116 @@ def evaluate_block(layout: Layout, st: State, b: int, jac: bool = True) -> Block
     return BlockEval(r, valid, Jg, Js)
 
 
+def _link_jac(A: np.ndarray, R: np.ndarray, t: np.ndarray, p: np.ndarray, direct: bool
+              ) -> np.ndarray:
+    """``A @ d(A_i p)/d(dt, dr)`` (N,2,6) for ``A`` (N,2,3), without forming the (N,3,6) local
+    Jacobian: with ``a^T [v]x = (a x v)^T`` the direct link gives ``[A, (R p) x A]`` and the
+    inverse one ``[-B, B x (p - t)]`` with ``B = A R^T`` (rows crossed with the vector)."""
+    N = len(A)
+    J = np.empty((N, 2, 6))
+    if direct:
+        J[:, :, :3] = A
+        J[:, :, 3:] = -cross_rows(A, bmv(R, p))
+    else:
+        B = np.matmul(A, np.swapaxes(R, -1, -2))
+        J[:, :, :3] = -B
+        J[:, :, 3:] = cross_rows(B, p - t)
+    return J
+
+
+def evaluate_blocks(layout: Layout, st: State, jac: bool = True
+                    ) -> tuple[list[BlockEval], list[BlockEval]]:
+    """:func:`evaluate_block` of every block, computed group by group (``layout.groups``: blocks
+    of one chain shape) on stacked arrays: the chain, its Jacobians and the residuals are formed
+    for all observations of a group at once; only the projection runs per block, since a camera
+    model takes one parameter vector. Returns the per-block evaluations (views into the group
+    arrays) and the per-group ones (``Jg`` (N, 2, G) padded to the group's widest block)."""
+    out: list[BlockEval | None] = [None] * len(layout.problem.blocks)
+    groups = []
+    for g in layout.groups:
+        ge, per_block = _evaluate_group(layout, st, g, jac)
+        groups.append(ge)
+        for b, e in zip(g.blocks, per_block, strict=True):
+            out[b] = e
+    return [e for e in out if e is not None], groups
+
+
+def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
+                    ) -> tuple[BlockEval, list[BlockEval]]:
+    N = len(g.frame)
+    Rs: list[np.ndarray] = []
+    ts: list[np.ndarray] = []
+    Tposes = np.array(st.T) if st.T else np.zeros((0, 4, 4))
+    for (kind, _), pidx in zip(g.chain, g.pose_index, strict=True):
+        T = st.seqT[g.seq] if kind == "seq" else Tposes
+        idx = g.frame if kind == "seq" else pidx
+        Rs.append(np.ascontiguousarray(T[:, :3, :3])[idx])
+        ts.append(np.ascontiguousarray(T[:, :3, 3])[idx])
+    n = len(g.chain)
+    p_in: list[np.ndarray] = [g.X] * n
+    p = g.X
+    for i in range(n - 1, -1, -1):
+        p_in[i] = p
+        if g.chain[i][1]:
+            p = bmv(Rs[i], p) + ts[i]
+        else:
+            p = btmv(Rs[i], p - ts[i])
+    Xc = p
+    uv = np.empty((N, 2))
+    valid = np.empty(N, dtype=bool)
+    JX = np.empty((N, 2, 3)) if jac else None
+    Jg = np.zeros((N, 2, g.G)) if jac else None
+    for i, b in enumerate(g.blocks):
+        sl = slice(int(g.start[i]), int(g.start[i + 1]))
+        cam = layout.problem.blocks[b].camera
+        model = layout.models[cam]
+        if not jac:
+            uv[sl], valid[sl] = model.project(st.values[cam], Xc[sl])
+            continue
+        assert JX is not None and Jg is not None
+        uv[sl], valid[sl], JX[sl], Jp = model.project_jacobian(st.values[cam], Xc[sl])
+        cc = layout.blocks[b].cam_cols
+        if len(cc):
+            Jg[sl, :, :len(cc)] = Jp[:, :, cc]
+    valid &= g.used
+    r = (g.uv - uv) * g.inv_s[:, None]
+    r[~valid] = 0.0
+    Js = None
+    if jac:
+        assert JX is not None and Jg is not None
+        scale = np.where(valid, -g.inv_s, 0.0)[:, None, None]   # d r = -d uv / sigma
+        Jg *= scale
+        JXs = JX * scale
+        dof = g.dof
+        Js = np.zeros((N, 2, dof)) if dof else None
+        Rpre: np.ndarray | None = None          # rotation of the links before link i (None: I)
+        for i, (kind, direct) in enumerate(g.chain):
+            cols = g.link_col[i]
+            needs = bool(dof) if kind == "seq" else bool(np.any(cols >= 0))
+            if needs:
+                A = JXs if Rpre is None else JXs @ Rpre             # d r / d (A_i p), (N,2,3)
+                J6 = _link_jac(A, Rs[i], ts[i], p_in[i], direct)
+                if kind == "seq":
+                    assert Js is not None
+                    Js += J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
+                else:
+                    for k in range(len(g.blocks)):
+                        lo, hi = int(g.start[k]), int(g.start[k + 1])
+                        o = int(cols[lo]) if hi > lo else -1
+                        if o >= 0:
+                            Jg[lo:hi, :, o:o + 6] += J6[lo:hi]
+            if i + 1 < n:
+                RA = Rs[i] if direct else np.swapaxes(Rs[i], -1, -2)
+                Rpre = RA if Rpre is None else Rpre @ RA
+    out = []
+    for i, b in enumerate(g.blocks):
+        sl = slice(int(g.start[i]), int(g.start[i + 1]))
+        nb = len(layout.blocks[b].gcols)
+        out.append(BlockEval(r[sl], valid[sl], None if Jg is None else Jg[sl, :, :nb],
+                             None if Js is None else Js[sl]))
+    return BlockEval(r, valid, Jg, Js), out
+
+
 @dataclass
 class PriorEval:
     """Prior residuals ``r`` (N,) and their Jacobian ``J`` (N, n_global) (dense, small)."""
@@ -193,6 +304,9 @@ def evaluate_priors(layout: Layout, st: State, jac: bool = True) -> PriorEval:
         if np.any(np.isfinite(sr)):
             phi = matrix_to_rotvec(Tp[:3, :3].T @ T[:3, :3])
             Jr = jr_inv(phi) @ T[:3, :3].T if jac else None
+            if pose.prior_rot_weight is not None:   # visgeom's weighting (PoseVar.prior_rot_weight)
+                WR = np.asarray(pose.prior_rot_weight, dtype=float) @ Tp[:3, :3]
+                phi, Jr = WR @ phi, (WR @ Jr if Jr is not None else None)
             for k in range(3):
                 if np.isfinite(sr[k]):
                     rs.append(phi[k] / sr[k])
