@@ -38,6 +38,9 @@ class PoseVar:
 
     Optional soft prior: residuals ``(t - t_p)/prior_sigma_m`` (3,) m and
     ``log(R_p^T R)/prior_sigma_rad`` (3,) rad. inf/nan sigma entries are ignored.
+    With ``prior_rot_weight`` W (3,3) the rotation residual is instead
+    ``W R_p log(R_p^T R) / prior_sigma_rad``, the error in the outer frame weighted by W (visgeom's
+    transformation_prior: W = J_l(r_p), the left Jacobian of the prior's rotation vector).
     """
 
     name: str
@@ -46,6 +49,7 @@ class PoseVar:
     prior_T: np.ndarray | None = None
     prior_sigma_m: np.ndarray | None = None
     prior_sigma_rad: np.ndarray | None = None
+    prior_rot_weight: np.ndarray | None = None
 
 
 @dataclass
