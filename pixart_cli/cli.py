@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "export": "export",
     "report": "report",
     "localize": "localize",
+    "track": "track",
     "nightly": "nightly",
     "dbc": "dbc",
     "validate": "validate",

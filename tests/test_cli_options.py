@@ -83,7 +83,7 @@ def test_simulate_presses_range_says_what_is_accepted(tmp_path: Path) -> None:
                   expect=2)
     _usage_error(res, "--presses")
     help_text = run_cli(["simulate", "--help"]).output
-    assert "x>=1" in help_text and "x>=0" not in help_text
+    assert "x>=0" in help_text and "--robots" in help_text  # 0 presses: a driving run (issue 16)
 
 
 @pytest.mark.parametrize("option", ["--duration-s", "--rate-hz", "--noise-px", "--glitch-rate",

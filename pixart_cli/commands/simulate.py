@@ -16,8 +16,12 @@ from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
               help="Bundled rig instead of --rig: ceiling4 (the lab) or ceiling16 (4x4 grid).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Output folder (capture.<ext>, truth.json, rig.json).")
-@click.option("--presses", type=click.IntRange(min=1), default=80, show_default=True,
-              help="Board presses (poses), at least 1 (ignored with --duration-s).")
+@click.option("--presses", type=click.IntRange(min=0), default=80, show_default=True,
+              help="Board presses (poses), at least 1 (ignored with --duration-s, unless --robots: "
+                   "then a count, 0 for no board).")
+@click.option("--robots", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Robots driving under the cameras for --duration-s, blinking their LED codes "
+                   "(the rig's robots, else tb1..tbN); their paths go to truth.json.")
 @click.option("--duration-s", type=finite_float(min=0, min_open=True),
               help="Capture length instead of --presses: as many presses as fit (benchmarks).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
@@ -52,7 +56,7 @@ from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 @click.option("--capture-name", help="Capture file name in OUT (a name ending .gz is gzip-compressed).")
 @click.option("--start-time", type=finite_float(min=0.0),
               help="Unix time of the capture start, s (default ~1765000000).")
-def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int,
+def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int, robots: int,
             duration_s: float | None, seed: int, rate_hz: float | None, noise_px: float, glitch_rate: float,
             lost_rate: float, sun: bool, sun_camera: int | None, silent_camera: int | None,
             silent_s: float, stuck_camera: int | None, stuck_axis: str, moving_fraction: float,
@@ -72,6 +76,9 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
 
     if (rig_path is None) == (preset is None):
         raise UsageError("give exactly one of --rig RIG or --preset NAME")
+    if presses == 0 and not robots:
+        raise click.BadParameter("0 presses is a driving run: give --robots N and --duration-s",
+                                 param_hint="'--presses'")
     rig = load_rig(rig_path) if rig_path is not None else simulate.preset(str(preset))
     kwargs: dict[str, Any] = dict(
         lost_rate=lost_rate, sun_camera=sun_camera, silent_camera=silent_camera,
@@ -79,7 +86,7 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
         moving_fraction=moving_fraction, tilted_fraction=tilted_fraction, cutoff_deg=cutoff_deg,
         max_tilt_deg=max_tilt_deg,
         exact=exact, gzip=gz, capture_name=capture_name, duration_s=duration_s,
-        start_time_s=start_time)
+        start_time_s=start_time, robots=robots)
     bar = click.progressbar(length=1, label="simulate", file=sys.stderr) if is_tty() else None
 
     def progress(done: int, total: int) -> None:
@@ -99,7 +106,8 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
             raise InvalidInput(f"{rig_path}: {text[5:]}") from None
         raise
     faults = ", ".join(f"{k} {v}" for k, v in (truth.fault_counts or {}).items() if v)
-    summary(f"simulate: {truth.n_frames} frames, {len(truth.presses)} presses, {len(truth.cameras)} "
+    driving = f"{len(truth.robots)} robots, " if truth.robots else ""
+    summary(f"simulate: {truth.n_frames} frames, {len(truth.presses)} presses, {driving}{len(truth.cameras)} "
             f"cameras, {(truth.t_end_s or 0) - (truth.t_start_s or 0):.1f} s -> "
             f"{Path(out_dir) / str(truth.capture)} (faults: {faults or 'none'})")
 

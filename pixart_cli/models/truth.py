@@ -63,6 +63,9 @@ class TruthRobot(Strict):
 
     name: str = Field(description="robot name (as in the rig's robots)")
     blink_phase_s: float | None = Field(None, description="time into its blink cycle at t_start_s, s")
+    outer_seen_s: list[Annotated[list[float], Field(min_length=2, max_length=2)]] | None = Field(
+        None, description="[start, end] Unix s: runs of samples in which some camera reported one "
+        "of the robot's outer LEDs (in a slot: lit, in view and not crowded out of the 4 slots)")
     trajectory: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
         description="[t_s (Unix s), x_m, y_m, theta_rad] of the robot's reference point at the LED "
         "height, reference frame, one row per sample of the truth rate (100 Hz)")

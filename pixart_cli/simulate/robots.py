@@ -91,9 +91,21 @@ class SimRobot:
 
 @dataclass
 class RobotSlots:
-    """Per camera index, the blob key (robot * 8 + LED) held by each slot (-1: free)."""
+    """Per camera index, the blob key (robot * 8 + LED) held by each slot (-1: free); per robot, the
+    sample times (s after t0) at which some camera reported one of its outer LEDs."""
 
     held: dict[int, list[int]] = field(default_factory=dict)
+    outer_t: dict[int, list[float]] = field(default_factory=dict)
+
+    def outer_intervals(self, r: int, t0: float, gap_s: float = 0.015) -> list[list[float]]:
+        """Runs of ``outer_t[r]`` (gaps up to ``gap_s``) as [start, end] Unix s."""
+        t = np.sort(np.asarray(self.outer_t.get(r, []), dtype=float))
+        if not t.size:
+            return []
+        cut = np.flatnonzero(np.diff(t) > gap_s)
+        starts = np.r_[t[0], t[cut + 1]]
+        ends = np.r_[t[cut], t[-1]]
+        return [[round(t0 + a, 6), round(t0 + b, 6)] for a, b in zip(starts, ends, strict=True)]
 
 
 def drive(robots: list[Robot], t_end_s: float, lo: Array, hi: Array, seed: int) -> list[SimRobot]:
@@ -189,7 +201,7 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
     W, H = rig.image.width, rig.image.height
     n = len(t)
     rng = np.random.default_rng(np.random.SeedSequence([opts.seed, ROBOT_STREAM, b, ci]))
-    keys_l, uv_l, vis_l = [], [], []
+    keys_l, uv_l, vis_l, outer_l = [], [], [], []
     for r_i, sim in enumerate(robots):
         xy, th = sim.pose_at(t)
         offs = np.asarray(sim.robot.led_offsets_m)
@@ -209,6 +221,7 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
             (ang < opts.cutoff_deg).astype(float)
         seen = ok & inside & (ang < opts.cutoff_deg) & sim.lit(t) & (rng.random((n, L)) < p)
         keys_l.append(r_i * 8 + np.arange(L))
+        outer_l.extend(bool(abs(o) > 1e-9) for o in offs.tolist())
         uv_l.append(np.where(ok[..., None], uv, 0.0))
         vis_l.append(seen)
     keys = np.concatenate(keys_l)
@@ -239,6 +252,8 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
         for s, key in enumerate(new):
             if key >= 0:
                 j = col[key]
+                if outer_l[j]:
+                    state.outer_t.setdefault(key // 8, []).append(float(t[k]))
                 px = np.rint(uv_all[k, j] + noise[k, j]).astype(np.int64)
                 slots[k, s, 0] = min(max(px[0], 0), W - 1)
                 slots[k, s, 1] = min(max(px[1], 0), min(H - 1, ABSENT - 1))

@@ -18,7 +18,14 @@ import numpy as np
 
 from pixart_cli import io
 from pixart_cli.models.rig import Rig
-from pixart_cli.models.truth import Truth, TruthCamera, TruthFault, TruthPress, TruthSighting
+from pixart_cli.models.truth import (
+    Truth,
+    TruthCamera,
+    TruthFault,
+    TruthPress,
+    TruthRobot,
+    TruthSighting,
+)
 from pixart_cli.simulate import presets
 from pixart_cli.simulate.engine import BlockStream, Tally, block_count
 from pixart_cli.simulate.options import FORMATS, SimOptions
@@ -60,6 +67,8 @@ def run(rig: Rig, out_dir: Path, *, presses: int, seed: int, rate_hz: float = 10
                 progress(done, total)
     truth = make_truth(scene, stream.tally, capture_name)
     io.write_model(out / "truth.json", truth)
+    if scene.robots:  # the rig.json of a driving run describes its robots (for pixart track)
+        rig = rig.model_copy(update={"robots": [r.robot for r in scene.robots]})
     io.write_model(out / "rig.json", rig)
     log.info("simulate: %d frames, %d presses -> %s", stream.tally.n_frames, len(scene.presses), out)
     return truth
@@ -102,7 +111,19 @@ def make_truth(scene: Scene, tally: Tally, capture_name: str) -> Truth:
         schema_version="pixart.truth/1", seed=opts.seed, noise_px=opts.noise_px, rate_hz=opts.rate_hz,
         cameras=cams, presses=presses, faults=_faults(scene, tally), fault_counts=_fault_counts(scene, tally),
         capture=capture_name, format=opts.fmt, t_start_s=t0, t_end_s=t0 + scene.t_end_s,
-        n_frames=tally.n_frames, exact=opts.exact, options=_options_dict(opts))
+        n_frames=tally.n_frames, exact=opts.exact, options=_options_dict(opts),
+        robots=_robots(scene) if scene.robots else None)
+
+
+def _robots(scene: Scene) -> list[TruthRobot]:
+    """True robot paths at the truth rate, Unix time, heading wrapped into (-pi, pi]."""
+    out = []
+    for i, r in enumerate(scene.robots):
+        theta = (r.theta + np.pi) % (2 * np.pi) - np.pi
+        rows = np.c_[np.round(scene.t0_s + r.t_s, 6), np.round(r.xy, 6), np.round(theta, 6)]
+        out.append(TruthRobot(name=r.robot.name, blink_phase_s=r.phase_s, trajectory=rows.tolist(),
+                              outer_seen_s=scene.robot_slots.outer_intervals(i, scene.t0_s)))
+    return out
 
 
 def _faults(scene: Scene, tally: Tally) -> list[TruthFault]:
@@ -146,5 +167,7 @@ def _options_dict(opts: SimOptions) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(opts):
         value = getattr(opts, f.name)
+        if f.name == "robots" and not value:
+            continue  # runs without robots keep their truth.json unchanged
         out[f.name] = list(value) if isinstance(value, tuple) else value
     return out

@@ -30,6 +30,19 @@ MOTION_HEADING_SPEED = 0.08
 MOTION_HEADING_SIGMA = 0.15
 
 
+def _q_shape() -> tuple[Array, Array, Array]:
+    q = np.array([ACCEL_SIGMA, ACCEL_SIGMA, ANG_ACCEL_SIGMA]) ** 2
+    a, b, c = np.zeros((6, 6)), np.zeros((6, 6)), np.zeros((6, 6))
+    for i in range(3):
+        a[i, i] = q[i]
+        b[i, i + 3] = b[i + 3, i] = q[i]
+        c[i + 3, i + 3] = q[i]
+    return a, b, c
+
+
+_Q_SHAPE = _q_shape()
+
+
 def wrap(a: float) -> float:
     """Angle into (-pi, pi]."""
     return -((-a + math.pi) % (2 * math.pi) - math.pi)
@@ -49,15 +62,13 @@ class RobotFilter:
         dt = max(t - self.t, 0.0)
         if dt == 0.0:
             return self.s.copy(), self.P.copy()
-        F = np.eye(6)
-        F[0, 3] = F[1, 4] = F[2, 5] = dt
-        q = np.array([ACCEL_SIGMA, ACCEL_SIGMA, ANG_ACCEL_SIGMA]) ** 2
-        Q = np.zeros((6, 6))
-        for i in range(3):
-            Q[i, i] = q[i] * dt ** 4 / 4
-            Q[i, i + 3] = Q[i + 3, i] = q[i] * dt ** 3 / 2
-            Q[i + 3, i + 3] = q[i] * dt ** 2
-        return F @ self.s, F @ self.P @ F.T + Q
+        s = self.s.copy()
+        s[:3] += dt * s[3:]
+        P = self.P.copy()  # F P F' with F = [[I, dt I], [0, I]], done by blocks
+        P[:3, :] += dt * P[3:, :]
+        P[:, :3] += dt * P[:, 3:]
+        P += _Q_SHAPE[0] * dt ** 4 / 4 + _Q_SHAPE[1] * dt ** 3 / 2 + _Q_SHAPE[2] * dt ** 2
+        return s, P
 
     def predict(self, t: float) -> None:
         if t > self.t:
@@ -131,6 +142,8 @@ class RobotFilter:
         H = np.zeros((2, 6))
         H[0, 0] = H[1, 1] = 1.0
         H[0, 2], H[1, 2] = -offsets * sn, offsets * c
-        S = H @ P @ H.T + np.eye(2) * sigma ** 2
-        d = z - np.array([s[0] + offsets * c, s[1] + offsets * sn])
-        return float(d @ np.linalg.solve(S, d))
+        S = H @ P @ H.T
+        a, b, d_ = S[0, 0] + sigma ** 2, S[0, 1], S[1, 1] + sigma ** 2
+        dx, dy = z[0] - s[0] - offsets * c, z[1] - s[1] - offsets * sn
+        det = a * d_ - b * b
+        return float((d_ * dx * dx - 2 * b * dx * dy + a * dy * dy) / det)

@@ -154,6 +154,8 @@ class Tracker:
         self.shapes = [np.array(s[:-1]) for s in shapes]
         self.shape_height = [s[-1] for s in shapes]
         self.heights = sorted({r.height_m for r in robots})
+        self.reach = [float(np.abs(o).max()) for o in self.shapes]
+        self.span_s = HISTORY_CYCLES * max(r.blink.slot_s * r.blink.cycle for r in robots)
         self.patterns = [np.array(r.blink.states(), dtype=bool) for r in robots]  # (L, n)
         self.tracks: list[Track] = []
         self.static: list[list[list[float]]] = [[] for _ in camera_names]  # per cam: [u, v, t0, t1]
@@ -168,7 +170,8 @@ class Tracker:
         """Handle one camera sample; returns the pose lines it completes."""
         self._drop_lost(s.t)
         blobs = [b for b in s.blobs if not self._is_static(s.cam, b)]
-        preds = [(tr, *tr.f.predicted(s.t)) for tr in self.tracks]
+        near = self._near(s, blobs)
+        preds = [(tr, *tr.f.predicted(s.t)) for tr in near]
         firm = [i for i, (tr, _, _) in enumerate(preds) if not tr.tentative]
         pairs = self._associate(blobs, preds, firm, set())
         used = {bi for bi, _, _ in pairs}
@@ -193,9 +196,9 @@ class Tracker:
         out: list[Pose] = []
         for ti, (tr, sp, _) in enumerate(preds):
             got = by_track.get(ti, [])
-            self._note(tr, s, sp, {led for _, led in got}, len(s.blobs))
             if not got:
                 continue
+            self._note(tr, s, sp, {led for _, led in got}, len(s.blobs))
             offs = self.shapes[tr.shape]
             h = self.shape_height[tr.shape]
             tr.f.predict(s.t)
@@ -229,6 +232,24 @@ class Tracker:
         return out
 
     # -- association --------------------------------------------------------------------------
+
+    def _near(self, s: Sample, blobs: list[Blob]) -> list[Track]:
+        """Tracks that could own one of the blobs (cheap position-only prediction)."""
+        if not blobs:
+            return []
+        out = []
+        for tr in self.tracks:
+            h = self.shape_height[tr.shape]
+            dt = max(s.t - tr.f.t, 0.0)
+            x = tr.f.s[0] + tr.f.s[3] * dt
+            y = tr.f.s[1] + tr.f.s[4] * dt
+            reach = self.reach[tr.shape] + 0.1 + 1.0 * dt
+            for b in blobs:
+                z = b.xy.get(h)
+                if z is not None and abs(z[0] - x) < reach and abs(z[1] - y) < reach:
+                    out.append(tr)
+                    break
+        return out
 
     def _associate(self, blobs: list[Blob], preds: list[tuple[Track, Array, Array]], which: list[int],
                    taken: set[int]) -> list[tuple[int, int, int]]:
@@ -436,8 +457,7 @@ class Tracker:
                     tr.notes.append((s.t, led, False))
         for led in seen:
             tr.notes.append((s.t, led, True))
-        span = HISTORY_CYCLES * max(self._cycle_s(r) for r in range(len(self.robots)))
-        while tr.notes and tr.notes[0][0] < s.t - span:
+        while tr.notes and tr.notes[0][0] < s.t - self.span_s:
             tr.notes.popleft()
 
     def _cycle_s(self, r: int) -> float:
