@@ -12,12 +12,13 @@ import itertools
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
 from pixart_cli.capture.logs import detect_format, iter_log
-from pixart_cli.capture.sink import ProgressInfo, Sink, Tally
+from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
+from pixart_cli.capture.slcan import BusGone
 from pixart_cli.errors import PixartError
 from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
@@ -25,7 +26,8 @@ from pixart_cli.models.rig import Rig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["replay", "live", "make_header", "ProgressInfo", "CHUNK_FRAMES"]
+__all__ = ["replay", "live", "make_header", "ProgressInfo", "CHUNK_FRAMES", "log_blocks", "open_bus",
+           "Block", "BusGone"]
 
 CHUNK_FRAMES = 65_536
 """Frames per chunk line when replaying a log."""
@@ -116,6 +118,27 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         writer.close()
     log.info("%s: %d frames, %d lines", name, trailer.frames, lines)
     return trailer
+
+
+def log_blocks(source: str, fmt: str | None = None) -> Iterator[Block]:
+    """The kept frames of a CAN log, block by block, read as :func:`replay` reads them (for stages
+    that consume frames themselves, e.g. track). UnsupportedInput / InvalidInput as replay."""
+    for block, _events, _n in iter_log(source, detect_format(source, fmt)):
+        yield block
+
+
+def open_bus(interface: str, channel: str | None, rig: Rig | None, *, bitrate: int | None = None,
+             slcan_reader: str = "chunked", bus_kwargs: dict[str, Any] | None = None) -> Any:
+    """A live frame source opened as :func:`live` opens it: ``read_raw(timeout)`` (raises
+    :class:`BusGone` when the bus goes), ``decode(raw) -> (Block, events)``, ``close()``. Raises
+    RuntimeFailure when it cannot be opened."""
+    from pixart_cli.capture import live as live_mod
+    from pixart_cli.errors import RuntimeFailure
+
+    try:
+        return live_mod.open_source(interface, channel, rig, bitrate, slcan_reader, True, dict(bus_kwargs or {}))
+    except BusGone as exc:
+        raise RuntimeFailure(str(exc)) from None
 
 
 def live(*args: Any, **kwargs: Any) -> CaptureTrailer:

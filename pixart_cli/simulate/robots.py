@@ -180,7 +180,7 @@ def drive(robots: list[Robot], t_end_s: float, lo: Array, hi: Array, seed: int) 
                     v[i] = 0.0
         pos = np.clip(new, lo, hi)
         theta = theta + w * dt
-    t_s = np.arange(K) * dt
+    t_s = np.arange(K, dtype=np.float64) * dt
     return [SimRobot(robot=r, phase_s=float(phases[i]), t_s=t_s, xy=xs[:, i].copy(), theta=th[:, i].copy())
             for i, r in enumerate(robots)]
 
@@ -201,7 +201,8 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
     W, H = rig.image.width, rig.image.height
     n = len(t)
     rng = np.random.default_rng(np.random.SeedSequence([opts.seed, ROBOT_STREAM, b, ci]))
-    keys_l, uv_l, vis_l, outer_l = [], [], [], []
+    keys_l, uv_l, vis_l = [], [], []
+    outer_l: list[bool] = []
     for r_i, sim in enumerate(robots):
         xy, th = sim.pose_at(t)
         offs = np.asarray(sim.robot.led_offsets_m)

@@ -32,7 +32,7 @@ import numpy as np
 import orjson
 
 from pixart_cli import cameras, io, protocol
-from pixart_cli.capture.sink import Block
+from pixart_cli.capture.stage import Block, BusGone, log_blocks, open_bus
 from pixart_cli.errors import InvalidInput, RuntimeFailure, UsageError
 from pixart_cli.localize.stage import Observations, plane_hit, rays_of
 from pixart_cli.models.result import Result
@@ -229,16 +229,13 @@ def _count(run: TrackRun, poses: list[Pose]) -> None:
 def replay(log_path: str, rig: Rig, calib: Result, output: str, *, fmt: str | None = None,
            on_poses: Callable[[list[Pose]], None] | None = None) -> TrackRun:
     """Track the robots of a CAN log; pose lines to ``output``. Returns the run's counts."""
-    from pixart_cli.capture.logs import detect_format, iter_log
-
-    fmt = detect_format(log_path, fmt)
     pipe = Pipeline(rig, calib)
     run = TrackRun()
     t0, c0 = time.perf_counter(), time.process_time()
     writer = PoseWriter(output)
     ok = False
     try:
-        for block, _events, _n in iter_log(log_path, fmt):
+        for block in log_blocks(log_path, fmt):
             run.frames += len(block)
             poses = pipe.blocks(block)
             _count(run, poses)
@@ -263,15 +260,10 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
     """Track the robots on a live bus until ``duration_s`` or ``stop``; every read is handled at
     once and its lines written and flushed (latency: a line's write time minus its frame's receive
     time, in ``TrackRun.latency_s``)."""
-    from pixart_cli.capture.live import open_source
-    from pixart_cli.capture.slcan import BusGone
-
     pipe = Pipeline(rig, calib)
     stop = stop or threading.Event()
-    try:
-        source = open_source(interface, channel, rig, bitrate, slcan_reader, True, dict(bus_kwargs or {}))
-    except BusGone as exc:
-        raise RuntimeFailure(str(exc)) from None
+    source = open_bus(interface, channel, rig, bitrate=bitrate, slcan_reader=slcan_reader,
+                      bus_kwargs=bus_kwargs)
     run = TrackRun()
     writer = PoseWriter(output)
     t0, c0 = time.perf_counter(), time.process_time()

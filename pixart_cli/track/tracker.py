@@ -187,9 +187,9 @@ class Tracker:
         taken = set(used)
         for i, (tr, _, _) in enumerate(preds):  # each reading of a two-LED start on what is left
             if tr.tentative:
-                got = self._associate(blobs, preds, [i], taken)
-                pairs += got
-                used |= {bi for bi, _, _ in got}
+                extra = self._associate(blobs, preds, [i], taken)
+                pairs += extra
+                used |= {bi for bi, _, _ in extra}
         by_track: dict[int, list[tuple[int, int]]] = {}
         for bi, ti, led in pairs:
             by_track.setdefault(ti, []).append((bi, led))
@@ -355,7 +355,7 @@ class Tracker:
                 self.counts["tracks_started"] += 1
                 log.debug("track %d started at (%.3f, %.3f) by camera %s", tr.tid, xy[0], xy[1],
                           self.names[s.cam])
-                for led, i in enumerate(combo):
+                for led in range(L):
                     tr.notes.append((s.t, led, True))
                 left = [b for j, b in enumerate(left) if j not in combo]
                 done = True
