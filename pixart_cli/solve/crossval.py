@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import logging
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -52,37 +53,10 @@ def compare_halves(pj: ParsedJob, sol: Solution, mp: Mapping, options: SolveOpti
     """Per camera: measured position difference (mm) and RMS / max projection difference (px) of
     the two halves, next to the difference their own reported uncertainty predicts and the ratio
     measured / predicted (about 1 when the reported uncertainty is real)."""
-
-    halves = []
-    for parity in (0, 1):
-        p, m = _half(sol.problem, mp, parity)
-        s = solve(p, options or default_options())
-        halves.append((s, m))
-    (sa, ma), (sb, mb) = halves
+    (sa, ma), (sb, mb) = (_solve_half(sol.problem, mp, parity, options) for parity in (0, 1))
     pa, pb = camera_poses(pj, sa.problem, ma), camera_poses(pj, sb.problem, mb)
-    # one projection P for both halves: over the cameras both give a pose covariance for, at half
-    # A's positions, so that the difference after aligning B to A has covariance rel_A + rel_B
-    ra = relative(pj, sa, pa)
-    rb = relative(pj, sb, pb)
-    common_rel = set(ra.cams) & set(rb.cams) if ra is not None and rb is not None else set()
-    if len(common_rel) >= 2:
-        ra = relative(pj, sa, pa, only=common_rel)
-        assert ra is not None
-        rb = relative(pj, sb, pb, p_ref=ra.p, ell=ra.ell, only=common_rel)
-    else:
-        ra = rb = None
-    common = sorted(pa.keys() & pb.keys())
-    G = np.eye(4)
-    if ra is not None and rb is not None:   # the halves' frames differ by their gauge: align B to A
-        G = rigid_fit(rb.p, rb.R, ra.p, ra.R, ra.ell, ra.removed)
-        how = (f"half B's camera poses rigidly aligned to half A's over {', '.join(ra.names)} "
-               f"(removed motions {' '.join(ra.removed)}, metric length {ra.ell:.3f} m), the "
-               "alignment of the relative pose covariance")
-    elif len(common) >= 2:
-        G = mean_transform([pa[k][0] @ geometry.invert(pb[k][0]) for k in common])
-        how = "half B's camera poses rigidly aligned to half A's (mean offset; no pose covariance)"
-    else:
-        how = "not aligned (fewer than two cameras in both halves)"
+    ra, rb = _relative_pair(pj, sa, sb, pa, pb)
+    G, how = _alignment(pa, pb, ra, rb)
     pb = {k: (G @ v[0], v[1]) for k, v in pb.items()}
     out: dict[str, Any] = {"split": "even / odd press index", "cameras": [],
                            "converged": [bool(sa.success), bool(sb.success)],
@@ -92,59 +66,106 @@ def compare_halves(pj: ParsedJob, sol: Solution, mp: Mapping, options: SolveOpti
                                         "uncertainty is real; ratio = measured / predicted"}
     i_a = {k: i for i, k in enumerate(ra.cams)} if ra is not None else {}
     i_b = {k: i for i, k in enumerate(rb.cams)} if rb is not None else {}
-    meas_p: list[float] = []
-    pred_p: list[float] = []
-    meas_j: list[float] = []
-    pred_j: list[float] = []
     for k, pk in sorted(mp.cam.items()):
-        if k not in pa or k not in pb:
-            continue
-        name = pj.cams[k].name
-        TA, TB = pa[k][0], pb[k][0]
-        dpos = float(np.linalg.norm(TA[:3, 3] - TB[:3, 3]) * 1000.0)
-        ca, cb = sa.problem.cameras[pk], sb.problem.cameras[pk]
-        model = cameras.get(ca.model)
-        w = pj.cams[k].width or int(round(2 * model.pinhole(ca.values)[2] + 1))
-        h = pj.cams[k].height or int(round(2 * model.pinhole(ca.values)[3] + 1))
-        gu, gv = np.meshgrid(np.linspace(0, w - 1, GRID[0]), np.linspace(0, h - 1, GRID[1]))
-        uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
-        rays, ok = model.unproject(ca.values, uv)
-        depth = _median_depth(sol.problem, pk)
-        X = rays * (depth / np.maximum(rays[:, 2:3], 1e-9))
-        Xb = geometry.transform(geometry.invert(TB) @ TA, X)
-        uvb, okb = model.project(cb.values, Xb)
-        good = ok & okb & (rays[:, 2] > 1e-6)
-        d = np.linalg.norm(uvb - uv, axis=1)[good]
-        entry: dict[str, Any] = {
-            "camera": name, "position_difference_mm": round(dpos, 3),
-            "position_difference_predicted_mm": None, "position_ratio": None,
-            "projection_rms_px": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
-            "projection_max_px": float(d.max()) if len(d) else None,
-            "projection_predicted_rms_px": None, "projection_ratio": None,
-            "depth_m": round(depth, 4), "values_a": [float(v) for v in ca.values],
-            "values_b": [float(v) for v in cb.values]}
-        if ra is not None and rb is not None and k in i_a and k in i_b:
-            Ba, Bb = ra.block(i_a[k]), rb.block(i_b[k])
-            pred = float(np.sqrt(max(np.trace(Ba[:3, :3]) + np.trace(Bb[:3, :3]), 0.0)) * 1000.0)
-            entry["position_difference_predicted_mm"] = round(pred, 3)
-            if pred > 0:
-                entry["position_ratio"] = round(dpos / pred, 3)
-                meas_p.append(dpos)
-                pred_p.append(pred)
-            Xr = geometry.transform(TA, X[good])
-            pj_rms = _projection_predicted(sa, sb, ra, rb, i_a[k], i_b[k], ca, TA, Xr)
-            if pj_rms is not None and entry["projection_rms_px"] is not None:
-                entry["projection_predicted_rms_px"] = pj_rms
-                if pj_rms > 0:
-                    entry["projection_ratio"] = round(entry["projection_rms_px"] / pj_rms, 3)
-                    meas_j.append(entry["projection_rms_px"])
-                    pred_j.append(pj_rms)
-        out["cameras"].append(entry)
-    out["position_ratio"] = _pooled(meas_p, pred_p)
-    out["projection_ratio"] = _pooled(meas_j, pred_j)
+        if k in pa and k in pb:
+            halves = _Halves(sa, sb, ra, rb, i_a.get(k), i_b.get(k))
+            out["cameras"].append(_camera_entry(pj, sol, k, pk, pa[k][0], pb[k][0], halves))
+    for kind, meas, pred in (("position_ratio", "position_difference_mm", "position_difference_predicted_mm"),
+                             ("projection_ratio", "projection_rms_px", "projection_predicted_rms_px")):
+        pairs = [(e[meas], e[pred]) for e in out["cameras"] if e.get(pred) and e.get(meas) is not None]
+        out[kind] = _pooled([m for m, _ in pairs], [p for _, p in pairs])
     log.info("cross-validation: measured / predicted disagreement, positions %s, projections %s",
              out["position_ratio"], out["projection_ratio"])
     return out
+
+
+@dataclass
+class _Halves:
+    """The two halves' solutions, relative pose covariances and this camera's index in each."""
+
+    sa: Solution
+    sb: Solution
+    ra: RelativePoses | None
+    rb: RelativePoses | None
+    ia: int | None
+    ib: int | None
+
+
+def _solve_half(problem: Problem, mp: Mapping, parity: int, options: SolveOptions | None
+                ) -> tuple[Solution, Mapping]:
+    """The even (0) or odd (1) presses solved alone, from the full solution's values."""
+    p, m = _half(problem, mp, parity)
+    return solve(p, options or default_options()), m
+
+
+def _relative_pair(pj: ParsedJob, sa: Solution, sb: Solution, pa: dict, pb: dict
+                   ) -> tuple[RelativePoses | None, RelativePoses | None]:
+    """Both halves' relative pose covariances with ONE projection: over the cameras both give a
+    covariance for, at half A's positions, so that the difference after aligning B to A has
+    covariance rel_A + rel_B. (None, None) with fewer than two such cameras."""
+    ra, rb = relative(pj, sa, pa), relative(pj, sb, pb)
+    common = set(ra.cams) & set(rb.cams) if ra is not None and rb is not None else set()
+    if len(common) < 2:
+        return None, None
+    ra = relative(pj, sa, pa, only=common)
+    assert ra is not None
+    return ra, relative(pj, sb, pb, p_ref=ra.p, ell=ra.ell, only=common)
+
+
+def _alignment(pa: dict, pb: dict, ra: RelativePoses | None, rb: RelativePoses | None
+               ) -> tuple[np.ndarray, str]:
+    """The rigid motion G (4, 4) bringing half B's frame onto half A's (their gauges differ), and how."""
+    common = sorted(pa.keys() & pb.keys())
+    if ra is not None and rb is not None:
+        G = rigid_fit(rb.p, rb.R, ra.p, ra.R, ra.ell, ra.removed)
+        return G, (f"half B's camera poses rigidly aligned to half A's over {', '.join(ra.names)} "
+                   f"(removed motions {' '.join(ra.removed)}, metric length {ra.ell:.3f} m), the "
+                   "alignment of the relative pose covariance")
+    if len(common) >= 2:
+        G = mean_transform([pa[k][0] @ geometry.invert(pb[k][0]) for k in common])
+        return G, "half B's camera poses rigidly aligned to half A's (mean offset; no pose covariance)"
+    return np.eye(4), "not aligned (fewer than two cameras in both halves)"
+
+
+def _camera_entry(pj: ParsedJob, sol: Solution, k: int, pk: int, TA: np.ndarray, TB: np.ndarray,
+                  h: _Halves) -> dict[str, Any]:
+    """One camera's disagreement: position (mm) and projections over a grid of its image at the
+    median board depth (px), measured and predicted from the halves' covariances."""
+    dpos = float(np.linalg.norm(TA[:3, 3] - TB[:3, 3]) * 1000.0)
+    ca, cb = h.sa.problem.cameras[pk], h.sb.problem.cameras[pk]
+    model = cameras.get(ca.model)
+    w = pj.cams[k].width or int(round(2 * model.pinhole(ca.values)[2] + 1))
+    hgt = pj.cams[k].height or int(round(2 * model.pinhole(ca.values)[3] + 1))
+    gu, gv = np.meshgrid(np.linspace(0, w - 1, GRID[0]), np.linspace(0, hgt - 1, GRID[1]))
+    uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
+    rays, ok = model.unproject(ca.values, uv)
+    depth = _median_depth(sol.problem, pk)
+    X = rays * (depth / np.maximum(rays[:, 2:3], 1e-9))
+    uvb, okb = model.project(cb.values, geometry.transform(geometry.invert(TB) @ TA, X))
+    good = ok & okb & (rays[:, 2] > 1e-6)
+    d = np.linalg.norm(uvb - uv, axis=1)[good]
+    entry: dict[str, Any] = {
+        "camera": pj.cams[k].name, "position_difference_mm": round(dpos, 3),
+        "position_difference_predicted_mm": None, "position_ratio": None,
+        "projection_rms_px": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
+        "projection_max_px": float(d.max()) if len(d) else None,
+        "projection_predicted_rms_px": None, "projection_ratio": None,
+        "depth_m": round(depth, 4), "values_a": [float(v) for v in ca.values],
+        "values_b": [float(v) for v in cb.values]}
+    if h.ra is None or h.rb is None or h.ia is None or h.ib is None:
+        return entry
+    Ba, Bb = h.ra.block(h.ia), h.rb.block(h.ib)
+    pred = float(np.sqrt(max(np.trace(Ba[:3, :3]) + np.trace(Bb[:3, :3]), 0.0)) * 1000.0)
+    entry["position_difference_predicted_mm"] = round(pred, 3)
+    if pred > 0:
+        entry["position_ratio"] = round(dpos / pred, 3)
+    pj_rms = _projection_predicted(h.sa, h.sb, h.ra, h.rb, h.ia, h.ib, ca, TA,
+                                   geometry.transform(TA, X[good]))
+    if pj_rms is not None and entry["projection_rms_px"] is not None:
+        entry["projection_predicted_rms_px"] = pj_rms
+        if pj_rms > 0:
+            entry["projection_ratio"] = round(entry["projection_rms_px"] / pj_rms, 3)
+    return entry
 
 
 def _pooled(meas: list[float], pred: list[float]) -> float | None:
