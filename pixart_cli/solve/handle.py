@@ -1,5 +1,7 @@
 """Solving with the weak intrinsic directions handled: a probe solve, EUCM beta held where only
-alpha*beta is determined, one parameter held per entangled direction (:mod:`.weak`), re-solved."""
+alpha*beta is determined, one parameter held per entangled direction (:mod:`.weak`), re-solved.
+Every hold, EUCM beta included, is kept only when the data's own noise explains what it costs
+(:func:`pixart_cli.solve.weak.costly`); ``extra.hold_tests`` of the result says which test decided."""
 
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ PROBE_ITERATIONS = 60   # first solve: long enough to show the weak directions, 
 def solve_handled(problem: Problem, options: SolveOptions | None
                   ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
     """Solve with the weak intrinsic directions handled: a probe solve, then EUCM beta fixed where
-    only alpha*beta (or nothing of beta) is determined (``(camera, reason)`` pairs), then on every
+    alpha sits at 0 (beta has no effect) or only alpha*beta looks determined and holding beta
+    passes :func:`pixart_cli.solve.weak.costly` (``(camera, reason)`` pairs), then on every
     other camera one parameter held per entangled or unobservable intrinsic direction
     (:mod:`pixart_cli.solve.weak`) unless the projections show it (then released: ``kept`` False);
     re-solved when anything was held. ``problem`` is updated in place."""
@@ -28,25 +31,34 @@ def solve_handled(problem: Problem, options: SolveOptions | None
     beta0 = [float(c.values[1]) if c.model == "eucm" else None for c in problem.cameras]
     probe = dataclasses.replace(opts, max_iterations=min(PROBE_ITERATIONS, opts.max_iterations))
     sol = solve(problem, probe)
-    refix = diagnose.alpha_beta(sol.problem, sol)
-    for k, why in refix:
-        cam = sol.problem.cameras[k]
+    candidates = diagnose.alpha_beta(sol.problem, sol)
+    refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
+    for k, _ in refix:   # alpha at its bound 0: a pinhole, beta does nothing; hold both (left free,
+        cam = sol.problem.cameras[k]   # LM crawls along the bound for hundreds of steps)
         cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
         cam.values = np.asarray(cam.values, dtype=float).copy()
-        cam.fixed[1] = True
-        b0 = beta0[k]
-        if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
-            cam.fixed[0] = True   # (left free, LM crawls along the bound for hundreds of steps)
-            cam.values[0] = 0.0
-            if b0 is not None:
-                cam.values[1] = b0
-        elif b0 is not None:      # back to the start beta, same alpha*beta
-            cam.values[0] = float(np.clip(cam.values[0] * cam.values[1] / b0, 0.0, 1.0))
-            cam.values[1] = b0
-        log.info("camera %s: beta fixed (%s), re-solving", cam.name, why)
-    skip = {k for k, _ in refix}
+        cam.fixed[:2] = True
+        cam.values[0] = 0.0
+        if beta0[k] is not None:
+            cam.values[1] = beta0[k]
+        log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
     holds: list[weak.Hold] = []
-    resolved = False   # sol is the solution of the current holds
+    ab = weak.eucm_beta_holds(sol, [k for k, why in candidates if why == "alpha_beta"], beta0)
+    if ab:   # only alpha*beta looks determined: hold beta only if the data's noise explains the rise
+        weak.apply_eucm(sol.problem, ab)
+        held = solve(sol.problem, probe)
+        bad = weak.costly(sol, held, ab)
+        if bad:
+            weak.release(sol.problem, [h for h in ab if h.camera in bad])
+        refix += [(h.camera, "alpha_beta") for h in ab if h.kept]
+        sol = solve(sol.problem, probe) if bad else held   # released: back to the free minimum
+        holds += ab
+        for h in ab:
+            log.info("camera %s: beta %s (%s test%s)", sol.problem.cameras[h.camera].name,
+                     "held" if h.kept else "left free", h.decided_by,
+                     "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
+    skip = {k for k, _ in candidates}
+    resolved = bool(refix)   # sol is the solution of the current holds
     for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
         more = weak.plan(sol.problem, sol, start, skip=skip)
         if not more:

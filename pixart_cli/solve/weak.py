@@ -74,6 +74,11 @@ class Hold:
     kept: bool = True       # False: released, the data see the direction in the projections
     bias: float | None = None    # projection_check figures of the held solve
     var_ratio: float | None = None
+    chi2_rise: float | None = None   # the camera's chi-square rise by the hold, in units of the noise
+    chi2_limit: float | None = None  # CHI2_PER_HOLD per held term of the camera
+    decided_by: str | None = None    # the test that released the hold ("chi2", "projection_bias",
+                                     # "variance_ratio") or "none" (all passed: held)
+    source: str = "weak_direction"   # or "eucm_alpha_beta" (diagnose.alpha_beta's candidate)
 
 
 def _camera_of(name: str, problem: Problem) -> tuple[int, str] | None:
@@ -143,6 +148,54 @@ def plan(problem: Problem, sol: Solution, start: list[np.ndarray],
     return out
 
 
+def eucm_beta_holds(sol: Solution, cams: list[int], beta0: list[float | None]) -> list[Hold]:
+    """Holds of EUCM beta at its start value for the cameras ``cams`` where the probe ``sol`` finds
+    alpha and beta entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`), to be tested by
+    :func:`costly` like every other hold; ``value`` the start beta."""
+    idx = {n: i for i, n in enumerate(sol.param_names)}
+    cov = np.asarray(sol.covariance, dtype=float)
+    out = []
+    for k in cams:
+        cam = sol.problem.cameras[k]
+        b0 = beta0[k]
+        if b0 is None:
+            continue
+        key = f"{cam.name}.beta"
+        s = None
+        if key in idx and cov.size and np.isfinite(cov[idx[key], idx[key]]) and cov[idx[key], idx[key]] > 0:
+            s = float(np.sqrt(cov[idx[key], idx[key]]))
+        slope = None
+        akey = f"{cam.name}.alpha"
+        if s and akey in idx and np.isfinite(cov[idx[akey], idx[key]]):
+            slope = float(cov[idx[akey], idx[key]] / s ** 2)
+        out.append(Hold(camera=k, camera_name=cam.name, model="eucm", param="beta", index=1,
+                        value=float(b0), free_value=float(cam.values[1]), free_sigma=s, level="entangled",
+                        ratio=float("nan"), direction=[(akey, 1.0), (key, 1.0)],
+                        slopes={akey: slope}, free_values=np.asarray(cam.values, dtype=float).copy(),
+                        source="eucm_alpha_beta"))
+    return out
+
+
+def apply_eucm(problem: Problem, holds: list[Hold]) -> None:
+    """Hold beta at its start value, alpha rescaled to keep alpha*beta (in place)."""
+    for h in holds:
+        cam = problem.cameras[h.camera]
+        cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
+        cam.values = np.asarray(cam.values, dtype=float).copy()
+        cam.fixed[1] = True
+        cam.values[0] = float(np.clip(cam.values[0] * cam.values[1] / h.value, 0.0, 1.0))
+        cam.values[1] = h.value
+
+
+def tests(holds: list[Hold]) -> list[dict[str, Any]]:
+    """``extra.hold_tests``: every hold tried, whether it was kept and the test that decided."""
+    return [{"camera": h.camera_name, "model": h.model, "param": h.param, "source": h.source,
+             "kept": h.kept, "decided_by": h.decided_by, "chi2_rise": h.chi2_rise,
+             "chi2_limit": h.chi2_limit, "projection_bias_sigma": h.bias,
+             "projection_variance_ratio": h.var_ratio, "held_value": h.value,
+             "free_value": h.free_value, "free_sigma": h.free_sigma} for h in holds]
+
+
 def apply(problem: Problem, holds: list[Hold]) -> None:
     """Hold each planned parameter at its start value (in place)."""
     for h in holds:
@@ -153,25 +206,43 @@ def apply(problem: Problem, holds: list[Hold]) -> None:
         cam.values[h.index] = h.value
 
 
-def camera_chi2(sol: Solution) -> dict[int, float]:
-    """Per problem camera, the sum of squared whitened residuals of its valid inlier points."""
+def camera_chi2(sol: Solution, free: Solution | None = None, held: Solution | None = None
+                ) -> dict[int, float]:
+    """Per problem camera, the sum of squared whitened residuals of its valid inlier points. With
+    ``free`` and ``held`` (the two solves of a hold test): only the points valid in both and inliers
+    of the free one, so both sums count the same points and a hold that turns good points into
+    outliers does not hide its cost."""
     out: dict[int, float] = {}
     for bi, blk in enumerate(sol.problem.blocks):
         r = np.asarray(sol.residuals[bi], dtype=float) / np.asarray(blk.sigma, dtype=float)[:, None]
-        m = np.asarray(sol.valid[bi], dtype=bool) & ~np.asarray(sol.outlier[bi], dtype=bool)
+        if free is not None and held is not None:
+            m = (np.asarray(free.valid[bi], dtype=bool) & np.asarray(held.valid[bi], dtype=bool)
+                 & ~np.asarray(free.outlier[bi], dtype=bool))
+        else:
+            m = np.asarray(sol.valid[bi], dtype=bool) & ~np.asarray(sol.outlier[bi], dtype=bool)
         out[blk.camera] = out.get(blk.camera, 0.0) + float(np.sum(r[m] ** 2))
     return out
 
 
+def noise_scale(sol: Solution) -> float:
+    """The variance factor that turns a whitened chi-square into units of the data's own noise: the
+    free solve's ``sigma2`` (stated point errors of 1 px with 0.05 px residuals give 0.0025, so a
+    chi-square rise is judged against the noise the residuals show, not against the stated one)."""
+    s2 = float(sol.sigma2)
+    return s2 if np.isfinite(s2) and s2 > 0 else 1.0
+
+
 def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
     """Cameras whose held terms the data do see, so holding them would make the model wrong (or
-    its sigmas too small) where data exist: the camera's chi-square rose by more than
-    CHI2_PER_HOLD per held term (scaled by the probe's variance factor when above 1), or over the
+    its sigmas too small) where data exist: the camera's chi-square (same points in both solves)
+    rose by more than CHI2_PER_HOLD per held term in units of the free solve's own noise
+    (:func:`noise_scale`), or over the
     pixels it observed the held solve's projections moved by more than MAX_BIAS of their sigmas
     from the free solve's, or the free projections' variance exceeds MAX_VAR_RATIO times the held
-    ones' (the direction is not flat in the image). Sets ``bias`` / ``var_ratio`` of the holds."""
-    c0, c1 = camera_chi2(before), camera_chi2(after)
-    s2 = before.sigma2 if np.isfinite(before.sigma2) and before.sigma2 > 1 else 1.0
+    ones' (the direction is not flat in the image). Sets ``bias`` / ``var_ratio`` /
+    ``chi2_rise`` / ``chi2_limit`` and ``decided_by`` (the first failed test, "none") of the holds."""
+    c0, c1 = camera_chi2(before, before, after), camera_chi2(after, before, after)
+    s2 = noise_scale(before)
     by: dict[int, list[Hold]] = {}
     for h in holds:
         by.setdefault(h.camera, []).append(h)
@@ -179,10 +250,15 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
     for k, hs in by.items():
         rise = (c1.get(k, 0.0) - c0.get(k, 0.0)) / s2
         bias, ratio = projection_check(before, after, k, hs[0].free_values)
+        tests = (("chi2", rise > CHI2_PER_HOLD * len(hs)),
+                 ("projection_bias", bool(np.isfinite(bias) and bias > MAX_BIAS)),
+                 ("variance_ratio", bool(np.isfinite(ratio) and ratio > MAX_VAR_RATIO)))
+        failed = [name for name, bad in tests if bad]
         for h in hs:
             h.bias, h.var_ratio = _finite(bias), _finite(ratio)
-        seen = (rise > CHI2_PER_HOLD * len(hs) or (np.isfinite(bias) and bias > MAX_BIAS)
-                or (np.isfinite(ratio) and ratio > MAX_VAR_RATIO))
+            h.chi2_rise, h.chi2_limit = _finite(rise), CHI2_PER_HOLD * len(hs)
+            h.decided_by = failed[0] if failed else "none"
+        seen = bool(failed)
         log.info("camera %s: holding %s: chi-square %+.1f, projection bias %.2f sigma, variance "
                  "ratio %.2f%s", before.problem.cameras[k].name, ", ".join(h.param for h in hs),
                  rise, bias, ratio, ": released" if seen else "")
@@ -250,7 +326,10 @@ def release(problem: Problem, holds: list[Hold]) -> None:
         h.kept = False
         cam = problem.cameras[h.camera]
         cam.fixed[h.index] = False
-        cam.values[h.index] = h.free_value
+        if h.source == "eucm_alpha_beta":   # alpha was rescaled with the hold: both back
+            cam.values = np.asarray(h.free_values, dtype=float).copy()
+        else:
+            cam.values[h.index] = h.free_value
 
 
 def report(holds: list[Hold], sol: Solution, job_name: dict[int, str] | None = None
@@ -273,7 +352,7 @@ def report(holds: list[Hold], sol: Solution, job_name: dict[int, str] | None = N
         pre = cam.name + "."
         params = list(registry.info(cam.model).params)
         for h in hs_all:
-            if not h.kept:
+            if not h.kept or h.source == "eucm_alpha_beta":   # kept beta: the alpha*beta entry
                 continue
             others = []
             for n, _ in h.direction:
@@ -293,7 +372,8 @@ def report(holds: list[Hold], sol: Solution, job_name: dict[int, str] | None = N
                               for n, c in h.direction],
                 "given_held": others, "projection_bias_sigma": h.bias,
                 "projection_variance_ratio": h.var_ratio})
-        for kept, hs in ((True, [h for h in hs_all if h.kept]), (False, [h for h in hs_all if not h.kept])):
+        for kept, hs in ((True, [h for h in hs_all if h.kept and h.source != "eucm_alpha_beta"]),
+                         (False, [h for h in hs_all if not h.kept])):
             if not hs:
                 continue
             terms = ", ".join(sorted({n[len(pre):] for h in hs for n, c in h.direction
