@@ -10,10 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-DATA = Path(__file__).parents[2] / "shared/datasets/opencv-stereo"
+# In the repository (tests/data/opencv-stereo/README.md: source and licence), so it runs in every clone.
+DATA = Path(__file__).parent / "data" / "opencv-stereo"
 NAMES = [f"{i:02d}.jpg" for i in range(1, 26)]
-
-pytestmark = pytest.mark.skipif(not (DATA / "left01.jpg").exists(), reason=f"{DATA} not present")
 
 
 def _block(cam: str, chain: list[dict[str, Any]], prefix: str) -> dict[str, Any]:
