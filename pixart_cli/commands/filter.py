@@ -32,9 +32,16 @@ _POSITIVE = finite_float(min=0, min_open=True)
 @click.option("--stuck-px", type=finite_float(min=0), default=None,
               help="A coordinate constant within each blink and changing less than this across "
               "4 consecutive blinks is stuck, px [0.5].")
+@click.option("--mount", type=click.Choice(["floor", "free"]), default=None,
+              help="How the board was carried: floor (flat on the robot at the board height, "
+              "3-DoF poses) or free (hand-held, 6-DoF) [the capture header's, else free].")
+@click.option("--board-height-m", type=_POSITIVE, default=None,
+              help="Board plane height of a floor session, m [the capture header's, else the "
+              "rig's board.height_m].")
 @click.option("--param", "extra", multiple=True, metavar="NAME=VALUE",
               help="Any other filter parameter (see docs/filter_merge.md), e.g. quantum_px=1.")
 def command(capture: str, rig_path: str, output: str, session: str | None, extra: tuple[str, ...],
+            mount: str | None, board_height_m: float | None,
             **thresholds: float | int | None) -> None:
     """Follow blobs per camera by position, cut the stream into LED blinks and average each.
 
@@ -51,7 +58,8 @@ def command(capture: str, rig_path: str, output: str, session: str | None, extra
     rig = load_rig(rig_path)
     io.check_writable(output)
     params = stage.params_from_options({k: v for k, v in thresholds.items() if v is not None}, extra)
-    blinks = stage.run(capture, rig, params, session=session)
+    blinks = stage.run(capture, rig, params, session=session, mount=mount,
+                       board_height_m=board_height_m)
     rejected = ", ".join(f"{k} {v}" for k, v in blinks.rejected.items()) or "none"
     if not blinks.blinks:
         raise RuntimeFailure(f"{io.display_name(capture)}: no blinks found in {blinks.frames} "
@@ -63,6 +71,8 @@ def command(capture: str, rig_path: str, output: str, session: str | None, extra
             stuck = f" STUCK {cam.stuck_axis}" if cam.stuck_axis else ""
             click.echo(f"  camera {cam.camera_id:3d}: {cam.frames:8d} frames {cam.blinks:6d} "
                        f"blinks {rej}{stuck}", err=True)
+    mount_note = (f", floor session at {blinks.board_height_m:g} m" if blinks.mount == "floor"
+                  else "")
     summary(f"filter: {len(blinks.blinks)} blinks from {blinks.frames} frames of "
             f"{sum(1 for c in blinks.cameras if c.frames)} cameras -> {io.display_name(output)}; "
-            f"rejected: {rejected}")
+            f"rejected: {rejected}{mount_note}")

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from pixart_cli.errors import InvalidInput
+from pixart_cli.formats.capture import CaptureStatus
 from pixart_cli.models.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -95,3 +96,19 @@ def params_from_options(values: dict[str, Any], extra: tuple[str, ...] = ()) -> 
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         raise UsageError(f"filter parameter {err['loc'][0]}: {err['msg']}") from None
+
+
+def session_mount(status: CaptureStatus, rig: Rig, mount: str | None, height_m: float | None,
+                  where: str) -> tuple[Literal["floor", "free"], float | None]:
+    """(mount, board height) of a session: the options, else the capture header, else free / the
+    rig's board.height_m. A floor session without any height is InvalidInput."""
+    head = status.header
+    m = mount or (head.mount if head is not None else None) or "free"
+    if m == "free":
+        return "free", None
+    h = height_m if height_m is not None else (head.board_height_m if head is not None else None)
+    h = h if h is not None else rig.board.height_m
+    if h is None:
+        raise InvalidInput(f"{where}: a floor session needs the board height: give "
+                           "--board-height-m or set board.height_m in the rig")
+    return "floor", float(h)

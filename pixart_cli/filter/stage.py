@@ -42,7 +42,7 @@ from scipy.sparse.csgraph import connected_components
 
 from pixart_cli import io
 from pixart_cli.errors import InvalidInput
-from pixart_cli.filter.params import REASONS, FilterParams, params_from_options  # noqa: F401  (stage API)
+from pixart_cli.filter.params import REASONS, FilterParams, params_from_options, session_mount  # noqa: F401
 from pixart_cli.formats.capture import CaptureStatus, iter_capture
 from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import BlinkRecord, Blinks, FilterCameraSummary, TimingOnly
@@ -514,8 +514,10 @@ def _rounding_bias(observed_var: float, q: float) -> float:
 
 
 def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
-        session: str | None = None) -> Blinks:
+        session: str | None = None, *, mount: str | None = None,
+        board_height_m: float | None = None) -> Blinks:
     """Filter a capture file into blinks (streamed chunk by chunk; see the module docstring).
+    ``mount`` / ``board_height_m`` label the session (``params.session_mount``).
 
     Raises InvalidInput for an unreadable capture or one with no frames of the rig's cameras.
     """
@@ -557,7 +559,10 @@ def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
     blinks = _pool_spread(blinks, p)
     blinks.sort(key=lambda b: (b.t_start_s, b.camera_id))
     state.timing_only.sort(key=lambda b: (b.t_start_s, b.camera_id))
-    return _result(state, blinks, stuck, rig, p, capture_path, session, status)
+    out = _result(state, blinks, stuck, rig, p, capture_path, session, status)
+    out.mount, out.board_height_m = session_mount(status, rig, mount, board_height_m, where)
+    return out
+
 
 
 def _result(state: _State, blinks: list[BlinkRecord], stuck: dict[int, str], rig: Rig,

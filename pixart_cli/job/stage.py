@@ -14,6 +14,7 @@ import logging
 from typing import Any
 
 from pixart_cli.errors import InvalidInput
+from pixart_cli.export.visgeom import for_visgeom
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.sets import Sets
@@ -26,6 +27,44 @@ BOARD = "T_ref_board"
 def pose_name(camera: str) -> str:
     """Name of the global transformation holding camera ``camera``'s pose T_ref_cam."""
     return f"T_ref_{camera}"
+
+
+def board_sequences(rig: Rig, sets: Sets, floor: bool = False
+                    ) -> tuple[dict[int, str], dict[str, float | None]]:
+    """(press -> board sequence name, sequence name -> floor height or None) for the sets' sessions.
+
+    Presses of free sessions (and of sessions the sets do not list) are 6-DoF poses of ``T_ref_board``;
+    those of a floor session are flat 3-DoF poses of ``T_ref_board_floor`` (``..._floor_<i>`` for
+    the i-th further height) at their session's height. ``floor``: every press is flat at the rig's
+    ``board.height_m`` (the older ``job --floor``)."""
+    if floor:
+        if rig.board.height_m is None:
+            raise InvalidInput("rig: board.height_m is needed for floor-constrained board poses")
+        return {}, {BOARD: float(rig.board.height_m)}
+    mount = {s.name: s for s in sets.sessions}
+    levels: list[float] = []
+    for s in sets.sessions:
+        if s.mount == "floor":
+            h = s.board_height_m if s.board_height_m is not None else rig.board.height_m
+            if h is None:
+                raise InvalidInput(f"sets: session {s.name!r} is a floor session without a board height "
+                                   "(set board.height_m in the rig)")
+            if not any(abs(h - v) < 1e-9 for v in levels):
+                levels.append(float(h))
+    name_of = {h: f"{BOARD}_floor" + (f"_{i}" if i else "") for i, h in enumerate(levels)}
+    seq_of: dict[int, str] = {}
+    for p in sets.presses:
+        s = mount.get(p.session)
+        if s is not None and s.mount == "floor":
+            h = s.board_height_m if s.board_height_m is not None else rig.board.height_m
+            seq_of[p.press] = next(n for v, n in name_of.items() if abs(v - float(h)) < 1e-9)  # type: ignore[arg-type]
+    heights: dict[str, float | None] = {}
+    if len(seq_of) < len(sets.presses) or not seq_of:
+        heights[BOARD] = None
+    for h, n in name_of.items():
+        if n in seq_of.values():
+            heights[n] = h
+    return seq_of, heights
 
 
 def build(rig: Rig, sets: Sets, init_from: Result | None = None,
@@ -45,7 +84,9 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     by_name = {c.name: c for c in rig.cameras}
     n_press = max((p.press for p in sets.presses), default=-1) + 1
     n_press = max(n_press, max((o.press for o in sets.observations), default=-1) + 1)
-    frames: list[list[dict[str, Any]]] = [[] for _ in range(n_press)]
+    seq_of, heights = board_sequences(rig, sets, floor)
+    frames_of: dict[str, list[list[dict[str, Any]]]] = {n: [[] for _ in range(n_press)] for n in heights}
+    seen_in: dict[str, set[str]] = {n: set() for n in heights}
     seen: dict[str, int] = {}
     for i, obs in enumerate(sets.observations):
         cam = by_id.get(obs.camera_id) or (by_name.get(obs.camera) if obs.camera else None)
@@ -57,17 +98,18 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
         entry: dict[str, Any] = {"camera": cam.name, "points": [list(p) if p else None for p in obs.points]}
         if any(s is not None for s in obs.stderr_px):
             entry["stderr"] = list(obs.stderr_px)
-        frames[obs.press].append(entry)
+        seq = seq_of.get(obs.press, BOARD if BOARD in heights else next(iter(heights)))
+        frames_of[seq][obs.press].append(entry)
+        seen_in[seq].add(cam.name)
         seen[cam.name] = seen.get(cam.name, 0) + 1
     prev = {c.name: c for c in init_from.cameras} if init_from is not None else {}
     cameras: list[dict[str, Any]] = []
     transformations: list[dict[str, Any]] = []
-    board: dict[str, Any] = {"name": BOARD, "global": False, "constant": False, "prior": False}
-    if floor:
-        if rig.board.height_m is None:
-            raise InvalidInput("rig: board.height_m is needed for floor-constrained board poses")
-        board["height_m"] = rig.board.height_m
-    transformations.append(board)
+    for seq, h in heights.items():
+        board: dict[str, Any] = {"name": seq, "global": False, "constant": False, "prior": False}
+        if h is not None:
+            board["height_m"] = h
+        transformations.append(board)
     blocks: list[dict[str, Any]] = []
     used = list(rig.cameras)   # a camera without observations stays: the solve reports it
     for c in rig.cameras:
@@ -78,6 +120,10 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     anchored = any(c.pose_guess is not None for c in used)
     ref_cam = next(c.name for c in used if seen.get(c.name))
     pts = [list(map(float, p)) for p in rig.board.points_m]
+    stem = data_name[:-5] if data_name.endswith(".json") else data_name
+    data_names = {seq: data_name if i == 0 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
+                  for i, seq in enumerate(heights)}
+    inited: set[str] = set()
     for k, cam in enumerate(used):
         old = prev.get(cam.name)
         values = list(old.values) if old is not None and old.model == cam.model else list(cam.values)
@@ -106,22 +152,33 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
         elif not anchored and cam.name == ref_cam:
             tr.update(constant=True, prior=True, value=[0.0] * 6)
         transformations.append(tr)
-        blocks.append({
-            "type": "ir_data", "camera": cam.name,
-            "transform_chain": [{"name": pose_name(cam.name), "direct": False},
-                                {"name": BOARD, "direct": True}],
-            "init": BOARD if k == 0 else pose_name(cam.name),
-            "parameters": [],
-            "object": {"type": "ir_board", "points": pts, "corner_ul": 0, "corner_bl": 1,
-                       "corner_br": 2, "corner_ur": 3},
-            "image_width": rig.image.width, "image_height": rig.image.height,
-            "data_file": data_name,
-        })
+        for si, seq in enumerate(heights):
+            if si and cam.name not in seen_in[seq]:
+                continue   # the first sequence keeps every camera (the solve reports unseen ones)
+            first = seq not in inited
+            inited.add(seq)
+            blocks.append({
+                "type": "ir_data", "camera": cam.name,
+                "transform_chain": [{"name": pose_name(cam.name), "direct": False},
+                                    {"name": seq, "direct": True}],
+                "init": seq if first else pose_name(cam.name),
+                "parameters": [],
+                "object": {"type": "ir_board", "points": pts, "corner_ul": 0, "corner_bl": 1,
+                           "corner_br": 2, "corner_ur": 3},
+                "image_width": rig.image.width, "image_height": rig.image.height,
+                "data_file": data_names[seq],
+            })
     ref = ("rig frame, anchored by the camera pose priors" if anchored
            else f"camera {ref_cam} (no pose guesses in the rig)")
-    if floor:
-        ref += f", and the floor plane of the board poses (board at z = {rig.board.height_m:g} m)"
+    flat = sorted({h for h in heights.values() if h is not None})
+    if flat and not anchored:
+        ref += f", and the floor plane of the board poses (board at z = {', '.join(map(str, flat))} m)"
+    elif flat:
+        ref = ("floor frame: roll, pitch and z from the floor plane of the flat board poses (z = "
+               f"{', '.join(f'{h:g}' for h in flat)} m above the floor), x, y and yaw anchored by the "
+               "camera pose priors")
     job = {"comment": f"written by pixart job from rig {rig.name or ''!s}".strip(),
            "reference_frame": ref, "transformations": transformations, "cameras": cameras,
            "data": blocks}
-    return job, {data_name: frames}
+    files = {data_names[seq]: frames_of[seq] for seq in heights}
+    return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)

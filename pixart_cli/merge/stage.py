@@ -36,7 +36,7 @@ from pixart_cli import io
 from pixart_cli.errors import InvalidInput
 from pixart_cli.models.blinks import BlinkRecord, Blinks
 from pixart_cli.models.rig import Rig
-from pixart_cli.models.sets import Observation, Press, RejectedPress, Sets
+from pixart_cli.models.sets import Observation, Press, RejectedPress, Session, Sets
 
 log = logging.getLogger(__name__)
 
@@ -339,7 +339,9 @@ def run(blinks: list[Blinks], rig: Rig, *, tol_s: float | None = None,
     for b in blinks:
         _presses_of(_input(b), sch, rig, out)
     sets = Sets(schema_version="pixart.sets/1", n_points=sch.n,
-                presses=out.presses, observations=out.observations, rejected=out.rejected)
+                presses=out.presses, observations=out.observations, rejected=out.rejected,
+                sessions=[Session(name=b.session, mount=b.mount, board_height_m=b.board_height_m)
+                          for b in blinks])
     summary = summarize(sets, rig)
     summary["rejected_observations"] = {r: out.obs_rejected[r] for r in OBSERVATION_REASONS
                                         if out.obs_rejected.get(r)}

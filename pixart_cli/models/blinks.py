@@ -54,6 +54,11 @@ class Blinks(Strict):
 
     schema_version: Literal["pixart.blinks/1"] = Field(description="format and major version")
     session: str = Field(description="session name (default: the capture file's stem)")
+    mount: Literal["floor", "free"] = Field(
+        "free", description="how the board was carried in this session: floor (flat on the robot at "
+        "board_height_m, 3-DoF poses x, y, yaw) or free (hand-held, 6-DoF poses)")
+    board_height_m: float | None = Field(
+        None, description="floor sessions: height of the board plane above the floor, m")
     source: InputFile | None = Field(None, description="the capture read")
     params: dict[str, Any] = Field(default_factory=dict, description="thresholds used")
     blinks: list[BlinkRecord] = Field(description="blinks, ordered by start time then camera")

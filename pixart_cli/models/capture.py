@@ -32,6 +32,9 @@ class CaptureHeader(Strict):
     start_time_s: float | None = Field(None, description="receive time of the first frame, Unix s")
     tool_version: str = Field(description="pixart_cli version")
     argv: list[str] = Field(default_factory=list, description="command line")
+    mount: Literal["floor", "free"] | None = Field(
+        None, description="how the board was carried (``pixart filter --mount`` default): floor or free")
+    board_height_m: float | None = Field(None, description="floor sessions: board plane height, m")
 
 
 class CaptureChunk(Strict):

@@ -91,6 +91,9 @@ class Board(Strict):
     height_m: float | None = Field(
         None, description="height of the board plane above the floor when riding flat on the robot, m"
     )
+    heights_m: list[Annotated[float, Field(gt=0)]] | None = Field(
+        None, min_length=1, description="board plane heights the robot can carry the board at, m "
+        "(e.g. [0.45, 0.9] with a spacer; default [height_m]); `pixart plan` chooses among them")
 
 
 class PoseGuess(Strict):

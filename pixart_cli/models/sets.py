@@ -20,6 +20,15 @@ class Press(Strict):
     cameras: list[int] = Field(description="camera ids with an observation of this press")
 
 
+class Session(Strict):
+    """One session merged: how its board was carried (from ``pixart filter --mount``)."""
+
+    name: str = Field(description="session name")
+    mount: Literal["floor", "free"] = Field("free", description="floor: flat on the robot at "
+                                            "board_height_m (3-DoF poses); free: hand-held (6-DoF)")
+    board_height_m: float | None = Field(None, description="floor sessions: board plane height, m")
+
+
 class Observation(Strict):
     """One camera's view of the board in one press."""
 
@@ -49,6 +58,8 @@ class Sets(Strict):
     presses: list[Press] = Field(description="presses")
     observations: list[Observation] = Field(description="board observations, by press then camera")
     rejected: list[RejectedPress] = Field(default_factory=list, description="presses rejected")
+    sessions: list[Session] = Field(default_factory=list,
+                                    description="sessions merged, with their mount (none listed: all free)")
     summary: dict[str, Any] = Field(
         default_factory=dict,
         description="per camera complete/partial counts and per camera pair shared presses",

@@ -1,0 +1,97 @@
+"""Sessions labelled floor / free when filtered, kept through merge, mixed by the job (issue 14)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pixart_cli import io
+from pixart_cli.filter.params import session_mount
+from pixart_cli.formats.capture import CaptureStatus
+from pixart_cli.job.stage import BOARD, board_sequences, build
+from pixart_cli.models.capture import CaptureHeader
+from pixart_cli.models.rig import Rig
+from pixart_cli.models.sets import Observation, Press, Session, Sets
+from tests.conftest import SAMPLES
+
+RIG = io.read_model(SAMPLES / "rig.json", Rig)
+
+
+def _sets(sessions: list[Session], per: int = 3) -> Sets:
+    presses, obs = [], []
+    for s in sessions:
+        for _ in range(per):
+            k = len(presses)
+            presses.append(Press(press=k, session=s.name, t_start_s=float(k), cameras=[0, 1]))
+            for cid in (0, 1):
+                obs.append(Observation(press=k, camera_id=cid, points=[[100.0 + k, 200.0]] * 4,
+                                       stderr_px=[0.05] * 4, complete=True))
+    return Sets(schema_version="pixart.sets/1", presses=presses, observations=obs, sessions=sessions)
+
+
+def test_mount_from_option_header_and_rig() -> None:
+    st = CaptureStatus()
+    assert session_mount(st, RIG, None, None, "x") == ("free", None)
+    st.header = CaptureHeader(schema_version="pixart.capture/1", type="header", source={}, base_id=100,
+                              tool_version="0", mount="floor", board_height_m=0.9)
+    assert session_mount(st, RIG, None, None, "x") == ("floor", 0.9)
+    assert session_mount(st, RIG, "floor", 0.3, "x") == ("floor", 0.3)
+    assert session_mount(st, RIG, "free", None, "x") == ("free", None)
+    rig = RIG.model_copy(deep=True)
+    rig.board.height_m = 0.45
+    assert session_mount(CaptureStatus(), rig, "floor", None, "x") == ("floor", 0.45)
+    rig.board.height_m = None
+    with pytest.raises(Exception, match="board height"):
+        session_mount(CaptureStatus(), rig, "floor", None, "x")
+
+
+def test_job_mixes_floor_and_free_sessions() -> None:
+    sets = _sets([Session(name="robot", mount="floor", board_height_m=0.45),
+                  Session(name="spacer", mount="floor", board_height_m=0.9),
+                  Session(name="hand", mount="free")])
+    seq_of, heights = board_sequences(RIG, sets)
+    assert heights == {BOARD: None, f"{BOARD}_floor": 0.45, f"{BOARD}_floor_1": 0.9}
+    assert [seq_of.get(p) for p in range(9)] == [f"{BOARD}_floor"] * 3 + [f"{BOARD}_floor_1"] * 3 + [None] * 3
+    job, files = build(RIG, sets, data_name="job_data.json")
+    seqs = {t["name"]: t.get("height_m") for t in job["transformations"] if not t["global"]}
+    assert seqs == heights
+    assert set(files) == {"job_data.json", "job_data_floor.json", "job_data_floor_1.json"}
+    # every press is in exactly one sequence's data file, at its own index
+    for p in range(9):
+        owners = [n for n, f in files.items() if f[p]]
+        assert len(owners) == 1
+    assert all(f[p] == [] for p in range(3, 9) for f in [files["job_data_floor.json"]])
+    chains = {(b["camera"], b["transform_chain"][1]["name"]) for b in job["data"]}
+    assert ("cam00", f"{BOARD}_floor_1") in chains and ("cam01", BOARD) in chains
+    # each sequence is initialised by exactly one block
+    for seq in heights:
+        assert sum(b["init"] == seq for b in job["data"]) == 1
+    assert job["reference_frame"].startswith("floor frame") and "floor plane" in job["reference_frame"]
+
+
+def test_sessions_without_mount_stay_one_free_sequence() -> None:
+    job, files = build(RIG, _sets([Session(name="a")]))
+    assert [t["name"] for t in job["transformations"] if not t["global"]] == [BOARD]
+    assert list(files) == ["job_data.json"]
+    job, _ = build(RIG.model_copy(update={"board": RIG.board.model_copy(update={"height_m": 0.45})}),
+                   _sets([Session(name="a")]), floor=True)
+    assert [t.get("height_m") for t in job["transformations"] if not t["global"]] == [0.45]
+
+
+def test_filter_merge_cli_carry_the_mount(tmp_path: Path, pixart) -> None:  # type: ignore[no-untyped-def]
+    raw = tmp_path / "raw.json"
+    pixart(["capture", "--rig", str(SAMPLES / "rig.json"), "--from-log", str(SAMPLES / "capture.log.gz"),
+            "-o", str(raw)])
+    rig = tmp_path / "rig.json"
+    data = json.loads((SAMPLES / "rig.json").read_text())
+    data["board"]["height_m"] = 0.45
+    rig.write_text(json.dumps(data))
+    pixart(["filter", str(raw), "--rig", str(rig), "--mount", "floor", "--session", "robot",
+            "-o", str(tmp_path / "b.json")])
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert (b["mount"], b["board_height_m"]) == ("floor", 0.45)
+    pixart(["merge", str(tmp_path / "b.json"), "--rig", str(rig), "-o", str(tmp_path / "s.json")])
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["sessions"] == [{"name": "robot", "mount": "floor", "board_height_m": 0.45}]
