@@ -23,7 +23,6 @@ from pixart_cli.models.result import (
     Warning_,
 )
 from pixart_cli.solve import diagnose, weak
-from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import relative as relmod
 from pixart_cli.solve.build import Mapping
 from pixart_cli.solve.jobio import ParsedJob
@@ -35,7 +34,7 @@ log = logging.getLogger(__name__)
 DEFAULT_MIN_OBSERVATIONS = 3
 SIGMA2_RETRY = 1.5      # residual variance factor above which other starts are tried (stage) and noise is flagged
 N_WORST = 20
-GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m") + gatesmod.NAMES
+GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m")
 
 
 def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
@@ -139,13 +138,8 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
     verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
-    derived = _reference(pj)
-    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.prior_gates(pj, sol, mp, poses, gates)
-                      + gatesmod.noise_gate(pj, sol, gates)
-                      + gatesmod.frame_gate(pj, sol, mp, pj.job.reference_frame, derived, gates))
-    finish_verdict(verdict)
     worst = sorted(residuals, key=lambda r: -(r.du ** 2 + r.dv ** 2))[:N_WORST]
-    ref = pj.job.reference_frame or derived
+    ref = pj.job.reference_frame or _reference(pj)
     board = _board_poses(problem, mp)
     result = Result(
         schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(used),
@@ -237,35 +231,15 @@ def _verdict(rms: float | None, cams: list[ResultCamera], sol: Solution, max_rms
             v = max(c.position_sigma_m)
             out.append(Gate(name="max_position_sigma_m", value=v, threshold=lim, camera=c.name,
                             passed=v <= lim))
-    return finish_verdict(Verdict(status="accepted", gates=out))
-
-
-def finish_verdict(v: Verdict) -> Verdict:
-    """Status, failed gate names and the one-line reason from ``v.gates`` (after adding gates)."""
-    bad = [g for g in v.gates if not g.passed]
-    v.failed = sorted({g.name for g in bad})
-    v.status = "rejected" if bad else "accepted"
-    v.reason = "; ".join(gate_text(g) for g in bad[:4]) if bad else None
-    return v
-
-
-def gate_text(g: Gate) -> str:
-    """One failed gate in a few words: ``outliers cam01 18 % > 5 %``, ``pose guess cam03 41 sigma > 5``."""
-    if g.name == "convergence":
-        return f"convergence: {g.detail}"
-    cam = f" {g.camera}" if g.camera else ""
-    if g.name == "max_outlier_fraction":
-        v = "n/a" if g.value is None else f"{100 * g.value:.0f} %"
-        return f"outliers{cam} {v} > {100 * g.threshold:.0f} %"
-    label = {"max_prior_sigma": "pose guess", "max_noise_ratio": "residuals/noise",
-             "max_crossval_ratio": "cross-validation measured/predicted",
-             "max_frame_sigma": "reference frame"}.get(g.name, g.name)
-    v = "n/a" if g.value is None else f"{g.value:.3g}"
-    unit = " sigma" if g.name in ("max_prior_sigma", "max_frame_sigma") else ""
-    text = f"{label}{cam} {v}{unit} > {g.threshold:g}{unit}"
-    if g.name in ("max_prior_sigma",) and g.detail and "likely cause: " in g.detail:
-        text += " (" + g.detail.split("likely cause: ", 1)[1].split(":", 1)[0] + ")"
-    return text
+    failed = sorted({g.name for g in out if not g.passed})
+    reason = None
+    if failed:
+        bad = [g for g in out if not g.passed]
+        reason = "; ".join(f"convergence: {g.detail}" if g.name == "convergence" else
+                           f"{g.name}{' ' + g.camera if g.camera else ''}: "
+                           f"{'n/a' if g.value is None else f'{g.value:.4g}'} vs {g.threshold:g}"
+                           for g in bad[:4])
+    return Verdict(status="rejected" if failed else "accepted", gates=out, failed=failed, reason=reason)
 
 
 def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping
