@@ -110,14 +110,16 @@ def test_drift_fit_ignores_a_camera_of_zero_rotation_and_tiny_position_weight() 
     assert np.allclose(R, G[:3, :3], atol=1e-6) and np.allclose(t, G[:3, 3], atol=1e-6)
 
 
-def test_stages_nightly_re_exports_the_moved_names() -> None:
-    from pixart_cli.nightly import drift
+def test_nightly_stage_exports_only_its_own_names() -> None:
+    """nightly.stage's __all__ lists what it defines; the store's and drift's names are imported
+    from nightly.store / nightly.drift (no re-exports to keep in step)."""
     from pixart_cli.nightly import stage as nightly
-    from pixart_cli.nightly import store as nightly_store
 
-    assert nightly.compare is drift.compare and nightly.pose_set is drift.pose_set
-    assert nightly.NightlyLock is nightly_store.NightlyLock
-    assert nightly.read_history is nightly_store.read_history
+    for name in nightly.__all__:
+        assert getattr(nightly, name).__module__ == nightly.__name__ if callable(
+            getattr(nightly, name)) else True, name
+    assert not {"compare", "pose_set", "NightlyLock", "read_history", "switch_current"} & set(
+        nightly.__all__)
 
 
 @pytest.mark.parametrize("n_side", [2, 3])

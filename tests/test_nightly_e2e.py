@@ -28,6 +28,7 @@ from pixart_cli.models.nightly import NightlyConfig
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
 from pixart_cli.nightly import stage as nightly
+from pixart_cli.nightly import store
 from tests.conftest import SAMPLES, run_cli
 
 pytestmark = pytest.mark.slow
@@ -200,7 +201,7 @@ def test_overlapping_runs_refuse_or_wait_and_corrupt_nothing(world: dict[str, An
     first = subprocess.Popen([*CLI, "nightly", "--config", str(cfg)], env=env,
                              stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_lock(out / nightly.LOCK, first.pid)
+        _wait_for_lock(out / store.LOCK, first.pid)
         res = run_cli(["nightly", "--config", str(cfg)], expect=1)   # refuses at once, cleanly
         assert "holds the lock" in res.output and f"pid {first.pid}" in res.output
         waiting = _config(tmp_path, world["root"] / "rig.json", world["logs"]["clean"],
@@ -232,10 +233,10 @@ def test_killed_run_leaves_current_valid_and_its_lock_is_taken_over(
     assert os.readlink(out / "current") == before
     _current_ok(out)
     assert len(_history(out)) == 1              # the killed run wrote no history line
-    dead = orjson.loads((out / nightly.LOCK).read_bytes())
+    dead = orjson.loads((out / store.LOCK).read_bytes())
     assert dead["pid"] != os.getpid() and dead["host"]  # the dead run's content remains
     run_cli(["nightly", "--config", str(cfg)])       # the next night takes the stale lock over
     last = _history(out)[-1]
     assert last["verdict"] == "accepted" and last["stale_lock"].startswith(f"pid {dead['pid']} ")
     _current_ok(out)
-    assert (out / nightly.LOCK).read_bytes() == b""   # released cleanly this time
+    assert (out / store.LOCK).read_bytes() == b""   # released cleanly this time

@@ -17,7 +17,8 @@ from pixart_cli import io
 from pixart_cli.errors import InvalidInput, RuntimeFailure
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig
 from pixart_cli.nightly import stage as nightly
-from pixart_cli.nightly.stage import NightlyLock
+from pixart_cli.nightly import store
+from pixart_cli.nightly.store import NightlyLock
 
 HOLDER = textwrap.dedent("""
     import fcntl, os, sys, time, orjson, socket
@@ -101,13 +102,13 @@ def test_history_appends_lines_and_skips_a_torn_last_line(tmp_path: Path,
                                                            caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "history.jsonl"
     for verdict, code in (("accepted", 0), ("rejected", 4)):
-        nightly.append_history(path, HistoryLine(schema_version="pixart.nightly-history/1",
+        store.append_history(path, HistoryLine(schema_version="pixart.nightly-history/1",
                                                  date="2026-01-01T00:00:00Z", verdict=verdict,
                                                  exit_code=code))
     with open(path, "ab") as fh:
         fh.write(b'{"schema_version": "pixart.nightly-hist')     # a writer killed mid-line
     with caplog.at_level("WARNING", logger="pixart_cli.io"):
-        lines = nightly.read_history(path)
+        lines = store.read_history(path)
     assert [h.verdict for h in lines] == ["accepted", "rejected"]
     assert "line 3: torn last line" in caplog.text          # skipped, and said so
     # `pixart validate` reads it through the same function: valid, naming the torn line
@@ -123,19 +124,19 @@ def test_history_damage_before_the_last_line_is_refused_with_its_line(tmp_path: 
     path = tmp_path / "history.jsonl"
     good = HistoryLine(schema_version="pixart.nightly-history/1", date="2026-01-01T00:00:00Z",
                        verdict="accepted", exit_code=0)
-    nightly.append_history(path, good)
+    store.append_history(path, good)
     with open(path, "ab") as fh:
         fh.write(b'{"schema_version": "pixart.nightly-hist\n')   # torn, but a line follows
-    nightly.append_history(path, good)
+    store.append_history(path, good)
     with pytest.raises(InvalidInput, match="history.jsonl: line 2: not valid JSON"):
-        nightly.read_history(path)
+        store.read_history(path)
     res = run_cli(["validate", str(path)], expect=3)
     assert "history.jsonl: line 2: not valid JSON" in res.output
     # a complete line that fails the model is no torn write either, even when it is the last one
     path.write_bytes(orjson.dumps(good.model_dump(mode="json")) + b"\n"
                      + orjson.dumps({**good.model_dump(mode="json"), "verdict": "maybe"}))
     with pytest.raises(InvalidInput, match="history.jsonl: line 2: verdict"):
-        nightly.read_history(path)
+        store.read_history(path)
 
 
 def _report_raising(monkeypatch: pytest.MonkeyPatch, exc: Exception) -> None:
@@ -175,11 +176,12 @@ def test_current_switch_is_a_relative_symlink_replaced_in_place(tmp_path: Path) 
     a, b = tmp_path / "runs" / "a", tmp_path / "runs" / "b"
     a.mkdir(parents=True)
     b.mkdir()
-    nightly.switch_current(tmp_path, a)
+    store.switch_current(tmp_path, a)
     assert os.readlink(tmp_path / "current") == os.path.join("runs", "a")
-    nightly.switch_current(tmp_path, b)
-    assert nightly.current_run(tmp_path) == b.resolve()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["current", "runs"]   # no temp left
+    store.switch_current(tmp_path, b)
+    assert store.current_run(tmp_path) == b.resolve()
+    assert (tmp_path / store.CURRENT_FILE).read_text() == os.path.join("runs", "b") + "\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["current", "current.txt", "runs"]  # no temp
 
 
 def test_newest_log_and_relative_paths(tmp_path: Path) -> None:
@@ -225,7 +227,7 @@ def test_a_run_that_cannot_start_exits_1_with_a_history_line(tmp_path: Path) -> 
     cfg = _cfg(tmp_path, {"log_dir": "logs"})
     res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert "no log matches '*.log'" in res.output
-    (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
+    (line,) = store.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.exit_code == 1 and "no log matches" in (line.reason or "")
     assert not (tmp_path / "out" / "current").exists()
     # nothing but the history line to keep: no run folder (partial or final) is left behind
@@ -243,11 +245,11 @@ def test_live_source_with_a_silent_bus_fails_to_run(tmp_path: Path) -> None:
     # no frame at all: the bus or the cameras are down, a failure to run rather than a poor night
     res = run_cli(["nightly", "--config", str(cfg)], expect=1)
     assert "no frames of the rig's cameras" in res.output and ".partial" not in res.output
-    (line,) = nightly.read_history(tmp_path / "out" / "history.jsonl")
+    (line,) = store.read_history(tmp_path / "out" / "history.jsonl")
     assert line.verdict == "failed" and line.source == f"virtual:nightly-{os.getpid()}"
     run_dir = tmp_path / "out" / line.run_dir  # type: ignore[operator]
     assert (run_dir / "raw.json").is_file()     # a failed run with something to inspect keeps it
-    assert nightly.read_history(tmp_path / "out" / "history.jsonl") == [
+    assert store.read_history(tmp_path / "out" / "history.jsonl") == [
         io.read_model(run_dir / "run.json", HistoryLine)]
     assert not (run_dir / "nightly.json").exists()   # the run's line is run.json, not a config name
 
@@ -274,7 +276,7 @@ def _last_run(out: Path, log: Path, verdict: str = "accepted", date: str = "2026
     """A history line of an earlier run that replayed ``log`` (as a real run would write it)."""
     src = {"path": str(log), **_fingerprint(log), **fp}
     src.setdefault("mtime_utc", "then")
-    nightly.append_history(out / "history.jsonl", HistoryLine.model_validate(
+    store.append_history(out / "history.jsonl", HistoryLine.model_validate(
         {"schema_version": "pixart.nightly-history/1", "date": date, "verdict": verdict,
          "exit_code": {"accepted": 0, "rejected": 4}[verdict], "source": str(log),
          "source_file": src}))
@@ -302,7 +304,7 @@ def test_a_log_already_used_is_not_recalibrated_again(tmp_path: Path, case: str)
     err = res.output.strip().splitlines()
     assert len(err) == 1 and f"no new log in {logs} since 2026-01-01T03:15:00+00:00 " \
         f"(newest: night.log)" in err[0]
-    first, line = nightly.read_history(out / "history.jsonl")
+    first, line = store.read_history(out / "history.jsonl")
     assert line.verdict == "failed" and line.exit_code == 1 and line.stale and not line.forced
     assert line.source_file is not None and line.source_file.sha256 == _fingerprint(log)["sha256"]
     assert line.run_dir is None and not any((out / "runs").glob("*")) and not any(
@@ -310,11 +312,11 @@ def test_a_log_already_used_is_not_recalibrated_again(tmp_path: Path, case: str)
     assert not (out / "current").exists()
     # again the next night: still stale against the last run that used a log (not the stale line)
     run_cli(["nightly", "--config", str(cfg), "--now", "2026-01-03T03:15:00Z"], expect=1)
-    assert [h.stale for h in nightly.read_history(out / "history.jsonl")] == [False, True, True]
+    assert [h.stale for h in store.read_history(out / "history.jsonl")] == [False, True, True]
     # --force replays it anyway (here it then fails reading the fake log: not a stale refusal)
     res = run_cli(["nightly", "--config", str(cfg), "--force"], expect=1)
     assert "no new log" not in res.output
-    last = nightly.read_history(out / "history.jsonl")[-1]
+    last = store.read_history(out / "history.jsonl")[-1]
     assert last.forced and not last.stale and last.source_file is not None
 
 
@@ -332,7 +334,7 @@ def test_a_new_log_is_not_stale(tmp_path: Path) -> None:
     (logs / "b.log").write_bytes(b"tonight, not a real log either\n")
     res = run_cli(["nightly", "--config", str(_cfg(tmp_path, {"log_dir": "logs"}))], expect=1)
     assert "no new log" not in res.output        # it went on to replay b.log (and failed there)
-    last = nightly.read_history(out / "history.jsonl")[-1]
+    last = store.read_history(out / "history.jsonl")[-1]
     assert not last.stale and last.source_file is not None and last.source_file.path.endswith("b.log")
 
 

@@ -60,6 +60,38 @@ class NightlyGates(Strict):
         0.5, gt=0, description="position sigma used where a result gives none (fixed camera), mm")
     sigma_floor_deg: float = Field(
         0.02, gt=0, description="rotation sigma used where a result gives none, deg")
+    intrinsics_sigmas: float = Field(
+        4.0, gt=0, description="an intrinsic that changed by more than this many combined sigmas "
+        "of the two solves is flagged (not a rejection)")
+
+
+class Retention(Strict):
+    """What the store keeps (docs/nightly.md "Retention"). A null keeps everything of its kind.
+    Pruning happens only after an accepted night switched ``current`` (or by ``--prune``) and never
+    touches the run ``current`` points at nor the last accepted run."""
+
+    keep_accepted: int | None = Field(
+        None, ge=1, description="accepted runs kept (the newest N; older ones removed whole); null: all")
+    keep_rejected: int | None = Field(
+        None, ge=0, description="rejected and failed run folders kept (the newest M); null: all")
+    keep_raw_days: float | None = Field(
+        None, ge=0, description="the night's capture (raw.json) of a kept run is removed once the run "
+        "is older than D days (calibration, report and history stay); null: forever")
+
+
+NOTIFY_EVENTS = ("rejected", "drift", "error", "stale")
+
+
+class Notify(Strict):
+    """A command run (through the shell) after a night with one of the ``on`` events; the run's
+    summary is in ``PIXART_NIGHTLY_*`` environment variables and as JSON on stdin."""
+
+    on: list[Literal["rejected", "drift", "error", "stale"]] = Field(
+        default_factory=lambda: list(NOTIFY_EVENTS),
+        description="events that run the command: rejected (a gate failed), drift (a camera moved "
+        "or its intrinsics changed), error (the run failed), stale (no new log)")
+    command: str = Field(min_length=1, description="shell command, run in the config's folder")
+    timeout_s: float = Field(60.0, gt=0, description="the command is killed after this long, s")
 
 
 class NightlyConfig(Strict):
@@ -82,6 +114,12 @@ class NightlyConfig(Strict):
         6 * 3600.0, gt=0, description="a lock older than this is taken over even if its pid lives, s")
     lock_wait_s: float = Field(
         0.0, ge=0, description="how long to wait for a held lock before giving up, s")
+    retention: Retention = Field(default_factory=Retention,
+                                 description="{keep_accepted, keep_rejected, keep_raw_days}")
+    notify: Notify | None = Field(None, description="{on: [events], command}: alert command")
+    expect_every_h: float = Field(
+        26.0, gt=0, description="--status is unhealthy (exit 4) when no run happened within this "
+        "many hours, h")
 
     @field_validator("export_formats")
     @classmethod
@@ -101,6 +139,25 @@ class CameraDrift(Strict):
         description="the larger of the position and rotation change in combined sigmas (Mahalanobis)")
     moved: bool = Field(description="significant and above the mm or deg threshold")
     in_alignment: bool = Field(True, description="used to fit the rigid alignment (false: outlier)")
+    sigma_mm: float | None = Field(
+        None, description="combined relative position sigma of the two solves along the shift, mm")
+    sigma_deg: float | None = Field(
+        None, description="combined relative rotation sigma of the two solves about the turn, deg")
+    intrinsics_changed: list[str] = Field(
+        default_factory=list, description="intrinsics that changed by more than "
+        "gates.intrinsics_sigmas combined sigmas (both solves must give a sigma)")
+    intrinsics_significance: float | None = Field(
+        None, description="largest intrinsic change in combined sigmas (null: no intrinsic has a "
+        "sigma in both solves, e.g. held fixed)")
+
+
+class PrunedItem(Strict):
+    """One thing retention removed (or, with --dry-run, would remove)."""
+
+    run_dir: str = Field(description="run folder, relative to the output folder")
+    what: Literal["run", "raw"] = Field(description="run: the whole folder; raw: its raw.json")
+    bytes: int = Field(ge=0, description="disk space freed, bytes")
+    why: str = Field(description="the retention rule, e.g. keep_accepted 30")
 
 
 class SourceFile(Strict):
@@ -140,6 +197,19 @@ class HistoryLine(Strict):
         False, description="failed because the newest log is the one the last accepted or rejected "
         "run used (same content) or older than it: nothing new to calibrate from")
     forced: bool = Field(False, description="run with --force: a log already used was replayed again")
+    event: Literal["run", "use", "prune"] = Field(
+        "run", description="run: a night; use: current set by hand (--use); prune: --prune by hand")
+    disk_bytes: int | None = Field(
+        None, description="disk use of the run folder when it was published, bytes (prune lines: "
+        "of the whole output folder after pruning)")
+    intrinsics_changed: list[str] = Field(
+        default_factory=list, description="cameras with an intrinsic changed beyond its sigma")
+    repaired_current: str | None = Field(
+        None, description="current was not usable (outside the store, not an accepted or not a "
+        "validating run) and was repaired: what it was and where it points now")
+    pruned: list[PrunedItem] = Field(default_factory=list,
+                                     description="what retention removed after this run")
+    notify: str | None = Field(None, description="the notify command's outcome (sent / failed: why)")
 
 
 ARTIFACTS = [("nightly.v1", NightlyConfig), ("nightly-history.v1", HistoryLine)]

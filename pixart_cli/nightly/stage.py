@@ -29,29 +29,32 @@ from typing import Any
 from pixart_cli import io
 from pixart_cli.errors import GateFailed, InvalidInput, PixartError, RuntimeFailure, SolveFailed
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
-from pixart_cli.nightly.drift import PoseSet, compare, pose_set
+from pixart_cli.nightly import notify, retention
+from pixart_cli.nightly.drift import compare, offsets
 from pixart_cli.nightly.store import (
-    CURRENT,
     HISTORY,
     LOCK,
+    RUN_LINE,
+    RUNS,
     NightlyLock,
+    accepted_runs,
     append_history,
-    current_run,
+    current_state,
+    disk_bytes,
     read_history,
+    repair_current,
     switch_current,
 )
 
 log = logging.getLogger(__name__)
 
-# names other modules and tests use from here (defined in nightly/drift.py and nightly/store.py)
-__all__ = ["CURRENT", "HISTORY", "LOCK", "HOOK_ENV", "RUNS", "RUN_LINE", "NightlyLock", "NightlyOutcome",
-           "PoseSet", "append_history", "clean_partials", "compare", "current_run", "fingerprint",
-           "history_tail", "last_replay", "newest_log", "pose_set", "read_history", "resolve", "run",
-           "stale_reason", "switch_current"]
+# the names this module defines for others (the store's and the drift check's are imported from
+# nightly.store and nightly.drift themselves)
+__all__ = ["HOOK_ENV", "TREND_NIGHTS", "NightlyOutcome", "clean_partials", "fingerprint",
+           "history_tail", "last_replay", "newest_log", "resolve", "run", "stale_reason"]
 
-RUNS = "runs"
-RUN_LINE = "run.json"   # a run folder's own history line
 HOOK_ENV = "PIXART_NIGHTLY_HOOK"
+TREND_NIGHTS = 14   # accepted nights in the report's trend plots (this one included)
 
 
 def _hook(point: str) -> None:
@@ -122,7 +125,7 @@ def last_replay(history: Sequence[HistoryLine]) -> HistoryLine | None:
     """The last accepted or rejected run that recorded the log it replayed (failed runs, stale
     ones included, calibrated nothing and do not count)."""
     for h in reversed(history):
-        if h.verdict in ("accepted", "rejected") and h.source_file is not None:
+        if h.event == "run" and h.verdict in ("accepted", "rejected") and h.source_file is not None:
             return h
     return None
 
@@ -246,6 +249,7 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
                 io.write_model((final if final.exists() else partial) / RUN_LINE, line)
         if line.run_dir is None:
             outcome.run_dir = None
+        _after(config, config_dir, output, final, line)
         append_history(output / HISTORY, line)
         if error is not None:
             raise error
@@ -259,12 +263,29 @@ def _finish(partial: Path, final: Path, output: Path, line: HistoryLine) -> None
         partial.rmdir()
         line.run_dir = None
         return
+    line.disk_bytes = disk_bytes(partial)
     io.write_model(partial / RUN_LINE, line)
     os.rename(partial, final)
     io._fsync_dir(final.parent)
     if line.verdict == "accepted":
         _hook("before_switch")
         switch_current(output, final)
+
+
+def _after(config: NightlyConfig, config_dir: Path, output: Path, final: Path,
+           line: HistoryLine) -> None:
+    """After publishing: retention (only when this night switched ``current``), then the alert.
+    Neither changes the verdict; what they did goes into the line (and the run's run.json)."""
+    if line.verdict == "accepted" and current_state(output).run == final.resolve():
+        try:
+            line.pruned = retention.apply(output, retention.plan(
+                output, config.retention, dt.datetime.fromisoformat(line.date)))
+        except (OSError, PixartError) as exc:
+            log.warning("%s: retention failed: %s", output, exc)
+    line.notify = notify.send(config.notify, line, output, current_state(output).text, config_dir)
+    if (line.pruned or line.notify) and line.run_dir is not None and (final / RUN_LINE).is_file():
+        with contextlib.suppress(OSError, RuntimeFailure):
+            io.write_model(final / RUN_LINE, line)
 
 
 def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path, line: HistoryLine,
@@ -280,9 +301,10 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
 
     gates = config.gates
     rig = io.read_model(resolve(config_dir, config.rig), Rig)
-    prev_dir = current_run(output)
+    line.repaired_current = repair_current(output)
+    prev_dir = current_state(output).run     # only ever an accepted, validating run of this store
     previous = None
-    if prev_dir is not None and (prev_dir / "result.json").exists():
+    if prev_dir is not None:
         previous = io.read_model(prev_dir / "result.json", Result)
         line.previous = os.path.relpath(prev_dir, output)
     raw = work / "raw.json"
@@ -317,18 +339,45 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
         line.cameras = compare(previous.cameras, result.cameras, gates)
     _gates(result, gates)  # a poor solve's drift is not news: judged only after the quality gates
     line.moved = [d.camera for d in line.cameras if d.moved]
-    for d in line.cameras:
-        if d.moved:
-            outcome.news.append(f"camera {d.camera} moved {d.drift_mm:.1f} mm / {d.drift_deg:.2f} deg "
-                                f"({d.significance:.1f} sigma) since {line.previous}: it may have "
-                                "been knocked")
-    if line.moved:
-        line.reason = "moved: " + ", ".join(line.moved)
+    line.intrinsics_changed = [d.camera for d in line.cameras if d.intrinsics_changed]
+    if line.repaired_current:
+        outcome.news.append(f"current repaired: {line.repaired_current}")
+    for text in notify.drift_text(line):
+        outcome.news.append(f"{text} since {line.previous}"
+                            + (": it may have been knocked" if " moved " in text else ""))
+    why = ([f"moved: {', '.join(line.moved)}"] if line.moved else []) + (
+        [f"intrinsics changed: {', '.join(line.intrinsics_changed)}"] if line.intrinsics_changed else [])
+    if why:
+        line.reason = "; ".join(why)
     if gates.max_moved_cameras is not None and len(line.moved) > gates.max_moved_cameras:
         raise _Reject(f"{len(line.moved)} cameras moved ({', '.join(line.moved)}), more than "
                       f"{gates.max_moved_cameras}: the rig itself may have been disturbed",
                       ["max_moved_cameras"])
-    _products(config, result, sets, work)
+    _products(config, result, sets, work, _trend(output, result, gates) if config.report else None)
+
+
+def _trend(output: Path, result: Any, gates: NightlyGates) -> dict[str, list[Any]] | None:
+    """Per camera, its position on the last accepted nights relative to ``result`` (each night's
+    rig aligned onto it, :func:`nightly.drift.offsets`), this night last at zero: for the
+    report's trend plots. None with no earlier accepted night; a run that cannot be read is
+    skipped."""
+    from pixart_cli.models.result import Result
+
+    rows: dict[str, list[Any]] = {c.name: [] for c in result.cameras}
+    for folder in accepted_runs(output)[-(TREND_NIGHTS - 1):]:
+        try:
+            old = io.read_model(folder / "result.json", Result)
+        except PixartError:
+            continue
+        for name, (off, sig) in offsets(result.cameras, old.cameras, gates).items():
+            rows[name].append((folder.name[:10], [round(float(x), 3) for x in off],
+                               [round(float(x), 3) for x in sig]))
+    if not any(rows.values()):
+        return None
+    for cam in result.cameras:
+        s = cam.relative_position_sigma_m or cam.position_sigma_m or [0.0] * 3
+        rows[cam.name].append(("tonight", [0.0, 0.0, 0.0], [round(1000.0 * x, 3) for x in s]))
+    return rows
 
 
 def _capture(config: NightlyConfig, config_dir: Path, output: Path, rig: Any, raw: Path,
@@ -400,7 +449,8 @@ def _gates(result: Any, gates: NightlyGates) -> None:
         raise _Reject("; ".join(dict.fromkeys(why)), list(dict.fromkeys(failed)))
 
 
-def _products(config: NightlyConfig, result: Any, sets: Any, work: Path) -> None:
+def _products(config: NightlyConfig, result: Any, sets: Any, work: Path,
+              trend: dict[str, list[Any]] | None = None) -> None:
     """Exports (every configured format) and the report (``config.report``). A report that
     cannot be made (PixartError, OSError) is a warning; any other exception is a bug and fails the
     run."""
@@ -413,7 +463,7 @@ def _products(config: NightlyConfig, result: Any, sets: Any, work: Path) -> None
         from pixart_cli.report import stage as report
 
         try:
-            io.write_text_atomic(work / "report.html", report.render(result, sets))
+            io.write_text_atomic(work / "report.html", report.render(result, sets, trend=trend))
         except (PixartError, OSError) as exc:  # a report is a convenience; it must not block a calibration
             log.warning("%s: report not written: %s", work / "report.html", exc)
 
@@ -422,5 +472,6 @@ def history_tail(output: Path, n: int = 5) -> Iterator[str]:
     """Short human lines for the last ``n`` runs (for ``make nightly``)."""
     for h in read_history(output / HISTORY)[-n:]:
         rms = f"{h.rms_px:.3f} px" if h.rms_px is not None else "-"
-        text = f"{h.date} {h.verdict:8s} rms {rms} moved [{', '.join(h.moved)}] {h.run_dir or '-'}"
+        verdict = h.verdict if h.event == "run" else h.event
+        text = f"{h.date} {verdict:8s} rms {rms} moved [{', '.join(h.moved)}] {h.run_dir or '-'}"
         yield text + (f": {h.reason}" if h.reason else "")

@@ -3,7 +3,9 @@
 ``nightly.lock`` is an ``fcntl.flock`` whose content names the holder (:class:`NightlyLock`);
 ``history.jsonl`` gets one line a run, appended with an fsync under the lock (:func:`append_history`,
 :func:`read_history`); ``current`` is a relative symlink to the last accepted run folder, swapped
-atomically (:func:`switch_current`). Used by ``nightly.stage``; layout in docs/nightly_localize.md.
+atomically, with the pointer file ``current.txt`` beside it (:func:`switch_current`). A ``current``
+that names anything but an accepted, validating run folder of this store is never used
+(:func:`current_state`) and is repaired to the last accepted run (:func:`repair_current`). Used by ``nightly.stage``; layout in docs/nightly_localize.md.
 """
 
 from __future__ import annotations
@@ -15,13 +17,14 @@ import logging
 import os
 import socket
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import orjson
 
 from pixart_cli import io
-from pixart_cli.errors import RuntimeFailure
+from pixart_cli.errors import PixartError, RuntimeFailure
 from pixart_cli.models.nightly import HistoryLine
 
 log = logging.getLogger(__name__)
@@ -29,6 +32,9 @@ log = logging.getLogger(__name__)
 HISTORY = "history.jsonl"
 LOCK = "nightly.lock"
 CURRENT = "current"
+CURRENT_FILE = "current.txt"   # the pointer file beside the symlink (filesystems without symlinks)
+RUNS = "runs"
+RUN_LINE = "run.json"          # a run folder's own history line
 
 
 # --------------------------------------------------------------------------------------------------
@@ -185,19 +191,172 @@ def read_history(path: Path) -> list[HistoryLine]:
 
 
 def switch_current(output: Path, run_dir: Path) -> None:
-    """Point ``output/current`` at ``run_dir`` atomically (a relative symlink swapped by os.replace)."""
+    """Point ``output/current`` at ``run_dir`` atomically: a relative symlink swapped in by
+    os.replace, then the pointer file ``current.txt`` (``runs/<stamp>``, atomic) beside it for
+    filesystems without symlinks (there the symlink is skipped with a debug note)."""
     target = os.path.relpath(run_dir, output)
     tmp = output / f".{CURRENT}.{os.getpid()}.tmp"
     with contextlib.suppress(FileNotFoundError):
         os.unlink(tmp)
-    os.symlink(target, tmp)
-    os.replace(tmp, output / CURRENT)
+    link = output / CURRENT
+    try:
+        os.symlink(target, tmp)
+    except OSError as exc:   # no symlinks here (FAT, some SMB shares): the pointer file only
+        log.debug("%s: no symlink (%s); using %s", link, exc.strerror or exc, CURRENT_FILE)
+        if link.is_symlink():
+            os.unlink(link)
+    else:
+        os.replace(tmp, link)
+    io.write_text_atomic(output / CURRENT_FILE, target + "\n")
     io._fsync_dir(output)
 
 
-def current_run(output: Path) -> Path | None:
-    """The run folder ``current`` points at, or None when there is none (or it is dangling)."""
+def current_target(output: Path) -> tuple[str | None, str | None]:
+    """What ``current`` names (the symlink's text, else the pointer file's line) and a problem
+    with the pointer itself (a real file or folder named ``current``), without following it."""
     link = output / CURRENT
-    if not link.exists():
+    if link.is_symlink():
+        return os.readlink(link), None
+    if link.exists():
+        return None, f"{link} is not a symlink"
+    pointer = output / CURRENT_FILE
+    if pointer.is_file():
+        try:
+            text = pointer.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            return None, f"{pointer}: unreadable: {exc}"
+        return (text or None), (None if text else f"{pointer} is empty")
+    return None, None
+
+
+def current_run(output: Path) -> Path | None:
+    """The run folder ``current`` names (symlink, else the pointer file), resolved, or None when
+    there is none or it is dangling. Not checked: :func:`current_state` says whether it is usable."""
+    text, _ = current_target(output)
+    if text is None:
         return None
-    return link.resolve()
+    path = (output / text).resolve()
+    return path if path.exists() else None
+
+
+def check_run(output: Path, run: Path) -> str | None:
+    """Why ``run`` cannot be the current calibration, or None when it can: it must be a folder
+    directly in ``output/runs/`` (after resolving links: nothing outside the store), not a partial
+    one, whose ``run.json`` says accepted and whose ``result.json`` validates and says accepted."""
+    from pixart_cli.models.result import Result
+
+    runs = (output / RUNS).resolve()
+    real = run.resolve()
+    if real.parent != runs:
+        return f"{real} is not a run folder of {runs}"
+    if real.name.startswith(".") or not real.is_dir():
+        return f"{real} is not a published run folder"
+    try:
+        line = io.read_model(real / RUN_LINE, HistoryLine)
+        result = io.read_model(real / "result.json", Result)
+    except PixartError as exc:
+        return str(exc)
+    if line.verdict != "accepted" or line.event != "run":
+        return f"{real / RUN_LINE}: the run was {line.verdict}, not accepted"
+    if result.verdict.status != "accepted":
+        return f"{real / 'result.json'}: verdict {result.verdict.status}, not accepted"
+    return None
+
+
+@dataclass
+class CurrentState:
+    """``current`` as found: the text it names, the run folder (only when usable) and the problem."""
+
+    text: str | None
+    run: Path | None
+    problem: str | None
+
+
+def current_state(output: Path) -> CurrentState:
+    """Whether ``current`` names a usable calibration (:func:`check_run`); a missing one is no
+    problem (a new store), a dangling, foreign or non-accepted one is."""
+    text, problem = current_target(output)
+    if problem is not None or text is None:
+        return CurrentState(text, None, problem)
+    problem = check_run(output, output / text)
+    return CurrentState(text, None if problem else (output / text).resolve(), problem)
+
+
+def run_folders(output: Path) -> list[tuple[Path, HistoryLine | None]]:
+    """Every published run folder (oldest first, by its line's date then name) with its run.json
+    line (None when it has none or it does not validate)."""
+    runs = output / RUNS
+    if not runs.is_dir():
+        return []
+    out = []
+    for folder in runs.iterdir():
+        if folder.name.startswith(".") or folder.is_symlink() or not folder.is_dir():
+            continue
+        try:
+            line: HistoryLine | None = io.read_model(folder / RUN_LINE, HistoryLine)
+        except PixartError:
+            line = None
+        out.append((folder, line))
+    return sorted(out, key=lambda x: (_date_key(x[1]), _name_key(x[0].name)))
+
+
+def _date_key(line: HistoryLine | None) -> str:
+    if line is None:
+        return ""
+    try:
+        return dt.datetime.fromisoformat(line.date.replace("Z", "+00:00")).astimezone(dt.UTC).isoformat()
+    except ValueError:
+        return line.date
+
+
+def _name_key(name: str) -> tuple[str, int]:
+    stamp, sep, k = name.rpartition("-")
+    return (stamp, int(k)) if sep and k.isdigit() and stamp.endswith("Z") else (name, 0)
+
+
+def accepted_runs(output: Path) -> list[Path]:
+    """The run folders usable as the current calibration (:func:`check_run`), oldest first."""
+    return [f for f, line in run_folders(output)
+            if line is not None and line.verdict == "accepted" and check_run(output, f) is None]
+
+
+def repair_current(output: Path) -> str | None:
+    """Make ``current`` usable when it is not (:func:`current_state`): point it at the last
+    accepted, validating run, or remove it when there is none. Returns the note for the history
+    (None: nothing to repair). A real file or folder named ``current`` is refused (RuntimeFailure):
+    it is not ours to delete."""
+    state = current_state(output)
+    if state.problem is None:
+        return None
+    link = output / CURRENT
+    if link.exists() and not link.is_symlink():
+        raise RuntimeFailure(f"{link}: not a symlink (a file or folder put there by hand); move it "
+                             f"away, then `pixart nightly --use RUN` or let the next night set it")
+    what = f"current named {state.text!r}: {state.problem}" if state.text else state.problem
+    good = accepted_runs(output)
+    if good:
+        switch_current(output, good[-1])
+        note = f"{what}; repaired to {os.path.relpath(good[-1], output)}"
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(link)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(output / CURRENT_FILE)
+        io._fsync_dir(output)
+        note = f"{what}; removed (no accepted run to point at)"
+    log.warning("%s: %s", output, note)
+    return note
+
+
+def disk_bytes(path: Path) -> int:
+    """Bytes of the files under ``path`` (sizes, links not followed; 0 when it does not exist)."""
+    if path.is_symlink() or not path.exists():
+        return 0
+    if not path.is_dir():
+        return path.lstat().st_size
+    total = 0
+    for root, dirs, files in os.walk(path):
+        for name in files + [d for d in dirs if os.path.islink(os.path.join(root, d))]:
+            with contextlib.suppress(OSError):
+                total += os.lstat(os.path.join(root, name)).st_size
+    return total

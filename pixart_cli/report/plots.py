@@ -203,3 +203,19 @@ def agreement_figure(spread_mm: np.ndarray, xy: np.ndarray, xy_spread: np.ndarra
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.set(title="localised points", xlabel="x (m)", ylabel="y (m)")
     return to_image(fig, "cross-camera agreement")
+
+
+def trend_figure(name: str, labels: list[str], offset_mm: np.ndarray, sigma_mm: np.ndarray) -> Image:
+    """One camera's position over the last nights relative to the newest calibration (after the
+    rigid alignment of each night onto it): x, y, z offsets (K, 3) mm with 1-sigma bars (K, 3)."""
+    fig = new_figure(6.0, 2.4)
+    ax = fig.subplots()
+    k = np.arange(len(labels))
+    for j, axis in enumerate("xyz"):
+        ax.errorbar(k + (j - 1) * 0.08, offset_mm[:, j], yerr=sigma_mm[:, j], fmt="o-", ms=3, lw=0.8,
+                    capsize=2, color=COLORS[j], label=axis)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xticks(k, labels, rotation=30, ha="right", fontsize=7)
+    ax.set(title=f"{name}: position relative to the newest calibration", ylabel="mm")
+    _legend(ax, fontsize=7, ncols=3)
+    return to_image(fig, f"{name} position trend")

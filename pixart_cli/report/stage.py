@@ -341,13 +341,29 @@ def attach_residuals(result: Result, result_path: str) -> Result:
     return result.model_copy(update={"residuals": rows, "residuals_file": None})
 
 
+def _trend_section(trend: dict[str, list[tuple[str, list[float], list[float]]]]) -> str:
+    from pixart_cli.report import plots
+
+    parts = ["<p>Each camera's position on the last accepted nights, after aligning each night's "
+             "rig onto this calibration (mm, 1-sigma bars: both nights' relative sigmas).</p>"]
+    for name, rows in trend.items():
+        labels = [r[0] for r in rows]
+        off = np.array([r[1] for r in rows], dtype=float).reshape(-1, 3)
+        sig = np.array([r[2] for r in rows], dtype=float).reshape(-1, 3)
+        parts.append(_img(plots.trend_figure(name, labels, off, sig)))
+    return "\n".join(parts)
+
+
 def render(result: Result, sets: Sets | None = None, points: Points | None = None, *,
-           board_height_m: float | None = None, title: str | None = None) -> str:
+           board_height_m: float | None = None, title: str | None = None,
+           trend: dict[str, list[tuple[str, list[float], list[float]]]] | None = None) -> str:
     """The report of ``result`` as one self-contained HTML page (text).
 
     ``sets`` gives image coverage when the result carries no residuals (and cameras per press);
     ``points`` (from ``pixart localize``) adds the cross-camera agreement. ``board_height_m``: plane of
     the footprints, m (default: the job's floor constraint, else the points' plane, else 0.45 m).
+    ``trend`` (from ``pixart nightly``): camera -> [(night, offset xyz mm, sigma xyz mm)], one plot
+    per camera of its position over the last nights.
     """
     from pixart_cli.models.result import image_size
     from pixart_cli.report import plots
@@ -385,5 +401,7 @@ def render(result: Result, sets: Sets | None = None, points: Points | None = Non
                   _correlations(result)]
     if points is not None:
         parts += ["<h2 id='agreement'>Cross-camera agreement</h2>", _agreement_section(points)]
+    if trend:
+        parts += ["<h2 id='trend'>Camera positions over the last nights</h2>", _trend_section(trend)]
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
