@@ -217,3 +217,93 @@ def test_a_knock_hidden_by_the_frame_sigma_is_found_with_the_relative_sigmas() -
     # ... the relative ones (1 mm per solve, 1.4 mm combined) make it ~14 sigma, and only c3
     drifts = compare(_with_frame(old, 0.001, 0.0005), _with_frame(new, 0.001, 0.0005), GATES)
     assert [d.camera for d in drifts if d.moved] == ["c3"] and drifts[3].significance > 10
+
+
+# --------------------------------------------------------------------------------------------------
+# the gate itself: a camera moved by 3.5 and 4.5 combined sigmas, on both sides of drift_sigmas 4
+
+EDGE = NightlyGates(drift_mm=0.0, drift_deg=0.0, drift_sigmas=4.0)   # only the sigma gate decides
+
+
+def _moved_by(k: float, sp: float = 0.002, victim: int = 2,
+              axis: int = 0) -> tuple[list[ResultCamera], list[ResultCamera], float]:
+    """(old, new, combined sigma along the move m): exact rigs up to a frame change, one camera
+    moved by ``k`` combined sigmas sqrt(sp_old^2 + sp_new^2) along ``axis`` (both nights report
+    the same relative sigmas, so the new night's sigma alone is 1/sqrt(2) of the combined one)."""
+    old = _ceiling(3)
+    G = _T(np.array([0.001, -0.002, 0.002]), np.array([0.003, -0.002, 0.001]))
+    new = _apply(G, old)
+    per_axis = np.array([sp, sp, 2 * sp])
+    combined = float(np.hypot(per_axis[axis], per_axis[axis]))
+    d = np.zeros(3)
+    d[axis] = k * combined
+    new[victim][:3, 3] += G[:3, :3] @ d
+    a = [_cam(f"c{i}", T, sp=sp) for i, T in enumerate(old)]
+    b = [_cam(f"c{i}", T, sp=sp) for i, T in enumerate(new)]
+    return a, b, combined
+
+
+@pytest.mark.parametrize("axis", [0, 2])
+def test_a_move_of_4_5_combined_sigmas_is_flagged_with_its_size_and_sigma(axis: int) -> None:
+    """4.5 sigmas: above the gate. A gate 1.41x too loose (e.g. sigmas added instead of combined
+    in quadrature: 2 sp instead of sqrt(2) sp) would make it 3.2 and miss it."""
+    old, new, combined = _moved_by(4.5, axis=axis)
+    drifts = compare(old, new, EDGE)
+    assert [d.camera for d in drifts if d.moved] == ["c2"]
+    d = drifts[2]
+    # the other 8 cameras are exact: the robust fit leaves c2 out and gives its move back whole
+    assert not d.in_alignment and d.significance == pytest.approx(4.5, abs=0.01)
+    assert d.drift_mm == pytest.approx(4.5 * combined * 1000, rel=1e-3)
+    assert d.sigma_mm == pytest.approx(combined * 1000, rel=1e-3)     # sigma along the move
+    assert all(x.significance < 0.01 for x in drifts if x.camera != "c2")
+
+
+@pytest.mark.parametrize("axis", [0, 2])
+def test_a_move_of_3_5_combined_sigmas_is_not_flagged(axis: int) -> None:
+    """3.5 sigmas: below the gate. Judged against the new night's sigma alone (the combined sigma
+    of the two nights replaced by one, 1.41x too strict) it would be 4.95 sigma and flagged."""
+    old, new, combined = _moved_by(3.5, axis=axis)
+    drifts = compare(old, new, EDGE)
+    assert not any(d.moved for d in drifts)
+    # below the gate the camera joins the alignment, which absorbs a little of the move
+    assert 2.5 < drifts[2].significance < 3.6
+
+
+def test_the_combined_sigma_is_what_the_gate_uses() -> None:
+    """The same 3.5-sigma move with the new night 3x more precise than the old one: the combined
+    sigma is then dominated by the old night (sqrt(1 + 1/9) sp_old), still not flagged; a gate
+    using only the new night's sigma would call it ~10 sigma."""
+    old, new, _ = _moved_by(3.5)
+    for cam in new:
+        cam.position_sigma_m = [x / 3 for x in (cam.position_sigma_m or [])]
+    # c2 moved 3.5 * sqrt(2) sp = 4.95 sp; combined sqrt(1 + 1/9) sp = 1.054 sp: 4.7 sigma now
+    drifts = compare(old, new, EDGE)
+    assert [d.camera for d in drifts if d.moved] == ["c2"]
+    assert drifts[2].significance == pytest.approx(3.5 * np.sqrt(2) / np.sqrt(1 + 1 / 9), abs=0.02)
+
+
+def _with_intrinsic(cam: ResultCamera, index: int, delta: float, sigma: float | None) -> ResultCamera:
+    c = cam.model_copy(deep=True)
+    c.params = ["alpha", "beta", "fu", "fv", "u0", "v0"]
+    c.values[index] += delta
+    c.sigma = [sigma] * 6
+    return c
+
+
+@pytest.mark.parametrize("k,flagged", [(3.5, False), (4.5, True)])
+def test_intrinsics_changed_beyond_their_combined_sigma_are_flagged(k: float, flagged: bool) -> None:
+    poses = _ceiling(2)
+    s = 1.5                                             # px, each night
+    old = [_with_intrinsic(_cam(f"c{i}", T), 2, 0.0, s) for i, T in enumerate(poses)]
+    new = [_with_intrinsic(_cam(f"c{i}", T), 2, k * s * np.sqrt(2) if i == 1 else 0.0, s)
+           for i, T in enumerate(poses)]
+    drifts = compare(old, new, GATES)
+    assert drifts[1].intrinsics_changed == (["fu"] if flagged else [])
+    assert drifts[1].intrinsics_significance == pytest.approx(k, abs=0.01)
+    assert all(d.intrinsics_changed == [] and d.intrinsics_significance == 0 for d in drifts
+               if d.camera != "c1")
+    assert not any(d.moved for d in drifts)             # the poses did not change
+    # a held (sigma-less) intrinsic is not judged, however far it moved
+    held = [_with_intrinsic(c, 2, 50.0, None) for c in new]
+    drifts = compare(old, held, GATES)
+    assert all(d.intrinsics_changed == [] and d.intrinsics_significance is None for d in drifts)
