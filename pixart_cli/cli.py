@@ -7,14 +7,13 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 from __future__ import annotations
 
 import importlib
-import logging
-import sys
 import traceback
 from typing import Any
 
 import click
 
 from pixart_cli import __version__
+from pixart_cli.commands.common import global_options, setup_logging
 from pixart_cli.errors import EXIT_RUNTIME, PixartError
 
 # name -> module under pixart_cli.commands; the order is the pipeline's.
@@ -48,6 +47,8 @@ class LazyGroup(click.Group):
             return None
         module = importlib.import_module(f"pixart_cli.commands.{mod}")
         command: click.Command = module.command
+        if not any(p.name == "verbose" for p in command.params):
+            global_options(command)    # -v/-vv/-q after the subcommand too
         return command
 
     def invoke(self, ctx: click.Context) -> Any:
@@ -73,33 +74,20 @@ def _fail(ctx: click.Context, message: str, code: int) -> None:
     ctx.exit(code)
 
 
-def setup_logging(verbosity: int) -> None:
-    """-q -> errors only, default warnings, -v info, -vv debug; one line per record on stderr."""
-    level = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(verbosity, logging.DEBUG)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("pixart: %(levelname)s: %(message)s"))
-    root = logging.getLogger("pixart_cli")
-    root.handlers[:] = [handler]
-    root.setLevel(level)
-    root.propagate = False
-
-
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="pixart")
-@click.option("-v", "--verbose", count=True, help="More output (-v info, -vv debug).")
-@click.option("-q", "--quiet", is_flag=True, help="Only errors (for cron).")
+@global_options
 @click.pass_context
-def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
+def cli(ctx: click.Context) -> None:
     """Calibrate a ceiling array of PixArt IR point cameras from their raw CAN stream.
 
     Pipeline: simulate | capture -> filter -> merge -> job -> solve -> export / report; nightly runs
     it unattended. Exit codes: 0 ok, 1 runtime failure, 2 usage, 3 invalid input, 4 solve failed or
     quality gate not met.
     """
-    verbosity = -1 if quiet else verbose
-    ctx.ensure_object(dict)
-    ctx.obj["verbosity"] = verbosity
-    setup_logging(verbosity)
+    obj = ctx.ensure_object(dict)
+    obj.setdefault("verbosity", 0)     # -v / -q (global_options) have set it already when given
+    setup_logging(obj["verbosity"])
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -23,6 +23,46 @@ def output_option(help_text: str = "Output file ('-' for stdout).") -> Callable[
                         help=help_text)
 
 
+def setup_logging(verbosity: int) -> None:
+    """-q -> errors only, default warnings, -v info, -vv debug; one line per record on stderr."""
+    import logging
+
+    level = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(verbosity, logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("pixart: %(levelname)s: %(message)s"))
+    root = logging.getLogger("pixart_cli")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
+def _add_verbose(ctx: click.Context, param: click.Parameter, value: int) -> None:
+    if value:
+        obj = ctx.find_root().ensure_object(dict)
+        if obj.get("verbosity", 0) >= 0:       # -q anywhere wins: cron asked for errors only
+            obj["verbosity"] = obj.get("verbosity", 0) + value
+        setup_logging(obj["verbosity"])
+
+
+def _set_quiet(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    if value:
+        obj = ctx.find_root().ensure_object(dict)
+        obj["verbosity"] = -1
+        setup_logging(-1)
+
+
+def global_options(f: F) -> F:
+    """``-v/--verbose`` (count) and ``-q/--quiet``, accepted by the group and by every subcommand, so
+    ``pixart -v solve J -o r.json`` and ``pixart solve J -o r.json -v`` mean the same. The level lives
+    in the root context's ``obj["verbosity"]`` (read it with :func:`verbosity`); counts given at both
+    places add up, and ``-q`` anywhere means quiet."""
+    f = click.option("-q", "--quiet", is_flag=True, expose_value=False, callback=_set_quiet,
+                     help="Only errors (for cron).")(f)
+    f = click.option("-v", "--verbose", count=True, expose_value=False, callback=_add_verbose,
+                     help="More output (-v info, -vv debug).")(f)
+    return f
+
+
 def verbosity(ctx: click.Context | None = None) -> int:
     """The group's -v/-q level (-1 quiet, 0 default, 1 info, 2 debug)."""
     ctx = ctx or click.get_current_context()

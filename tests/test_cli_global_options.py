@@ -1,0 +1,60 @@
+"""-v / -vv / -q are accepted before and after the subcommand (issue 11 item 4): the README and
+``solve --help`` tell users to add ``-v``, and they add it at the end of the line."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pixart_cli.cli import COMMANDS
+from tests.conftest import SAMPLES, run_cli
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    work = tmp_path_factory.mktemp("gopts")
+    for name in ("job.json", "job_data.json"):
+        shutil.copy(SAMPLES / "out" / name, work / name)
+    return work / "job.json"
+
+
+def _solve(job: Path, before: list[str], after: list[str]) -> str:
+    out = job.parent / "r.json"
+    res = run_cli([*before, "solve", job, "-o", out, "--max-rms", "1", *after])
+    assert out.exists()
+    return res.stderr
+
+
+def test_verbose_after_the_subcommand_equals_before(job: Path) -> None:
+    plain = _solve(job, [], [])
+    before = _solve(job, ["-v"], [])
+    after = _solve(job, [], ["-v"])
+    assert plain.count("\n") == 1 and plain.startswith("solve: ")     # the one summary line
+    # -v adds the visgeom-style summary, in both places alike (only the timings differ)
+    assert after.count("\n") > plain.count("\n") + 3
+    assert before.count("\n") == after.count("\n")
+    def shape(text: str) -> list[str]:
+        return [re.sub(r"[0-9.]+ s\b", "T s", line) for line in text.splitlines()]
+    assert shape(before) == shape(after)
+
+
+def test_quiet_after_the_subcommand(job: Path) -> None:
+    assert _solve(job, [], ["-q"]) == ""
+    assert _solve(job, ["-q"], []) == ""
+    assert _solve(job, ["-q"], ["-v"]) == ""      # -q anywhere wins (cron)
+
+
+def test_vv_counts_across_both_places(job: Path) -> None:
+    """-v before and -v after add up to -vv (debug): at least what -vv alone prints."""
+    split = _solve(job, ["-v"], ["-v"])
+    both = _solve(job, [], ["-vv"])
+    assert split.count("\n") == both.count("\n") >= _solve(job, [], ["-v"]).count("\n")
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_subcommand_lists_the_global_options(name: str) -> None:
+    text = run_cli([name, "--help"]).output
+    assert "-v, --verbose" in text and "-q, --quiet" in text, name
