@@ -60,9 +60,10 @@ def test_visgeom_export_re_solves_to_the_same_result(tmp_path: Path) -> None:
     first = json.loads((tmp_path / "first.json").read_text())
     seq = next(t for t in job["transformations"] if not t["global"])
     solved = {p["press"] for p in first["board_poses"]}
-    # every press the solve used has its value, the others null ("not solved, initialise")
-    assert seq["prior"] is True
-    assert {k for k, v in enumerate(seq["value"]) if v is not None} == solved
+    # every press the solve used has its value; the others a start value listed in ``unused``
+    # ("not solved, initialise"; no null, which the real visgeom cannot read)
+    assert seq["prior"] is True and None not in seq["value"]
+    assert set(range(len(seq["value"]))) - set(seq.get("unused", [])) == solved
     # the priors keep the original means (the rig's guesses), not the solved values
     orig = json.loads((src / "job.json").read_text())
     for t, o in zip(job["transformations"], orig["transformations"], strict=True):

@@ -144,9 +144,14 @@ def test_job_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
     assert "valid visgeom job" in out.output
     job = json.loads((sub / "job.json").read_text())
     data = json.loads((sub / "job_data.json").read_text())
-    # one entry per press; every observation of the sets is in it, unseen LEDs as null
+    # one entry per press in every data file; every observation of the sets in one of them (those
+    # with unseen LEDs in blocks and files of their own, docs/visgeom.md), no null anywhere
     assert len(data) == 50
-    assert sum(len(f) for f in data) == len(sets.observations)
+    files = {b["data_file"] for b in job["data"]}
+    tables = [json.loads((sub / n).read_text()) for n in files]
+    assert all(len(t) == 50 for t in tables)
+    assert sum(len(f) for t in tables for f in t) == len(sets.observations)
+    assert "null" not in (sub / "job.json").read_text() + "".join((sub / n).read_text() for n in files)
     assert {b["camera"] for b in job["data"]} == {c.name for c in rig.cameras}
     # the data file is found beside the job, whatever the working directory
     monkeypatch.chdir(tmp_path)

@@ -46,6 +46,10 @@ class Transformation(Strict):
     height_m: float | None = Field(
         None, description="extension, sequences only: every pose lies flat at this height (z) of the "
         "output frame, 3 DoF [x, y, theta] each (board on the floor-riding robot)")
+    unused: list[int] | None = Field(
+        None, description="extension, sequences only: indices whose value is only a start (not solved; "
+        "pixart solve initialises them from the data, as for null; written instead of null so that "
+        "visgeom can read the value list)")
 
     @field_validator("prior_sigma_m", "prior_sigma_rad")
     @classmethod
@@ -67,7 +71,7 @@ class JobCamera(Strict):
     value: list[float] = Field(description="intrinsics in the model's parameter order")
     fixed: list[str] = Field(default_factory=list, description="extension: parameter names held fixed")
     values_sigma: list[float | None] | None = Field(
-        None, description="extension: soft prior sigma per intrinsic (null = no prior), prior mean = value")
+        None, description="extension: soft prior sigma per intrinsic (null or 0 = no prior), prior mean = value")
     prior_value: list[float] | None = Field(
         None, description="extension: mean of the values_sigma prior when it differs from 'value' "
         "(a solved job keeps the original prior)")
@@ -131,6 +135,13 @@ class IrDataBlock(_ObsBlockBase):
     image_height: int | None = Field(None, gt=0, description="image height, px")
 
 
+class PixartIrDataBlock(IrDataBlock):
+    """Extension: an ir_data block visgeom skips (it ignores block types it does not know) and
+    pixart reads as ir_data: observations whose board pose visgeom cannot start (docs/visgeom.md)."""
+
+    type: Literal["pixart_ir_data"]  # type: ignore[assignment]
+
+
 class TransformationPriorBlock(Strict):
     """A soft prior on a transformation's initial value."""
 
@@ -138,6 +149,10 @@ class TransformationPriorBlock(Strict):
     transform: str = Field(description="a declared global transformation")
     stiffness: Annotated[list[float], Field(min_length=6, max_length=6)] = Field(
         description="[tx, ty, tz, rx, ry, rz] weights, ~1/sigma (pixel-equivalent)")
+    weighting: Literal["visgeom", "log"] | None = Field(
+        None, description="extension: 'visgeom' (default) weights the translation error and "
+        "J_l(r_p) log(R R_p^T) per output axis as visgeom does; 'log' whitens log(R_p^T R) per axis of "
+        "the prior's own frame (docs/job_solve.md)")
 
 
 class OtherBlock(Strict):
@@ -149,7 +164,7 @@ class OtherBlock(Strict):
     type: Literal["odometry"]
 
 
-DataBlock = Annotated[ImagesBlock | IrDataBlock | TransformationPriorBlock | OtherBlock,
+DataBlock = Annotated[ImagesBlock | IrDataBlock | PixartIrDataBlock | TransformationPriorBlock | OtherBlock,
                       Field(discriminator="type")]
 
 
@@ -163,6 +178,8 @@ class Job(Strict):
         None, description="extension: robust loss on each point's whitened residual norm")
     loss_scale: float | None = Field(None, gt=0, description="extension: loss scale, sigmas")
     comment: str | None = Field(None, description="extension: free text")
+    notes: list[str] | None = Field(None, description="extension: what the writer changed or moved for "
+                                    "visgeom (e.g. observations in pixart_ir_data blocks), one line each")
     reference_frame: str | None = Field(None, description="extension: what the reference frame is")
 
 

@@ -74,7 +74,7 @@ def build_problem(pj: ParsedJob, values: list[np.ndarray], fixed: list[np.ndarra
                     pmap[name] = len(pvars)
                     pvars.append(PoseVar(name, poses[name].copy(), spec.constant,
                                          None if spec.prior_T is None else spec.prior_T.copy(),
-                                         spec.sigma_m, spec.sigma_rad))
+                                         spec.sigma_m, spec.sigma_rad, spec.prior_rot_weight))
                 chain.append(Link("pose", pmap[name], direct))
         rows = np.flatnonzero(keep)
         blocks.append(ObsBlock(cmap[b.camera], chain, smap[b.seq], b.frame[rows].copy(), b.point[rows].copy(),

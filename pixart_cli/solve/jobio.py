@@ -22,7 +22,7 @@ from pixart_cli.solve.specs import BlockSpec, CamSpec, ParsedJob, PoseSpec, SeqS
 log = logging.getLogger(__name__)
 
 DEFAULT_LOSS = "huber"   # when the job names none (visgeom has no robust loss; linear is selectable)
-KNOWN_BLOCKS = ("images", "ir_data", "transformation_prior")
+KNOWN_BLOCKS = ("images", "ir_data", "pixart_ir_data", "transformation_prior")
 UNSUPPORTED_BLOCKS = ("odometry",)
 
 
@@ -65,7 +65,7 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
             _apply_prior_block(blk, poses, f"{name}: data[{i}]")
     blocks: list[BlockSpec] = []
     for i, blk in enumerate(job.data):
-        if isinstance(blk, ImagesBlock | IrDataBlock):
+        if isinstance(blk, ImagesBlock | IrDataBlock):   # PixartIrDataBlock is an IrDataBlock
             where = f"{name}: data[{i}]"
             if blk.camera not in cam_index:
                 raise InvalidInput(f"{where}.camera: unknown camera {blk.camera!r}")
@@ -113,7 +113,8 @@ def _cameras(job: Job, name: str) -> list[CamSpec]:
             if len(c.values_sigma) != meta.n_params:
                 raise InvalidInput(f"{where}.values_sigma: expected {meta.n_params} entries, "
                                    f"got {len(c.values_sigma)}")
-            prior = np.array([np.nan if s is None else s for s in c.values_sigma], dtype=float)
+            # null or 0: no prior (0 is what a job for visgeom writes, which allows no null)
+            prior = np.array([np.nan if s is None or s == 0 else s for s in c.values_sigma], dtype=float)
             if np.any(prior[np.isfinite(prior)] <= 0):
                 raise InvalidInput(f"{where}.values_sigma: sigmas must be > 0")
         mean = None
@@ -149,6 +150,8 @@ def _transformations(job: Job, name: str) -> tuple[dict[str, PoseSpec], dict[str
             spec = PoseSpec(t.name, T, t.constant, fmt=len(t.value) if t.value else 6)
             if t.prior_value is not None:
                 spec.prior_value_T = _transform(t.prior_value, f"{where}.prior_value")
+            lit = t.prior_value if t.prior_value is not None else t.value
+            spec.prior_literal = [float(x) for x in lit] if lit else None  # type: ignore[arg-type, union-attr]
             sm, sr = _sigma3(t.prior_sigma_m), _sigma3(t.prior_sigma_rad)
             if sm is not None or sr is not None:
                 mean = t.prior_value if t.prior_value is not None else t.value
@@ -165,8 +168,9 @@ def _transformations(job: Job, name: str) -> tuple[dict[str, PoseSpec], dict[str
                 items = t.value if all(v is None or isinstance(v, list) for v in t.value) else None
                 if items is None:
                     raise InvalidInput(f"{where}.value: a sequence takes a list of values, one per index")
+                unused = set(t.unused or [])
                 for k, v in enumerate(items):
-                    if v is None:   # extension: not solved, initialise from the data
+                    if v is None or k in unused:   # extension: not solved, initialise from the data
                         if t.constant:
                             raise InvalidInput(f"{where}.value[{k}]: a constant sequence needs every "
                                                "value (null = initialise)")
@@ -193,6 +197,18 @@ def _apply_prior_block(blk: TransformationPriorBlock, poses: dict[str, PoseSpec]
         sig = np.where(stiff > 0, 1.0 / np.where(stiff > 0, stiff, 1.0), np.inf)
     spec.prior_T = (spec.T if spec.prior_value_T is None else spec.prior_value_T).copy()
     spec.sigma_m, spec.sigma_rad = sig[:3], sig[3:]
+    if (blk.weighting or "visgeom") == "visgeom":
+        spec.prior_rot_weight = geometry.so3_left_jacobian(prior_rotvec(spec.prior_literal, spec.prior_T))
+
+
+def prior_rotvec(literal: list[float] | None, T: np.ndarray) -> np.ndarray:
+    """The prior's rotation vector as visgeom reads it: the written one for 6 numbers, (0, 0, theta)
+    for [x, y, theta], the principal one of the rotation otherwise (quaternion, 3x4 matrix)."""
+    if literal is not None and len(literal) == 6:
+        return np.asarray(literal[3:], dtype=float)
+    if literal is not None and len(literal) == 3:
+        return np.array([0.0, 0.0, float(literal[2])])
+    return geometry.matrix_to_rotvec(T[:3, :3])
 
 
 def _chain(links: list[Any], poses: dict[str, PoseSpec], seqs: dict[str, SeqSpec],
@@ -264,8 +280,9 @@ def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict
                         or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
                     raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
                 s = stderr[k] if stderr is not None else None
-                if s is not None and not (isinstance(s, int | float) and s > 0):
-                    raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0 or null")
+                if s is not None and not (isinstance(s, int | float) and s >= 0):
+                    raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
+                s = s or None   # 0: unknown (jobs written for visgeom have no null)
                 fr.append(f)
                 pt.append(k)
                 uv.append(p)

@@ -40,6 +40,8 @@ class PoseSpec:
     sigma_rad: np.ndarray | None = None
     fmt: int = 6
     prior_value_T: np.ndarray | None = None   # ``prior_value``: the mean of any soft prior
+    prior_literal: list[float] | None = None  # the prior mean as written (prior_value or value)
+    prior_rot_weight: np.ndarray | None = None  # (3,3) visgeom's weighting (transformation_prior)
 
 
 @dataclass

@@ -239,7 +239,8 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
     (:func:`noise_scale`), or over the
     pixels it observed the held solve's projections moved by more than MAX_BIAS of their sigmas
     from the free solve's, or the free projections' variance exceeds MAX_VAR_RATIO times the held
-    ones' (the direction is not flat in the image). Sets ``bias`` / ``var_ratio`` /
+    ones' (the direction is not flat in the image); for EUCM beta the chi-square alone decides
+    (the projection figures are kept for the report). Sets ``bias`` / ``var_ratio`` /
     ``chi2_rise`` / ``chi2_limit`` and ``decided_by`` (the first failed test, "none") of the holds."""
     c0, c1 = camera_chi2(before, before, after), camera_chi2(after, before, after)
     s2 = noise_scale(before)
@@ -253,7 +254,11 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
         tests = (("chi2", rise > CHI2_PER_HOLD * len(hs)),
                  ("projection_bias", bool(np.isfinite(bias) and bias > MAX_BIAS)),
                  ("variance_ratio", bool(np.isfinite(ratio) and ratio > MAX_VAR_RATIO)))
-        failed = [name for name, bad in tests if bad]
+        # EUCM beta (only alpha*beta looks determined): the cost decides. Its free solve often sits
+        # far along the alpha-beta valley (beta sigma 10-30 on the lab), where the projection
+        # figures compare two equally good fits; they are reported, not used.
+        deciding = tests[:1] if all(h.source == "eucm_alpha_beta" for h in hs) else tests
+        failed = [name for name, bad in deciding if bad]
         for h in hs:
             h.bias, h.var_ratio = _finite(bias), _finite(ratio)
             h.chi2_rise, h.chi2_limit = _finite(rise), CHI2_PER_HOLD * len(hs)
