@@ -26,7 +26,8 @@ from pixart_cli.solve import diagnose, weak
 from pixart_cli.solve import relative as relmod
 from pixart_cli.solve.build import Mapping
 from pixart_cli.solve.jobio import ParsedJob
-from pixart_cli.solve.poses import camera_poses, relative
+from pixart_cli.solve import locsigma
+from pixart_cli.solve.poses import camera_poses, floor_anchored, relative
 from pixart_cli.solver import Problem, Solution
 
 log = logging.getLogger(__name__)
@@ -160,6 +161,10 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
             definition=relmod.DEFINITION, removed=list(rel.removed), length_scale_m=float(rel.ell),
             cameras=list(rel.names)))
     result.job = _solved_job(pj, problem, mp)
+    loc = locsigma.table(pj, sol, poses, {k: problem.cameras[pk].values for k, pk in mp.cam.items()},
+                         floor_anchored(pj))
+    if loc is not None:
+        result.extra["frame"], result.extra["localisation"] = loc["frame"], loc
     return result
 
 

@@ -1,0 +1,316 @@
+"""Predicted localisation uncertainty of an LED at a known height (issue 14, docs/plan.md).
+
+One camera localises an LED at height ``h`` where its pixel's ray meets the plane z = h. An error
+``d theta`` of the calibration (the camera's intrinsics and its pose ``T_ref_cam``, left
+perturbation ``t <- t + dt``, ``R <- Exp(dr) R`` in reference axes, as the solver's covariance)
+moves that point on the plane by ``J d theta``; a pixel error ``d uv`` by ``J_uv d uv``. With the
+calibration covariance ``C`` (gauge-free: the common x, y, yaw of the whole rig removed, which the
+floor cannot fix) and a pixel noise ``s`` px per coordinate:
+
+    Sigma_xy = J C J^T + s^2 J_uv J_uv^T,    sigma = sqrt(trace Sigma_xy)   (RMS horizontal error)
+
+A camera pair triangulates the LED (the point closest to both rays, height free); its Jacobians are
+taken the same way over both cameras' parameters. All Jacobians are central differences of the
+exact unprojection (no linearised camera model), vectorised over the points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pixart_cli import cameras, geometry
+
+Array = np.ndarray
+
+
+@dataclass
+class LocCamera:
+    """One camera as the localisation sees it: model name, intrinsics (P,), T_ref_cam (4, 4),
+    image size (px), and ``free`` (P,) bool: intrinsics the covariance covers."""
+
+    name: str
+    model: str
+    values: Array
+    T: Array
+    width: int
+    height: int
+
+    @property
+    def n(self) -> int:
+        """Parameters per camera in a covariance block: intrinsics then the pose (6)."""
+        return len(self.values) + 6
+
+
+def _perturbed(cam: LocCamera, k: int, step: float) -> tuple[Array, Array]:
+    """(values, T) of ``cam`` with parameter ``k`` (intrinsics, then dt, dr) moved by ``step``."""
+    v, T = cam.values.copy(), cam.T.copy()
+    P = len(v)
+    if k < P:
+        v[k] += step
+    elif k < P + 3:
+        T[k - P, 3] += step
+    else:
+        dr = np.zeros(3)
+        dr[k - P - 3] = step
+        T[:3, :3] = geometry.rotvec_to_matrix(dr) @ T[:3, :3]
+    return v, T
+
+
+def _steps(cam: LocCamera) -> Array:
+    return np.r_[1e-5 * np.maximum(np.abs(cam.values), 1.0), np.full(3, 1e-5), np.full(3, 1e-6)]
+
+
+def project(cam: LocCamera, X: Array) -> tuple[Array, Array]:
+    """Pixels (N, 2) of reference-frame points X (N, 3) and a mask: projectable, in the image."""
+    T_cam_ref = geometry.invert(cam.T)
+    Xc = X @ T_cam_ref[:3, :3].T + T_cam_ref[:3, 3]
+    uv, ok = cameras.get(cam.model).project(cam.values, Xc)
+    ok &= (Xc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1)
+    ok &= (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1)
+    return uv, ok
+
+
+def rays(model: str, values: Array, T: Array, uv: Array) -> tuple[Array, Array]:
+    """Reference-frame ray centre (3,) and unit directions (N, 3) of pixels uv (N, 2)."""
+    d, _ = cameras.get(model).unproject(values, uv)
+    return T[:3, 3], d @ T[:3, :3].T
+
+
+def _plane(c: Array, d: Array, h: float) -> Array:
+    s = (h - c[2]) / np.where(np.abs(d[:, 2]) > 1e-12, d[:, 2], 1e-12)
+    return c[:2] + s[:, None] * d[:, :2]
+
+
+def plane_jacobians(cam: LocCamera, uv: Array, h: float) -> tuple[Array, Array]:
+    """d(x, y)/d(theta) (N, 2, P+6) and d(x, y)/d(uv) (N, 2, 2) of the plane hit at height h."""
+    N = len(uv)
+    J = np.zeros((N, 2, cam.n))
+    for k, e in enumerate(_steps(cam)):
+        vp, Tp = _perturbed(cam, k, e)
+        vm, Tm = _perturbed(cam, k, -e)
+        J[:, :, k] = (_plane(*rays(cam.model, vp, Tp, uv), h) - _plane(*rays(cam.model, vm, Tm, uv), h)) / (2 * e)
+    Ju = np.zeros((N, 2, 2))
+    for a in range(2):
+        du = np.zeros(2)
+        du[a] = 1e-3
+        hp = _plane(*rays(cam.model, cam.values, cam.T, uv + du), h)
+        hm = _plane(*rays(cam.model, cam.values, cam.T, uv - du), h)
+        Ju[:, :, a] = (hp - hm) / 2e-3
+    return J, Ju
+
+
+def _closest(c1: Array, d1: Array, c2: Array, d2: Array) -> Array:
+    """x, y (N, 2) of the midpoint of closest approach of rays (c1, d1[n]) and (c2, d2[n])."""
+    w = c1 - c2
+    b = np.einsum("ij,ij->i", d1, d2)
+    dd, e = d1 @ w, d2 @ w
+    den = np.maximum(1.0 - b * b, 1e-12)
+    s = (b * e - dd) / den
+    t = (e - b * dd) / den
+    return 0.5 * ((c1 + s[:, None] * d1) + (c2 + t[:, None] * d2))[:, :2]
+
+
+def pair_jacobians(a: LocCamera, b: LocCamera, uva: Array, uvb: Array) -> tuple[Array, Array]:
+    """d(x, y)/d(theta_a, theta_b) (N, 2, na+nb) and d(x, y)/d(uv_a, uv_b) (N, 2, 4) of the
+    triangulated point."""
+    N = len(uva)
+    J = np.zeros((N, 2, a.n + b.n))
+    ra, rb = rays(a.model, a.values, a.T, uva), rays(b.model, b.values, b.T, uvb)
+    for k, e in enumerate(_steps(a)):
+        p = _closest(*rays(a.model, *_perturbed(a, k, e), uva), *rb)
+        m = _closest(*rays(a.model, *_perturbed(a, k, -e), uva), *rb)
+        J[:, :, k] = (p - m) / (2 * e)
+    for k, e in enumerate(_steps(b)):
+        p = _closest(*ra, *rays(b.model, *_perturbed(b, k, e), uvb))
+        m = _closest(*ra, *rays(b.model, *_perturbed(b, k, -e), uvb))
+        J[:, :, a.n + k] = (p - m) / (2 * e)
+    Ju = np.zeros((N, 2, 4))
+    for j in range(4):
+        du = np.zeros(2)
+        du[j % 2] = 1e-3
+        if j < 2:
+            p = _closest(*rays(a.model, a.values, a.T, uva + du), *rb)
+            m = _closest(*rays(a.model, a.values, a.T, uva - du), *rb)
+        else:
+            p = _closest(*ra, *rays(b.model, b.values, b.T, uvb + du))
+            m = _closest(*ra, *rays(b.model, b.values, b.T, uvb - du))
+        Ju[:, :, j] = (p - m) / 2e-3
+    return J, Ju
+
+
+def sigma_mm(J: Array, C: Array, Ju: Array | None = None, noise_px: float = 0.0) -> Array:
+    """RMS horizontal error (N,) mm: sqrt(trace(J C J^T + s^2 Ju Ju^T))."""
+    v = np.einsum("nak,kl,nal->n", J, C, J)
+    if Ju is not None and noise_px > 0:
+        v = v + noise_px ** 2 * np.einsum("nak,nak->n", Ju, Ju)
+    return 1000.0 * np.sqrt(np.clip(v, 0.0, None))
+
+
+def offsets(cams: list[LocCamera]) -> list[int]:
+    """Start of each camera's block (intrinsics, pose) in the joint covariance."""
+    out, k = [], 0
+    for c in cams:
+        out.append(k)
+        k += c.n
+    return out
+
+
+def floor_grid(cams: list[LocCamera], h: float, step_m: float) -> Array:
+    """Grid points (G, 3) at height h over the bounding box of the cameras' footprints."""
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for c in cams:
+        w, ht = c.width - 1, c.height - 1
+        uv = np.array([[0, 0], [w, 0], [w, ht], [0, ht], [w / 2, 0], [w, ht / 2], [w / 2, ht], [0, ht / 2]],
+                      dtype=float)
+        hit = _plane(*rays(c.model, c.values, c.T, uv), h)
+        lo, hi = np.minimum(lo, hit.min(0)), np.maximum(hi, hit.max(0))
+    xs = np.arange(lo[0], hi[0] + step_m / 2, step_m)
+    ys = np.arange(lo[1], hi[1] + step_m / 2, step_m)
+    gx, gy = np.meshgrid(xs, ys)
+    return np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, h)]
+
+
+@dataclass
+class HeightMap:
+    """Sigmas over the grid at one height: ``grid`` (G, 3); ``single`` (C, G) mm per camera (nan
+    where unseen), ``pair`` (G,) mm of the best pair (nan where fewer than two cameras see it)."""
+
+    height_m: float
+    grid: Array
+    single: Array
+    pair: Array
+
+
+def _rigid2(xy: Array, centre: Array) -> Array:
+    """(N, 2, 3) how points xy (N, 2) move under a small x, y, yaw motion about ``centre``."""
+    B = np.zeros((len(xy), 2, 3))
+    B[:, 0, 0] = B[:, 1, 1] = 1.0
+    B[:, 0, 2] = -(xy[:, 1] - centre[1])
+    B[:, 1, 2] = xy[:, 0] - centre[0]
+    return B
+
+
+def aligned_jacobians(cams: list[LocCamera], grid: Array, h: float
+                      ) -> tuple[list[tuple[Array, Array, Array]], Array, Array]:
+    """Per camera (mask (G,), J (M, 2, n) over the joint layout, Ju (M, 2, 2)) of the plane hits
+    of the grid points it sees, after removing the best x, y, yaw alignment of all those hits
+    (pooled, equal weights) to the truth; and (M_align (3, n), centre (2,)) to align other points."""
+    off = offsets(cams)
+    n = off[-1] + cams[-1].n
+    parts = []
+    for i, c in enumerate(cams):
+        uv, ok = project(c, grid)
+        J = np.zeros((int(ok.sum()), 2, n))
+        Ju = np.zeros((int(ok.sum()), 2, 2))
+        if ok.any():
+            Jc, Ju = plane_jacobians(c, uv[ok], h)
+            J[:, :, off[i]:off[i] + c.n] = Jc
+        parts.append((ok, J, Ju))
+    allxy = np.concatenate([grid[ok, :2] for ok, _, _ in parts])
+    centre = allxy.mean(0) if len(allxy) else np.zeros(2)
+    B = _rigid2(allxy, centre).reshape(-1, 3)
+    Jall = np.concatenate([J for _, J, _ in parts]).reshape(-1, n)
+    M = np.linalg.lstsq(B.T @ B, B.T @ Jall, rcond=None)[0] if len(B) else np.zeros((3, n))
+    out = []
+    for ok, J, Ju in parts:
+        out.append((ok, J - _rigid2(grid[ok, :2], centre) @ M, Ju))
+    return out, M, centre
+
+
+def align_point_jacobian(J: Array, xy: Array, M: Array, centre: Array) -> Array:
+    """J (N, 2, n) of points xy (N, 2) after the alignment ``M`` of :func:`aligned_jacobians`."""
+    return J - _rigid2(xy, centre) @ M
+
+
+def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
+               noise_px: float = 0.0, pairs: bool = True, align: bool = True) -> HeightMap:
+    """The sigma map at height h for the joint covariance ``C`` (layout of ``offsets``). ``align``:
+    errors after the best x, y, yaw alignment of the single-camera hits over the seen floor (the
+    motions the floor cannot fix); otherwise ``C`` must already be gauge-free."""
+    grid = floor_grid(cams, h, step_m)
+    off = offsets(cams)
+    single = np.full((len(cams), len(grid)), np.nan)
+    seen: list[tuple[Array, Array]] = []
+    if align:
+        parts, M, centre = aligned_jacobians(cams, grid, h)
+        for i, (ok, J, Ju) in enumerate(parts):
+            seen.append((project(cams[i], grid)[0], ok))
+            if ok.any():
+                single[i, ok] = sigma_mm(J, C, Ju, noise_px)
+    for i, c in enumerate(cams if not align else []):
+        uv, ok = project(c, grid)
+        seen.append((uv, ok))
+        if ok.any():
+            J, Ju = plane_jacobians(c, uv[ok], h)
+            Ci = C[off[i]:off[i] + c.n, off[i]:off[i] + c.n]
+            single[i, ok] = sigma_mm(J, Ci, Ju, noise_px)
+    pair = np.full(len(grid), np.nan)
+    if pairs:
+        for i in range(len(cams)):
+            for j in range(i + 1, len(cams)):
+                ok = seen[i][1] & seen[j][1]
+                if not ok.any():
+                    continue
+                Jp, Ju = pair_jacobians(cams[i], cams[j], seen[i][0][ok], seen[j][0][ok])
+                idx = np.r_[np.arange(off[i], off[i] + cams[i].n), np.arange(off[j], off[j] + cams[j].n)]
+                J = np.zeros((len(Jp), 2, C.shape[0]))
+                J[:, :, idx] = Jp
+                if align:
+                    J = align_point_jacobian(J, grid[ok, :2], M, centre)
+                s = sigma_mm(J, C, Ju, noise_px)
+                cur = pair[ok]
+                pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
+    return HeightMap(h, grid, single, pair)
+
+
+def stats(values: Array) -> dict[str, float | int | None]:
+    """n, p50, p95, max (mm, rounded) of the finite values."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"n": 0, "p50_mm": None, "p95_mm": None, "max_mm": None}
+    return {"n": int(len(v)), "p50_mm": round(float(np.median(v)), 4),
+            "p95_mm": round(float(np.percentile(v, 95)), 4), "max_mm": round(float(v.max()), 4)}
+
+
+def gauge_basis(cams: list[LocCamera], removed: tuple[str, ...]) -> tuple[Array, Array]:
+    """(G (n, d), w (n,)): how the joint layout moves under the ``removed`` rigid motions of the
+    whole rig about the cameras' centroid, and the alignment metric."""
+    p = np.array([c.T[:3, 3] for c in cams])
+    q = p - p.mean(0)
+    ell = max(float(np.sqrt(np.mean(np.sum(q ** 2, axis=1)))), 0.01) if len(p) > 1 else 1.0
+    comps = ("tx", "ty", "tz", "rx", "ry", "rz")
+    off = offsets(cams)
+    n = off[-1] + cams[-1].n
+    G = np.zeros((n, 6))
+    w = np.zeros(n)
+    for i, c in enumerate(cams):
+        P = len(c.values)
+        x, y, z = q[i]
+        r = off[i] + P
+        G[r:r + 3, :3] = np.eye(3)
+        G[r:r + 3, 3:] = -np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        G[r + 3:r + 6, 3:] = np.eye(3)
+        w[r:r + 3] = 1.0
+        w[r + 3:r + 6] = ell * ell
+    return G[:, [comps.index(k) for k in removed]], w
+
+
+def frame_covariance(cams: list[LocCamera], C: Array, removed: tuple[str, ...]) -> Array:
+    """(d, d) covariance of the rig's best-fit rigid motion in the ``removed`` components: how
+    well the frame itself (its x, y, yaw, ...) is pinned by what anchors it."""
+    G, w = gauge_basis(cams, removed)
+    GW = G.T * w
+    A = np.linalg.lstsq(GW @ G, GW, rcond=None)[0]
+    return A @ C @ A.T
+
+
+def gauge_map(cams: list[LocCamera], removed: tuple[str, ...] = ("tx", "ty", "rz")) -> Array:
+    """(n, n) ``I - P`` on the joint layout: what is left of a calibration error after the best
+    alignment of the camera poses by the ``removed`` rigid motions (intrinsics untouched; metric and
+    basis of solve/relative.py: positions in m, rotations weighed at the rig's size)."""
+    G, w = gauge_basis(cams, removed)
+    GW = G.T * w
+    return np.eye(len(w)) - G @ np.linalg.lstsq(GW @ G, GW, rcond=None)[0]
