@@ -70,6 +70,10 @@ class RobotFilter:
         P += _Q_SHAPE[0] * dt ** 4 / 4 + _Q_SHAPE[1] * dt ** 3 / 2 + _Q_SHAPE[2] * dt ** 2
         return s, P
 
+    def take(self, t: float, s: Array, P: Array) -> None:
+        """Adopt a prediction made by :meth:`predicted` for ``t``."""
+        self.t, self.s, self.P = t, s, P
+
     def predict(self, t: float) -> None:
         if t > self.t:
             self.s, self.P = self.predicted(t)
@@ -79,7 +83,10 @@ class RobotFilter:
     def led_positions(s: Array, offsets: Array) -> Array:
         """(L, 2) plane positions of the LEDs for state ``s``."""
         c, sn = math.cos(s[2]), math.sin(s[2])
-        return np.stack([s[0] + offsets * c, s[1] + offsets * sn], axis=1)
+        out = np.empty((len(offsets), 2))
+        out[:, 0] = s[0] + offsets * c
+        out[:, 1] = s[1] + offsets * sn
+        return out
 
     def update_leds(self, offsets: Array, z: Array, sigma: Array) -> None:
         """Fuse LED sightings: offsets (K,) m, positions z (K, 2) m, isotropic sigmas (K,) m."""
@@ -129,11 +136,12 @@ class RobotFilter:
         self.P[5, 5] = 2.0 ** 2
 
     def _update(self, innov: Array, H: Array, R: Array) -> None:
-        S = H @ self.P @ H.T + R
-        Kg = np.linalg.solve(S, H @ self.P).T
+        PHt = self.P @ H.T
+        S = H @ PHt + R
+        Kg = np.linalg.solve(S, PHt.T).T
         self.s = self.s + Kg @ innov
-        IKH = np.eye(6) - Kg @ H
-        self.P = IKH @ self.P @ IKH.T + Kg @ R @ Kg.T
+        P = self.P - Kg @ S @ Kg.T
+        self.P = (P + P.T) / 2
         self.s[2] = wrap(float(self.s[2]))
 
     def mahalanobis2(self, offsets: float, z: Array, sigma: float, s: Array, P: Array) -> float:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import sys
 import tempfile
 import threading
@@ -122,13 +123,15 @@ class Pipeline:
         cam[cid >= len(self.cam_of_id)] = -1
         keep = cam >= 0
         cam, first_slot, t, xy = cam[keep], first_slot[keep], t[keep], xy[keep]
-        order = np.lexsort((first_slot, cam, t))
+        # stable: frames of one camera at one time stay in arrival order; a new sample starts at
+        # each frame that does not continue the slots of the one before (0-1 then 2-3)
+        order = np.lexsort((np.arange(len(t)), cam, t))
         cam, first_slot, t, xy = cam[order], first_slot[order], t[order], xy[order]
         n = len(t)
         if not n:
             return []
         new = np.ones(n, dtype=bool)
-        new[1:] = (t[1:] != t[:-1]) | (cam[1:] != cam[:-1])
+        new[1:] = (t[1:] != t[:-1]) | (cam[1:] != cam[:-1]) | (first_slot[1:] <= first_slot[:-1])
         gid = np.cumsum(new) - 1
         starts = np.flatnonzero(new)
         n_groups = len(starts)
@@ -267,6 +270,21 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
     run = TrackRun()
     writer = PoseWriter(output)
     t0, c0 = time.perf_counter(), time.process_time()
+    reads: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    halt = threading.Event()
+
+    def reader() -> None:  # the port is read in its own thread, so tracking never delays it
+        while not halt.is_set():
+            try:
+                raw = source.read_raw(0.02)
+            except BusGone as exc:
+                reads.put(exc)
+                return
+            if raw is not None:
+                reads.put(raw)
+
+    thread = threading.Thread(target=reader, name="pixart-track-reader", daemon=True)
+    thread.start()
     ok = False
     try:
         while not stop.is_set():
@@ -274,10 +292,17 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
                 run.stop_reason = "duration"
                 break
             try:
-                raw = source.read_raw(0.02)
-            except BusGone as exc:
-                raise RuntimeFailure(f"{channel or interface}: bus lost: {exc}") from None
-            block, _events = source.decode(raw) if raw is not None else (Block.empty(), [])
+                items = [reads.get(timeout=0.02)]
+            except queue.Empty:
+                continue
+            while True:
+                try:
+                    items.append(reads.get_nowait())
+                except queue.Empty:
+                    break
+            gone = [i for i in items if isinstance(i, BaseException)]
+            items = [i for i in items if not isinstance(i, BaseException)]
+            block = source.decode_many(items)[0] if items else Block.empty()
             run.frames += len(block)
             poses = pipe.blocks(block, hold_last=False)
             writer.write(poses)
@@ -287,10 +312,14 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
                 _count(run, poses)
                 if on_poses is not None:
                     on_poses(poses)
+            if gone:
+                raise RuntimeFailure(f"{channel or interface}: bus lost: {gone[0]}")
         else:
             run.stop_reason = "signal"
         ok = True
     finally:
+        halt.set()
+        thread.join(timeout=2)
         source.close()
         writer.close(keep=True)
     run.wall_s, run.cpu_s = time.perf_counter() - t0, time.process_time() - c0

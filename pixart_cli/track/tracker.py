@@ -53,6 +53,9 @@ LOST_S = 0.5
 LEAD_HOLD_S = 0.03
 PHASE_STEP_S = 0.005
 MISMATCH_FRAC = 0.05
+WITHDRAW_FRAC = 0.2
+"""A name is given when at most MISMATCH_FRAC of the notes contradict the code (at the best phase),
+and withdrawn when more than WITHDRAW_FRAC do (host time stamps jitter under load)."""
 VERIFY_EVERY = 50
 HISTORY_CYCLES = 3
 LOST_HEADING_RAD = 0.05
@@ -194,14 +197,15 @@ class Tracker:
         for bi, ti, led in pairs:
             by_track.setdefault(ti, []).append((bi, led))
         out: list[Pose] = []
-        for ti, (tr, sp, _) in enumerate(preds):
+        for ti, (tr, sp, sP) in enumerate(preds):
             got = by_track.get(ti, [])
             if not got:
                 continue
             self._note(tr, s, sp, {led for _, led in got}, len(s.blobs))
             offs = self.shapes[tr.shape]
             h = self.shape_height[tr.shape]
-            tr.f.predict(s.t)
+            if s.t > tr.f.t:
+                tr.f.take(s.t, sp, sP)
             if tr.f.P[2, 2] > LOST_HEADING_RAD ** 2:
                 self._regain_heading(tr, got, blobs, offs, h)
             tr.f.update_leds(offs[[led for _, led in got]], np.array([blobs[bi].xy[h] for bi, _ in got]),
@@ -258,15 +262,17 @@ class Tracker:
             tr, sp, P = preds[ti]
             offs = self.shapes[tr.shape]
             h = self.shape_height[tr.shape]
-            leds = RobotFilter.led_positions(sp, offs)
+            leds = RobotFilter.led_positions(sp, offs).tolist()
             for bi, b in enumerate(blobs):
                 if bi in taken:
                     continue
                 z = b.xy.get(h)
                 if z is None:
                     continue
-                d = np.linalg.norm(leds - z, axis=1)
-                for led in np.nonzero(d < GATE_M)[0].tolist():
+                zx, zy = float(z[0]), float(z[1])
+                for led, (lx, ly) in enumerate(leds):
+                    if abs(lx - zx) > GATE_M or abs(ly - zy) > GATE_M or math.hypot(lx - zx, ly - zy) > GATE_M:
+                        continue
                     m2 = tr.f.mahalanobis2(float(offs[led]), z, b.sigma_m[h], sp, P)
                     if m2 < GATE_CHI2:
                         cand.append((m2, bi, ti, led))
@@ -463,7 +469,7 @@ class Tracker:
     def _cycle_s(self, r: int) -> float:
         return self.robots[r].blink.slot_s * self.robots[r].blink.cycle
 
-    def _consistent(self, tr: Track, r: int) -> bool | None:
+    def _consistent(self, tr: Track, r: int, frac: float = MISMATCH_FRAC) -> bool | None:
         """Whether robot ``r``'s code fits the track's notes at some phase (None: too few notes)."""
         if self.shape_of[r] != tr.shape or not tr.notes:
             return False
@@ -478,12 +484,12 @@ class Tracker:
         k = np.floor((t[None, :] + phases[:, None]) / slot).astype(np.int64) % pat.shape[1]
         pred = pat[led[None, :], k]
         miss = (pred != lit[None, :]).sum(axis=1)
-        return bool(miss.min() <= max(2, MISMATCH_FRAC * len(t)))
+        return bool(miss.min() <= max(2, frac * len(t)))
 
     def _identify(self, tr: Track) -> None:
         held = {o.robot for o in self.tracks if o is not tr and o.robot is not None and not o.tentative}
         if tr.robot is not None:
-            if self._consistent(tr, tr.robot) is False:
+            if self._consistent(tr, tr.robot, WITHDRAW_FRAC) is False:
                 log.warning("track %d: blinks no longer match %s; name withdrawn", tr.tid, self._name(tr))
                 self.counts["unnamed"] += 1
                 tr.robot = None
