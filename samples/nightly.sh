@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # `make nightly`: two unattended nights on the bundled samples, into out/nightly/, then the history.
 #   bash samples/nightly.sh PIXART
-# Layout: out/nightly/{nightly.json, rig.json, logs/, calibrations/{runs/, current, history.jsonl}}.
+# Layout: out/nightly/{nightly.json, rig.json, logs/, calibrations/{runs/, current, current.txt,
+# history.jsonl}}.
 set -euo pipefail
 PIXART=${1:-pixart}
 S=$(cd "$(dirname "$0")" && pwd)
@@ -29,3 +30,12 @@ echo "history ($N/calibrations/history.jsonl), last runs:" >&2
 if [ -e "$N/calibrations/current" ]; then
   echo "current -> $(readlink "$N/calibrations/current")" >&2
 fi
+# The stale night ran the notify command of nightly.json (here: `cat > last_alert.json`).
+if [ -f "$N/last_alert.json" ]; then
+  echo "alert of the stale night ($N/last_alert.json): $(head -c 160 "$N/last_alert.json")..." >&2
+fi
+# What a monitor sees (exit 0 healthy, 4 unhealthy) and what retention would remove.
+echo "+ pixart nightly --config $N/nightly.json --status" >&2
+"$PIXART" nightly --config "$N/nightly.json" --status --now 2026-01-02T04:00:00Z
+echo "+ pixart nightly --config $N/nightly.json --prune --dry-run" >&2
+"$PIXART" nightly --config "$N/nightly.json" --prune --dry-run --now 2026-01-02T04:00:00Z
