@@ -23,6 +23,7 @@ import numpy as np
 from pixart_cli import cameras, io
 from pixart_cli.errors import InvalidInput
 from pixart_cli.formats.capture import CaptureStatus, is_capture, iter_capture
+from pixart_cli.localize import sigma
 from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import Blinks
 from pixart_cli.models.points import LocalizedPoint, Points
@@ -255,7 +256,9 @@ def run(source_path: str, calib: Result, *, height_m: float = 0.45) -> Points:
             pt = _localize(cl, obs, c, d, names, height_m, pairs, dropped)
             if pt is not None:
                 points.append(pt)
+    sigma.add_sigmas(points, calib, height_m)
     summary = _summary(points, names, pairs, dropped)
+    summary["sigma_mm"] = _stats([p.sigma_mm for p in points if p.sigma_mm is not None])
     summary["unknown_camera_ids"] = sorted(unknown)
     log.info("localized %d LEDs (%d triangulated), median spread %s mm", len(points),
              summary["n_triangulated"], summary["spread_mm"]["median"])

@@ -26,6 +26,10 @@ class LocalizedPoint(Strict):
         None, description="camera -> its ray's intersection with the plane z = height_m, m "
         "(>= 2 cameras)")
     t_end_s: float | None = Field(None, description="end of the blink, Unix s (blinks input)")
+    sigma_mm: float | None = Field(
+        None, description="plane points: predicted RMS horizontal error, mm, from the calibration's "
+        "covariance relative to the floor frame (x, y, yaw alignment removed) plus one blink's pixel "
+        "noise (docs/plan.md); null without a covariance in the calibration")
 
 
 class Points(Strict):
