@@ -13,7 +13,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 ABSENT = 1023
-POINTS_PER_FRAME = 2
 SLOTS = 4
 
 
@@ -64,20 +63,25 @@ def decode_ids(can_ids: NDArray[np.int64], base_id: int, n_ids: int | None = Non
                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
     """Vectorised id decode: (camera_id, first slot 0|2, is_camera) per frame.
 
-    ``n_ids`` limits the camera id range (default: any id >= base up to 0x7FF)."""
+    A camera id is ``base_id <= id < base_id + n_ids`` (``n_ids`` = :func:`decode_id_count`: two
+    ids per camera; default any id >= base) and a standard 11-bit id. Capture (capture/sink.py)
+    decodes with this function; for frames that are not camera frames, camera id and slot are
+    meaningless (the caller masks them with is_camera)."""
     ids = np.asarray(can_ids, dtype=np.int64)
     offset = ids - base_id
     ok = offset >= 0
     if n_ids is not None:
         ok &= offset < n_ids
     ok &= ids <= 0x7FF
-    return offset // 2, (offset % 2) * 2, ok
+    return offset >> 1, (offset & 1) << 1, ok
 
 
 def decode_payloads(data: NDArray[np.uint8]) -> NDArray[np.int64]:
-    """(N, 8) payload bytes -> (N, 4) int coordinates x_a, y_a, x_b, y_b (big-endian uint16)."""
-    d = np.asarray(data, dtype=np.int64).reshape(-1, 8)
-    return d[:, 0::2] << 8 | d[:, 1::2]
+    """(N, 8) payload bytes -> (N, 4) int coordinates x_a, y_a, x_b, y_b (big-endian uint16).
+
+    The capture path's decode (capture/sink.py): the bytes are read as big-endian uint16 in place."""
+    d = np.ascontiguousarray(data, dtype=np.uint8).reshape(-1, 8)
+    return d.view(">u2").astype(np.int64)
 
 
 def decode_id_count(n_cameras: int = 16) -> int:

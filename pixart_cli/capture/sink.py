@@ -174,7 +174,7 @@ class Sink:
         """Count ``events`` and decode and buffer ``block`` (strict: the earliest problem raises);
         ``limit`` keeps at most that many of the block's valid frames (``--frames``)."""
         ids = block.can_id
-        is_cam = (ids >= self.base_id) & (ids < self.base_id + self.n_ids)
+        is_cam = protocol.decode_ids(ids, self.base_id, self.n_ids)[2]
         bad = is_cam & (block.dlc != 8)
         evs = list(events or ())
         if bad.any():
@@ -199,11 +199,8 @@ class Sink:
             other, counts = np.unique(ids[~is_cam], return_counts=True)
             for i, c in zip(other.tolist(), counts.tolist(), strict=True):
                 self.tally.unknown_ids[f"{i:03X}"] += c
-        offset = ids - self.base_id
-        cam = offset >> 1  # floor division by 2 (arithmetic shift), as protocol.decode_ids
-        slot = (offset & 1) << 1
-        # (N, 8) bytes read as four big-endian uint16 per row (protocol.decode_payloads)
-        pts = np.ascontiguousarray(block.data, dtype=np.uint8).view(">u2").astype(np.int64)
+        cam, slot, _ = protocol.decode_ids(ids, self.base_id, self.n_ids)
+        pts = protocol.decode_payloads(block.data)
         absent_a = np.asarray(protocol.is_absent(pts[:, 0], pts[:, 1], self.absent_rule))
         absent_b = np.asarray(protocol.is_absent(pts[:, 2], pts[:, 3], self.absent_rule))
         all_cam = bool(is_cam.all())
@@ -250,10 +247,6 @@ class Sink:
                 arrays = ChunkArrays(*(np.concatenate([getattr(p, f) for p in parts])
                                        for f in ChunkArrays.__dataclass_fields__))
             self.writer.write_chunk_arrays(arrays)
-
-    def finish(self) -> None:
-        """Write everything still buffered (call before the trailer)."""
-        self.flush()
 
     def trailer(self, stop_reason: str, *, lines: int | None = None, reconnects: int = 0,
                 error: str | None = None) -> CaptureTrailer:

@@ -161,13 +161,9 @@ def _hex_column(data: Any, dlc: Any) -> Any:
     return flat.data
 
 
-def encode_chunk(seq: int, a: ChunkArrays) -> bytes:
-    """The JSON line (with its newline) of one chunk from numpy columns."""
-    return b"".join(encode_chunk_parts(seq, a))
-
-
 def encode_chunk_parts(seq: int, a: ChunkArrays) -> list[Any]:
-    """:func:`encode_chunk` as a list of bytes-like parts (written with writelines, no join copy)."""
+    """The JSON line (with its newline) of one chunk from numpy columns, as a list of bytes-like
+    parts (written with writelines, no join copy)."""
     import numpy as np
 
     opt = orjson.OPT_SERIALIZE_NUMPY
@@ -314,15 +310,6 @@ class CaptureWriter:
                 os.fsync(self._fh.fileno())
             elif self._bg_wanted is not None:
                 self._bg_wanted.set()
-        except OSError as exc:
-            raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
-
-    def sync(self) -> None:
-        """Flush and fsync what was written so far (for writers opened with ``fsync=False``)."""
-        try:
-            self._fh.flush()
-            if self.path != io.STDIO:
-                os.fsync(self._fh.fileno())
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
 

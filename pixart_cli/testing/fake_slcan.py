@@ -28,9 +28,6 @@ from collections.abc import Sequence
 
 log = logging.getLogger(__name__)
 
-FRAME_BYTES = 22
-"""Bytes of one ``t`` frame with DLC 8 on the wire, CR included."""
-
 REPLIES = {"V": b"V1013\r", "v": b"vSTM32\r", "N": b"NA123\r", "F": b"F00\r"}
 
 
