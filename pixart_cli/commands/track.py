@@ -56,9 +56,15 @@ def command(rig_path: str, calib_path: str, output: str, log_path: str | None, f
         run = _live(interface, channel, rig, calib, output, bitrate, duration, slcan_reader)
         source = f"{interface} {channel or ''}".strip()
     robots = ", ".join(f"{k} {v}" for k, v in sorted(run.per_robot.items())) or "none"
+    timing = f"{run.wall_s:.1f} s, CPU {run.cpu_s:.1f} s"
+    if run.latency_s:
+        import numpy as np
+
+        p50, p99 = np.percentile(np.asarray(run.latency_s) * 1000, [50, 99])
+        timing += f", latency p50 {p50:.2f} ms, p99 {p99:.2f} ms (frame arrival to line written)"
     summary(f"track: {io.display_name(output)}: {run.poses} poses from {source} ({run.frames} frames; "
             f"{robots}); {run.tracker.get('tracks_started', 0)} tracks started, "
-            f"{run.tracker.get('static_blobs', 0)} static blobs ignored; {run.wall_s:.1f} s")
+            f"{run.tracker.get('static_blobs', 0)} static blobs ignored; {timing}")
 
 
 def _live(interface: str, channel: str | None, rig: Any, calib: Any, output: str, bitrate: int | None,
