@@ -17,15 +17,9 @@ import pytest
 from bench import bench_mrcal as bm
 
 _REASON = bm.mrcal_unavailable()
-try:
-    from pixart_cli.solver import solve  # noqa: F401
-    _SOLVER = True
-except ImportError:   # pragma: no cover - only while the solver core is being written
-    _SOLVER = False
 
 pytestmark = [
     pytest.mark.skipif(_REASON is not None, reason=f"mrcal cross-check: {_REASON}"),
-    pytest.mark.skipif(not _SOLVER, reason="pixart_cli.solver.solve is not importable yet"),
 ]
 
 NOISE = 0.3

@@ -15,19 +15,15 @@ from pixart_cli.solver import CameraVar, Link, ObsBlock, PoseVar, Problem, Seque
 from pixart_cli.solver.layout import Layout
 from pixart_cli.solver.residuals import evaluate_block, evaluate_priors
 
+# Every registered model, always: a model whose module fails to import must fail these tests (at
+# cameras.get), not be dropped from them silently.
+MODELS = sorted(cameras.MODELS)
 
-def _available_models() -> list[str]:
-    out = []
+
+def test_every_registered_model_imports() -> None:
     for name, meta in cameras.MODELS.items():
-        try:
-            importlib.import_module(meta.module)
-        except ImportError:
-            continue
-        out.append(name)
-    return out
-
-
-MODELS = _available_models()
+        module = importlib.import_module(meta.module)
+        assert module.MODEL.params == meta.params, name
 
 
 def _values(model: str, rng: np.random.Generator) -> np.ndarray:
