@@ -16,8 +16,8 @@ from tests.conftest import SAMPLES, run_cli
 @pytest.fixture(scope="module")
 def job(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("gopts")
-    for name in ("job.json", "job_data.json"):
-        shutil.copy(SAMPLES / "out" / name, work / name)
+    for src in [SAMPLES / "out" / "job.json", *(SAMPLES / "out").glob("job_data*.json")]:
+        shutil.copy(src, work / src.name)
     return work / "job.json"
 
 

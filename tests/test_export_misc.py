@@ -52,8 +52,8 @@ def test_visgeom_export_re_solves_to_the_same_result(tmp_path: Path) -> None:
     the fix the re-solve took 15: at most 12."""
     src = tmp_path / "src"
     src.mkdir()
-    for name in ("job.json", "job_data.json"):
-        shutil.copy(SAMPLES / "out" / name, src / name)
+    for f in [SAMPLES / "out" / "job.json", *(SAMPLES / "out").glob("job_data*.json")]:
+        shutil.copy(f, src / f.name)
     run_cli(["solve", src / "job.json", "-o", tmp_path / "first.json"])
     run_cli(["export", tmp_path / "first.json", "--format", "visgeom", "-o", tmp_path / "vg"])
     job = json.loads((tmp_path / "vg" / "job.json").read_text())

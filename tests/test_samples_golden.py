@@ -197,7 +197,8 @@ def test_result_stable_under_perturbed_start(tmp_path: Path) -> None:
             item["value"], n = _perturb(item["value"], n, 1e-12)
     assert n >= 4 * 6 + 4 * 6, f"only {n} start values perturbed"
     (tmp_path / "job.json").write_bytes(orjson.dumps(job))
-    shutil.copy(GOLDEN / "job_data.json", tmp_path / "job_data.json")
+    for f in GOLDEN.glob("job_data*.json"):   # absent LEDs have files of their own (docs/visgeom.md)
+        shutil.copy(f, tmp_path / f.name)
     worst = check_result_matches(_solve(tmp_path / "job.json", tmp_path / "result.json"),
                                  _load(GOLDEN / "result.json"))
     print(f"{n} start values perturbed by 1e-12 relative, worst errors:", worst)
