@@ -240,3 +240,122 @@ def test_killed_run_leaves_current_valid_and_its_lock_is_taken_over(
     assert last["verdict"] == "accepted" and last["stale_lock"].startswith(f"pid {dead['pid']} ")
     _current_ok(out)
     assert (out / store.LOCK).read_bytes() == b""   # released cleanly this time
+
+
+def _put_log(folder: Path, src: Path | None) -> None:
+    """Tonight's log in folder/logs: a fresh copy of ``src`` (new mtime), or an empty file."""
+    logs = folder / "logs"
+    for p in logs.iterdir():
+        p.unlink()
+    if src is None:
+        (logs / "night.log").write_bytes(b"")
+    else:
+        shutil.copyfile(src, logs / "night.log")
+
+
+def _status_code(cfg: Path, now: str) -> int:
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    res = CliRunner().invoke(cli, ["nightly", "--config", str(cfg), "--status", "--json", "--now",
+                                   now], catch_exceptions=False)
+    doc = orjson.loads(res.stdout)
+    assert doc["healthy"] == (res.exit_code == 0) and res.exit_code in (0, 4)
+    return res.exit_code
+
+
+def test_a_year_of_nights_in_sequence_retention_status_alerts(world: dict[str, Any],
+                                                              tmp_path: Path) -> None:
+    """clean, knocked camera, noisy, thin, empty, crash mid-run, clean again: retention keeps
+    exactly what it promises (after accepted nights only), --status exits 0 / 4 as documented,
+    the notify command gets every alert with its summary, and current always validates."""
+    (tmp_path / "notified").mkdir()
+    cmd = ('n=$(ls notified/*.json 2>/dev/null | wc -l); cat > notified/$n.json; '
+           'env | grep ^PIXART_NIGHTLY_ | sort > notified/$n.env')
+    cfg = _night(world, tmp_path, "clean",
+                 retention={"keep_accepted": 2, "keep_rejected": 1, "keep_raw_days": 1.5},
+                 notify={"on": ["rejected", "drift", "error", "stale"], "command": cmd})
+    out = tmp_path / "out"
+    base = _current_ok(out).name
+    logs = world["logs"]
+
+    def night(day: int, log: Path | None, expect: int, **env: str) -> dict[str, Any]:
+        _put_log(tmp_path, log)
+        now = f"2026-12-{day:02d}T03:15:00Z"
+        if env:
+            proc = subprocess.run([*CLI, "nightly", "--config", str(cfg), "--now", now],
+                                  env={**os.environ, **env}, capture_output=True, timeout=600)
+            assert proc.returncode == expect, proc.stderr.decode(errors="replace")
+        else:
+            run_cli(["nightly", "--config", str(cfg), "--now", now], expect=expect)
+        _current_ok(out)
+        return _history(out)[-1]
+
+    def runs() -> list[str]:
+        return sorted(p.name for p in (out / "runs").iterdir())
+
+    def alerts() -> list[tuple[dict[str, Any], dict[str, str]]]:
+        found = []
+        for k in range(len(list((tmp_path / "notified").glob("*.json")))):
+            env = (tmp_path / "notified" / f"{k}.env").read_text().splitlines()
+            found.append((orjson.loads((tmp_path / "notified" / f"{k}.json").read_bytes()),
+                          dict(x.split("=", 1) for x in env)))
+        return found
+
+    clean = night(2, logs["clean"], 0)
+    assert clean["pruned"] == [] and alerts() == []      # two accepted runs: within keep_accepted
+    assert clean["disk_bytes"] == store.disk_bytes(out / clean["run_dir"]) - (
+        out / clean["run_dir"] / "run.json").stat().st_size
+    assert _status_code(cfg, "2026-12-02T04:00:00Z") == 0
+
+    moved = night(3, logs["moved"], 0)
+    assert moved["moved"] == ["cam02"]
+    assert moved["pruned"] == [{"run_dir": f"runs/{base}", "what": "run", "bytes": moved["pruned"][0][
+        "bytes"], "why": "keep_accepted 2"}] and moved["pruned"][0]["bytes"] > 1_000_000
+    assert runs() == sorted([clean["run_dir"][5:], moved["run_dir"][5:]])
+    ((doc, env),) = alerts()
+    assert doc["events"] == ["drift"] and env["PIXART_NIGHTLY_MOVED"] == "cam02"
+    d = {x["camera"]: x for x in moved["cameras"]}["cam02"]
+    assert f"camera cam02 moved {d['drift_mm']:.1f} mm / {d['drift_deg']:.2f} deg " \
+        f"({d['significance']:.1f} sigma, sigma {d['sigma_mm']:.1f} mm" in env["PIXART_NIGHTLY_SUMMARY"]
+    assert 0.5 < d["sigma_mm"] < 3.0           # the two nights' combined relative sigma (~1.4 mm)
+    assert env["PIXART_NIGHTLY_RUN_PATH"] == str(out / moved["run_dir"])
+    assert orjson.loads((out / moved["run_dir"] / "run.json").read_bytes()) == moved
+    html = (out / moved["run_dir"] / "report.html").read_text()
+    assert "<h2 id='trend'>" in html and html.count("position trend") == 4
+
+    noisy = night(4, logs["noisy"], 4)
+    thin = night(5, logs["short"], 4)
+    assert noisy["verdict"] == thin["verdict"] == "rejected" and noisy["pruned"] == thin["pruned"] == []
+    assert _status_code(cfg, "2026-12-05T04:00:00Z") == 4
+    empty = night(6, None, 1)
+    assert empty["verdict"] == "failed" and "no frames" in empty["reason"] and empty["pruned"] == []
+    assert [a[0]["events"] for a in alerts()] == [["drift"], ["rejected"], ["rejected"], ["error"]]
+    assert alerts()[3][1]["PIXART_NIGHTLY_EXIT_CODE"] == "1"
+    assert runs() == sorted(h[5:] for h in (clean["run_dir"], moved["run_dir"], noisy["run_dir"],
+                                            thin["run_dir"], empty["run_dir"]))   # no prune yet
+
+    crashed = night(7, logs["clean"], -signal.SIGKILL, **{nightly.HOOK_ENV: "after_solve:kill"})
+    assert crashed == empty                            # no history line, no alert
+    assert len(alerts()) == 4 and _status_code(cfg, "2026-12-07T04:00:00Z") == 4
+    partial = [n for n in runs() if n.endswith(".partial")]
+    assert len(partial) == 1
+
+    again = night(8, logs["clean"], 0)                 # cam02 is back where it was: news again
+    assert again["moved"] == ["cam02"] and [a[0]["events"] for a in alerts()][-1] == ["drift"]
+    pruned = {(p["run_dir"], p["what"], p["why"]) for p in again["pruned"]}
+    assert pruned == {(clean["run_dir"], "run", "keep_accepted 2"),
+                      (noisy["run_dir"], "run", "keep_rejected 1"),
+                      (thin["run_dir"], "run", "keep_rejected 1"),
+                      (moved["run_dir"], "raw", "keep_raw_days 1.5"),
+                      (empty["run_dir"], "raw", "keep_raw_days 1.5")}
+    # kept: the last two accepted runs, the newest failed / rejected one, the crash's partial folder
+    assert runs() == sorted([moved["run_dir"][5:], again["run_dir"][5:], empty["run_dir"][5:],
+                             partial[0]])
+    assert not (out / moved["run_dir"] / "raw.json").exists()
+    assert (out / moved["run_dir"] / "result.json").is_file()
+    assert (out / again["run_dir"] / "raw.json").is_file()
+    assert _current_ok(out).name == again["run_dir"][5:]
+    assert _status_code(cfg, "2026-12-08T04:00:00Z") == 0
+    assert _status_code(cfg, "2026-12-09T06:00:00Z") == 4        # 26 h 45 min later: overdue

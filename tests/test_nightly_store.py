@@ -306,7 +306,7 @@ def test_status_exit_codes(tmp_path: Path, results: dict[str, Result]) -> None:
     assert doc["current"] is None and doc["problems"][0].startswith("current is not usable")
 
 
-NOTIFY_CMD = ('n=$(ls notified | wc -l); cat > notified/$n.json; '
+NOTIFY_CMD = ('n=$(ls notified/*.json 2>/dev/null | wc -l); cat > notified/$n.json; '
               'env | grep ^PIXART_NIGHTLY_ | sort > notified/$n.env')
 
 
