@@ -1,5 +1,5 @@
 """Levenberg-Marquardt with the Schur complement on board frames, robust IRLS weights, projected
-bounds and iterative outlier rejection (docs/solver.md)."""
+bounds and iterative outlier rejection by studentized residuals (:mod:`outliers`, docs/solver.md)."""
 
 from __future__ import annotations
 
@@ -15,15 +15,11 @@ from pixart_cli.solver.evaluation import Evaluation, point_weights
 from pixart_cli.solver.evaluation import evaluate as _evaluate
 from pixart_cli.solver.layout import Layout, State
 from pixart_cli.solver.normal import NormalEquations, assemble
+from pixart_cli.solver.outliers import find_outliers, per_camera
 from pixart_cli.solver.problem import Problem, Solution, SolveOptions
 
 log = logging.getLogger(__name__)
 
-# median of the norm of a 2-D standard normal vector (Rayleigh): sqrt(2 ln 2)
-RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
-# floor of the robust residual scale (whitened units) used for outlier rejection, so noise-free
-# data does not flag round-off as outliers
-MIN_OUTLIER_SCALE = 1e-3
 MAX_DAMPING = 1e16
 # smallest factor the damping shrinks by after a good step (Nielsen uses 1/3); ill-conditioned
 # directions (a rig-wide focal/scale trade at ratio ~1e-8) need a damping well below their
@@ -32,6 +28,10 @@ LAMBDA_SHRINK = 0.1
 # a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
 # |g_i| / sqrt(H_ii 2 cost) is below this
 STALL_GTOL = 1e-4
+# the Cauchy pre-round only removes gross outliers (at this many times the threshold): its fit is
+# not the least-squares one, and a point it flags on a frame left without redundancy stays out
+# (outliers._undetermined), so the threshold proper is applied only to least-squares fits
+PRE_ROUND_FACTOR = 2.0
 
 
 @dataclass
@@ -178,7 +178,8 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     # with rejection on, a linear problem is first solved under the Cauchy loss (same scale) so
     # that gross outliers neither drag the fit nor inflate the robust scale; that round's outliers
     # start the rejection rounds, which (like the final solve) use the problem's own loss
-    pre_round = options.outlier_rejection and user_loss == "linear"
+    rejecting = options.outlier_rejection and options.outlier_sigma > 0
+    pre_round = rejecting and user_loss == "linear"
     while True:
         active = [u & ~o for u, o in zip(used, outlier, strict=True)]
         round_loss = "cauchy" if pre_round else user_loss
@@ -189,15 +190,21 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
             problem.loss = user_loss
         total_it += res.iterations
         st = res.ev.st
-        if not options.outlier_rejection:
+        if not rejecting:
             break
         if pre_round:
             pre_round = False
-            outlier = _drop_bare_frames(layout, used, find_outliers(res.ev, used, options.outlier_sigma))
+            problem.loss = round_loss          # the pre-round's IRLS weights weigh its leverages
+            try:
+                outlier = _drop_bare_frames(layout, used, find_outliers(
+                    layout, res.ev, used, active, PRE_ROUND_FACTOR * options.outlier_sigma))
+            finally:
+                problem.loss = user_loss
             continue
         if rounds >= options.max_outlier_rounds:
             break
-        new_out = _drop_bare_frames(layout, used, find_outliers(res.ev, used, options.outlier_sigma))
+        new_out = _drop_bare_frames(layout, used, find_outliers(
+            layout, res.ev, used, active, options.outlier_sigma))
         if all(np.array_equal(a, b) for a, b in zip(new_out, outlier, strict=True)):
             break
         rounds += 1
@@ -229,6 +236,8 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
         covariance=cov.covariance if cov else np.full((F, F), np.nan),
         weak_directions=cov.weak if cov else [], outlier_rounds=rounds,
         n_residuals=m_res, n_free=n_free,
+        n_outliers=int(sum(int(o.sum()) for o in outlier)),
+        outliers_per_camera=per_camera(problem, outlier),
         extra={"dropped_frames": {problem.sequences[s].name: fr.tolist()
                                   for s, fr in enumerate(layout.dropped_frames) if len(fr)},
                "at_bound": _at_bound(layout, st),
@@ -237,18 +246,6 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     log.info("solve: %s after %d iterations, cost %.6g -> %.6g, %.3f s", res.status, total_it,
              initial_cost, ev.cost, seconds)
     return sol
-
-
-def find_outliers(ev: Evaluation, used: list[np.ndarray], nsigma: float) -> list[np.ndarray]:
-    """Points whose whitened residual norm exceeds ``nsigma`` robust scales, the scale being the
-    median norm over used valid points divided by the Rayleigh median (so 1 for correct sigmas)."""
-    norms = [np.sqrt(np.einsum("mi,mi->m", e.r, e.r)) for e in ev.blocks]
-    pool = np.concatenate([n[e.valid & u] for n, e, u in zip(norms, ev.blocks, used, strict=True)]
-                          or [np.zeros(0)])
-    if not len(pool):
-        return [np.zeros_like(u) for u in used]
-    scale = max(float(np.median(pool)) / RAYLEIGH_MEDIAN, MIN_OUTLIER_SCALE)
-    return [u & e.valid & (n > nsigma * scale) for n, e, u in zip(norms, ev.blocks, used, strict=True)]
 
 
 def _drop_bare_frames(layout: Layout, used: list[np.ndarray], outlier: list[np.ndarray]

@@ -131,7 +131,7 @@ class SolveOptions:
     xtol: float = 1e-10
     gtol: float = 1e-10
     outlier_rejection: bool = True
-    outlier_sigma: float = 5.0
+    outlier_sigma: float = 5.0       # K: reject studentized residual norms > K robust sigmas; 0 = off
     max_outlier_rounds: int = 5
     progress: Callable[[int, float], None] | None = None   # (iteration, cost)
     null_ratio: float = 1e-10        # normalised eigenvalue ratio: direction unobservable
@@ -164,3 +164,5 @@ class Solution:
     n_residuals: int = 0
     n_free: int = 0
     extra: dict = field(default_factory=dict)
+    n_outliers: int = 0                                   # points rejected (sum of ``outlier``)
+    outliers_per_camera: dict[str, int] = field(default_factory=dict)   # camera name -> rejected
