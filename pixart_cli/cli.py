@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "export": "export",
     "report": "report",
     "localize": "localize",
+    "plan": "plan",
     "track": "track",
     "nightly": "nightly",
     "dbc": "dbc",

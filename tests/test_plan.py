@@ -1,0 +1,72 @@
+"""pixart plan: contract, greedy bookkeeping (the Woodbury-updated covariance equals the inverse of
+the summed information), CLI outputs (issue 14)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pixart_cli import io
+from pixart_cli.models.plan import Plan
+from pixart_cli.models.rig import Rig
+from pixart_cli.plan import info, stage
+from tests.conftest import SAMPLES
+
+
+@pytest.fixture(scope="module")
+def rig() -> Rig:
+    r = io.read_model(SAMPLES / "rig.json", Rig)
+    r.board.height_m = 0.45
+    r.board.heights_m = [0.45, 0.9]
+    return r
+
+
+def test_plan_from_rig_priors(rig: Rig) -> None:
+    plan, st = stage.run(rig, None, heights_m=[0.15, 0.9], n=4)
+    assert plan.schema_version == "pixart.plan/1" and len(plan.presses) == 4
+    afters = [p.after_mm for p in plan.presses]
+    assert plan.predicted.before_mm > afters[0] and all(a >= b - 1e-9 for a, b in zip(afters, afters[1:]))
+    assert plan.predicted.after_mm == pytest.approx(afters[-1], rel=1e-3)
+    for p in plan.presses:
+        assert p.mount in ("floor", "free") and p.cameras
+        if p.mount == "floor":
+            assert p.tilt_rad == [0.0, 0.0] and p.height_m in (0.45, 0.9)
+    # independent bookkeeping: inverse of prior information + the chosen presses' information
+    board = np.asarray(rig.board.points_m)
+    U, _ = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    chosen = [int(np.flatnonzero((np.abs(st.cand.xyz - [p.x_m, p.y_m, p.height_m]) < 1e-3).all(1)
+                                 & (np.abs(st.cand.yaw - p.yaw_rad) < 1e-3)
+                                 & (np.abs(st.cand.tilt - p.tilt_rad) < 1e-3).all(1))[0]) for p in plan.presses]
+    Info = np.linalg.inv(st.C0) + sum(U[m].T @ U[m] for m in chosen)
+    C = np.linalg.inv(Info)
+    assert stage.target(st.rows, C)[0] == pytest.approx(plan.predicted.after_mm, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_floor_press_factor_ignores_the_unknown_board_pose(rig: Rig) -> None:
+    """A flat press at a known height: moving the board in x, y, yaw is absorbed (U orthogonal to
+    its own pose's pixel motion), and it carries information only on cameras that see it."""
+    plan, st = stage.run(rig, None, n=1)
+    board = np.asarray(rig.board.points_m)
+    U, seen = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    m = int(np.flatnonzero(seen.any(1) & (st.cand.mount == "floor"))[0])
+    off = np.r_[0, np.cumsum([c.n for c in st.cams])]
+    for i in np.flatnonzero(~seen[m]):
+        cols = st.free[off[i]:off[i + 1]].sum()
+        start = st.free[:off[i]].sum()
+        assert np.all(U[m][:, start:start + cols] == 0)
+    assert np.linalg.matrix_rank(U[m].T @ U[m]) <= 8 * seen[m].sum() - 3
+
+
+def test_plan_cli(tmp_path: Path, pixart, rig: Rig) -> None:  # type: ignore[no-untyped-def]
+    rp = tmp_path / "rig.json"
+    io.write_model(rp, rig)
+    out = pixart(["plan", "--rig", str(rp), "--heights-m", "0.45", "-n", "2", "-o", str(tmp_path / "plan.json")])
+    plan = io.read_model(tmp_path / "plan.json", Plan)
+    assert len(plan.presses) == 2 and (tmp_path / "plan.png").stat().st_size > 1000
+    assert "plan: 2 presses" in out.output
+    assert json.loads((tmp_path / "plan.json").read_text())["target"]["kind"] == "localisation_p95_mm"
+    pixart(["plan", "--rig", str(rp), "--heights-m", "0,x", "-o", str(tmp_path / "p.json")], expect=2)
