@@ -196,7 +196,9 @@ def test_outliers_robust(tmp_path: Path) -> None:
     rig = lab_rig()
     poses = true_poses(rig, 5)
     sets, _ = make_sets(rig, poses, presses=80, tilted=0.6, seed=5, outliers=0.05)
-    res = solve_cli(tmp_path, rig, sets)   # the default loss is huber with outlier rejection
+    # the default loss is huber with outlier rejection; 5 % injected outliers: the outlier gate's
+    # default (5 %) would reject this night, so it is raised here
+    res = solve_cli(tmp_path, rig, sets, "--max-outliers", "0.2")
     n_out = sum(c["n_outliers"] for c in res["cameras"])
     n_all = n_out + res["n_points"]
     # ~5 % replaced by random pixels; with 4 points per view an outlier also spoils the fit of

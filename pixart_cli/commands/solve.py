@@ -19,18 +19,33 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
 @click.option("--cross-validate", is_flag=True, help="Also solve even and odd presses apart and compare.")
 @click.option("--loss", type=click.Choice(LOSSES),
               help="Robust loss (default: the job's, else huber), with 5-sigma outlier rejection.")
+@click.option("--max-outliers", "max_outlier_fraction", type=finite_float(min=0), default=0.05,
+              show_default=True, help="Gate: reject when more than this fraction of the points (overall, "
+              "or of one camera) are outliers.")
+@click.option("--max-prior-sigma", "max_prior_sigma", type=finite_float(min=0, min_open=True), default=5.0,
+              show_default=True, help="Gate: reject when a solved camera pose is further than this many "
+              "sigmas from its pose guess.")
+@click.option("--max-noise-ratio", "max_noise_ratio", type=finite_float(min=0, min_open=True), default=1.5,
+              show_default=True, help="Gate: reject when the residuals exceed the measured point noise "
+              "by more than this factor (ir_data jobs).")
+@click.option("--max-crossval-ratio", "max_crossval_ratio", type=finite_float(min=0, min_open=True),
+              default=3.0, show_default=True, help="Gate (with --cross-validate): reject when the halves "
+              "disagree by more than this many times what their sigmas predict.")
 def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cross_validate: bool,
-            loss: str | None) -> None:
+            loss: str | None, **gates: float) -> None:
     """Solve a visgeom job (intrinsics, camera poses, board poses) and write result.json.
 
     Exit 4 when the solve fails or a gate rejects the result (the result is still written, marked
-    rejected). With -v, a visgeom-style summary of intrinsics and transforms goes to stderr.
+    rejected). The gates (docs/job_solve.md, "Gates"): convergence, observations per camera, outlier
+    fraction, solved poses against the pose guesses, residuals against the measured noise, the
+    reference frame, and with --cross-validate the halves' disagreement against its prediction. With -v, a visgeom-style summary of intrinsics and transforms goes to stderr.
     """
     from pathlib import Path
 
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
     from pixart_cli.models.base import InputFile
+    from pixart_cli.models.result import summary_figures
     from pixart_cli.solve.stage import run
 
     io.check_writable(output)
@@ -38,7 +53,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     job_dir = Path(job_path).parent if job_path != "-" else Path.cwd()
     result = run(job, job_dir, max_rms_px=max_rms, cross_validate=cross_validate, argv=argv(),
                  inputs=[InputFile(path=job_path, sha256=io.sha256_file(job_path))],
-                 name=io.display_name(job_path), loss=loss, min_observations=min_obs)
+                 name=io.display_name(job_path), loss=loss, min_observations=min_obs, **gates)
     if result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS and output != "-":
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
         io.write_json(side, [r.model_dump(mode="json") for r in result.residuals])
@@ -48,7 +63,10 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
         from pixart_cli.solve.visgeom_summary import render
         click.echo(render(result), err=True)
     rms = "n/a" if result.rms_px is None else f"{result.rms_px:.3f} px"
-    summary(f"solve: {output}: {result.verdict.status}, {len(result.cameras)} cameras, rms {rms} "
+    v = result.verdict
+    head = (f"REJECTED ({v.reason})" if v.status == "rejected"
+            else ", ".join(x for x in ("accepted", summary_figures(result)) if x))
+    summary(f"solve: {output}: {head}, {len(result.cameras)} cameras, rms {rms} "
             f"(per-point), {result.n_points} points, {len(result.warnings)} warnings, "
             f"{result.convergence.iterations} iterations")
     if result.verdict.status == "rejected":

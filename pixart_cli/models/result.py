@@ -180,6 +180,23 @@ class Result(Strict):
 ARTIFACTS = [("result.v1", Result)]
 
 
+def summary_figures(result: Result) -> str:
+    """For the summary line and the report: the relative position sigma range over the cameras and,
+    with cross-validation, measured / predicted disagreement."""
+    rel = [max(c.relative_position_sigma_m) for c in result.cameras if c.relative_position_sigma_m]
+    parts = []
+    if rel:
+        parts.append(f"relative position sigma {1000 * min(rel):.1f}-{1000 * max(rel):.1f} mm")
+    cv = result.cross_validation
+    if cv:
+        pr, jr = cv.get("position_ratio"), cv.get("projection_ratio")
+        if pr is not None or jr is not None:
+            parts.append("cross-validation measured/predicted "
+                         + ", ".join(f"{k} {v:.2f}" for k, v in (("positions", pr), ("projections", jr))
+                                     if v is not None))
+    return ", ".join(parts)
+
+
 DEFAULT_IMAGE = (1024, 768)   # the PixArt sensor, when neither the result nor its job says
 
 

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pixart_cli import __version__
+from pixart_cli.models.result import summary_figures
 
 if TYPE_CHECKING:
     from pixart_cli.models.points import Points
@@ -97,6 +98,7 @@ def _verdict(result: Result) -> str:
     if v.status == "rejected" and not why:
         why = "failed gates: " + _e(", ".join(v.failed) or "unknown")
     rms = f"overall RMS {_num(result.rms_px)} px over {result.n_points} points"
+    rms += "".join(f"; {_e(x)}" for x in [summary_figures(result)] if x)
     status = "ACCEPTED" if v.status == "accepted" else "REJECTED"
     return (f'<div class="verdict {v.status}" id="verdict"><b>{status}</b>'
             f"{': ' + why if why else ''}<br>{rms}; {len(result.cameras)} cameras; "

@@ -22,11 +22,11 @@ from pixart_cli.models.result import (
     Verdict,
     Warning_,
 )
-from pixart_cli.solve import diagnose, weak
+from pixart_cli.solve import diagnose, locsigma, weak
+from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import relative as relmod
 from pixart_cli.solve.build import Mapping
 from pixart_cli.solve.jobio import ParsedJob
-from pixart_cli.solve import locsigma
 from pixart_cli.solve.poses import camera_poses, floor_anchored, relative
 from pixart_cli.solver import Problem, Solution
 
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 DEFAULT_MIN_OBSERVATIONS = 3
 SIGMA2_RETRY = 1.5      # residual variance factor above which other starts are tried (stage) and noise is flagged
 N_WORST = 20
-GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m")
+GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m") + gatesmod.NAMES
 
 
 def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
@@ -139,8 +139,13 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
     verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
+    derived = _reference(pj)
+    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.prior_gates(pj, sol, mp, poses, gates)
+                      + gatesmod.noise_gate(pj, sol, gates)
+                      + gatesmod.frame_gate(pj, sol, mp, pj.job.reference_frame, derived, gates))
+    finish_verdict(verdict)
     worst = sorted(residuals, key=lambda r: -(r.du ** 2 + r.dv ** 2))[:N_WORST]
-    ref = pj.job.reference_frame or _reference(pj)
+    ref = pj.job.reference_frame or derived
     board = _board_poses(problem, mp)
     result = Result(
         schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(used),
@@ -236,15 +241,59 @@ def _verdict(rms: float | None, cams: list[ResultCamera], sol: Solution, max_rms
             v = max(c.position_sigma_m)
             out.append(Gate(name="max_position_sigma_m", value=v, threshold=lim, camera=c.name,
                             passed=v <= lim))
-    failed = sorted({g.name for g in out if not g.passed})
-    reason = None
-    if failed:
-        bad = [g for g in out if not g.passed]
-        reason = "; ".join(f"convergence: {g.detail}" if g.name == "convergence" else
-                           f"{g.name}{' ' + g.camera if g.camera else ''}: "
-                           f"{'n/a' if g.value is None else f'{g.value:.4g}'} vs {g.threshold:g}"
-                           for g in bad[:4])
-    return Verdict(status="rejected" if failed else "accepted", gates=out, failed=failed, reason=reason)
+    return finish_verdict(Verdict(status="accepted", gates=out))
+
+
+def finish_verdict(v: Verdict) -> Verdict:
+    """Status, failed gate names and the one-line reason from ``v.gates`` (after adding gates)."""
+    bad = [g for g in v.gates if not g.passed]
+    v.failed = sorted({g.name for g in bad})
+    v.status = "rejected" if bad else "accepted"
+    v.reason = reason(bad) if bad else None
+    return v
+
+
+def reason(bad: list[Gate]) -> str:
+    """The failed gates in one line, one clause per gate name: ``outliers 18 % > 5 %; pose guess
+    cam00, cam01 6.7-9.9 sigma > 5 sigma (camera_id swapped?)``; the overall gate first."""
+    parts: list[str] = []
+    for name in dict.fromkeys(g.name for g in bad):
+        group = sorted((g for g in bad if g.name == name), key=lambda g: g.camera is not None)
+        if len(group) == 1 or group[0].camera is None:
+            rest = sorted(group[1:], key=lambda g: -(g.value or 0))
+            more = ", ".join(f"{g.camera} " + ("n/a" if g.value is None else f"{100 * g.value:.0f} %"
+                                               if name == "max_outlier_fraction" else f"{g.value:.3g}")
+                             for g in rest[:4])
+            parts.append(gate_text(group[0]) + (f" ({more}{', ...' if len(rest) > 4 else ''})" if more else ""))
+            continue
+        vals = [g.value for g in group if g.value is not None]
+        text = gate_text(group[0]).replace(f" {group[0].camera}", " " + ", ".join(g.camera or "" for g in group), 1)
+        if len(vals) > 1 and name != "max_outlier_fraction":
+            first = f"{group[0].value:.3g}" if group[0].value is not None else "n/a"
+            text = text.replace(f" {first}", f" {min(vals):.3g}-{max(vals):.3g}", 1)
+        parts.append(text)
+    return "; ".join(parts)
+
+
+def gate_text(g: Gate) -> str:
+    """One failed gate in a few words: ``outliers cam01 18 % > 5 %``, ``pose guess cam03 41 sigma > 5``."""
+    if g.name == "convergence":
+        return f"convergence: {g.detail}"
+    cam = f" {g.camera}" if g.camera else ""
+    if g.name == "max_outlier_fraction":
+        v = "n/a" if g.value is None else f"{100 * g.value:.0f} %"
+        return f"outliers{cam} {v} > {100 * g.threshold:.0f} %"
+    label = {"max_prior_sigma": "pose guess", "max_noise_ratio": "residuals/noise",
+             "max_crossval_ratio": "cross-validation measured/predicted",
+             "max_frame_sigma": "reference frame", "max_prior_rotation_rad": "pose guess rotation"}.get(g.name, g.name)
+    v = "n/a" if g.value is None else f"{g.value:.3g}"
+    unit = " sigma" if g.name in ("max_prior_sigma", "max_frame_sigma") else ""
+    text = f"{label}{cam} {v}{unit} > {g.threshold:g}{unit}"
+    if g.name == "max_prior_rotation_rad":
+        text += " (degrees?)"
+    elif g.name == "max_prior_sigma" and g.detail and "likely cause: " in g.detail:
+        text += " (" + g.detail.split("likely cause: ", 1)[1].split(":", 1)[0] + ")"
+    return text
 
 
 def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping

@@ -20,13 +20,14 @@ from pixart_cli.models.base import InputFile
 from pixart_cli.models.result import (
     Result,
 )
+from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import weak
 from pixart_cli.solve.build import Mapping, build_problem
 from pixart_cli.solve.crossval import compare_halves
 from pixart_cli.solve.handle import solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
-from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble
+from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble, finish_verdict
 from pixart_cli.solver import Solution, SolveOptions
 from pixart_cli.solver.losses import LOSSES
 
@@ -38,7 +39,9 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
         argv: list[str] | None = None, inputs: list[InputFile] | None = None, name: str = "job",
         loss: str | None = None, options: SolveOptions | None = None, **gates: Any) -> Result:
     """Solve a visgeom job. ``gates``: min_observations (per camera, default 3), max_camera_rms_px,
-    max_position_sigma_m. Relative paths in the job resolve against ``job_dir``, then the cwd.
+    max_position_sigma_m, and those of solve.gates (max_outlier_fraction, max_prior_sigma,
+    max_noise_ratio, max_crossval_ratio, max_frame_sigma, max_prior_rotation_rad; None switches one
+    off). Relative paths in the job resolve against ``job_dir``, then the cwd.
     Raises InvalidInput / UnsupportedInput (3) for bad jobs, SolveFailed (4) when nothing can be
     solved; a solved result that fails a gate is returned with ``verdict.status == "rejected"``."""
     unknown = set(gates) - set(GATES)
@@ -79,6 +82,8 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
                       inputs=_inputs(pj, inputs), holds=holds)
     if cross_validate:
         result.cross_validation = _cross_validate(pj, sol, mp, options)
+        result.verdict.gates += gatesmod.crossval_gate(result.cross_validation, gates)
+        finish_verdict(result.verdict)
     return result
 
 
