@@ -41,6 +41,19 @@ def _q_shape() -> tuple[Array, Array, Array]:
 
 
 _Q_SHAPE = _q_shape()
+_Q_CACHE: dict[int, Array] = {}
+
+
+def _q(dt: float) -> Array:
+    """Process noise for a step of ``dt`` s (cached per 0.1 ms: samples come at a few steps)."""
+    key = round(dt * 1e4)
+    q = _Q_CACHE.get(key)
+    if q is None:
+        d = key / 1e4
+        q = _Q_SHAPE[0] * d ** 4 / 4 + _Q_SHAPE[1] * d ** 3 / 2 + _Q_SHAPE[2] * d ** 2
+        if len(_Q_CACHE) < 100_000:
+            _Q_CACHE[key] = q
+    return q
 
 
 def wrap(a: float) -> float:
@@ -67,7 +80,7 @@ class RobotFilter:
         P = self.P.copy()  # F P F' with F = [[I, dt I], [0, I]], done by blocks
         P[:3, :] += dt * P[3:, :]
         P[:, :3] += dt * P[:, 3:]
-        P += _Q_SHAPE[0] * dt ** 4 / 4 + _Q_SHAPE[1] * dt ** 3 / 2 + _Q_SHAPE[2] * dt ** 2
+        P += _q(dt)
         return s, P
 
     def take(self, t: float, s: Array, P: Array) -> None:
@@ -89,18 +102,29 @@ class RobotFilter:
         return out
 
     def update_leds(self, offsets: Array, z: Array, sigma: Array) -> None:
-        """Fuse LED sightings: offsets (K,) m, positions z (K, 2) m, isotropic sigmas (K,) m."""
+        """Fuse LED sightings: offsets (K,) m, positions z (K, 2) m, isotropic sigmas (K,) m.
+
+        The measurement model touches only x, y and theta, so the gain is built from the first
+        three columns of P (a 2K x 3 Jacobian instead of 2K x 6)."""
         s = self.s
         c, sn = math.cos(s[2]), math.sin(s[2])
         K = len(offsets)
-        H = np.zeros((2 * K, 6))
+        H = np.zeros((2 * K, 3))
         H[0::2, 0] = 1.0
         H[1::2, 1] = 1.0
         H[0::2, 2] = -offsets * sn
         H[1::2, 2] = offsets * c
-        h = self.led_positions(s, offsets).reshape(-1)
-        R = np.diag(np.repeat(sigma ** 2, 2))
-        self._update(z.reshape(-1) - h, H, R)
+        innov = np.empty(2 * K)
+        innov[0::2] = z[:, 0] - (s[0] + offsets * c)
+        innov[1::2] = z[:, 1] - (s[1] + offsets * sn)
+        PHt = self.P[:, :3] @ H.T  # (6, 2K)
+        S = H @ PHt[:3]
+        S[np.diag_indices(2 * K)] += np.repeat(sigma ** 2, 2)
+        Kg = np.linalg.solve(S, PHt.T).T  # (6, 2K)
+        self.s = s + Kg @ innov
+        P = self.P - Kg @ PHt.T
+        self.P = (P + P.T) / 2
+        self.s[2] = wrap(float(self.s[2]))
 
     def update_heading(self, theta: float, sigma: float) -> None:
         H = np.zeros((1, 6))
@@ -147,11 +171,12 @@ class RobotFilter:
     def mahalanobis2(self, offsets: float, z: Array, sigma: float, s: Array, P: Array) -> float:
         """Squared Mahalanobis distance of one LED sighting from the prediction ``s``, ``P``."""
         c, sn = math.cos(s[2]), math.sin(s[2])
-        H = np.zeros((2, 6))
-        H[0, 0] = H[1, 1] = 1.0
-        H[0, 2], H[1, 2] = -offsets * sn, offsets * c
-        S = H @ P @ H.T
-        a, b, d_ = S[0, 0] + sigma ** 2, S[0, 1], S[1, 1] + sigma ** 2
+        o = offsets
+        p00, p01, p02, p11, p12, p22 = (float(P[0, 0]), float(P[0, 1]), float(P[0, 2]), float(P[1, 1]),
+                                        float(P[1, 2]), float(P[2, 2]))
+        a = p00 - 2 * o * sn * p02 + o * o * sn * sn * p22 + sigma ** 2
+        d_ = p11 + 2 * o * c * p12 + o * o * c * c * p22 + sigma ** 2
+        b = p01 + o * c * p02 - o * sn * p12 - o * o * sn * c * p22
         dx, dy = z[0] - s[0] - offsets * c, z[1] - s[1] - offsets * sn
         det = a * d_ - b * b
         return float((d_ * dx * dx - 2 * b * dx * dy + a * dy * dy) / det)

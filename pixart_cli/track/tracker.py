@@ -56,7 +56,7 @@ MISMATCH_FRAC = 0.05
 WITHDRAW_FRAC = 0.2
 """A name is given when at most MISMATCH_FRAC of the notes contradict the code (at the best phase),
 and withdrawn when more than WITHDRAW_FRAC do (host time stamps jitter under load)."""
-VERIFY_EVERY = 50
+VERIFY_EVERY = 100
 HISTORY_CYCLES = 3
 LOST_HEADING_RAD = 0.05
 RING_TOL_M = 0.012
@@ -450,7 +450,10 @@ class Tracker:
     def _note(self, tr: Track, s: Sample, sp: Array, seen: set[int], n_blobs: int) -> None:
         offs = self.shapes[tr.shape]
         # dark only where the LED surely is: a complete sample with a free slot and a known heading
-        dark_ok = s.complete and n_blobs < 4 and tr.f.P[2, 2] < LOST_HEADING_RAD ** 2
+        # (a named track notes dark LEDs on every 4th update only: enough to check its name, and
+        # the projection into the camera is the costliest step of a sample)
+        dark_ok = s.complete and n_blobs < 4 and tr.f.P[2, 2] < LOST_HEADING_RAD ** 2 and \
+            (tr.robot is None or tr.updates % 4 == 0)
         missing = [led for led in range(len(offs)) if led not in seen]
         if missing and dark_ok and seen:
             h = self.shape_height[tr.shape]
