@@ -79,14 +79,15 @@ class Retention(Strict):
         "is older than D days (calibration, report and history stay); null: forever")
 
 
-NOTIFY_EVENTS = ("rejected", "drift", "error", "stale")
+NotifyEvent = Literal["rejected", "drift", "error", "stale"]
+NOTIFY_EVENTS: tuple[NotifyEvent, ...] = ("rejected", "drift", "error", "stale")
 
 
 class Notify(Strict):
     """A command run (through the shell) after a night with one of the ``on`` events; the run's
     summary is in ``PIXART_NIGHTLY_*`` environment variables and as JSON on stdin."""
 
-    on: list[Literal["rejected", "drift", "error", "stale"]] = Field(
+    on: list[NotifyEvent] = Field(
         default_factory=lambda: list(NOTIFY_EVENTS),
         description="events that run the command: rejected (a gate failed), drift (a camera moved "
         "or its intrinsics changed), error (the run failed), stale (no new log)")
