@@ -7,7 +7,7 @@ residual's covariance is ``sigma^2 (I - h_i)``. With 4-point boards each 6-DoF b
 most of its views' noise (``h_i`` ~ 0.75 for a press seen by one camera), so a threshold on the
 raw residual norm in units of its median flags good points at ~3 true sigmas.
 
-Each point is judged instead by its studentized norm ``t_i = sqrt(w_i r_i^T (I - w_i h_i)^-1 r_i)``
+Each point is judged instead by its studentized norm ``t_i = sqrt(r_i^T (I - w_i h_i)^-1 r_i)``
 (``w_i`` the IRLS weight of the point in the fit, 1 for the linear loss); a point left out of the fit (an outlier of the
 last round) by its prediction norm ``sqrt(r_i^T (I + h_i)^-1 r_i)``, since its residual also
 carries the uncertainty of the prediction. Under Gaussian noise of the stated sigmas both are the
@@ -140,12 +140,14 @@ def studentized_norms(layout: Layout, ev: Evaluation, active: list[np.ndarray]
     for e, h, a, wb in zip(ev.blocks, hat_blocks(layout, ev, active), active, w, strict=True):
         inside = e.valid & a
         wi = np.where(inside, wb, 1.0)[:, None, None]
-        # cov(sqrt(w) r) = I - w h for a fitted point, cov(r) = I + h for a left-out one
-        V = np.where(inside[:, None, None], (I2 - wi * h) / wi, I2 + h)            # (M, 2, 2)
+        # the residual of a fitted point keeps I - w h of its noise (a point the robust loss
+        # down-weights barely pulls the fit: its residual is nearly a prediction error), a
+        # left-out one has I + h
+        V = np.where(inside[:, None, None], I2 - wi * h, I2 + h)                  # (M, 2, 2)
         lam, U = np.linalg.eigh(0.5 * (V + np.swapaxes(V, 1, 2)))
         # directions the fit determines (the residual keeps < MIN_REDUNDANCY of its variance)
         # cannot be judged: they are left out of the norm
-        keep = lam > np.where(inside, MIN_REDUNDANCY / wi[:, 0, 0], MIN_REDUNDANCY)[:, None]
+        keep = lam > MIN_REDUNDANCY
         proj = np.einsum("mik,mi->mk", U, e.r)                                    # (M, 2)
         q = np.sum(np.where(keep, proj**2 / np.where(keep, lam, 1.0), 0.0), axis=1)
         ok = e.valid & keep.any(axis=1)
