@@ -43,7 +43,7 @@ def plan(output: Path, retention: Retention, now: dt.datetime) -> list[PrunedIte
     state = current_state(output)
     if state.run is not None:
         protected.add(state.run.resolve())
-    good = accepted_runs(output)
+    good = accepted_runs(output, newest=1)
     if good:
         protected.add(good[-1].resolve())
     items: list[PrunedItem] = []

@@ -364,7 +364,7 @@ def _trend(output: Path, result: Any, gates: NightlyGates) -> dict[str, list[Any
     from pixart_cli.models.result import Result
 
     rows: dict[str, list[Any]] = {c.name: [] for c in result.cameras}
-    for folder in accepted_runs(output)[-(TREND_NIGHTS - 1):]:
+    for folder in accepted_runs(output, newest=TREND_NIGHTS - 1):
         try:
             old = io.read_model(folder / "result.json", Result)
         except PixartError:

@@ -314,10 +314,16 @@ def _name_key(name: str) -> tuple[str, int]:
     return (stamp, int(k)) if sep and k.isdigit() and stamp.endswith("Z") else (name, 0)
 
 
-def accepted_runs(output: Path) -> list[Path]:
-    """The run folders usable as the current calibration (:func:`check_run`), oldest first."""
-    return [f for f, line in run_folders(output)
-            if line is not None and line.verdict == "accepted" and check_run(output, f) is None]
+def accepted_runs(output: Path, newest: int | None = None) -> list[Path]:
+    """The run folders usable as the current calibration (:func:`check_run`), oldest first; with
+    ``newest``, only that many of the newest ones (the older ones' result.json is not read)."""
+    found: list[Path] = []
+    for folder, line in reversed(run_folders(output)):
+        if newest is not None and len(found) >= newest:
+            break
+        if line is not None and line.verdict == "accepted" and check_run(output, folder) is None:
+            found.append(folder)
+    return found[::-1]
 
 
 def repair_current(output: Path) -> str | None:
@@ -333,7 +339,7 @@ def repair_current(output: Path) -> str | None:
         raise RuntimeFailure(f"{link}: not a symlink (a file or folder put there by hand); move it "
                              f"away, then `pixart nightly --use RUN` or let the next night set it")
     what = f"current named {state.text!r}: {state.problem}" if state.text else state.problem
-    good = accepted_runs(output)
+    good = accepted_runs(output, newest=1)
     if good:
         switch_current(output, good[-1])
         note = f"{what}; repaired to {os.path.relpath(good[-1], output)}"
