@@ -79,7 +79,9 @@ def detect_and_validate(path: str) -> str:
         if model is None:
             known = ", ".join(sorted(by_schema_version()))
             raise InvalidInput(f"{name}: schema_version: unknown format {version!r}, expected one of {known}")
-        io.validate(model, obj, name)
+        checked = io.validate(model, obj, name)
+        if hasattr(checked, "check_plausible"):   # rig.json: pose guesses in degrees, mm, copied
+            checked.check_plausible(name)
         return f"{name}: valid {version}"
     if isinstance(obj, dict) and "transformations" in obj and "job.visgeom" in artifacts():
         io.validate(artifacts()["job.visgeom"], obj, name)

@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
+from pixart_cli.capture.ids import id_mismatch
 from pixart_cli.capture.logs import detect_format, iter_log
 from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
@@ -26,7 +27,7 @@ from pixart_cli.models.rig import Rig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["replay", "live", "make_header", "ProgressInfo", "CHUNK_FRAMES", "log_blocks", "open_bus",
+__all__ = ["replay", "live", "id_mismatch", "make_header", "ProgressInfo", "CHUNK_FRAMES", "log_blocks", "open_bus",
            "Block", "BusGone"]
 
 CHUNK_FRAMES = 65_536

@@ -74,6 +74,17 @@ def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | 
                         reconnect, slcan_reader)
         source = f"{interface} {channel or ''}".strip()
     summary(_summary_line(io.display_name(output), source, trailer))
+    _check_ids(trailer, rig)
+
+
+def _check_ids(trailer: Any, rig: Any) -> None:
+    """Exit 3 when frames arrived but none maps to a rig camera (the file is kept for inspection)."""
+    from pixart_cli.capture.stage import id_mismatch
+    from pixart_cli.errors import InvalidInput
+
+    msg = id_mismatch(trailer, rig)
+    if msg:
+        raise InvalidInput(msg)
 
 
 def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:

@@ -33,6 +33,7 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
     if output == "-":
         raise UsageError("-o: the job needs a file path (its data file is written beside it)")
     rig = load_rig(rig_path)
+    rig.check_plausible(io.display_name(rig_path))   # pose guesses in degrees / mm / copied: exit 3
     sets = io.read_model(sets_path, Sets)
     prev = io.read_model(init_from, Result) if init_from else None
     out = Path(output)

@@ -20,6 +20,10 @@ TRANSFORM_LENGTHS = (3, 6, 7, 12)
 
 AbsentRule = Literal["y1023", "xy1023", "none"]
 
+MAX_POSITION_M = 100.0          # a pose guess further away is in millimetres (pixart validate, job)
+MIN_CAMERA_DISTANCE_M = 0.01    # two pose guesses closer than this are a copy
+MAX_AXIS_FROM_DOWN_DEG = 60.0   # a camera looking further from -z does not see the floor
+
 
 class CanConfig(Strict):
     """How camera points travel on the CAN bus."""
@@ -278,6 +282,62 @@ class Rig(Strict):
         if data.get("robots") is None:
             data.pop("robots", None)
         return data
+
+    def pose_guess_problems(self) -> tuple[list[str], list[str]]:
+        """(errors, warnings) about the pose guesses, one line each with the fix: rotation vectors
+        with norm > 2 pi (degrees), positions duplicated or beyond 100 m (millimetres), and
+        cameras whose optical axis is more than 60 deg from -z of the reference (not looking at
+        the floor: an inverted T_cam_ref, or a wrong rotation)."""
+        import math
+
+        from pixart_cli.geometry import parse_transform
+
+        errors: list[str] = []
+        warnings: list[str] = []
+        pos: list[tuple[str, list[float]]] = []
+        for i, cam in enumerate(self.cameras):
+            g = cam.pose_guess
+            if g is None:
+                continue
+            where = f"cameras[{i}].pose_guess.value ({cam.name})"
+            if len(g.value) == 6:
+                norm = math.sqrt(sum(x * x for x in g.value[3:]))
+                if norm > 2 * math.pi:
+                    errors.append(f"{where}: rotation vector {g.value[3:]} has norm {norm:.1f} > 2 pi: "
+                                  "it looks like degrees; write radians (degrees * pi / 180)")
+                    continue
+            T = parse_transform(g.value, z=0.0)
+            t = [float(x) for x in T[:3, 3]]
+            if max(abs(x) for x in t) > MAX_POSITION_M:
+                errors.append(f"{where}: position {t} m is more than {MAX_POSITION_M:g} m away: "
+                              "millimetres? write metres")
+                continue
+            for other, p in pos:
+                if math.dist(p, t) < MIN_CAMERA_DISTANCE_M:
+                    errors.append(f"{where}: same position as {other} ({t} m): a copied pose guess? "
+                                  "give each camera its own position")
+            pos.append((cam.name, t))
+            axis = [float(x) for x in T[:3, 2]]   # the optical axis (camera z) in the reference
+            ang = math.degrees(math.acos(max(-1.0, min(1.0, -axis[2]))))
+            if ang > MAX_AXIS_FROM_DOWN_DEG:
+                warnings.append(f"{where}: the camera looks {ang:.0f} deg away from straight down "
+                                f"(-z of the reference; axis {[round(x, 3) for x in axis]}), not at "
+                                "the floor: is it T_cam_ref instead of T_ref_cam (invert it), or a "
+                                "wrong rotation? a camera looking down has R[:, 2] near [0, 0, -1]")
+        return errors, warnings
+
+    def check_plausible(self, name: str) -> None:
+        """Raise InvalidInput (exit 3) on the first pose-guess error; log the warnings."""
+        import logging
+
+        from pixart_cli.errors import InvalidInput
+
+        errors, warnings = self.pose_guess_problems()
+        for w in warnings:
+            logging.getLogger(__name__).warning("%s: %s", name, w)
+        if errors:
+            more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+            raise InvalidInput(f"{name}: {errors[0]}{more}")
 
     def camera_by_id(self) -> dict[int, RigCamera]:
         return {c.camera_id: c for c in self.cameras}

@@ -1,0 +1,162 @@
+"""Hidden-rig style checks of the gates (issue 12): the simulated 4-camera lab night run through the
+whole pipeline with each mistake users make when writing rig.json by hand. None may end accepted
+with exit 0; the good rig still is."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pixart_cli import geometry
+from pixart_cli.models.result import Result
+from pixart_cli.solve import gates
+from tests.conftest import run_cli
+
+PRESSES, SEED = 80, 3
+
+
+@pytest.fixture(scope="module")
+def night(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One simulated night: the nominal rig, its capture and the blinks / sets of the good rig."""
+    d = tmp_path_factory.mktemp("night")
+    run_cli(["simulate", "--preset", "ceiling4", "--out", d / "sim", "--presses", PRESSES, "--seed", SEED])
+    rig = json.loads((d / "sim" / "rig.json").read_text())
+    return {"dir": d, "rig": rig, "log": d / "sim" / "capture.log"}
+
+
+def _pipeline(night: dict[str, Any], tmp: Path, rig: dict[str, Any], *job_args: str,
+              solve_args: tuple[str, ...] = (), expect_solve: int | None = None) -> tuple[int, dict, str]:
+    """capture -> filter -> merge -> job -> solve with ``rig``; (solve exit code, result, summary)."""
+    rp = tmp / "rig.json"
+    rp.write_text(json.dumps(rig))
+    run_cli(["capture", "--rig", rp, "--from-log", night["log"], "-o", tmp / "cap.jsonl"])
+    run_cli(["filter", "--rig", rp, tmp / "cap.jsonl", "-o", tmp / "blinks.json"])
+    run_cli(["merge", "--rig", rp, tmp / "blinks.json", "-o", tmp / "sets.json"])
+    run_cli(["job", "--rig", rp, tmp / "sets.json", "-o", tmp / "job.json", *job_args])
+    return _solve(tmp, *solve_args, expect=expect_solve)
+
+
+def _solve(tmp: Path, *args: str, expect: int | None = None) -> tuple[int, dict, str]:
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    out = CliRunner().invoke(cli, ["solve", str(tmp / "job.json"), "-o", str(tmp / "result.json"), *args],
+                             catch_exceptions=False)
+    assert out.exit_code in (0, 4), out.output
+    if expect is not None:
+        assert out.exit_code == expect, out.output
+    res = json.loads((tmp / "result.json").read_text())
+    Result.model_validate(res)
+    return out.exit_code, res, out.output
+
+
+def _failed(res: dict) -> dict[str, list[dict]]:
+    bad: dict[str, list[dict]] = {}
+    for g in res["verdict"]["gates"]:
+        if not g["passed"]:
+            bad.setdefault(g["name"], []).append(g)
+    return bad
+
+
+def _rejected(code: int, res: dict, text: str) -> dict[str, list[dict]]:
+    assert code == 4 and res["verdict"]["status"] == "rejected"
+    assert "REJECTED (" in text   # the summary line says why
+    return _failed(res)
+
+
+def test_good_rig_is_accepted_and_says_its_sigmas(night: dict[str, Any], tmp_path: Path) -> None:
+    code, res, text = _pipeline(night, tmp_path, night["rig"], solve_args=("--cross-validate",))
+    assert code == 0 and res["verdict"]["status"] == "accepted", res["verdict"]["reason"]
+    names = {g["name"] for g in res["verdict"]["gates"]}
+    assert set(gates.NAMES) - {"max_prior_rotation_rad"} <= names   # every new gate was checked
+    for g in res["verdict"]["gates"]:
+        assert g["threshold"] is not None and (g["value"] is not None or g["name"] == "max_crossval_ratio")
+    summary = [ln for ln in text.splitlines() if ln.startswith("solve: ")][0]
+    assert "accepted, relative position sigma" in summary and "cross-validation measured/predicted" in summary
+    # the figures shown are the result's own
+    rel = [max(c["relative_position_sigma_m"]) for c in res["cameras"]]
+    assert f"{1000 * min(rel):.1f}-{1000 * max(rel):.1f} mm" in summary
+    # a night with the stated noise: well inside the gates (margins the defaults rest on)
+    by = {(g["name"], g.get("camera")): g["value"] for g in res["verdict"]["gates"]}
+    assert by[("max_noise_ratio", None)] < 1.2
+    assert max(v for (n, _), v in by.items() if n == "max_prior_sigma") < 2.0
+    assert by[("max_outlier_fraction", None)] < 0.02
+
+
+def test_inverted_pose_guesses_are_rejected(night: dict[str, Any], tmp_path: Path) -> None:
+    rig = copy.deepcopy(night["rig"])
+    for c in rig["cameras"]:   # T_cam_ref written instead of T_ref_cam
+        T = geometry.parse_transform(c["pose_guess"]["value"])
+        c["pose_guess"]["value"] = geometry.format_transform(geometry.invert(T), 6)
+    bad = _rejected(*_pipeline(night, tmp_path, rig))
+    assert "max_prior_sigma" in bad
+    assert any("T_cam_ref" in (g["detail"] or "") for g in bad["max_prior_sigma"])
+
+
+def test_swapped_camera_ids_name_the_cameras(night: dict[str, Any], tmp_path: Path) -> None:
+    rig = copy.deepcopy(night["rig"])
+    a, b = rig["cameras"][0], rig["cameras"][1]
+    a["camera_id"], b["camera_id"] = b["camera_id"], a["camera_id"]
+    bad = _rejected(*_pipeline(night, tmp_path, rig))
+    cams = {g["camera"] for g in bad["max_prior_sigma"]}
+    assert cams == {a["name"], b["name"]}
+    assert all("camera_id swapped" in g["detail"] for g in bad["max_prior_sigma"])
+
+
+def test_degrees_refused_by_job_and_rejected_by_solve(night: dict[str, Any], tmp_path: Path) -> None:
+    rig = copy.deepcopy(night["rig"])
+    for c in rig["cameras"]:
+        v = c["pose_guess"]["value"]
+        c["pose_guess"]["value"] = v[:3] + [float(np.degrees(x)) for x in v[3:]]
+    rp = tmp_path / "rig.json"
+    rp.write_text(json.dumps(rig))
+    out = run_cli(["validate", rp], expect=3)
+    assert "degrees" in out.output and len(out.output.strip().splitlines()) == 1
+    # a job written by hand (or by an older pixart) with the same guesses: the solve rejects it
+    good = tmp_path / "good"
+    good.mkdir()
+    _pipeline(night, good, night["rig"])
+    job = json.loads((good / "job.json").read_text())
+    deg = {c["name"]: c["pose_guess"]["value"] for c in rig["cameras"]}
+    for t in job["transformations"]:
+        name = t["name"].removeprefix("T_ref_")
+        if name in deg:
+            t["value"] = deg[name]
+    (good / "job.json").write_text(json.dumps(job))
+    bad = _rejected(*_solve(good))
+    assert len(bad["max_prior_rotation_rad"]) == len(rig["cameras"])
+
+
+def test_wrong_base_id_stops_capture(night: dict[str, Any], tmp_path: Path) -> None:
+    rig = copy.deepcopy(night["rig"])
+    rig["can"]["base_id"] = 0x100   # the bus uses 0x64
+    rp = tmp_path / "rig.json"
+    rp.write_text(json.dumps(rig))
+    out = run_cli(["capture", "--rig", rp, "--from-log", night["log"], "-o", tmp_path / "cap.jsonl"], expect=3)
+    err = [ln for ln in out.output.splitlines() if "error" in ln]
+    assert len(err) == 1
+    assert "0x64+2*0" in err[0] and '"base_id": "0x64"' in err[0]   # the ids seen and the fix
+
+
+def test_floor_with_tilted_presses_is_rejected(night: dict[str, Any], tmp_path: Path) -> None:
+    bad = _rejected(*_pipeline(night, tmp_path, night["rig"], "--floor"))
+    over = [g for g in bad["max_outlier_fraction"] if g["camera"] is None]
+    assert over and over[0]["value"] > 0.05
+
+
+def test_crossval_gate_uses_measured_over_predicted() -> None:
+    """The gate on the figures of compare_halves: the larger pooled ratio against the limit."""
+    cv = {"position_ratio": 4.2, "projection_ratio": 1.1,
+          "cameras": [{"camera": "cam01", "position_difference_mm": 42.0}]}
+    (g,) = gates.crossval_gate(cv, {})
+    assert not g.passed and g.value == 4.2 and g.threshold == gates.DEFAULTS["max_crossval_ratio"]
+    assert "cam01" in (g.detail or "")
+    (g,) = gates.crossval_gate({"position_ratio": 1.3, "projection_ratio": 0.4, "cameras": []}, {})
+    assert g.passed
+    assert gates.crossval_gate(cv, {"max_crossval_ratio": None}) == []
