@@ -1,5 +1,7 @@
 """Run every benchmark module, or those named: ``python -m bench [capture solve ...]``.
 
+Modules with ``DEFAULT = False`` (long ones: ``scaling``) run only when named.
+
 Each prints ratios against a baseline measured in the same run plus the absolute figures.
 """
 
@@ -18,9 +20,14 @@ def main(argv: list[str]) -> int:
     if argv:
         names = [n for n in names if n.removeprefix("bench_") in argv or n in argv]
     for name in names:
+        mod = importlib.import_module(f"bench.{name}")
+        if not argv and not getattr(mod, "DEFAULT", True):
+            print(f"== {name}: not in the default run (python -m bench {name.removeprefix('bench_')})",
+                  flush=True)
+            continue
         print(f"== {name}", flush=True)
         start = time.perf_counter()
-        importlib.import_module(f"bench.{name}").main()
+        mod.main()
         print(f"== {name} done in {time.perf_counter() - start:.1f} s", flush=True)
     return 0
 
