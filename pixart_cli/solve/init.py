@@ -247,7 +247,9 @@ def _init_sequence(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[
         for b in blocks[a_i + 1:]:
             weight[(a, b)] = len(cands[a].keys() & cands[b].keys())
     comps = _components(blocks, weight)
-    soft = [c for c in comps if not all(_is_hard(heads[i][0], hard) for i in c)]
+    # a component whose cameras are all placed already (constant, an earlier sequence, the pose
+    # values) needs no overlap with the others: a floor and a hand session share the cameras
+    soft = [c for c in comps if not all(_is_hard(heads[i][0], hard | assigned) for i in c)]
     names = ["{" + ", ".join(sorted({pj.cams[pj.blocks[i].camera].name for i in c})) + "}" for c in comps]
     msg = (f"sequence {seq!r}: the cameras do not form one connected overlap graph "
            f"(no board pose seen by cameras of two groups): components {' '.join(names)}")

@@ -1,0 +1,219 @@
+"""Is `pixart plan` worth following? Presses needed to reach a target p95 localisation error,
+following the plan vs random driving vs a regular grid (issue 14).
+
+A simulated lab (the simulator's truth cameras for a seed, its LED visibility model, 0.1 px point
+noise) starts from a robot session of BASE random flat presses at 0.45 m. Then K more presses are
+added, chosen (a) by `pixart plan` from the baseline's result.json, (b) at random (uniform x, y, yaw
+over the floor; the same share of hand-held presses as the plan, tilted 0.5 rad about a random
+board axis at a random height of the plan's, floor presses at the plan's board heights in the
+plan's proportions), (c) on a regular grid of the floor with the same mix.
+Each set is solved by the default pipeline (job mixing floor and hand sessions, solve) and scored:
+true LED projections over the floor at 0.15, 0.45 and 0.9 m localised by each camera, aligned to the
+truth in x, y and yaw only, p95 of the errors (worst height). The plan's own prediction is printed
+beside it.
+
+    python -m bench plan          # BENCH_PLAN_SEEDS=2 BENCH_PLAN_K=5,10,20,40 BENCH_PLAN_TARGET_MM=3
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pixart_cli import io
+from pixart_cli.job import stage as job
+from pixart_cli.models.result import Result
+from pixart_cli.models.rig import Rig
+from pixart_cli.models.sets import Observation, Press, Session, Sets
+from pixart_cli.plan import info
+from pixart_cli.plan import stage as plan
+from pixart_cli.simulate import stage as simulate
+from pixart_cli.simulate.options import SimOptions
+from pixart_cli.simulate.scene import led_view, true_cameras
+from pixart_cli.solve import stage as solve
+from pixart_cli.solver import locsigma as ls
+
+HEIGHTS = [0.15, 0.45, 0.9]
+BASE = 30
+NOISE_PX = 0.1
+
+
+def lab(seed: int) -> tuple[Rig, list]:
+    rig = simulate.preset("ceiling4")
+    rig.board.height_m = 0.45
+    rig.board.heights_m = [0.45, 0.9]
+    opts = SimOptions(seed=seed)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5117]).spawn(4)[0])
+    return rig, true_cameras(rig, opts, rng)
+
+
+def observe(rig: Rig, truth: list, poses: list[tuple[str, np.ndarray]], rng: np.random.Generator
+            ) -> Sets:
+    """Sets of the presses (mount, T_ref_board), sessions 'robot' (floor) and 'hand' (free)."""
+    board = np.asarray(rig.board.points_m)
+    opts = SimOptions()
+    presses, obs = [], []
+    for k, (mount, T) in enumerate(poses):
+        uv, vis, _, _ = led_view(T, truth, board, rig.image.width, rig.image.height, opts)
+        cams = []
+        for ci, cam in enumerate(truth):
+            if vis[ci].all():
+                pts = uv[ci] + rng.normal(0, NOISE_PX, size=uv[ci].shape)
+                obs.append(Observation(press=k, camera_id=cam.camera_id, camera=cam.name,
+                                       points=pts.tolist(), stderr_px=[NOISE_PX] * len(board), complete=True))
+                cams.append(cam.camera_id)
+        presses.append(Press(press=k, session="robot" if mount == "floor" else "hand",
+                             t_start_s=float(k), cameras=cams))
+    return Sets(schema_version="pixart.sets/1", presses=presses, observations=obs,
+                sessions=[Session(name="robot", mount="floor", board_height_m=0.45),
+                          Session(name="hand", mount="free")])
+
+
+def solve_sets(rig: Rig, sets: Sets, poses: list[tuple[str, np.ndarray]]) -> Result:
+    # floor presses at another height than 0.45 need their own session
+    heights = sorted({round(float(T[2, 3]), 3) for m, T in poses if m == "floor"})
+    if len(heights) > 1:
+        sess = [Session(name=f"robot{h:g}", mount="floor", board_height_m=h) for h in heights]
+        for p, (m, T) in zip(sets.presses, poses, strict=True):
+            if m == "floor":
+                p.session = f"robot{round(float(T[2, 3]), 3):g}"
+        sets.sessions = sess + [Session(name="hand", mount="free")]
+    with tempfile.TemporaryDirectory() as d:
+        j, files = job.build(rig, sets, data_name="job_data.json")
+        for name, content in files.items():
+            io.write_json(Path(d) / name, content)
+        return solve.run(j, Path(d))
+
+
+def true_p95(res: Result, truth: list) -> float:
+    est = [ls.LocCamera(c.name, c.model, np.asarray(c.values), np.asarray(c.T_ref_cam), c.image_width or 1024,
+                        c.image_height or 768) for c in res.cameras]
+    tru = {t.name: t for t in truth}
+    worst = 0.0
+    for h in HEIGHTS:
+        grid = ls.floor_grid(est, h, 0.05)
+        hits, ref = [], []
+        for e in est:
+            t = tru[e.name]
+            tc = ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, e.width, e.height)
+            uv, ok = ls.project(tc, grid)
+            ok &= ls.project(e, grid)[1]
+            if ok.any():
+                hits.append(ls._plane(*ls.rays(e.model, e.values, e.T, uv[ok]), h))
+                ref.append(grid[ok, :2])
+        H, R = np.concatenate(hits), np.concatenate(ref)
+        ca, cb = H.mean(0), R.mean(0)
+        A, B = H - ca, R - cb
+        th = np.arctan2(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]), np.sum(A * B))
+        Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        err = 1000 * np.linalg.norm(A @ Rm.T + cb - R, axis=1)
+        worst = max(worst, float(np.percentile(err, 95)))
+    return worst
+
+
+def random_floor(rig: Rig, truth: list, n: int, rng: np.random.Generator, h: float = 0.45
+                 ) -> list[tuple[str, np.ndarray]]:
+    cams = [ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, rig.image.width, rig.image.height) for t in truth]
+    board = np.asarray(rig.board.points_m)
+    xy = np.array([t.T_ref_cam[:2, 3] for t in truth])
+    lo, hi = xy.min(0) - 0.3, xy.max(0) + 0.3
+    out: list[tuple[str, np.ndarray]] = []
+    while len(out) < n:
+        T = info.board_pose(np.r_[rng.uniform(lo, hi), h], rng.uniform(-np.pi, np.pi), np.zeros(2), board.mean(0))
+        if any(info.visible(c, T[None], board)[0] for c in cams):
+            out.append(("floor", T))
+    return out
+
+
+def mixed(rig: Rig, truth: list, n: int, free_share: float, free_heights: list[float], rng: np.random.Generator,
+          grid: bool, floor_heights: list[float]) -> list[tuple[str, np.ndarray]]:
+    """n presses: floor (random or on a grid) and hand-held tilted ones in the plan's share, floor
+    presses at the plan's board heights in the plan's proportions (``floor_heights`` one per press)."""
+    board = np.asarray(rig.board.points_m)
+    cams = [ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, rig.image.width, rig.image.height) for t in truth]
+    xy = np.array([t.T_ref_cam[:2, 3] for t in truth])
+    lo, hi = xy.min(0) - 0.3, xy.max(0) + 0.3
+    n_free = int(round(free_share * n))
+    kinds = ["free"] * n_free + ["floor"] * (n - n_free)
+    rng.shuffle(kinds)
+    side = int(np.ceil(np.sqrt(max(n, 1))))
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], side), np.linspace(lo[1], hi[1], side))
+    spots = np.c_[gx.ravel(), gy.ravel()]
+    out: list[tuple[str, np.ndarray]] = []
+    k = 0
+    tries = 0
+    while len(out) < n and tries < 100 * n:
+        tries += 1
+        kind = kinds[len(out)]
+        p = spots[k % len(spots)] if grid else rng.uniform(lo, hi)
+        k += 1
+        yaw = (np.pi / 2) * (k % 2) if grid else rng.uniform(-np.pi, np.pi)
+        if kind == "floor":
+            fh = floor_heights[(k if grid else int(rng.integers(0, len(floor_heights)))) % len(floor_heights)]
+            T = info.board_pose(np.r_[p, fh], yaw, np.zeros(2), board.mean(0))
+        else:
+            axis = rng.integers(0, 2) if not grid else k % 2
+            tilt = np.zeros(2)
+            tilt[axis] = 0.5 * (1 if (rng.random() < 0.5 if not grid else (k // 2) % 2) else -1)
+            h = free_heights[rng.integers(0, len(free_heights))] if not grid else free_heights[k % len(free_heights)]
+            T = info.board_pose(np.r_[p, h], yaw, tilt, board.mean(0))
+        if any(info.visible(c, T[None], board)[0] for c in cams):
+            out.append((kind, T))
+    return out
+
+
+def main() -> None:
+    seeds = [int(s) for s in os.environ.get("BENCH_PLAN_SEEDS", "1,2").split(",")]
+    ks = [int(k) for k in os.environ.get("BENCH_PLAN_K", "5,10,20,40").split(",")]
+    target = float(os.environ.get("BENCH_PLAN_TARGET_MM", "3"))
+    rows: dict[str, dict[int, list[float]]] = {s: {k: [] for k in [0] + ks} for s in ("plan", "random", "grid")}
+    pred: dict[int, list[float]] = {k: [] for k in [0] + ks}
+    t0 = time.perf_counter()
+    for seed in seeds:
+        rig, truth = lab(seed)
+        rng = np.random.default_rng(seed + 100)
+        base = random_floor(rig, truth, BASE, rng)
+        noise = np.random.default_rng(seed + 200)
+        res0 = solve_sets(rig, observe(rig, truth, base, noise), base)
+        p0 = true_p95(res0, truth)
+        pl, st = plan.run(rig, res0, heights_m=HEIGHTS, n=max(ks), noise_px=NOISE_PX)
+        board = np.asarray(rig.board.points_m)
+        planned = [(p.mount, info.board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad,
+                                             np.array(p.tilt_rad), board.mean(0))) for p in pl.presses]
+        share = sum(p.mount == "free" for p in pl.presses) / len(pl.presses)
+        fh = sorted({p.height_m for p in pl.presses if p.mount == "free"}) or [0.45]
+        flh = [p.height_m for p in pl.presses if p.mount == "floor"] or [0.45]
+        rnd = mixed(rig, truth, max(ks), share, fh, rng, grid=False, floor_heights=flh)
+        grd = mixed(rig, truth, max(ks), share, fh, rng, grid=True, floor_heights=flh)
+        for s in rows:
+            rows[s][0].append(p0)
+        pred[0].append(pl.predicted.before_mm or float("nan"))
+        for k in ks:
+            pred[k].append(pl.presses[k - 1].after_mm or float("nan"))
+            for name, extra in (("plan", planned), ("random", rnd), ("grid", grd)):
+                poses = base + extra[:k]
+                r = solve_sets(rig, observe(rig, truth, poses, np.random.default_rng(seed + 200)), poses)
+                rows[name][k].append(true_p95(r, truth))
+        print(f"seed {seed}: plan {len(pl.presses)} presses, {100 * share:.0f} % hand-held, floor at "
+              f"{', '.join(f'{h:g} m x{flh.count(h)}' for h in sorted(set(flh)))}, "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
+    print(f"p95 single-camera localisation error, worst of {HEIGHTS} m, mean over seeds {seeds} "
+          f"(baseline {BASE} random floor presses at 0.45 m):")
+    print("  added   plan (predicted)   random    grid")
+    for k in [0] + ks:
+        print(f"  {k:5d}   {np.mean(rows['plan'][k]):6.2f} ({np.mean(pred[k]):6.2f})   "
+              f"{np.mean(rows['random'][k]):6.2f}  {np.mean(rows['grid'][k]):6.2f}  mm")
+
+    def needed(name: str) -> float:
+        for k in [0] + ks:
+            if np.mean(rows[name][k]) <= target:
+                return float(k)
+        return float("inf")
+
+    n_plan, n_rand, n_grid = needed("plan"), needed("random"), needed("grid")
+    print(f"presses to reach p95 <= {target:g} mm: plan {n_plan:g}, random {n_rand:g}, grid {n_grid:g}"
+          + (f"; random / plan = {n_rand / n_plan:.2g}x" if 0 < n_plan < float('inf') else ""))
