@@ -195,3 +195,54 @@ def test_stdout_output_and_same_lines(tmp_path: Path) -> None:
     res = run_cli(["track", "--rig", tmp_path / "sim" / "rig.json", "--calib", tmp_path / "calib.json",
                    "--from-log", tmp_path / "sim" / "capture.log", "-o", "-"])
     assert [TrackPose.model_validate(d) for d in _stdout_lines(res)] == lines
+
+
+def aligned_calib(result: Result, truth: Truth) -> Result:
+    """The pipeline's calibration moved onto the truth's frame by the rigid motion that best maps
+    its cameras onto the true ones (its own frame is anchored only by the rig's 0.1 m priors)."""
+    from pixart_cli.geometry import rigid_fit
+
+    Ta = np.array([c.T_ref_cam for c in result.cameras], dtype=float)
+    tc = {c.name: np.asarray(c.T_ref_cam, dtype=float) for c in truth.cameras}
+    Tb = np.array([tc[c.name] for c in result.cameras])
+    G = rigid_fit(Ta[:, :3, 3], Ta[:, :3, :3], Tb[:, :3, 3], Tb[:, :3, :3], 1.0)
+    cams = [c.model_copy(update={"T_ref_cam": (G @ T).tolist()}) for c, T in zip(result.cameras, Ta, strict=True)]
+    return result.model_copy(update={"cameras": cams})
+
+
+@pytest.mark.slow
+def test_with_the_pipelines_own_calibration(tmp_path: Path) -> None:
+    """A calibration night and a driving run of one rig (same seed): the night through capture ->
+    filter -> merge -> job -> solve, the run tracked with that result (aligned onto the truth's
+    frame to score it). The calibration's own error (mm at the floor) adds to the noise.
+    Measured (seed 3, 100 presses): position p95 ~20-23 mm, heading p95 0.6-4 deg (two cameras that
+    disagree by ~20 mm bend the heading), coverage 100 %, no swap."""
+    night, seed = tmp_path / "night", 3
+    run_cli(["simulate", "--preset", "ceiling4", "--out", night, "--presses", "100", "--seed", str(seed)])
+    run_cli(["capture", "--rig", night / "rig.json", "--from-log", night / "capture.log", "-o", tmp_path / "raw.json"])
+    run_cli(["filter", "--rig", night / "rig.json", tmp_path / "raw.json", "-o", tmp_path / "blinks.json"])
+    run_cli(["merge", "--rig", night / "rig.json", tmp_path / "blinks.json", "-o", tmp_path / "sets.json"])
+    run_cli(["job", "--rig", night / "rig.json", tmp_path / "sets.json", "-o", tmp_path / "job.json"])
+    run_cli(["solve", tmp_path / "job.json", "-o", tmp_path / "result.json"])
+    sim = tmp_path / "sim"
+    run_cli(["simulate", "--preset", "ceiling4", "--out", sim, "--presses", "0", "--robots", "2",
+             "--duration-s", "30", "--seed", str(seed)])
+    truth = io.read_model(sim / "truth.json", Truth)
+    assert truth.cameras == io.read_model(night / "truth.json", Truth).cameras
+    calib = aligned_calib(io.read_model(tmp_path / "result.json", Result), truth)
+    io.write_model(tmp_path / "calib.json", calib)
+    run_cli(["track", "--rig", sim / "rig.json", "--calib", tmp_path / "calib.json",
+             "--from-log", sim / "capture.log", "-o", tmp_path / "tracks.jsonl"])
+    scores = score(truth, io.read_model(sim / "rig.json", Rig), read_lines(tmp_path / "tracks.jsonl"))
+    print({k: v.__dict__ for k, v in scores.items()})
+    # the calibration's own floor uncertainty: its relative rotation sigma times the range (~2.2 m)
+    # plus its position sigma; 0.1-0.4 deg of rotation error is 4-15 mm at the floor, more than the
+    # tracker's noise. The issue's 10 mm / 3 mm goals need a better calibration than 100 presses
+    # give (docs/track.md); here: no swap, the coverage goal, and errors within the calibration's
+    # own 2.5 sigma
+    floor = max(float(np.hypot(np.hypot(*c.relative_position_sigma_m[:2]),
+                               2.2 * np.hypot(*c.relative_rotation_sigma_rad[:2])))
+                for c in calib.cameras if c.relative_position_sigma_m and c.relative_rotation_sigma_rad)
+    for name, s in scores.items():
+        assert s.swaps == 0 and s.coverage >= 0.99, (name, s)
+        assert s.pos_p95_1cam_mm <= 2.5 * 1000 * floor, (name, s, floor)

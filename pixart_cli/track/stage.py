@@ -81,6 +81,16 @@ class Pipeline:
             self.cam_of_id[cid] = i
         self.focal = []
         projectors = []
+        # each camera's calibration uncertainty relative to the rig, for gating only: two cameras
+        # that disagree within their sigmas still see one robot (the update uses the noise alone:
+        # a calibration error is a bias, not noise, and would only make the filter lag)
+        self.cal_pos = np.zeros(len(calib.cameras))
+        self.cal_rot = np.zeros(len(calib.cameras))
+        for i, c in enumerate(calib.cameras):
+            if c.relative_position_sigma_m:
+                self.cal_pos[i] = math.hypot(*c.relative_position_sigma_m[:2])
+            if c.relative_rotation_sigma_rad:
+                self.cal_rot[i] = math.hypot(*c.relative_rotation_sigma_rad[:2])
         for c in calib.cameras:
             model = cameras.get(c.model)
             values = np.asarray(c.values, dtype=float)
@@ -152,6 +162,7 @@ class Pipeline:
         hits: dict[float, np.ndarray] = {}
         sig: dict[float, np.ndarray] = {}
         f = np.asarray(self.focal)[p_cam]
+        G = np.zeros(len(fi))
         for h in self.heights:
             P = np.full((len(fi), 2), np.nan)
             S = np.full(len(fi), np.nan)
@@ -161,6 +172,7 @@ class Pipeline:
                     P[i] = X[:2]
                     rng = math.dist(X, c[i])
                     S[i] = SIGMA_PX * rng / f[i] / max(abs(d[i][2]), 0.2)
+                    G[i] = max(G[i], math.hypot(self.cal_pos[p_cam[i]], rng * self.cal_rot[p_cam[i]]))
             hits[h], sig[h] = P, S
         out: list[Sample] = []
         bounds = np.flatnonzero(np.r_[True, p_gid[1:] != p_gid[:-1], True])
@@ -171,7 +183,7 @@ class Pipeline:
                 xyh = {h: hits[h][i] for h in self.heights if not math.isnan(hits[h][i][0])}
                 if xyh:
                     blobs.append(Blob(slot=int(p_slot[i]), uv=(float(uv[i, 0]), float(uv[i, 1])), xy=xyh,
-                                      sigma_m={h: float(sig[h][i]) for h in xyh}))
+                                      sigma_m={h: float(sig[h][i]) for h in xyh}, gate_m=float(G[i])))
             if blobs:
                 out.append(Sample(cam=int(p_cam[a]), t=float(p_t[a]), blobs=blobs,
                                   complete=bool(has0[g] and has2[g])))

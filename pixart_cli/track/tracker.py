@@ -69,7 +69,8 @@ class Blob:
     slot: int
     uv: tuple[float, float]
     xy: dict[float, Array]  # height -> (2,) plane position, m
-    sigma_m: dict[float, float]  # height -> isotropic plane sigma, m
+    sigma_m: dict[float, float]  # height -> isotropic plane sigma, m (noise)
+    gate_m: float = 0.0  # the camera's calibration uncertainty on the plane, m (gating only)
 
 
 @dataclass
@@ -273,7 +274,7 @@ class Tracker:
                 for led, (lx, ly) in enumerate(leds):
                     if abs(lx - zx) > GATE_M or abs(ly - zy) > GATE_M or math.hypot(lx - zx, ly - zy) > GATE_M:
                         continue
-                    m2 = tr.f.mahalanobis2(float(offs[led]), z, b.sigma_m[h], sp, P)
+                    m2 = tr.f.mahalanobis2(float(offs[led]), z, math.hypot(b.sigma_m[h], b.gate_m), sp, P)
                     if m2 < GATE_CHI2:
                         cand.append((m2, bi, ti, led))
         cand.sort()
