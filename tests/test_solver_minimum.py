@@ -1,0 +1,59 @@
+"""The batched solver core reaches the same minimum as the per-block core it replaced.
+
+The golden file holds, for each synthetic problem below, the final cost, the free global
+parameters and their sigmas found before the batching (tests/data/solver_minimum_golden.json
+says by which commit). Same data, same start, same stopping rule: the cost must agree to 1e-9
+relative (LM stops on a relative decrease of 1e-10, so the minimum's cost is defined to ~1e-10)
+and every parameter to 1e-3 of its own sigma (weakly determined ones move by ~1e-8 relative
+between builds, far inside that)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pixart_cli.geometry import matrix_to_rotvec
+from pixart_cli.solver import SolveOptions, solve
+from pixart_cli.testing.synthetic import lab_problem
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "solver_minimum_golden.json").read_text())
+CASES = {
+    "lab_eucm": (dict(n_presses=60, seed=1, n_side=2, spacing=1.0, model="eucm"), None),
+    "lab_pinhole": (dict(n_presses=120, seed=2, n_side=2, spacing=1.0, model="pinhole"), None),
+    "lab_radtan": (dict(n_presses=120, seed=3, n_side=2, spacing=1.0, model="radtan"), None),
+    "lab_planar": (dict(n_presses=80, seed=4, n_side=2, spacing=1.0, model="eucm", planar=True),
+                   None),
+    "grid16": (dict(n_presses=300, seed=5, n_side=4, spacing=0.8, model="pinhole"), None),
+    "lab_huber": (dict(n_presses=60, seed=6, n_side=2, spacing=1.0, model="eucm"), "huber"),
+}
+
+
+def _params(prob) -> np.ndarray:
+    out: list[float] = []
+    for c in prob.cameras:
+        out += list(np.asarray(c.values)[~np.asarray(c.fixed)])
+    for p in prob.poses:
+        if not p.constant:
+            out += list(p.T[:3, 3]) + list(matrix_to_rotvec(p.T[:3, :3]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_same_minimum_as_before_batching(name: str) -> None:
+    kw, loss = CASES[name]
+    want = GOLDEN["cases"][name]
+    prob, _ = lab_problem(**kw)
+    if loss:
+        prob.loss = loss
+    sol = solve(prob, SolveOptions(outlier_rejection=False))
+    assert sol.success
+    assert sol.final_cost == pytest.approx(want["cost"], rel=1e-9)
+    sd = np.array(want["sd"])
+    assert np.all(np.isfinite(sd)) and np.all(sd > 0)
+    dx = np.abs(_params(prob) - np.array(want["x"])) / sd
+    assert dx.max() < 1e-3, (name, dx.max())
+    # the sigmas themselves (covariance from the batched Schur step) agree as closely
+    assert np.sqrt(np.diag(sol.covariance)) == pytest.approx(sd, rel=1e-6)
