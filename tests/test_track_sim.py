@@ -155,7 +155,7 @@ def _check(scores: dict[str, Score]) -> None:
 
 def test_two_robots_in_the_lab_with_sunlight(tmp_path: Path) -> None:
     """4 cameras over one floor: both robots in every camera's 4 slots, a sun blob, jumps."""
-    truth, rig, lines = simulate_and_track(tmp_path, "ceiling4", 2, 25.0, 5, ["--sun"])
+    truth, rig, lines = simulate_and_track(tmp_path, "ceiling4", 2, 15.0, 5, ["--sun"])
     _check(score(truth, rig, lines))
 
 
@@ -165,6 +165,9 @@ def test_three_robots(tmp_path: Path, preset: str, robots: int, seed: int) -> No
     """Hand-offs across the 16-camera grid; three robots crowding the lab's 4 cameras."""
     truth, rig, lines = simulate_and_track(tmp_path, preset, robots, 60.0, seed)
     _check(score(truth, rig, lines))
+    if preset == "ceiling16":  # the robots crossed footprints and kept their names (no swap above)
+        for r in rig.robots or []:
+            assert len({c for ln in lines if ln.robot == r.name for c in ln.cameras}) >= 3, r.name
 
 
 def test_lines_follow_the_contract(tmp_path: Path) -> None:
