@@ -20,7 +20,6 @@ import re
 import resource
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -85,11 +84,7 @@ def live() -> None:
                                    str(OUT / "live_capture.jsonl")])):
         with FakeSlcan(rate_hz=rate, lines=lines) as dev:
             full = [str(PIXART), *cmd, "--interface", "slcan", "--channel", dev.port, "--duration", str(LIVE_S)]
-            box: dict[str, tuple[float, float, str]] = {}
-            th = threading.Thread(target=lambda: box.setdefault("r", _timed(full)))
-            th.start()
-            th.join()
-            wall, cpu, err = box["r"]
+            wall, cpu, err = _timed(full)
             dropped, sent = dev.dropped, dev.sent
         lat = re.search(r"latency p50 ([\d.]+) ms, p99 ([\d.]+) ms", err)
         extra = f", latency p50 {lat.group(1)} ms, p99 {lat.group(2)} ms" if lat else ""

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from pixart_cli import io
-from pixart_cli.errors import EXIT_INVALID_INPUT as EXIT_INVALID, EXIT_USAGE
+from pixart_cli.errors import EXIT_INVALID_INPUT as EXIT_INVALID
+from pixart_cli.errors import EXIT_USAGE
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.truth import Truth
 from pixart_cli.track.filter import RobotFilter, wrap
@@ -157,3 +158,20 @@ def test_filter_follows_a_turning_robot_and_fuses_two_cameras() -> None:
     # heading over the LEDs' 0.108 m rms offset; the filter must do better on this smooth turn
     assert np.percentile(e[:, 0], 95) < 0.002 and np.percentile(e[:, 1], 95) < np.radians(0.85)
     assert f2.P[0, 0] < 0.75 * f1.P[0, 0]
+
+
+def test_udp_output_sends_every_line(drive: Path, tmp_path: Path) -> None:
+    import socket
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5)
+    port = rx.getsockname()[1]
+    run_cli(["track", "--rig", drive / "sim" / "rig.json", "--calib", drive / "calib.json", "--from-log",
+             drive / "sim" / "capture.log", "-o", tmp_path / "t.jsonl", "--udp", f"127.0.0.1:{port}"])
+    lines = (tmp_path / "t.jsonl").read_bytes().splitlines()
+    got = [rx.recv(65536) for _ in range(min(len(lines), 50))]
+    assert lines and [json.loads(g) for g in got] == [json.loads(x) for x in lines[:len(got)]]
+    res = run_cli(["track", "--rig", drive / "sim" / "rig.json", "--calib", drive / "calib.json", "--from-log",
+                   drive / "sim" / "capture.log", "-o", tmp_path / "u.jsonl", "--udp", "nohost"], expect=EXIT_USAGE)
+    assert "--udp" in res.output

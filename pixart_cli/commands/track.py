@@ -26,9 +26,11 @@ from pixart_cli.commands.common import finite_float, load_rig, output_option, ri
               help="Live: stop after S seconds.")
 @click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
               show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
+@click.option("--udp", "udp", metavar="HOST:PORT",
+              help="Also send each pose line as one UDP datagram (for a ROS bridge or a plotter).")
 def command(rig_path: str, calib_path: str, output: str, log_path: str | None, fmt: str | None,
             interface: str | None, channel: str | None, bitrate: int | None, duration: float | None,
-            slcan_reader: str) -> None:
+            slcan_reader: str, udp: str | None) -> None:
     """Localise the rig's robots (docs/track.md): one JSON line per robot and camera sample,
     {t_s, robot, x_m, y_m, theta_rad, sigma_xy_mm, sigma_theta_rad, cameras, leds}.
 
@@ -48,12 +50,13 @@ def command(rig_path: str, calib_path: str, output: str, log_path: str | None, f
     calib = io.read_model(calib_path, Result)
     stage.check_inputs(rig, calib, io.display_name(rig_path), io.display_name(calib_path))
     io.check_writable(output)
+    send = _udp_sender(udp) if udp else None
     if log_path is not None:
-        run = stage.replay(log_path, rig, calib, output, fmt=fmt)
+        run = stage.replay(log_path, rig, calib, output, fmt=fmt, on_poses=send)
         source = io.display_name(log_path)
     else:
         assert interface is not None
-        run = _live(interface, channel, rig, calib, output, bitrate, duration, slcan_reader)
+        run = _live(interface, channel, rig, calib, output, bitrate, duration, slcan_reader, send)
         source = f"{interface} {channel or ''}".strip()
     robots = ", ".join(f"{k} {v}" for k, v in sorted(run.per_robot.items())) or "none"
     timing = f"{run.wall_s:.1f} s, CPU {run.cpu_s:.1f} s"
@@ -67,8 +70,35 @@ def command(rig_path: str, calib_path: str, output: str, log_path: str | None, f
             f"{run.tracker.get('static_blobs', 0)} static blobs ignored; {timing}")
 
 
+def _udp_sender(target: str) -> Any:
+    """A callback sending each pose as one JSON datagram to HOST:PORT (UsageError for a bad target)."""
+    import socket
+
+    import orjson
+
+    from pixart_cli.errors import UsageError
+
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--udp {target!r}: expected HOST:PORT, e.g. 127.0.0.1:9870")
+    try:
+        addr = socket.getaddrinfo(host, int(port), type=socket.SOCK_DGRAM)[0]
+    except OSError as exc:
+        raise UsageError(f"--udp {target!r}: {exc}") from None
+    sock = socket.socket(addr[0], socket.SOCK_DGRAM)
+
+    def send(poses: list[Any]) -> None:
+        for p in poses:
+            try:
+                sock.sendto(orjson.dumps(p.as_dict()), addr[4])
+            except OSError:  # nobody listening: the lines still go to the output
+                pass
+
+    return send
+
+
 def _live(interface: str, channel: str | None, rig: Any, calib: Any, output: str, bitrate: int | None,
-          duration: float | None, slcan_reader: str) -> Any:
+          duration: float | None, slcan_reader: str, send: Any = None) -> Any:
     import signal
     import threading
 
@@ -82,7 +112,7 @@ def _live(interface: str, channel: str | None, rig: Any, calib: Any, output: str
     handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return stage.live(interface, channel, rig, calib, output, bitrate=bitrate, duration_s=duration,
-                          slcan_reader=slcan_reader, stop=stop)
+                          slcan_reader=slcan_reader, stop=stop, on_poses=send)
     finally:
         for sig, old in handlers.items():
             signal.signal(sig, old)
