@@ -22,22 +22,25 @@ PRESSES, SEED = 80, 3
 
 @pytest.fixture(scope="module")
 def night(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """One simulated night: the nominal rig, its capture and the blinks / sets of the good rig."""
+    """One simulated night through capture, filter and merge with the nominal rig (pose guesses and
+    the mapping of bus ids to names do not change those stages' output, so every mistake in the
+    pose guesses or camera_ids is the same sets.json read by job with the wrong rig)."""
     d = tmp_path_factory.mktemp("night")
     run_cli(["simulate", "--preset", "ceiling4", "--out", d / "sim", "--presses", PRESSES, "--seed", SEED])
     rig = json.loads((d / "sim" / "rig.json").read_text())
-    return {"dir": d, "rig": rig, "log": d / "sim" / "capture.log"}
+    rp = d / "sim" / "rig.json"
+    run_cli(["capture", "--rig", rp, "--from-log", d / "sim" / "capture.log", "-o", d / "cap.jsonl"])
+    run_cli(["filter", "--rig", rp, d / "cap.jsonl", "-o", d / "blinks.json"])
+    run_cli(["merge", "--rig", rp, d / "blinks.json", "-o", d / "sets.json"])
+    return {"dir": d, "rig": rig, "log": d / "sim" / "capture.log", "sets": d / "sets.json"}
 
 
 def _pipeline(night: dict[str, Any], tmp: Path, rig: dict[str, Any], *job_args: str,
               solve_args: tuple[str, ...] = (), expect_solve: int | None = None) -> tuple[int, dict, str]:
-    """capture -> filter -> merge -> job -> solve with ``rig``; (solve exit code, result, summary)."""
+    """job -> solve of the night's sets with ``rig``; (solve exit code, result, output)."""
     rp = tmp / "rig.json"
     rp.write_text(json.dumps(rig))
-    run_cli(["capture", "--rig", rp, "--from-log", night["log"], "-o", tmp / "cap.jsonl"])
-    run_cli(["filter", "--rig", rp, tmp / "cap.jsonl", "-o", tmp / "blinks.json"])
-    run_cli(["merge", "--rig", rp, tmp / "blinks.json", "-o", tmp / "sets.json"])
-    run_cli(["job", "--rig", rp, tmp / "sets.json", "-o", tmp / "job.json", *job_args])
+    run_cli(["job", "--rig", rp, night["sets"], "-o", tmp / "job.json", *job_args])
     return _solve(tmp, *solve_args, expect=expect_solve)
 
 
@@ -144,6 +147,7 @@ def test_wrong_base_id_stops_capture(night: dict[str, Any], tmp_path: Path) -> N
     assert "0x64+2*0" in err[0] and '"base_id": "0x64"' in err[0]   # the ids seen and the fix
 
 
+@pytest.mark.slow
 def test_floor_with_tilted_presses_is_rejected(night: dict[str, Any], tmp_path: Path) -> None:
     bad = _rejected(*_pipeline(night, tmp_path, night["rig"], "--floor"))
     over = [g for g in bad["max_outlier_fraction"] if g["camera"] is None]
