@@ -70,3 +70,30 @@ def test_plan_cli(tmp_path: Path, pixart, rig: Rig) -> None:  # type: ignore[no-
     assert "plan: 2 presses" in out.output
     assert json.loads((tmp_path / "plan.json").read_text())["target"]["kind"] == "localisation_p95_mm"
     pixart(["plan", "--rig", str(rp), "--heights-m", "0,x", "-o", str(tmp_path / "p.json")], expect=2)
+
+
+def test_simulate_follows_the_plan(tmp_path: Path, pixart, rig: Rig) -> None:  # type: ignore[no-untyped-def]
+    from pixart_cli.models.plan import PlanPredicted, PlanPress, PlanTarget
+    from pixart_cli.models.truth import Truth
+
+    presses = [PlanPress(index=0, mount="floor", x_m=0.2, y_m=0.7, yaw_rad=1.57, height_m=0.9, tilt_rad=[0, 0],
+                         gain=0.1),
+               PlanPress(index=1, mount="free", x_m=0.5, y_m=0.4, yaw_rad=0.3, height_m=0.6,
+                         tilt_rad=[0.4, -0.2], gain=0.1)]
+    plan = Plan(schema_version="pixart.plan/1", target=PlanTarget(kind="localisation_p95_mm", heights_m=[0.45]),
+                predicted=PlanPredicted(before_mm=1.0, after_mm=0.5), presses=presses)
+    io.write_model(tmp_path / "plan.json", plan)
+    rp = tmp_path / "rig.json"
+    io.write_model(rp, rig)
+    pixart(["simulate", "--rig", str(rp), "--out", str(tmp_path / "sim"), "--plan", str(tmp_path / "plan.json")])
+    truth = io.read_model(tmp_path / "sim" / "truth.json", Truth)
+    assert len(truth.presses) == 2 and [p.tilted for p in truth.presses] == [False, True]
+    centre = np.asarray(rig.board.points_m).mean(0)
+    for tp, pp in zip(truth.presses, presses, strict=True):
+        T = np.asarray(tp.T_ref_board)
+        assert T[:3, :3] @ centre + T[:3, 3] == pytest.approx([pp.x_m, pp.y_m, pp.height_m], abs=1e-9)
+        R = T[:3, :3]
+        assert np.degrees(np.arccos(R[2, 2])) == pytest.approx(np.degrees(np.hypot(0.4, 0.2)), abs=1.0) or pp.mount == "floor"
+    pixart(["simulate", "--rig", str(rp), "--out", str(tmp_path / "sim2"), "--plan", str(tmp_path / "plan.json"),
+            "--plan-mount", "free"])
+    assert len(io.read_model(tmp_path / "sim2" / "truth.json", Truth).presses) == 1

@@ -49,6 +49,12 @@ from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 @click.option("--cutoff-deg", type=finite_float(0.0, 90.0, min_open=True), default=30.0,
               show_default=True,
               help="A camera further off the LED axis than this (deg, below 90) does not see the LED.")
+@click.option("--plan", "plan_path", type=click.Path(dir_okay=False),
+              help="Follow a plan.json (pixart plan): its presses' board poses, in order.")
+@click.option("--plan-mount", type=click.Choice(["floor", "free"]), default=None,
+              help="Only the plan's presses of this mount (one session per mount).")
+@click.option("--plan-height-m", type=finite_float(0.0, 5.0, min_open=True), default=None,
+              help="Only the plan's presses at this board height, m.")
 @click.option("--exact", is_flag=True, help="Use the rig as the truth (no perturbation).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="log",
               show_default=True, help="Capture format (asc, blf via python-can's writers).")
@@ -61,7 +67,8 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
             lost_rate: float, sun: bool, sun_camera: int | None, silent_camera: int | None,
             silent_s: float, stuck_camera: int | None, stuck_axis: str, moving_fraction: float,
             tilted_fraction: float, max_tilt_deg: float, cutoff_deg: float, exact: bool, fmt: str, gz: bool,
-            capture_name: str | None, start_time: float | None) -> None:
+            capture_name: str | None, start_time: float | None, plan_path: str | None = None,
+            plan_mount: str | None = None, plan_height_m: float | None = None) -> None:
     """Simulate the rig's CAN stream with ground truth (docs/simulate.md).
 
     Writes OUT/capture.log (candump -L), truth.json (true cameras, board poses, sightings, faults)
@@ -87,6 +94,9 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
         max_tilt_deg=max_tilt_deg,
         exact=exact, gzip=gz, capture_name=capture_name, duration_s=duration_s,
         start_time_s=start_time, robots=robots)
+    if plan_path is not None:
+        kwargs["plan_poses"] = _plan_poses(rig, plan_path, plan_mount, plan_height_m)
+        presses = len(kwargs["plan_poses"])
     bar = click.progressbar(length=1, label="simulate", file=sys.stderr) if is_tty() else None
 
     def progress(done: int, total: int) -> None:
@@ -111,3 +121,26 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
             f"cameras, {(truth.t_end_s or 0) - (truth.t_start_s or 0):.1f} s -> "
             f"{Path(out_dir) / str(truth.capture)} (faults: {faults or 'none'})")
 
+
+def _plan_poses(rig: Any, path: str, mount: str | None, height_m: float | None
+                ) -> tuple[tuple[tuple[float, ...], bool], ...]:
+    """The board poses of a plan's presses (filtered by mount and height) for SimOptions.plan_poses."""
+    import numpy as np
+
+    from pixart_cli import io
+    from pixart_cli.errors import UsageError
+    from pixart_cli.models.plan import Plan
+    from pixart_cli.plan.info import board_pose
+
+    plan = io.read_model(path, Plan)
+    centre = np.asarray(rig.board.points_m, dtype=float).mean(0)
+    out = []
+    for p in plan.presses:
+        if (mount is not None and p.mount != mount) or (
+                height_m is not None and abs(p.height_m - height_m) > 1e-6):
+            continue
+        T = board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad, np.asarray(p.tilt_rad), centre)
+        out.append((tuple(float(v) for v in T.ravel()), p.mount == "free"))
+    if not out:
+        raise UsageError(f"{io.display_name(path)}: no press of the plan matches --plan-mount / --plan-height-m")
+    return tuple(out)

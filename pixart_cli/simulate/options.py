@@ -79,6 +79,9 @@ class SimOptions:
     # robots driving under the cameras (simulate/robots.py); with duration_s, presses is then a
     # count (0: no calibration board) instead of "as many as fit"
     robots: int = 0
+    # board poses to follow instead of drawing them (pixart plan's presses): each
+    # (T_ref_board as 16 numbers row-major, tilted); presses is then their count
+    plan_poses: tuple[tuple[tuple[float, ...], bool], ...] | None = None
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> SimOptions:

@@ -249,7 +249,12 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
     uvs, viss, pds, angs = [], [], [], []
     for i, ts in enumerate(starts):
         tilted = bool(rng_pose.random() < opts.tilted_fraction)
-        for _ in range(MAX_POSE_DRAWS):
+        if opts.plan_poses is not None:   # follow the plan (the draws above keep the other streams)
+            flat, tilted = opts.plan_poses[i % len(opts.plan_poses)]
+            T = np.asarray(flat, dtype=float).reshape(4, 4)
+            tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+            uv, vis, pd, ang = led_view(T, cams, points, W, H, opts)
+        for _ in range(MAX_POSE_DRAWS if opts.plan_poses is None else 0):
             T, tilt = draw_pose(rng_pose, tilted, lo, hi, centre_b, flat_h, opts)
             uv, vis, pd, ang = led_view(T, cams, points, W, H, opts)
             if vis.all(axis=1).any():

@@ -169,5 +169,9 @@ def _options_dict(opts: SimOptions) -> dict[str, Any]:
         value = getattr(opts, f.name)
         if f.name == "robots" and not value:
             continue  # runs without robots keep their truth.json unchanged
+        if f.name == "plan_poses":
+            if value is not None:
+                out["plan_presses"] = len(value)
+            continue
         out[f.name] = list(value) if isinstance(value, tuple) else value
     return out
