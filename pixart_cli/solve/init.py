@@ -31,10 +31,11 @@ import numpy as np
 from pixart_cli import cameras, geometry
 from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
+from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.chains import Link, compose_links, flatten_pose, split_chain
 from pixart_cli.solve.consensus import consensus, mean_transform, rot_angle
 from pixart_cli.solve.jobio import ParsedJob
-from pixart_cli.solve.partial import partial_frames, reprojection_rms, resect_unplaced, score_frames
+from pixart_cli.solve.partial import partial_frames, resect_unplaced, score_frames
 
 log = logging.getLogger(__name__)
 
@@ -43,48 +44,70 @@ log = logging.getLogger(__name__)
 
 def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
     """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
+    rays, ok = cameras.get(model).unproject(values, uv)
+    rt, Xo = _ippe(X, rays, ok)
+    return _in_front(rt, Xo)
+
+
+def _ippe(X: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both IPPE poses ``[t, r]`` (n, 6) of the board points X seen along ``rays`` (valid where
+    ``ok``) and the points used."""
     import cv2
 
-    cam = cameras.get(model)
-    rays, ok = cam.unproject(values, uv)
     ok = ok & (rays[:, 2] > 1e-6)
+    Xo = X[ok].astype(np.float64)
     if ok.sum() < 4:
-        return []
+        return np.zeros((0, 6)), Xo
     xn = rays[ok, :2] / rays[ok, 2:3]
     try:
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            X[ok].astype(np.float64), xn.reshape(-1, 1, 2).astype(np.float64), np.eye(3), None,
-            flags=cv2.SOLVEPNP_IPPE)
+            Xo, xn.reshape(-1, 1, 2).astype(np.float64), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
+        return np.zeros((0, 6)), Xo
+    if not n:
+        return np.zeros((0, 6)), Xo
+    return np.concatenate([np.asarray(tvecs[:n]).reshape(n, 3), np.asarray(rvecs[:n]).reshape(n, 3)], axis=1), Xo
+
+
+def _in_front(rt: np.ndarray, Xo: np.ndarray, Ts: np.ndarray | None = None) -> list[np.ndarray]:
+    """The poses (from ``rt``, or ``Ts`` when given) that put every point of Xo in front."""
+    if not len(rt):
         return []
-    out = []
-    for r, t in zip(rvecs[:n], tvecs[:n], strict=False):
-        T = geometry.rt_to_T(np.concatenate([np.ravel(t), np.ravel(r)]))
-        if geometry.transform(T, X[ok])[:, 2].min() > 0:
-            out.append(T)
-    return out
+    Ts = geometry.rt_to_T(rt) if Ts is None else Ts
+    z = np.einsum("nj,mj->nm", Ts[:, 2, :3], Xo) + Ts[:, 2, 3:4]
+    return [Ts[k] for k in range(len(rt)) if z[k].min() > 0]
 
 
 def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
-    """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP."""
+    """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP (each block's points
+    unprojected once, its poses converted at once)."""
     out: list[dict[int, list[np.ndarray]]] = []
     for b in pj.blocks:
         cand: dict[int, list[np.ndarray]] = {}
         out.append(cand)
         if not len(b.frame):
             continue
+        rays_all, ok_all = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv)
         order = np.argsort(b.frame, kind="stable")
         frames, starts = np.unique(b.frame[order], return_index=True)
         ends = list(starts[1:]) + [len(order)]
+        solved = []
         for f, s, e in zip(frames, starts, ends, strict=True):
             idx = order[s:e]
             if len(idx) >= 4:
-                c = pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[idx], b.uv[idx])
-                if c:
-                    cand[int(f)] = c
+                rt, Xo = _ippe(b.X[idx], rays_all[idx], ok_all[idx])
+                if len(rt):
+                    solved.append((int(f), rt, Xo))
+        if not solved:
+            continue
+        Ts = geometry.rt_to_T(np.concatenate([rt for _, rt, _ in solved]))
+        k = 0
+        for f, rt, Xo in solved:
+            c = _in_front(rt, Xo, Ts[k:k + len(rt)])
+            k += len(rt)
+            if c:
+                cand[f] = c
     return out
-
-
 
 
 def _components(nodes: list[int], weight: dict[tuple[int, int], int]) -> list[list[int]]:
@@ -157,10 +180,11 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
     total = 0.0
     for seq in pj.seqs:
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
-        for i, b in enumerate(pj.blocks):
-            if use_data and b.seq == seq and not cands[i]:
-                log.warning("camera %s: no view with 4 or more points in data[%d]: it cannot be placed",
-                            pj.cams[b.camera].name, b.index)
+        placed = {pj.blocks[i].camera for i in blocks}   # a camera's absent-LED blocks need no views
+        for k in sorted({b.camera for b in pj.blocks if b.seq == seq} - placed) if use_data else []:
+            where = ", ".join(f"data[{b.index}]" for b in pj.blocks if b.seq == seq and b.camera == k)
+            log.warning("camera %s: no view with 4 or more points in %s: it cannot be placed",
+                        pj.cams[k].name, where)
         if not blocks:
             continue
         detached, msg = _init_sequence(pj, seq, blocks, cands, T, hard, assigned, place=use_data)
@@ -208,13 +232,7 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
             Tn = T[name]
             assert Tn is not None
             A = Tn if direct else geometry.invert(Tn)
-            implied = []
-            for f, cs in cands[i].items():
-                if f not in frames:
-                    continue
-                opts = [c @ geometry.invert(Bi) @ geometry.invert(frames[f]) for c in cs]
-                d = [float(rot_angle(A[:3, :3], o[None, :3, :3])[0]) for o in opts]
-                implied.append(opts[int(np.argmin(d))])
+            implied = _implied_heads(cands[i], frames, A, Bi)
             if len(implied) >= 2:
                 A_new = mean_transform(implied)
                 T[name] = A_new if direct else geometry.invert(A_new)
@@ -227,6 +245,23 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
             break
         frames, score = new_frames, new_score
     return frames, score
+
+
+def _implied_heads(cand: dict[int, list[np.ndarray]], frames: dict[int, np.ndarray], A: np.ndarray,
+                   B: np.ndarray) -> list[np.ndarray]:
+    """Per frame of ``cand`` that has a pose, the chain head its candidate nearest in rotation to
+    ``A`` implies (``C B^-1 S^-1``; the first candidate on ties), all frames at once."""
+    fs = [f for f in cand if f in frames]
+    if not fs:
+        return []
+    C = np.asarray([c for f in fs for c in cand[f]])
+    g = np.repeat(np.arange(len(fs)), [len(cand[f]) for f in fs])
+    S_inv = geometry.invert(np.asarray([frames[f] for f in fs]))
+    opts = C @ geometry.invert(B) @ S_inv[g]
+    d = rot_angle(A[:3, :3], opts[:, :3, :3])
+    order = np.lexsort((d, g))
+    first = np.r_[True, g[order][1:] != g[order][:-1]]
+    return list(opts[order[first]])
 
 
 def _is_hard(links: list[Link], hard: set[str]) -> bool:
@@ -346,51 +381,44 @@ def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | Non
 def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
                  values: list[np.ndarray], T: dict[str, np.ndarray | None]
                  ) -> tuple[dict[int, np.ndarray], float]:
-    """Each frame's pose (the best candidate) and the summed capped reprojection score."""
+    """Each frame's pose (the candidate of the smallest capped reprojection score over the views
+    of ``blocks``, all candidates scored at once) and the summed score of the chosen ones."""
     spec = pj.seqs[seq]
-    heads = {i: split_chain(pj.blocks[i].chain) for i in blocks}
-    A: dict[int, np.ndarray] = {}
-    B: dict[int, np.ndarray] = {}
-    for i in blocks:
-        ta, tb = compose_links(heads[i][0], T), compose_links(heads[i][1], T)
-        A[i] = ta if ta is not None else np.eye(4)
-        B[i] = tb if tb is not None else np.eye(4)
-    by_frame: dict[int, list[int]] = defaultdict(list)
-    rows: dict[tuple[int, int], np.ndarray] = {}
-    for i in blocks:
-        b = pj.blocks[i]
-        for f in np.unique(b.frame):
-            by_frame[int(f)].append(i)
-            rows[(i, int(f))] = np.flatnonzero(b.frame == f)
+    fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)
     out: dict[int, np.ndarray] = {}
-    total = 0.0
-    for f, obs in by_frame.items():
-        if spec.constant and f in spec.values:
-            out[f] = spec.values[f]
+    opt_f: list[np.ndarray] = []
+    opt_S: list[np.ndarray] = []
+    opt_rank: list[np.ndarray] = []   # (block position, candidate): the order ties resolve in
+    for pos, i in enumerate(blocks):
+        head, tail = split_chain(pj.blocks[i].chain)
+        ta, tb = compose_links(head, T), compose_links(tail, T)
+        Ainv = geometry.invert(ta) if ta is not None else np.eye(4)
+        Binv = geometry.invert(tb) if tb is not None else np.eye(4)
+        fs = [f for f, cs in cands[i].items() for _ in cs]
+        if not fs:
             continue
-        options = [geometry.invert(A[i]) @ c @ geometry.invert(B[i]) for i in obs for c in cands[i].get(f, [])]
-        if not options:
-            continue
+        C = np.asarray([c for cs in cands[i].values() for c in cs])
+        k = np.asarray([j for cs in cands[i].values() for j in range(len(cs))])
+        S = Ainv @ C @ Binv
         if spec.height_m is not None:
-            options = [flatten_pose(S, spec.height_m) for S in options]
-        scores = [sum(reprojection_rms(pj.blocks[i], rows[(i, f)], A[i] @ S @ B[i], pj.cams[pj.blocks[i].camera].model,
-                              values[pj.blocks[i].camera]) for i in obs) for S in options]
-        best = int(np.argmin(scores))
-        out[f] = options[best]
-        total += scores[best]
-    return out, total
-
-
-
-
-
-
-                            # or within 3x the RMS of the frames initialised from full views
-
-
-
-
-
-
-
-
+            S = np.asarray([flatten_pose(x, spec.height_m) for x in S])
+        opt_f.append(np.asarray(fs, dtype=np.int64))
+        opt_S.append(S)
+        opt_rank.append(pos * 1000 + k)
+    if spec.constant:
+        out = {f: spec.values[f] for f in fv.ids.tolist() if f in spec.values}
+    if not opt_f:
+        return out, 0.0
+    f_all, S_all, rank = np.concatenate(opt_f), np.concatenate(opt_S), np.concatenate(opt_rank)
+    keep = np.array([fv.has(int(f)) and int(f) not in out for f in f_all], dtype=bool)
+    f_all, S_all, rank = f_all[keep], S_all[keep], rank[keep]
+    scores = fv.score(f_all, S_all)
+    order = np.lexsort((rank, scores, f_all))   # per frame: smallest score, first option on ties
+    f_s = f_all[order]
+    first = np.flatnonzero(np.r_[True, f_s[1:] != f_s[:-1]]) if len(f_s) else np.zeros(0, dtype=int)
+    chosen = {int(f_all[j]): S_all[j] for j in order[first]}
+    chosen.update(out)
+    seen: dict[int, None] = {}
+    for i in blocks:   # the frames in the order the blocks see them (as the problem is built)
+        seen.update(dict.fromkeys(np.unique(pj.blocks[i].frame).tolist()))
+    return {f: chosen[f] for f in seen if f in chosen}, float(scores[order[first]].sum())

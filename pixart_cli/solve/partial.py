@@ -5,11 +5,11 @@ over all their views (:func:`partial_frames`, step 5 of :mod:`.init`)."""
 from __future__ import annotations
 
 import logging
-from collections import defaultdict
 
 import numpy as np
 
 from pixart_cli import cameras, geometry
+from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.chains import compose_links, flatten_pose, split_chain
 from pixart_cli.solve.consensus import pose_distance
 from pixart_cli.solve.jobio import BlockSpec, ParsedJob
@@ -29,136 +29,89 @@ PARTIAL_MAX_RMS_PX = 5.0    # a partial-view pose is kept when all its points re
 PARTIAL_AMBIGUITY = 3.0     # ... and no other pose fits within 3x its RMS + 0.5 px
 
 
-def _refine_partial(pj: ParsedJob, obs: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]],
-                    values: list[np.ndarray], S0: np.ndarray, height_m: float | None
-                    ) -> tuple[np.ndarray, float]:
-    """The sequence pose ``S0`` (4,4) refined by least squares on the pixel errors of every view of
-    the frame (cameras and intrinsics held at their current values; 3 DoF ``[x, y, theta]`` for a
-    floor sequence); returns (S, RMS px per point)."""
-    from scipy.optimize import least_squares
-
-    flip = height_m is not None and S0[2, 2] < 0
-    base = np.diag([1.0, -1.0, -1.0]) if flip else np.eye(3)
-
-    def pose(p: np.ndarray) -> np.ndarray:
-        if height_m is None:
-            return geometry.rt_to_T(p)
-        out = np.eye(4)
-        out[:3, :3] = geometry.rot_z(float(p[2])) @ base
-        out[:3, 3] = [p[0], p[1], height_m]
-        return out
-
-    def res(p: np.ndarray) -> np.ndarray:
-        S = pose(p)
-        parts = []
-        for bi, idx, A, B in obs:
-            b = pj.blocks[bi]
-            uv, ok = cameras.get(pj.cams[b.camera].model).project(
-                values[b.camera], geometry.transform(A @ S @ B, b.X[idx]))
-            d = np.where(ok[:, None], uv - b.uv[idx], 100.0)
-            parts.append(np.clip(d, -100.0, 100.0).ravel())
-        return np.concatenate(parts)
-
-    if height_m is None:
-        p0 = geometry.T_to_rt(S0)
-    else:
-        Rf = S0[:3, :3] @ base
-        p0 = np.array([S0[0, 3], S0[1, 3], np.arctan2(Rf[1, 0], Rf[0, 0])])
-    try:
-        sol = least_squares(res, p0, method="lm", max_nfev=200)
-        p = sol.x
-    except (ValueError, np.linalg.LinAlgError):
-        p = p0
-    r = res(p)
-    return pose(p), float(np.sqrt(np.sum(r ** 2) / (len(r) / 2)))
-
-
 def score_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                  frames: dict[int, np.ndarray]) -> float:
+                  frames: dict[int, np.ndarray], views: FrameViews | None = None) -> float:
     """Capped reprojection score (px^2, each point capped at 100 px) of ``frames`` over every block
     of ``seq`` whose chain has values: the common yardstick of the starts."""
-    total = 0.0
-    for b in pj.blocks:
-        if b.seq != seq:
-            continue
-        head, tail = split_chain(b.chain)
-        A, B = compose_links(head, T), compose_links(tail, T)
-        if A is None or B is None:
-            continue
-        for f in np.unique(b.frame):
-            S = frames.get(int(f))
-            if S is not None:
-                idx = np.flatnonzero(b.frame == f)
-                total += reprojection_rms(b, idx, A @ S @ B, pj.cams[b.camera].model, values[b.camera])
-    return total
+    if not frames:
+        return 0.0
+    fv = views if views is not None else FrameViews(pj, seq, values, T, frames=frames)
+    ids = np.array([f for f in frames if fv.has(f)], dtype=np.int64)
+    if not len(ids):
+        return 0.0
+    return float(fv.score(ids, np.asarray([frames[int(f)] for f in ids])).sum())
 
 
 def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
                     frames: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
     """``frames`` plus the frames no camera saw with 4 or more points but at least two cameras saw
     (with 3 points in one of them): the board pose from P3P (up to 4 solutions) in each camera with
-    3 points, mapped through its chain, the candidate with the smallest reprojection error over all
-    cameras that saw the frame, refined there (:func:`_refine_partial`); kept when its RMS is below
-    ``PARTIAL_MAX_RMS_PX`` (or 3x that of the full-view frames) and no other
-    candidate that far from it does as well (one camera's 3 points alone are ambiguous)."""
+    3 points, mapped through its chain, every candidate refined over all cameras that saw the frame
+    (all frames' candidates at once, :meth:`FrameViews.refine`), the one with the smallest RMS
+    kept when its RMS is below ``PARTIAL_MAX_RMS_PX`` (or 3x that of the full-view frames) and no
+    other candidate that far from it does as well (one camera's 3 points alone are ambiguous)."""
     import cv2
 
     spec = pj.seqs[seq]
     if spec.constant:
         return frames
-    views: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
-    for bi, b in enumerate(pj.blocks):
-        if b.seq != seq:
-            continue
-        head, tail = split_chain(b.chain)
-        A, B = compose_links(head, T), compose_links(tail, T)
-        if A is None or B is None:
-            continue
-        for f in np.unique(b.frame):
-            if int(f) not in frames:
-                views[int(f)].append((bi, np.flatnonzero(b.frame == f), A, B))
-    if not views:
+    fv = FrameViews(pj, seq, values, T)
+    todo = [int(f) for f in fv.ids if int(f) not in frames and len(fv.cameras_of(int(f))) >= 2]
+    if not todo:
         return frames
     n_full = sum(int(np.isin(b.frame, list(frames)).sum()) for b in pj.blocks if b.seq == seq)
-    rms_full = np.sqrt(score_frames(pj, seq, values, T, frames) / max(n_full, 1))
+    rms_full = np.sqrt(score_frames(pj, seq, values, T, frames, fv) / max(n_full, 1))
     limit = max(PARTIAL_MAX_RMS_PX, 3.0 * float(rms_full))   # the initial values' own misfit
-    out = dict(frames)
-    for f, obs in sorted(views.items()):
-        if len({pj.blocks[bi].camera for bi, _, _, _ in obs}) < 2:
-            continue
-        options: list[np.ndarray] = []
-        for bi, idx, A, B in obs:
-            b = pj.blocks[bi]
-            if len(idx) < 3:
+    heads = {}
+    for bi, b in enumerate(pj.blocks):
+        if b.seq == seq:
+            head, tail = split_chain(b.chain)
+            A, B = compose_links(head, T), compose_links(tail, T)
+            if A is not None and B is not None:
+                heads[bi] = (geometry.invert(A), geometry.invert(B))
+    cand_f: list[int] = []
+    cand_S: list[np.ndarray] = []
+    for f in todo:
+        rows = fv.rows_of(f)
+        for bi in np.unique(fv.block[rows]):
+            r = rows[fv.block[rows] == bi]
+            if len(r) < 3:
                 continue
-            rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv[idx[:3]])
+            b = pj.blocks[int(bi)]
+            sel = r[:3]
+            rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], fv.uv[sel])
             if not np.all(ok) or np.any(rays[:, 2] <= 1e-6):
                 continue
             xn = rays[:, :2] / rays[:, 2:3]
+            Ainv, Binv = heads[int(bi)]
+            Xb = fv.X[sel]
             try:
-                n, rvecs, tvecs = cv2.solveP3P(b.X[idx[:3]].astype(np.float64),
-                                               xn.reshape(-1, 1, 2).astype(np.float64), np.eye(3), None,
-                                               flags=cv2.SOLVEPNP_P3P)
+                n, rvecs, tvecs = cv2.solveP3P(Xb.astype(np.float64), xn.reshape(-1, 1, 2).astype(np.float64),
+                                               np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
             except cv2.error:
                 continue
-            for r, t in zip(rvecs[:n], tvecs[:n], strict=False):
-                C = geometry.rt_to_T(np.concatenate([np.ravel(t), np.ravel(r)]))
-                S = geometry.invert(A) @ C @ geometry.invert(B)
-                options.append(flatten_pose(S, spec.height_m) if spec.height_m is not None else S)
-        if not options:
-            continue
-        refined = [_refine_partial(pj, obs, values, S, spec.height_m) for S in options]
-        options = [S for S, _ in refined]
-        rms = np.array([r for _, r in refined])
+            for rv, tv in zip(rvecs[:n], tvecs[:n], strict=False):
+                C = geometry.rt_to_T(np.concatenate([np.ravel(tv), np.ravel(rv)]))
+                S = Ainv @ C @ Binv
+                cand_S.append(flatten_pose(S, spec.height_m) if spec.height_m is not None else S)
+                cand_f.append(f)
+    if not cand_S:
+        return frames
+    cf = np.asarray(cand_f, dtype=np.int64)
+    S_all, rms_all = fv.refine(cf, np.asarray(cand_S), flat=spec.height_m is not None)
+    out = dict(frames)
+    for f in np.unique(cf):
+        k = np.flatnonzero(cf == f)
+        rms = rms_all[k]
         best = int(np.argmin(rms))
         if rms[best] > limit:
             log.debug("frame %d: partial views, best candidate %.1f px: not initialised", f, rms[best])
             continue
-        good = np.asarray([options[k] for k in np.flatnonzero(rms <= PARTIAL_AMBIGUITY * rms[best] + 0.5)])
-        if np.any(pose_distance(options[best], good) > 1.0):
+        good = S_all[k[np.flatnonzero(rms <= PARTIAL_AMBIGUITY * rms[best] + 0.5)]]
+        if np.any(pose_distance(S_all[k[best]], good) > 1.0):
             log.debug("frame %d: partial views ambiguous: not initialised", f)
             continue
-        out[f] = options[best]
+        out[int(f)] = S_all[k[best]]
         log.debug("frame %d: initialised from partial views (%.2f px)", f, rms[best])
     n_new = len(out) - len(frames)
     if n_new:
@@ -174,19 +127,32 @@ def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[s
     by ``cv2.solvePnP`` (SQPnP) on the undistorted points; needs 6 points from 2 or more frames."""
     import cv2
 
-    for b in pj.blocks:
-        head, tail = split_chain(b.chain)
-        if b.seq != seq or len(head) != 1 or head[0][0] in assigned:
+    groups: dict[tuple[str, bool, int], list[int]] = {}   # one head, one camera: its blocks together
+    for bi, b in enumerate(pj.blocks):   # (a camera's views may come in several blocks, one per
+        head, _ = split_chain(b.chain)   # set of absent LEDs)
+        if b.seq == seq and len(head) == 1 and head[0][0] not in assigned:
+            groups.setdefault((head[0][0], head[0][2], b.camera), []).append(bi)
+    for (name, direct, cam), members in groups.items():
+        if name in assigned:
             continue
-        Bt = compose_links(tail, T)
-        if Bt is None:
+        Xs, uvs, fs = [], [], []
+        for bi in members:
+            b = pj.blocks[bi]
+            Bt = compose_links(split_chain(b.chain)[1], T)
+            use = np.array([int(f) in frames for f in b.frame], dtype=bool)
+            if Bt is None or not use.any():
+                continue
+            rows = np.flatnonzero(use)
+            S = np.asarray([frames[int(f)] for f in b.frame[rows]]) @ Bt
+            Xs.append(np.einsum("nij,nj->ni", S[:, :3, :3], b.X[rows]) + S[:, :3, 3])
+            uvs.append(b.uv[rows])
+            fs.append(b.frame[rows])
+        if not Xs:
             continue
-        use = np.array([int(f) in frames for f in b.frame], dtype=bool)
-        if use.sum() < 6 or len({int(f) for f in b.frame[use]}) < 2:
+        Xo, uv, fr = np.concatenate(Xs), np.concatenate(uvs), np.concatenate(fs)
+        if len(Xo) < 6 or len(np.unique(fr)) < 2:
             continue
-        rows = np.flatnonzero(use)
-        Xo = np.array([geometry.transform(frames[int(b.frame[r])] @ Bt, b.X[r:r + 1])[0] for r in rows])
-        rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv[rows])
+        rays, ok = cameras.get(pj.cams[cam].model).unproject(values[cam], uv)
         ok = ok & (rays[:, 2] > 1e-6)
         if ok.sum() < 6:
             continue
@@ -199,8 +165,7 @@ def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[s
         if not good:
             continue
         A = geometry.rt_to_T(np.concatenate([np.ravel(t), np.ravel(r)]))   # T_cam_out
-        name, _, direct = head[0]
         T[name] = A if direct else geometry.invert(A)
         assigned.add(name)
         log.info("camera %s: placed from %d points of %d initialised presses (partial views only)",
-                 pj.cams[b.camera].name, int(ok.sum()), len({int(f) for f in b.frame[use]}))
+                 pj.cams[cam].name, int(ok.sum()), len(np.unique(fr)))
