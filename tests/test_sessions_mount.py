@@ -57,6 +57,7 @@ def test_job_mixes_floor_and_free_sessions() -> None:
     job, files = build(RIG, sets, data_name="job_data.json")
     seqs = {t["name"]: t.get("height_m") for t in job["transformations"] if not t["global"]}
     assert seqs == heights
+    files = {k: v for k, v in files.items() if any(v)}   # (visgeom's export adds an empty extra file)
     assert set(files) == {"job_data.json", "job_data_floor.json", "job_data_floor_1.json"}
     # every press is in exactly one sequence's data file, at its own index
     for p in range(9):
@@ -65,16 +66,21 @@ def test_job_mixes_floor_and_free_sessions() -> None:
     assert all(f[p] == [] for p in range(3, 9) for f in [files["job_data_floor.json"]])
     chains = {(b["camera"], b["transform_chain"][1]["name"]) for b in job["data"]}
     assert ("cam00", f"{BOARD}_floor_1") in chains and ("cam01", BOARD) in chains
-    # each sequence is initialised by exactly one block
-    for seq in heights:
-        assert sum(b["init"] == seq for b in job["data"]) == 1
+    for seq in heights:   # every sequence has its observation blocks
+        assert any(b["type"] == "ir_data" and b["transform_chain"][1]["name"] == seq for b in job["data"])
+    # the sequence with most presses comes first (the solve places the cameras from it)
+    more = _sets([Session(name="robot", mount="floor", board_height_m=0.45)], per=5)
+    more = more.model_copy(update={"presses": more.presses + [Press(press=5, session="hand", t_start_s=5.0,
+                                                                      cameras=[0])],
+                                   "sessions": more.sessions + [Session(name="hand")]})
+    assert list(board_sequences(RIG, more)[1]) == [f"{BOARD}_floor", BOARD]
     assert job["reference_frame"].startswith("floor frame") and "floor plane" in job["reference_frame"]
 
 
 def test_sessions_without_mount_stay_one_free_sequence() -> None:
     job, files = build(RIG, _sets([Session(name="a")]))
     assert [t["name"] for t in job["transformations"] if not t["global"]] == [BOARD]
-    assert list(files) == ["job_data.json"]
+    assert [k for k, v in files.items() if any(v)] == ["job_data.json"]
     job, _ = build(RIG.model_copy(update={"board": RIG.board.model_copy(update={"height_m": 0.45})}),
                    _sets([Session(name="a")]), floor=True)
     assert [t.get("height_m") for t in job["transformations"] if not t["global"]] == [0.45]

@@ -11,6 +11,7 @@ one data file beside the job: a JSON array, one entry per press, each a list of
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from typing import Any
 
 from pixart_cli.errors import InvalidInput
@@ -58,13 +59,17 @@ def board_sequences(rig: Rig, sets: Sets, floor: bool = False
         if s is not None and s.mount == "floor":
             h = s.board_height_m if s.board_height_m is not None else rig.board.height_m
             seq_of[p.press] = next(n for v, n in name_of.items() if abs(v - float(h)) < 1e-9)  # type: ignore[arg-type]
+    count = Counter(seq_of.get(p.press, BOARD) for p in sets.presses)
     heights: dict[str, float | None] = {}
     if len(seq_of) < len(sets.presses) or not seq_of:
         heights[BOARD] = None
     for h, n in name_of.items():
         if n in seq_of.values():
             heights[n] = h
-    return seq_of, heights
+    # the sequence with most presses first: the solve places the cameras from it, the others
+    # then only need to see placed cameras (not overlap among themselves)
+    order = sorted(heights, key=lambda n: -count.get(n, 0))
+    return seq_of, {n: heights[n] for n in order}
 
 
 def build(rig: Rig, sets: Sets, init_from: Result | None = None,
@@ -121,8 +126,8 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     ref_cam = next(c.name for c in used if seen.get(c.name))
     pts = [list(map(float, p)) for p in rig.board.points_m]
     stem = data_name[:-5] if data_name.endswith(".json") else data_name
-    data_names = {seq: data_name if i == 0 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
-                  for i, seq in enumerate(heights)}
+    data_names = {seq: data_name if seq == BOARD or len(heights) == 1 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
+                  for seq in heights}
     inited: set[str] = set()
     for k, cam in enumerate(used):
         old = prev.get(cam.name)
