@@ -324,6 +324,20 @@ def test_a_year_of_nights_in_sequence_retention_status_alerts(world: dict[str, A
     assert orjson.loads((out / moved["run_dir"] / "run.json").read_bytes()) == moved
     html = (out / moved["run_dir"] / "report.html").read_text()
     assert "<h2 id='trend'>" in html and html.count("position trend") == 4
+    # the trend's numbers: last night's cam02 sits 20 mm along -x of tonight's (the knock was +x)
+    gates = io.read_model(cfg, NightlyConfig).gates
+    trend = nightly._trend(out, io.read_model(out / moved["run_dir"] / "result.json", Result), gates)
+    assert trend is not None
+    label = clean["run_dir"][5:20]       # the clean night (called now, the trend has this one too)
+    rows = {c: {r[0]: r for r in trend[c]} for c in trend}
+    _, off, sig = rows["cam02"][label]
+    assert trend["cam02"][-1][0] == "tonight" and trend["cam02"][-1][1] == [0, 0, 0]
+    assert -26 < off[0] < -15 and abs(off[1]) < 5 and abs(off[2]) < 5 and 0.1 < sig[0] < 3
+    assert all(np.linalg.norm(rows[c][label][1]) < 5 for c in ("cam00", "cam01", "cam03"))
+    print(f"\nknocked night: cam02 {d['drift_mm']} mm / {d['drift_deg']} deg, {d['significance']} "
+          f"sigma, combined sigma {d['sigma_mm']} mm / {d['sigma_deg']} deg; trend x offset "
+          f"{off[0]:.1f} +- {sig[0]:.1f} mm; run folder {moved['disk_bytes'] / 1e6:.1f} MB; "
+          f"pruned {moved['pruned'][0]['bytes'] / 1e6:.1f} MB")
 
     noisy = night(4, logs["noisy"], 4)
     thin = night(5, logs["short"], 4)
@@ -359,3 +373,5 @@ def test_a_year_of_nights_in_sequence_retention_status_alerts(world: dict[str, A
     assert _current_ok(out).name == again["run_dir"][5:]
     assert _status_code(cfg, "2026-12-08T04:00:00Z") == 0
     assert _status_code(cfg, "2026-12-09T06:00:00Z") == 4        # 26 h 45 min later: overdue
+    print(f"last night pruned {sum(p['bytes'] for p in again['pruned']) / 1e6:.1f} MB; store "
+          f"{store.disk_bytes(out) / 1e6:.1f} MB in {len(runs())} folders")

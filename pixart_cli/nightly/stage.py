@@ -370,7 +370,7 @@ def _trend(output: Path, result: Any, gates: NightlyGates) -> dict[str, list[Any
         except PixartError:
             continue
         for name, (off, sig) in offsets(result.cameras, old.cameras, gates).items():
-            rows[name].append((folder.name[:10], [round(float(x), 3) for x in off],
+            rows[name].append((folder.name[:15], [round(float(x), 3) for x in off],
                                [round(float(x), 3) for x in sig]))
     if not any(rows.values()):
         return None
