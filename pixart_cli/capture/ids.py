@@ -44,7 +44,9 @@ def id_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
                     best = (score, b)
     lo = min(ids)
     groups: dict[int, list[int]] = {}
-    base = best[1] if best else lo - (lo % 2)
+    # grouped on the rig's base when every id is above it (k are then the camera_ids on the bus),
+    # else on the base that fits
+    base = rig.can.base_id if lo >= rig.can.base_id else (best[1] if best else lo - (lo % 2))
     for i in ids:
         if i >= base:
             groups.setdefault((i - base) // 2, []).append(i)

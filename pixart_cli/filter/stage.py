@@ -561,7 +561,23 @@ def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
     state.timing_only.sort(key=lambda b: (b.t_start_s, b.camera_id))
     out = _result(state, blinks, stuck, rig, p, capture_path, session, status)
     out.mount, out.board_height_m = session_mount(status, rig, mount, board_height_m, where)
+    _warn_empty(out, rig, where)
     return out
+
+
+def _warn_empty(out: Blinks, rig: Rig, where: str) -> None:
+    """One warning per rig camera that gave no blink, with the likely fix."""
+    names = {c.camera_id: c.name for c in rig.cameras}
+    for c in out.cameras:
+        if c.blinks:
+            continue
+        if not c.frames:
+            log.warning("%s: camera %s (id %d) sent no frame: check its power and wiring, or its "
+                        "camera_id in the rig", where, names.get(c.camera_id), c.camera_id)
+        else:
+            log.warning("%s: camera %s (id %d) got no points (%d frames, %d samples, no blink kept): "
+                        "drive the board under it, or check that nothing covers it", where,
+                        names.get(c.camera_id), c.camera_id, c.frames, c.samples)
 
 
 

@@ -1,0 +1,118 @@
+"""Checks at the first stage that can see a mistake (issue 12): rig pose guesses (validate, job),
+ids that map to no rig camera (capture), cameras without points (filter) or without a complete
+observation (merge). One line each, with the fix."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pixart_cli import geometry
+from pixart_cli.models.rig import Rig
+from tests.conftest import run_cli
+
+SAMPLE_RIG = Path(__file__).resolve().parent.parent / "samples" / "rig.json"
+
+
+def _rig() -> dict[str, Any]:
+    return json.loads(SAMPLE_RIG.read_text())
+
+
+def _problems(raw: dict[str, Any]) -> tuple[list[str], list[str]]:
+    return Rig.model_validate(raw).pose_guess_problems()
+
+
+def test_sample_rig_has_no_problem() -> None:
+    assert _problems(_rig()) == ([], [])
+
+
+def test_degrees_millimetres_and_copies_are_errors() -> None:
+    raw = _rig()
+    raw["cameras"][0]["pose_guess"]["value"] = [0, 0, 2.6, 0, -180, 0]
+    raw["cameras"][1]["pose_guess"]["value"] = [1000, 0, 2600, 2.2214, -2.2214, 0]
+    raw["cameras"][3]["pose_guess"]["value"] = list(raw["cameras"][2]["pose_guess"]["value"])
+    errors, _ = _problems(raw)
+    assert len(errors) == 3
+    assert "cam00" in errors[0] and "degrees" in errors[0]
+    assert "cam01" in errors[1] and "millimetres" in errors[1]
+    assert "cam03" in errors[2] and "cam02" in errors[2] and "same position" in errors[2]
+
+
+@pytest.mark.parametrize(("tilt_deg", "warned"), [(0, False), (55, False), (65, True), (180, True)])
+def test_camera_not_looking_at_the_floor_is_warned(tilt_deg: float, warned: bool) -> None:
+    raw = _rig()
+    # cam00 looks straight down (rotation pi about y); tilt it further about x
+    R = geometry.rotvec_to_matrix([math.radians(tilt_deg), 0, 0]) @ geometry.rotvec_to_matrix([0, math.pi, 0])
+    T = geometry.rt_to_T([0, 0, 2.6, *geometry.matrix_to_rotvec(R)])
+    raw["cameras"][0]["pose_guess"]["value"] = geometry.format_transform(T, 6)
+    errors, warnings = _problems(raw)
+    assert not errors
+    assert bool(warnings) == warned
+    if warned:
+        assert f"{tilt_deg:.0f} deg away from straight down" in warnings[0] and "T_cam_ref" in warnings[0]
+
+
+def test_validate_and_job_refuse_degrees(tmp_path: Path) -> None:
+    raw = _rig()
+    raw["cameras"][2]["pose_guess"]["value"] = [1, 1, 2.6, 180, 0, 0]
+    rp = tmp_path / "rig.json"
+    rp.write_text(json.dumps(raw))
+    out = run_cli(["validate", rp], expect=3)
+    lines = out.output.strip().splitlines()
+    assert len(lines) == 1 and "rig.json" in lines[0] and "cam02" in lines[0] and "radians" in lines[0]
+    sets = tmp_path / "sets.json"
+    sets.write_text(json.dumps({"schema_version": "pixart.sets/1", "n_points": 4, "presses": [],
+                                "observations": []}))
+    out = run_cli(["job", "--rig", rp, sets, "-o", tmp_path / "job.json"], expect=3)
+    assert "degrees" in out.output
+    assert not (tmp_path / "job.json").exists()
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("sim")
+    run_cli(["simulate", "--preset", "ceiling4", "--out", d, "--presses", "12", "--seed", "1"])
+    return d
+
+
+def _write(tmp: Path, raw: dict[str, Any]) -> Path:
+    p = tmp / "rig.json"
+    p.write_text(json.dumps(raw))
+    return p
+
+
+def test_capture_with_wrong_camera_ids_exits_3_with_the_fit(sim: Path, tmp_path: Path) -> None:
+    raw = json.loads((sim / "rig.json").read_text())
+    for c in raw["cameras"]:
+        c["camera_id"] += 20   # the bus has 0..3
+    out = run_cli(["capture", "--rig", _write(tmp_path, raw), "--from-log", sim / "capture.log",
+                   "-o", tmp_path / "cap.jsonl"], expect=3)
+    err = [ln for ln in out.output.splitlines() if "error:" in ln]
+    assert len(err) == 1
+    assert "camera_ids [0, 1, 2, 3]" in err[0] and "0x64+2*3" in err[0]
+    assert (tmp_path / "cap.jsonl").exists()   # kept for inspection
+
+
+def test_capture_of_the_right_rig_exits_0(sim: Path, tmp_path: Path) -> None:
+    run_cli(["capture", "--rig", sim / "rig.json", "--from-log", sim / "capture.log", "-o", tmp_path / "c.jsonl"])
+
+
+def test_filter_and_merge_name_a_camera_without_data(sim: Path, tmp_path: Path) -> None:
+    raw = json.loads((sim / "rig.json").read_text())
+    ghost = copy.deepcopy(raw["cameras"][0])
+    ghost.update(name="cam09", camera_id=9)
+    ghost["pose_guess"]["value"] = [3.0, 3.0, 2.6, 0.0, -3.1416, 0.0]
+    raw["cameras"].append(ghost)
+    rp = _write(tmp_path, raw)
+    run_cli(["capture", "--rig", rp, "--from-log", sim / "capture.log", "-o", tmp_path / "cap.jsonl"])
+    out = run_cli(["filter", "--rig", rp, tmp_path / "cap.jsonl", "-o", tmp_path / "blinks.json"])
+    msgs = [ln for ln in out.output.splitlines() if "cam09" in ln and "WARNING" in ln]
+    assert len(msgs) == 1 and "sent no frame" in msgs[0] and "camera_id" in msgs[0]
+    out = run_cli(["merge", "--rig", rp, tmp_path / "blinks.json", "-o", tmp_path / "sets.json"])
+    msgs = [ln for ln in out.output.splitlines() if "no complete observation" in ln]
+    assert len(msgs) == 1 and "cam09" in msgs[0]   # the cameras that saw the board are not named
