@@ -150,32 +150,37 @@ def drive(robots: list[Robot], t_end_s: float, lo: Array, hi: Array, seed: int) 
                     cmd_v[i], cmd_w[i] = rng.uniform(0.1, MAX_SPEED_M_S), rng.uniform(-0.8, 0.8)
                 cmd_until[i] = t + rng.uniform(0.8, 4.0)
             # keep inside the floor and away from the others: turn in place toward safety
-            ahead = pos[i] + 0.35 * np.array([math.cos(theta[i]), math.sin(theta[i])])
-            unsafe = bool(((ahead < lo) | (ahead > hi)).any())
+            px_i, py_i = float(pos[i, 0]), float(pos[i, 1])
+            ax = px_i + 0.35 * math.cos(theta[i])
+            ay = py_i + 0.35 * math.sin(theta[i])
+            unsafe = not (lo[0] <= ax <= hi[0] and lo[1] <= ay <= hi[1])
             for j in range(n):
-                if j != i and np.linalg.norm(ahead - pos[j]) < CLEARANCE_M + 0.1:
+                if j != i and math.hypot(ax - pos[j, 0], ay - pos[j, 1]) < CLEARANCE_M + 0.1:
                     unsafe = True
             if unsafe:
-                away = centre - pos[i]
+                wx, wy = float(centre[0]) - px_i, float(centre[1]) - py_i
                 for j in range(n):
-                    d = pos[i] - pos[j]
-                    dist = float(np.linalg.norm(d))
+                    dx, dy = px_i - float(pos[j, 0]), py_i - float(pos[j, 1])
+                    dist = math.hypot(dx, dy)
                     if j != i and dist < 1.2:
-                        away = away + d / max(dist, 1e-3) * 1.5
-                err = math.atan2(away[1], away[0]) - theta[i]
+                        wx += dx / max(dist, 1e-3) * 1.5
+                        wy += dy / max(dist, 1e-3) * 1.5
+                err = math.atan2(wy, wx) - theta[i]
                 err = (err + math.pi) % (2 * math.pi) - math.pi
                 cmd_v[i] = 0.0
                 cmd_w[i] = math.copysign(MAX_TURN_RAD_S * 0.7, err if abs(err) > 1e-3 else 1.0)
                 cmd_until[i] = t + 0.3
-            v[i] += np.clip(cmd_v[i] - v[i], -dv, dv)
-            w[i] += np.clip(cmd_w[i] - w[i], -dw, dw)
+            v[i] += min(max(cmd_v[i] - v[i], -dv), dv)
+            w[i] += min(max(cmd_w[i] - w[i], -dw), dw)
         step = v[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1) * dt
         # a step that would bring two robots too close is not taken (they turn instead)
         new = pos + step
         for i in range(n):
             for j in range(n):
-                if j != i and np.linalg.norm(new[i] - pos[j]) < CLEARANCE_M and \
-                        np.linalg.norm(new[i] - pos[j]) < np.linalg.norm(pos[i] - pos[j]):
+                if j == i:
+                    continue
+                d_new = math.hypot(new[i, 0] - pos[j, 0], new[i, 1] - pos[j, 1])
+                if d_new < CLEARANCE_M and d_new < math.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]):
                     new[i] = pos[i]
                     v[i] = 0.0
         pos = np.clip(new, lo, hi)
@@ -229,6 +234,9 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
     uv_all = np.concatenate(uv_l, axis=1)  # (n, B, 2)
     vis = np.concatenate(vis_l, axis=1)  # (n, B)
     noise = rng.normal(0.0, opts.noise_px, uv_all.shape)
+    px = np.rint(uv_all + noise).astype(np.int64)
+    px[..., 0] = np.clip(px[..., 0], 0, W - 1)
+    px[..., 1] = np.clip(px[..., 1], 0, min(H - 1, ABSENT - 1))
     state: RobotSlots = scene.robot_slots  # type: ignore[attr-defined]
     held = state.held.get(ci, [-1] * SLOTS)
     col = {int(k): j for j, k in enumerate(keys)}
@@ -255,8 +263,6 @@ def fill_slots(scene: object, ci: int, b: int, t: Array, slots: NDArray[np.int64
                 j = col[key]
                 if outer_l[j]:
                     state.outer_t.setdefault(key // 8, []).append(float(t[k]))
-                px = np.rint(uv_all[k, j] + noise[k, j]).astype(np.int64)
-                slots[k, s, 0] = min(max(px[0], 0), W - 1)
-                slots[k, s, 1] = min(max(px[1], 0), min(H - 1, ABSENT - 1))
+                slots[k, s] = px[k, j]
         held = new
     state.held[ci] = held if n and prev == n - 1 else [-1] * SLOTS
