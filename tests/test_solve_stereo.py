@@ -40,16 +40,17 @@ def stereo_job(prefix_dir: str) -> dict[str, Any]:
 def opencv_stereo() -> tuple[float, list[np.ndarray], np.ndarray]:
     import cv2
 
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
+    from pixart_cli.solve.images import detect
+
     obj = np.zeros((54, 3), np.float32)
     obj[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2)
     pts: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     for n in NAMES:
         for cam in pts:
             g = cv2.imread(str(DATA / f"{cam}{n}"), cv2.IMREAD_GRAYSCALE)
-            ok, c = cv2.findChessboardCorners(g, (9, 6))
-            assert ok
-            pts[cam].append(cv2.cornerSubPix(g, c, (11, 11), (-1, -1), crit))
+            c, _ = detect(DATA / f"{cam}{n}", 6, 9)   # pixart's detections (window sized to the squares)
+            assert c is not None
+            pts[cam].append(c.reshape(-1, 1, 2).astype(np.float32))
     size = g.shape[::-1]
     op = [obj] * len(NAMES)
     _, K1, d1, _, _ = cv2.calibrateCamera(op, pts["left"], size, None, None)
