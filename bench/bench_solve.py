@@ -7,6 +7,10 @@ the sparsity pattern of the layout, ``x_scale='jac'``) on the SAME residual func
 per camera and press) on the same model. Prints absolute times and final costs and the ratios.
 
     .venv/bin/python -m bench solve            # default sizes, 1-3 minutes
+    .venv/bin/python -c "import bench.bench_solve as b; b.pure_noise_rejections()"
+
+It ends with the pure-noise rejection counts: points flagged at 5 sigma on data without outliers,
+by the solver's studentized test and by the raw-norm rule it replaced.
     PIXART_BENCH_SCIPY_NFEV=200 PIXART_BENCH_CERES_SECONDS=600 .venv/bin/python -m bench solve
 
 The baselines are capped (scipy: 300 evaluations on the lab, 30 on the grid; Ceres: 30 s on the
@@ -194,6 +198,33 @@ def run_ceres(prob, max_seconds=None):
     return summary, time.perf_counter() - t
 
 
+def pure_noise_rejections(n_seeds: int = 5) -> None:
+    """Points flagged as outliers at the default 5 sigma on pure Gaussian noise (no outliers):
+    by the solver (studentized residuals) and, at the same least-squares fits, by the rule it
+    replaced (raw whitened norm over 5 x median / Rayleigh median)."""
+    from pixart_cli.solver import SolveOptions, solve
+    from pixart_cli.testing.synthetic import lab_problem
+
+    rayleigh = float(np.sqrt(2.0 * np.log(2.0)))
+    print(f"pure Gaussian noise (0.15 px), {n_seeds} seeds each: points flagged at 5 sigma")
+    for name, kw in (("lab 4 cameras", dict(n_presses=100, n_side=2, spacing=1.0)),
+                     ("lab 4 cameras, sparse", dict(n_presses=150, n_side=2, spacing=1.8)),
+                     ("grid 16 cameras", dict(n_presses=400, n_side=4, spacing=0.8))):
+        pts = new = old = 0
+        for seed in range(n_seeds):
+            prob, _ = lab_problem(seed=700 + seed, **kw)
+            sol = solve(prob, SolveOptions(compute_covariance=False))
+            pts += sum(int(v.sum()) for v in sol.valid)
+            new += sol.n_outliers
+            ls, _ = lab_problem(seed=700 + seed, **kw)
+            ref = solve(ls, SolveOptions(outlier_rejection=False, compute_covariance=False))
+            norms = np.concatenate([np.linalg.norm(r / b.sigma[:, None], axis=1)[v] for r, v, b
+                                    in zip(ref.residuals, ref.valid, ls.blocks, strict=True)])
+            old += int(np.sum(norms > 5.0 * np.median(norms) / rayleigh))
+        print(f"  {name:22s} {pts:7d} points: studentized {new:3d}, raw-norm rule {old:3d}",
+              flush=True)
+
+
 def main() -> None:
     from pixart_cli.testing.synthetic import lab_problem
 
@@ -229,3 +260,4 @@ def main() -> None:
                 f"{summary.termination_type.name}{cap}; Python cost functions")
     print("scipy: iters = function evaluations (each Jacobian costs ~40 more by finite "
           "differences); ceres: iterations; pixart: LM iterations")
+    pure_noise_rejections()
