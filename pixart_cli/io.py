@@ -350,3 +350,67 @@ def open_binary(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
 def input_file(path: str | os.PathLike[str]) -> dict[str, str | None]:
     """``{path, sha256}`` for provenance."""
     return {"path": display_name(path), "sha256": sha256_file(path)}
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.resolve() == b.resolve():
+            return True
+        sa, sb = a.stat(), b.stat()
+    except (OSError, RuntimeError):
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def refuse_output_is_input(output: str | os.PathLike[str], inputs: Mapping[str, Any]) -> None:
+    """InvalidInput (exit 3) when the output path is one of the inputs (same path, or the same file
+    through a link: same device and inode); ``inputs`` maps an option name to a path or a list of
+    paths (other values are ignored). Writing the output would destroy the input it is made from."""
+    if str(output) == STDIO:
+        return
+    out = Path(output)
+    for opt, value in inputs.items():
+        values = value if isinstance(value, list | tuple) else [value]
+        for v in values:
+            if not isinstance(v, str | os.PathLike) or str(v) == STDIO or not str(v):
+                continue
+            if _same_file(out, Path(v)):
+                raise InvalidInput(f"{display_name(output)}: the output is also the input {opt} "
+                                   f"({display_name(v)}): refusing to overwrite it; write to another file")
+
+
+MAX_REFERENCED_BYTES = 512 * 1024 * 1024   # a file named inside another file (data_file, ...)
+
+
+def referenced_file(ref: str, folder: str | os.PathLike[str], where: str, *,
+                    max_bytes: int = MAX_REFERENCED_BYTES) -> Path:
+    """The file a path found inside a file names (``residuals_file``, ``data_file``,
+    ``provenance.inputs[].path``), resolved inside that file's ``folder`` only: InvalidInput (exit
+    3, ``where`` names the place) when it is absolute, leaves the folder (``..``, a symlink out),
+    is missing, is not a regular file (FIFO, device, directory) or is larger than ``max_bytes``."""
+    if not isinstance(ref, str) or not ref or "\x00" in ref:
+        raise InvalidInput(f"{where}: expected a file name, got {ref!r}")
+    base = Path(folder).resolve()
+    if Path(ref).is_absolute():
+        raise InvalidInput(f"{where}: {ref!r} is an absolute path; files named inside a file must "
+                           f"be in its folder ({base})")
+    try:
+        target = (base / ref).resolve()
+    except (OSError, RuntimeError) as exc:
+        raise InvalidInput(f"{where}: {ref!r}: cannot resolve: {exc}") from None
+    if target != base and base not in target.parents:
+        raise InvalidInput(f"{where}: {ref!r} is outside the file's folder {base}; copy it there")
+    try:
+        st = target.stat()
+    except FileNotFoundError:
+        raise InvalidInput(f"{where}: {ref!r}: no such file in {base}") from None
+    except OSError as exc:
+        raise InvalidInput(f"{where}: {ref!r}: cannot read: {exc.strerror or exc}") from None
+    import stat as stat_mod
+
+    if not stat_mod.S_ISREG(st.st_mode):
+        raise InvalidInput(f"{where}: {ref!r} is not a regular file")
+    if st.st_size > max_bytes:
+        raise InvalidInput(f"{where}: {ref!r} is {st.st_size} bytes, more than the "
+                           f"{max_bytes} allowed for a referenced file")
+    return target

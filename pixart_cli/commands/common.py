@@ -18,9 +18,24 @@ def rig_option(required: bool = True) -> Callable[[F], F]:
 
 
 def output_option(help_text: str = "Output file ('-' for stdout).") -> Callable[[F], F]:
-    """``-o/--output FILE``."""
-    return click.option("-o", "--output", "output", type=click.Path(allow_dash=True), required=True,
-                        help=help_text)
+    """``-o/--output FILE``; an output that is one of the command's input paths is refused (exit 3)."""
+    def deco(f: F) -> F:
+        import functools
+
+        @functools.wraps(f)
+        def checked(*args: Any, **kwargs: Any) -> Any:
+            from pixart_cli import io
+
+            ctx = click.get_current_context(silent=True)
+            label = {p.name: p.opts[-1] if p.opts[-1].startswith("-") else p.human_readable_name
+                     for p in (ctx.command.params if ctx else [])}
+            io.refuse_output_is_input(kwargs["output"], {label.get(k, k): v for k, v in kwargs.items()
+                                                         if k != "output"})
+            return f(*args, **kwargs)
+
+        return click.option("-o", "--output", "output", type=click.Path(allow_dash=True), required=True,
+                            help=help_text)(checked)  # type: ignore[return-value]
+    return deco
 
 
 def setup_logging(verbosity: int) -> None:
@@ -60,7 +75,24 @@ def global_options(f: F) -> F:
                      help="Only errors (for cron).")(f)
     f = click.option("-v", "--verbose", count=True, expose_value=False, callback=_add_verbose,
                      help="More output (-v info, -vv debug).")(f)
-    return f
+    return progress_option(f)
+
+
+def _set_progress(ctx: click.Context, param: click.Parameter, value: bool | None) -> None:
+    from pixart_cli import progress
+
+    obj = ctx.find_root().ensure_object(dict)
+    if value is not None:
+        obj["progress"] = value
+    progress.configure(obj.get("progress"))   # the group's call (None) resets an earlier run's
+
+
+def progress_option(f: F) -> F:
+    """``--progress/--no-progress``: show (or not) progress on stderr; default: only when stderr is
+    a terminal and not ``-q`` (pixart_cli.progress)."""
+    return click.option("--progress/--no-progress", "progress", default=None, expose_value=False,
+                        callback=_set_progress,
+                        help="Progress on stderr [default: when stderr is a terminal, not with -q].")(f)
 
 
 def verbosity(ctx: click.Context | None = None) -> int:

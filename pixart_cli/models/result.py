@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from pixart_cli.models.base import Matrix4, Matrix6, Provenance, Strict
 
@@ -162,7 +162,8 @@ class Result(Strict):
     residuals: list[Residual] | None = Field(
         None, description="per-point residual table (null when written beside the result)"
     )
-    residuals_file: str | None = Field(None, description="file beside the result holding the residuals")
+    residuals_file: str | None = Field(
+        None, description="file beside the result holding the residuals: a bare file name (no folder)")
     worst_residuals: list[Residual] = Field(default_factory=list, description="the largest residuals")
     correlations: list[Correlation] = Field(default_factory=list, description="|r| > 0.95")
     convergence: Convergence = Field(description="how the solver ended")
@@ -175,6 +176,15 @@ class Result(Strict):
     extra: dict[str, Any] = Field(default_factory=dict, description="further figures, documented in README")
     provenance: Provenance = Field(description="tool version, command line, input hashes")
     job: dict[str, Any] | None = Field(None, description="the job that produced the result, as solved")
+
+    @field_validator("residuals_file")
+    @classmethod
+    def _bare_name(cls, value: str | None) -> str | None:
+        """Readers open it beside the result: a path that could lead elsewhere is refused."""
+        if value is not None and (not value or value in (".", "..") or "/" in value or "\\" in value
+                                  or "\x00" in value):
+            raise ValueError(f"expected a bare file name beside the result, got {value!r}")
+        return value
 
 
 ARTIFACTS = [("result.v1", Result)]

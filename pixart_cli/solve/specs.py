@@ -89,12 +89,26 @@ class ParsedJob:
 
 
 def resolve_path(rel: str, job_dir: Path) -> Path | None:
-    """A path from a job: absolute as is; relative tried in the job folder first, then the cwd."""
+    """A path from a job, tried in the job folder first, then the cwd, and only inside them
+    (io.referenced_file: no way out by ``..``, an absolute path or a symlink; regular files only;
+    size cap). None when in neither; InvalidInput when it exists but is not allowed."""
+    from pixart_cli import io
+    from pixart_cli.errors import InvalidInput
+
     p = Path(rel)
-    if p.is_absolute():
-        return p if p.exists() else None
+    outside = False
     for base in (job_dir, Path.cwd()):
-        cand = base / p
-        if cand.exists():
-            return cand
+        root = base.resolve()
+        cand = p if p.is_absolute() else root / p
+        if not cand.exists():
+            continue
+        try:
+            inside = cand.resolve().relative_to(root)
+        except (OSError, ValueError, RuntimeError):
+            outside = True
+            continue
+        return io.referenced_file(str(inside), root, f"job: {rel}")
+    if outside:
+        raise InvalidInput(f"job: {rel}: outside the job's folder ({job_dir}) and the working "
+                           "directory; copy it beside the job")
     return None
