@@ -368,7 +368,7 @@ def render(result: Result, sets: Sets | None = None, points: Points | None = Non
     per camera of its position over the last nights.
     """
     from pixart_cli.models.result import image_size
-    from pixart_cli.report import plots
+    from pixart_cli.report import locmap, plots
 
     sizes = {c.name: image_size(result, c) for c in result.cameras}
     obs = _observed(result, sets)
@@ -388,6 +388,8 @@ def render(result: Result, sets: Sets | None = None, points: Points | None = Non
         "<h2 id='warnings'>Warnings</h2>", _warnings(result),
         "<h2 id='fidelity'>Export fidelity</h2>", _fidelity(result, sizes),
     ]
+    loc = locmap.section(result)
+    parts += ["<h2 id='localisation'>Localisation uncertainty</h2>", loc] if loc else []
     parts += ["<h2 id='rig'>Rig from above</h2>", _rig_section(result, sizes, height),
               "<h2 id='residuals'>Residuals and image coverage</h2>"]
     if result.residuals is None:
