@@ -135,3 +135,34 @@ def test_visgeom_stereo_example_layout(tmp_path: Path) -> None:
     base_cv = 0.025 * np.linalg.norm(T_rl[:3, 3])   # OpenCV ran in squares; this job in metres
     base = np.linalg.norm(np.asarray(res["cameras"][1]["T_ref_cam"])[:3, 3])
     assert abs(base - base_cv) < 0.01 * base_cv
+
+
+@pytest.mark.parametrize("sigma", ["0", "5"])
+def test_cli_outlier_sigma_on_stereo(tmp_path: Path, sigma: str) -> None:
+    """From the command line: ``pixart solve stereo_job.json --outlier-sigma 0`` is the plain
+    least-squares fit and matches ``cv2.stereoCalibrate(flags=0)`` to 1 % RMS with nothing rejected
+    (issue 11 item 7). With the default threshold (5 studentized sigmas) the real corners, whose
+    residuals are close to but not exactly Gaussian, lose a handful of corners (measured 8 of 2,700,
+    RMS 1.6 % lower); the number rejected is in the summary line and per camera in result.json.
+    Measured with --outlier-sigma 0: RMS equal to OpenCV's to 2e-9 relative."""
+    import json
+    import shutil
+
+    from tests.conftest import run_cli
+
+    shutil.copytree(DATA, tmp_path / "images")      # the job's images beside the job
+    (tmp_path / "stereo_job.json").write_text(json.dumps(stereo_job("images")))
+    out = tmp_path / "r.json"
+    res = run_cli(["solve", tmp_path / "stereo_job.json", "-o", out, "--outlier-sigma", sigma])
+    r = json.loads(out.read_text())
+    rms_cv, _, _ = opencv_stereo()
+    rejected = sum(c["n_outliers"] for c in r["cameras"])
+    assert f"{rejected} outliers rejected" in res.stderr
+    if sigma == "0":
+        assert rejected == 0 and r["n_points"] == 2 * 25 * 54 and "(rejection off)" in res.stderr
+        assert abs(r["rms_px"] - rms_cv) < 0.01 * rms_cv, (r["rms_px"], rms_cv)
+    else:
+        # at most 0.5 % of the corners, each camera its share; removing them lowers the RMS a little
+        assert 0 < rejected <= 0.005 * 2700 and "(> 5 sigma)" in res.stderr
+        assert all(c["n_outliers"] <= 0.005 * 1350 for c in r["cameras"])
+        assert 0.95 * rms_cv < r["rms_px"] < rms_cv

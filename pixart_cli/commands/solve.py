@@ -18,7 +18,10 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
               help="Gate: board observations each camera needs.")
 @click.option("--cross-validate", is_flag=True, help="Also solve even and odd presses apart and compare.")
 @click.option("--loss", type=click.Choice(LOSSES),
-              help="Robust loss (default: the job's, else huber), with 5-sigma outlier rejection.")
+              help="Robust loss (default: the job's, else huber).")
+@click.option("--outlier-sigma", "outlier_sigma", type=finite_float(min=0), default=5.0, show_default=True,
+              help="Reject points whose studentized residual (residual / (sigma sqrt(1 - leverage))) "
+              "exceeds K sigma; 0 = no rejection (a plain least-squares fit, as cv2.stereoCalibrate).")
 @click.option("--max-outliers", "max_outlier_fraction", type=finite_float(min=0), default=0.05,
               show_default=True, help="Gate: reject when more than this fraction of the points (overall, "
               "or of one camera) are outliers.")
@@ -32,7 +35,7 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
               default=3.0, show_default=True, help="Gate (with --cross-validate): reject when the halves "
               "disagree by more than this many times what their sigmas predict.")
 def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cross_validate: bool,
-            loss: str | None, **gates: float) -> None:
+            loss: str | None, outlier_sigma: float, **gates: float) -> None:
     """Solve a visgeom job (intrinsics, camera poses, board poses) and write result.json.
 
     Exit 4 when the solve fails or a gate rejects the result (the result is still written, marked
@@ -53,7 +56,8 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     job_dir = Path(job_path).parent if job_path != "-" else Path.cwd()
     result = run(job, job_dir, max_rms_px=max_rms, cross_validate=cross_validate, argv=argv(),
                  inputs=[InputFile(path=job_path, sha256=io.sha256_file(job_path))],
-                 name=io.display_name(job_path), loss=loss, min_observations=min_obs, **gates)
+                 name=io.display_name(job_path), loss=loss, min_observations=min_obs,
+                 outlier_sigma=outlier_sigma, **gates)
     if result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS and output != "-":
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
         io.write_json(side, [r.model_dump(mode="json") for r in result.residuals])
@@ -67,7 +71,10 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     head = (f"REJECTED ({v.reason})" if v.status == "rejected"
             else ", ".join(x for x in ("accepted", summary_figures(result)) if x))
     summary(f"solve: {output}: {head}, {len(result.cameras)} cameras, rms {rms} "
-            f"(per-point), {result.n_points} points, {len(result.warnings)} warnings, "
+            f"(per-point), {result.n_points} points, "
+            f"{sum(c.n_outliers for c in result.cameras)} outliers rejected"
+            f"{f' (> {outlier_sigma:g} sigma)' if outlier_sigma > 0 else ' (rejection off)'}, "
+            f"{len(result.warnings)} warnings, "
             f"{result.convergence.iterations} iterations")
     if result.verdict.status == "rejected":
         raise GateFailed(f"result rejected ({result.verdict.reason}); written to {output}")

@@ -9,6 +9,7 @@ direction that is flat in the image, solve.weak) -> Result with gates, warnings,
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import weak
 from pixart_cli.solve.build import Mapping, build_problem
 from pixart_cli.solve.crossval import compare_halves
-from pixart_cli.solve.handle import solve_handled
+from pixart_cli.solve.handle import default_options, solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
 from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble, finish_verdict
@@ -37,12 +38,14 @@ log = logging.getLogger(__name__)
 
 def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_validate: bool = False,
         argv: list[str] | None = None, inputs: list[InputFile] | None = None, name: str = "job",
-        loss: str | None = None, options: SolveOptions | None = None, **gates: Any) -> Result:
+        loss: str | None = None, options: SolveOptions | None = None, outlier_sigma: float | None = None,
+        **gates: Any) -> Result:
     """Solve a visgeom job. ``gates``: min_observations (per camera, default 3), max_camera_rms_px,
     max_position_sigma_m, and those of solve.gates (max_outlier_fraction, max_prior_sigma,
     max_noise_ratio, max_crossval_ratio, max_frame_sigma, max_prior_rotation_rad; None switches one
     off). Relative paths in the job resolve against ``job_dir``, then the cwd.
-    Raises InvalidInput / UnsupportedInput (3) for bad jobs, SolveFailed (4) when nothing can be
+    ``outlier_sigma`` K: reject points whose studentized residual exceeds K sigma (0 = no rejection;
+    None = the solver's default, 5). Raises InvalidInput / UnsupportedInput (3) for bad jobs, SolveFailed (4) when nothing can be
     solved; a solved result that fails a gate is returned with ``verdict.status == "rejected"``."""
     unknown = set(gates) - set(GATES)
     if unknown:
@@ -50,6 +53,10 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
     mo = gates.get("min_observations")
     if mo is not None and (isinstance(mo, bool) or not isinstance(mo, int | np.integer) or mo < 0):
         raise UsageError(f"--min-observations: expected a whole number >= 0, got {mo!r}")
+    if outlier_sigma is not None:
+        if not (isinstance(outlier_sigma, int | float) and np.isfinite(outlier_sigma) and outlier_sigma >= 0):
+            raise UsageError(f"--outlier-sigma: expected a number >= 0 (0 = off), got {outlier_sigma!r}")
+        options = dataclasses.replace(options or default_options(), outlier_sigma=float(outlier_sigma))
     pj = parse(job, Path(job_dir), name)
     if loss is not None:
         if loss not in LOSSES:
