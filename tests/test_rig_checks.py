@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from pixart_cli import geometry
@@ -116,3 +117,52 @@ def test_filter_and_merge_name_a_camera_without_data(sim: Path, tmp_path: Path) 
     out = run_cli(["merge", "--rig", rp, tmp_path / "blinks.json", "-o", tmp_path / "sets.json"])
     msgs = [ln for ln in out.output.splitlines() if "no complete observation" in ln]
     assert len(msgs) == 1 and "cam09" in msgs[0]   # the cameras that saw the board are not named
+
+
+def _shift_x(src: Path, dst: Path, ids: tuple[str, ...], dx: int) -> int:
+    """Copy a candump log shifting x of every present point of the CAN ids ``ids`` by ``dx``;
+    returns how many points were shifted."""
+    n = 0
+    with src.open() as fin, dst.open("w") as fout:
+        for line in fin:
+            t, bus, frame = line.split()
+            cid, data = frame.split("#")
+            if cid in ids and len(data) == 16:
+                v = [int(data[i:i + 4], 16) for i in range(0, 16, 4)]
+                for k in (0, 2):
+                    if v[k + 1] != 1023:
+                        v[k] = min(v[k] + dx, 65535)
+                        n += 1
+                line = f"{t} {bus} {cid}#{''.join(f'{x:04X}' for x in v)}\n"
+            fout.write(line)
+    return n
+
+
+def test_points_off_the_sensor_are_counted_and_rejected_at_capture(sim: Path, tmp_path: Path) -> None:
+    # every x of cam00 (ids 0x64, 0x65) shifted by +1100 px: on a 1024-px sensor every shifted
+    # point is off it (x >= 1100)
+    n = _shift_x(sim / "capture.log", tmp_path / "shift.log", ("064", "065"), 1100)
+    assert n > 0
+    out = run_cli(["capture", "--rig", sim / "rig.json", "--from-log", tmp_path / "shift.log",
+                   "-o", tmp_path / "cap.jsonl"])
+    trailer = json.loads((tmp_path / "cap.jsonl").read_text().splitlines()[-1])
+    cams = {c["name"]: c for c in trailer["cameras"]}
+    assert cams["cam00"]["out_of_image"] == n and cams["cam00"]["points"] == 0
+    assert all(c["out_of_image"] == 0 for name, c in cams.items() if name != "cam00")
+    assert f"points off the image (rejected): cam00 {n}" in out.output
+
+
+def test_principal_point_off_the_sensor_is_gated() -> None:
+    from pixart_cli.models.result import ResultCamera
+    from pixart_cli.solve import gates
+
+    def cam(u0: float) -> ResultCamera:
+        return ResultCamera(name="cam00", camera_id=0, model="eucm",
+                            params=["alpha", "beta", "fu", "fv", "u0", "v0"],
+                            values=[0.5, 1.0, 1175, 1175, u0, 384], sigma=[None] * 6, image_width=1024,
+                            image_height=768, T_ref_cam=np.eye(4).tolist(), rms_px=0.2, n_observations=9)
+
+    (g,) = gates.principal_point_gates([cam(1587.9)], {})
+    assert not g.passed and abs(g.value - 563.9) < 1e-6 and "off its 1024 x 768 sensor" in g.detail
+    (g,) = gates.principal_point_gates([cam(520.0)], {})
+    assert g.passed and g.value == 0

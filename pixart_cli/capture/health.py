@@ -37,6 +37,7 @@ class _Cam:
     hi: list[int] = field(default_factory=lambda: [-1, -1])
     silent: list[list[float]] = field(default_factory=list)
     silent_count: int = 0
+    out_of_image: int = 0
 
 
 class HealthTracker:
@@ -113,6 +114,12 @@ class HealthTracker:
             if len(st.silent) < MAX_SILENT_LISTED:
                 st.silent.append([float(t[i] - gap[i]), float(t[i])])
 
+    def out_of_image(self, cam: NDArray[np.int64], n: NDArray[np.int64]) -> None:
+        """Count ``n`` (N,) points outside the image for the frames of cameras ``cam`` (N,)."""
+        per = np.bincount(np.asarray(cam).astype(np.intp), weights=n)
+        for cid in np.flatnonzero(per).tolist():
+            self.cams.setdefault(int(cid), _Cam()).out_of_image += int(per[cid])
+
     def report(self) -> list[CameraHealth]:
         """Health per camera, sorted by camera id: every camera seen and every rig camera."""
         by_id = self.rig.camera_by_id() if self.rig is not None else {}
@@ -128,6 +135,7 @@ class HealthTracker:
                 camera_id=cid, name=name, frames=st.frames, points=st.points, absent_points=st.absent,
                 rate_hz=_rate(st), silent_periods=st.silent, silent_count=st.silent_count,
                 stuck_axis=_stuck(st), in_rig=in_rig, seen=True, first_s=st.first_s, last_s=st.last_s,
+                out_of_image=st.out_of_image,
             ))
         return out
 

@@ -154,6 +154,7 @@ class Sink:
         n_cam = 16 if rig is None else max(16, max(c.camera_id for c in rig.cameras) + 1)
         self.n_ids = protocol.decode_id_count(n_cam)
         self.health = HealthTracker(rig)
+        self.size = (rig.image.width, rig.image.height) if rig is not None else None
         self.frames = 0
         self.points = 0
         self.absent_points = 0
@@ -207,6 +208,8 @@ class Sink:
         if not all_cam:
             absent_a = absent_a | ~is_cam
             absent_b = absent_b | ~is_cam
+        if self.size is not None:   # points off the sensor: counted per camera, stored as absent
+            absent_a, absent_b = self._off_image(cam, pts, absent_a, absent_b)
         n_cam = int(is_cam.sum())
         present = 2 * n_cam - int(np.count_nonzero(absent_a[is_cam] if not all_cam else absent_a)) \
             - int(np.count_nonzero(absent_b[is_cam] if not all_cam else absent_b))
@@ -222,6 +225,18 @@ class Sink:
         self._pending.append(ChunkArrays(block.t_s, ids, block.dlc, block.data, cam, slot, pts,
                                          ~is_cam, absent_a, absent_b))
         self._pending_n += len(block)
+
+    def _off_image(self, cam: NDArray[np.int64], pts: NDArray[np.int64], absent_a: NDArray[np.bool_],
+                   absent_b: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        assert self.size is not None
+        w, h = self.size
+        off_a = ~absent_a & ((pts[:, 0] >= w) | (pts[:, 1] >= h))
+        off_b = ~absent_b & ((pts[:, 2] >= w) | (pts[:, 3] >= h))
+        if not (off_a.any() or off_b.any()):
+            return absent_a, absent_b
+        idx = np.flatnonzero(off_a | off_b)   # camera frames only (absent otherwise)
+        self.health.out_of_image(cam[idx], off_a[idx].astype(np.int64) + off_b[idx].astype(np.int64))
+        return absent_a | off_a, absent_b | off_b
 
     def flush(self, min_frames: int | None = None) -> None:
         """Write the buffered frames as one chunk line; with ``min_frames``, as one chunk per run

@@ -72,6 +72,8 @@ class CameraHealth(Strict):
     silent_count: int = Field(0, ge=0, description="number of silent periods (the list keeps the first few)")
     first_s: float | None = Field(None, description="receive time of the camera's first frame, Unix s")
     last_s: float | None = Field(None, description="receive time of the camera's last frame, Unix s")
+    out_of_image: int = Field(0, ge=0, description="points outside the rig's image (x >= width or "
+                              "y >= height), rejected: stored as absent and not counted as points")
 
 
 class CaptureTrailer(Strict):

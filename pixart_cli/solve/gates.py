@@ -28,6 +28,7 @@ DEFAULTS: dict[str, float] = {
     "max_crossval_ratio": 3.0,            # cross-validation measured / predicted disagreement
     "max_frame_sigma": 5.0,               # rigid offset of the solved rig from its pose guesses
     "max_prior_rotation_rad": 2 * math.pi,  # a pose guess's rotation vector norm: above is degrees
+    "max_principal_point_off_px": 0.0,    # how far the principal point may lie outside the image
 }
 NAMES = tuple(DEFAULTS)
 # a camera's own outlier fraction is gated once the allowed count is at least 2 points, so that one
@@ -236,3 +237,24 @@ def frame_gate(pj: ParsedJob, sol: Solution, mp: Mapping, requested: str | None,
                         f"guesses as a whole ({v:.1f} sigma of their mean)" + (
                             "" if ok else ": the frame is not the one asked for (the floor "
                             "constraint fights the guesses, or the guesses share a mistake)"))]
+
+
+def principal_point_gates(cams: list[ResultCamera], gates: dict[str, Any]) -> list[Gate]:
+    """The solved principal point lies on the sensor (0..width, 0..height): one off it means
+    points outside the image were fed in (or a wrong model); only for cameras with a known size."""
+    lim = _thr(gates, "max_principal_point_off_px")
+    if lim is None:
+        return []
+    out: list[Gate] = []
+    for c in cams:
+        names = dict(zip(c.params, c.values, strict=False))
+        u0, v0 = (names.get("u0", names.get("cx")), names.get("v0", names.get("cy")))
+        if u0 is None or v0 is None or not c.image_width or not c.image_height:
+            continue
+        off = max(0.0, -u0, u0 - c.image_width, -v0, v0 - c.image_height)
+        out.append(Gate(name="max_principal_point_off_px", value=off, threshold=lim, passed=off <= lim,
+                        camera=c.name, detail=None if off <= lim else
+                        f"{c.name}: principal point ({u0:.1f}, {v0:.1f}) px is off its "
+                        f"{c.image_width} x {c.image_height} sensor: points outside the image "
+                        "(wrong sensor size in rig.json, corrupt coordinates) or a wrong model"))
+    return out

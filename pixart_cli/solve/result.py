@@ -140,7 +140,8 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
     verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
     derived = _reference(pj)
-    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.prior_gates(pj, sol, mp, poses, gates)
+    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.principal_point_gates(cams_out, gates)
+                      + gatesmod.prior_gates(pj, sol, mp, poses, gates)
                       + gatesmod.noise_gate(pj, sol, gates)
                       + gatesmod.frame_gate(pj, sol, mp, pj.job.reference_frame, derived, gates))
     finish_verdict(verdict)
@@ -285,7 +286,8 @@ def gate_text(g: Gate) -> str:
         return f"outliers{cam} {v} > {100 * g.threshold:.0f} %"
     label = {"max_prior_sigma": "pose guess", "max_noise_ratio": "residuals/noise",
              "max_crossval_ratio": "cross-validation measured/predicted",
-             "max_frame_sigma": "reference frame", "max_prior_rotation_rad": "pose guess rotation"}.get(g.name, g.name)
+             "max_frame_sigma": "reference frame", "max_prior_rotation_rad": "pose guess rotation",
+             "max_principal_point_off_px": "principal point off the sensor by"}.get(g.name, g.name)
     v = "n/a" if g.value is None else f"{g.value:.3g}"
     unit = " sigma" if g.name in ("max_prior_sigma", "max_frame_sigma") else ""
     text = f"{label}{cam} {v}{unit} > {g.threshold:g}{unit}"
