@@ -7,7 +7,7 @@ PIXART  = $(BIN)/pixart
 OUT    ?= out
 PYTEST_WORKERS ?= 2
 
-.PHONY: install demo test test-all bench lint schemas samples nightly clean
+.PHONY: install demo test test-slow test-all bench figures lint schemas samples nightly clean
 
 install: $(VENV)/.installed
 
@@ -21,8 +21,22 @@ $(VENV)/.installed: pyproject.toml
 demo: install
 	bash samples/pipeline.sh samples $(OUT) "$(PIXART)"
 
+# The fast suite (a few minutes on 2 cores): everything but the tests marked slow.
 test: install
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q -m "not slow"
+
+# Only the slow ones: the large ensembles (honesty of the sigmas over many seeds), the end-to-end
+# nights, the 16-camera pipelines, subprocess and terminal tests. CI runs it after `make test`.
+test-slow: install
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q -m slow
+
+# Everything, in one run.
+test-all: install
 	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q
+
+# Every figure README.md and docs/ quote, each with the command that produced it (bench/figures.py).
+figures: install
+	$(BIN)/python -m bench figures
 
 bench: install
 	PIXART_BENCH_FILTER_MINUTES=$${PIXART_BENCH_FILTER_MINUTES:-60} $(BIN)/python -m bench
