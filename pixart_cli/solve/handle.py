@@ -10,6 +10,7 @@ import logging
 
 import numpy as np
 
+from pixart_cli import progress
 from pixart_cli.solve import diagnose, weak
 from pixart_cli.solver import Problem, Solution, SolveOptions, solve
 
@@ -27,6 +28,14 @@ def solve_handled(problem: Problem, options: SolveOptions | None
     (:mod:`pixart_cli.solve.weak`) unless the projections show it (then released: ``kept`` False);
     re-solved when anything was held. ``problem`` is updated in place."""
     opts = options or default_options()
+    with progress.task("solve", unit="iterations") as bar:
+        if bar.shown and opts.progress is None:
+            opts = dataclasses.replace(opts, progress=_Reporter(bar))
+        return _solve_handled(problem, opts)
+
+
+def _solve_handled(problem: Problem, opts: SolveOptions
+                   ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
     start = [np.asarray(c.values, dtype=float).copy() for c in problem.cameras]
     beta0 = [float(c.values[1]) if c.model == "eucm" else None for c in problem.cameras]
     probe = dataclasses.replace(opts, max_iterations=min(PROBE_ITERATIONS, opts.max_iterations))
@@ -75,6 +84,23 @@ def solve_handled(problem: Problem, options: SolveOptions | None
     if refix or resolved or not sol.success:
         sol = solve(sol.problem, opts)
     return sol, refix, holds
+
+
+class _Reporter:
+    """The solver's ``progress(iteration, cost)`` on the solve's progress line: iterations over all
+    the solves (probe, holds, final), the cost and its last relative decrease."""
+
+    def __init__(self, bar: progress.Task) -> None:
+        self.bar, self.base, self.last_it = bar, 0, 0
+        self.cost: float | None = None
+
+    def __call__(self, iteration: int, cost: float) -> None:
+        if iteration < self.last_it:      # the next solve starts
+            self.base += self.last_it
+        self.last_it = iteration
+        drop = "" if not self.cost or self.cost <= 0 else f", decrease {(self.cost - cost) / self.cost:.1e}"
+        self.cost = cost
+        self.bar.update(self.base + iteration, status=f"cost {cost:.6g}{drop}")
 
 
 def default_options() -> SolveOptions:

@@ -1,0 +1,141 @@
+"""Progress lines (pixart_cli.progress): shown on a terminal, never under -q, in a pipe or with
+--no-progress; forced by --progress. The terminal is a real pty (the command runs as a subprocess
+whose stderr is the pty's slave end), so isatty() is what a user's shell gives."""
+
+from __future__ import annotations
+
+import os
+import pty
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pixart_cli import progress
+from tests.conftest import SAMPLES
+
+_SCRIPT = Path(sys.executable).parent / "pixart"
+PIXART = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-c", "from pixart_cli.cli import cli; cli()"]
+BAR_START = b"\r\x1b[?25l"      # click's progress line: carriage return, cursor hidden
+
+
+def _pty_run(args: list[str], cwd: Path) -> tuple[int, bytes]:
+    """Run ``pixart ARGS`` with stdout and stderr on a pty; (exit code, everything written)."""
+    master, slave = pty.openpty()
+    env = dict(os.environ, COLUMNS="120")
+    proc = subprocess.Popen([*PIXART, *args], stdin=subprocess.DEVNULL, stdout=slave, stderr=slave,
+                            cwd=cwd, env=env, close_fds=True)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:      # EIO: the child closed the pty
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    return proc.wait(timeout=300), out
+
+
+def _pipe_run(args: list[str], cwd: Path) -> tuple[int, bytes]:
+    proc = subprocess.run([*PIXART, *args], stdin=subprocess.DEVNULL, capture_output=True, cwd=cwd,
+                          timeout=300)
+    return proc.returncode, proc.stderr
+
+
+def _main_cwd() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The sample capture (190 k frames) as raw.json: filter reads it in ~25 chunks."""
+    out = tmp_path_factory.mktemp("progress") / "raw.json"
+    code, err = _pipe_run(["capture", "--rig", str(SAMPLES / "rig.json"), "--from-log",
+                           str(SAMPLES / "capture.log.gz"), "-o", str(out)], _main_cwd())
+    assert code == 0, err
+    return out
+
+
+def _filter_args(raw: Path) -> list[str]:
+    return ["filter", str(raw), "--rig", str(SAMPLES / "rig.json"), "-o", str(raw.parent / "blinks.json")]
+
+
+def _solve_args(tmp: Path) -> list[str]:
+    return ["solve", str(SAMPLES / "out" / "job.json"), "-o", str(tmp / "result.json")]
+
+
+def test_filter_on_a_terminal_shows_frames(raw: Path) -> None:
+    code, out = _pty_run(_filter_args(raw), _main_cwd())
+    assert code == 0, out
+    lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25lfilter")]
+    assert len(lines) >= 2, out           # it updates while it reads, not once at the end
+    counts = [int(s.split()[1]) for s in lines]
+    total = int(out.split(b" blinks from ")[1].split()[0])    # the summary line's frame count
+    assert counts == sorted(counts) and counts[-1] == total   # every frame counted, never backwards
+    assert b"s of capture" in out
+    assert b"\x1b[?25h" in out            # cursor shown again
+
+
+@pytest.mark.slow
+def test_solve_on_a_terminal_shows_iterations_and_cost(tmp_path: Path) -> None:
+    code, out = _pty_run(_solve_args(tmp_path), _main_cwd())
+    assert code in (0, 4), out
+    lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25lsolve  ")]
+    assert lines, out
+    assert all(b"cost " in s for s in lines)
+    assert any(b"decrease" in s for s in lines)
+    its = [int(s.split()[1]) for s in lines]
+    assert its == sorted(its) and its[-1] >= 5
+    assert b"solve: " in out              # the summary line follows on its own line
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [["-q"], ["--no-progress"]])
+def test_quiet_or_no_progress_on_a_terminal_shows_none(raw: Path, tmp_path: Path, extra: list[str]) -> None:
+    for args in (_filter_args(raw), _solve_args(tmp_path)):
+        code, out = _pty_run([*args, *extra], _main_cwd())
+        assert code in (0, 4), out
+        assert BAR_START not in out and b"\r" not in out.replace(b"\r\n", b"\n")
+
+
+@pytest.mark.slow
+def test_pipe_shows_none_unless_forced(raw: Path, tmp_path: Path) -> None:
+    code, err = _pipe_run(_filter_args(raw), _main_cwd())
+    assert code == 0
+    assert err.decode().splitlines()[-1].startswith("filter: ") and b"\r" not in err
+    code, err = _pipe_run([*_solve_args(tmp_path), "--progress"], _main_cwd())
+    assert code in (0, 4)
+    assert b"solve\n" in err              # forced: click shows the label once where no terminal is
+    assert b"\x1b" not in err             # and no terminal codes
+
+
+def test_hidden_task_costs_nothing_and_passes_items_through() -> None:
+    progress.configure(False)
+    try:
+        with progress.task("x", total=3) as t:
+            assert not t.shown
+            t.update(2, status="y")
+        assert list(progress.iterate("x", iter(range(5)))) == list(range(5))
+        assert not progress.current().shown
+    finally:
+        progress.configure(None)
+
+
+def test_nested_tasks_name_the_outer_phase(capsys: pytest.CaptureFixture[str]) -> None:
+    progress.configure(True)
+    try:
+        with progress.task("nightly", total=2, unit="phases") as n:
+            n.update(1, status="filter")
+            assert progress.current() is n
+            for _ in progress.iterate("filter", range(3)):
+                assert progress.current().label == "filter"
+            assert progress.current() is n
+        assert not progress.current().shown
+    finally:
+        progress.configure(None)
+    err = capsys.readouterr().err
+    assert "nightly 1/2 filter > filter" in err    # not a terminal: the labels, once each
