@@ -10,7 +10,6 @@ from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.commands.common import (
     argv,
     finite_float,
-    is_tty,
     load_rig,
     output_option,
     rig_option,
@@ -90,7 +89,7 @@ def _check_ids(trailer: Any, rig: Any) -> None:
 def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:
     from pixart_cli.capture import stage as capture
 
-    progress = _Progress() if is_tty() else None
+    progress = _Progress()
     try:
         return capture.replay(log_path, rig, output, strict=strict, fmt=fmt, argv=argv(),
                               on_progress=progress)
@@ -112,7 +111,7 @@ def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: i
         raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")
     stop = threading.Event()
     handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    progress = _Progress() if is_tty() else None
+    progress = _Progress()
     try:
         return capture.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration,
                             max_frames=max_frames, strict=strict, reconnect=reconnect,
@@ -125,19 +124,19 @@ def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: i
 
 
 class _Progress:
-    """One self-overwriting progress line on the terminal: frames, rate, per-camera counts."""
+    """The capture's progress line (pixart_cli.progress): frames, rate, per-camera counts."""
 
     def __init__(self) -> None:
-        self.shown = False
+        from pixart_cli import progress
+
+        self.task = progress.task("capture", unit="frames")
 
     def __call__(self, info: Any) -> None:
         cams = " ".join(f"{c}:{n}" for c, n in sorted(info.per_camera.items())[:20])
-        click.echo(f"\r{info.frames} frames, {info.rate_fps:,.0f}/s  [{cams}]\x1b[K", err=True, nl=False)
-        self.shown = True
+        self.task.update(info.frames, status=f"{info.rate_fps:,.0f}/s  [{cams}]")
 
     def end(self) -> None:
-        if self.shown:
-            click.echo("", err=True)
+        self.task.close()
 
 
 def _summary_line(output: str, source: str, t: Any) -> str:

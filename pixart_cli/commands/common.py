@@ -75,7 +75,24 @@ def global_options(f: F) -> F:
                      help="Only errors (for cron).")(f)
     f = click.option("-v", "--verbose", count=True, expose_value=False, callback=_add_verbose,
                      help="More output (-v info, -vv debug).")(f)
-    return f
+    return progress_option(f)
+
+
+def _set_progress(ctx: click.Context, param: click.Parameter, value: bool | None) -> None:
+    from pixart_cli import progress
+
+    obj = ctx.find_root().ensure_object(dict)
+    if value is not None:
+        obj["progress"] = value
+    progress.configure(obj.get("progress"))   # the group's call (None) resets an earlier run's
+
+
+def progress_option(f: F) -> F:
+    """``--progress/--no-progress``: show (or not) progress on stderr; default: only when stderr is
+    a terminal and not ``-q`` (pixart_cli.progress)."""
+    return click.option("--progress/--no-progress", "progress", default=None, expose_value=False,
+                        callback=_set_progress,
+                        help="Progress on stderr [default: when stderr is a terminal, not with -q].")(f)
 
 
 def verbosity(ctx: click.Context | None = None) -> int:

@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import finite_float, is_tty, load_rig, rig_option, summary
+from pixart_cli.commands.common import finite_float, load_rig, rig_option, summary
 from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 
 
@@ -74,8 +74,6 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
     Writes OUT/capture.log (candump -L), truth.json (true cameras, board poses, sightings, faults)
     and rig.json (the nominal rig a user would write, not the truth).
     """
-    import contextlib
-    import sys
     from pathlib import Path
 
     from pixart_cli.errors import InvalidInput, UsageError
@@ -97,15 +95,11 @@ def command(rig_path: str | None, preset: str | None, out_dir: str, presses: int
     if plan_path is not None:
         kwargs["plan_poses"] = _plan_poses(rig, plan_path, plan_mount, plan_height_m)
         presses = len(kwargs["plan_poses"])
-    bar = click.progressbar(length=1, label="simulate", file=sys.stderr) if is_tty() else None
-
-    def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.length = total
-            bar.update(done - bar.pos)
+    from pixart_cli import progress as progress_line
 
     try:
-        with bar if bar is not None else contextlib.nullcontext():
+        with progress_line.task("simulate", total=1, unit="blocks") as bar:
+            progress = bar.callback()
             truth = simulate.run(rig, Path(out_dir), presses=presses, seed=seed,
                                  rate_hz=rate_hz if rate_hz is not None else rig.sample_rate_hz,
                                  noise_px=noise_px, glitch_rate=glitch_rate, sun=sun, fmt=fmt,

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from pixart_cli import io
+from pixart_cli import io, progress
 from pixart_cli.errors import InvalidInput
 from pixart_cli.filter.params import REASONS, FilterParams, params_from_options, session_mount  # noqa: F401
 from pixart_cli.formats.capture import CaptureStatus, iter_capture
@@ -529,7 +529,7 @@ def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
     pending: list[_Frames] = []
     n_pending = 0
     t_max = -math.inf
-    for chunk in iter_capture(capture_path, status):
+    for chunk in progress.capture_chunks("filter", iter_capture(capture_path, status)):
         frames, t_chunk = _chunk_frames(chunk, cams, where, state.frame_counts, state.cam_frames)
         t_max = max(t_max, t_chunk)
         pending.append(frames)

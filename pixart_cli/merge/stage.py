@@ -32,7 +32,7 @@ from pathlib import PurePath
 
 import numpy as np
 
-from pixart_cli import io
+from pixart_cli import io, progress
 from pixart_cli.errors import InvalidInput
 from pixart_cli.models.blinks import BlinkRecord, Blinks
 from pixart_cli.models.rig import Rig
@@ -336,7 +336,7 @@ def run(blinks: list[Blinks], rig: Rig, *, tol_s: float | None = None,
     check_inputs(blinks, rig, names)
     sch = schedule(rig, tol_s)
     out = _Outcome()
-    for b in blinks:
+    for b in progress.iterate("merge", blinks, total=len(blinks), unit="sessions"):
         _presses_of(_input(b), sch, rig, out)
     sets = Sets(schema_version="pixart.sets/1", n_points=sch.n,
                 presses=out.presses, observations=out.observations, rejected=out.rejected,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pixart_cli import io
+from pixart_cli import io, progress
 from pixart_cli.errors import GateFailed, InvalidInput, PixartError, RuntimeFailure, SolveFailed
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
 from pixart_cli.nightly import notify, retention
@@ -220,7 +220,8 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
         outcome = NightlyOutcome(line=line, run_dir=final, output=output)
         error: PixartError | None = None
         try:
-            _pipeline(config, config_dir, output, partial, line, outcome, argv or [], force)
+            with progress.task("nightly", total=len(PHASES), unit="phases"):
+                _pipeline(config, config_dir, output, partial, line, outcome, argv or [], force)
             line.verdict, line.exit_code = "accepted", 0
         except _Reject as rej:
             line.verdict, line.exit_code = "rejected", 4
@@ -288,6 +289,13 @@ def _after(config: NightlyConfig, config_dir: Path, output: Path, final: Path,
             io.write_model(final / RUN_LINE, line)
 
 
+PHASES = ("capture", "filter", "merge", "job", "solve", "exports")   # the progress line's steps
+
+
+def _phase(name: str) -> None:
+    progress.current().update(PHASES.index(name), status=name)
+
+
 def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path, line: HistoryLine,
               outcome: NightlyOutcome, argv: list[str], force: bool = False) -> None:
     """capture -> filter -> merge -> job -> solve -> gates -> drift -> exports, all into ``work``."""
@@ -308,21 +316,26 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
         previous = io.read_model(prev_dir / "result.json", Result)
         line.previous = os.path.relpath(prev_dir, output)
     raw = work / "raw.json"
+    _phase("capture")
     _capture(config, config_dir, output, rig, raw, line, capture, force)
     _hook("after_capture")
+    _phase("filter")
     blinks = filter.run(str(raw), rig)
     io.write_model(work / "blinks.json", blinks)
     if not config.keep_raw:
         raw.unlink()
+    _phase("merge")
     sets = merge.run([blinks], rig)
     io.write_model(work / "sets.json", sets)
     line.n_presses = len(sets.presses)
     _check_data(sets, rig, gates)
 
+    _phase("job")
     job_dict, data_files = job.build(rig, sets, init_from=previous, data_name="job_data.json")
     io.write_json(work / "job.json", job_dict)
     for name, content in data_files.items():
         io.write_json(work / name, content)
+    _phase("solve")
     try:
         result = solve.run(job_dict, work, max_rms_px=gates.max_rms_px, argv=argv,
                            min_observations=gates.min_observations)
@@ -353,6 +366,7 @@ def _pipeline(config: NightlyConfig, config_dir: Path, output: Path, work: Path,
         raise _Reject(f"{len(line.moved)} cameras moved ({', '.join(line.moved)}), more than "
                       f"{gates.max_moved_cameras}: the rig itself may have been disturbed",
                       ["max_moved_cameras"])
+    _phase("exports")
     _products(config, result, sets, work, _trend(output, result, gates) if config.report else None)
 
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pixart_cli import __version__
+from pixart_cli import __version__, progress
 from pixart_cli.models.result import summary_figures
 
 if TYPE_CHECKING:
@@ -396,7 +396,7 @@ def render(result: Result, sets: Sets | None = None, points: Points | None = Non
         where = f" (they are in {_e(result.residuals_file)})" if result.residuals_file else ""
         src = "the sets" if sets is not None else "nothing (pass the sets for coverage)"
         parts.append(f"<p>The result does not embed its residuals{where}; coverage from {src}.</p>")
-    for cam in result.cameras:
+    for cam in progress.iterate("report", result.cameras, total=len(result.cameras), unit="plots"):
         parts.append(f"<h3>{_e(cam.name)}</h3>")
         parts.append(_img(plots.camera_figure(cam.name, obs[cam.name], sizes[cam.name], cam.rms_px)))
     parts += ["<h2 id='boards'>Board poses</h2>", _board_section(result, sets)]
