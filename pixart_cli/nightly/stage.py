@@ -277,13 +277,20 @@ def _after(config: NightlyConfig, config_dir: Path, output: Path, final: Path,
            line: HistoryLine) -> None:
     """After publishing: retention (only when this night switched ``current``), then the alert.
     Neither changes the verdict; what they did goes into the line (and the run's run.json)."""
+    # the run is published: nothing here may lose its history line (a bug is logged, not raised)
     if line.verdict == "accepted" and current_state(output).run == final.resolve():
         try:
             line.pruned = retention.apply(output, retention.plan(
                 output, config.retention, dt.datetime.fromisoformat(line.date)))
-        except (OSError, PixartError) as exc:
-            log.warning("%s: retention failed: %s", output, exc)
-    line.notify = notify.send(config.notify, line, output, current_state(output).text, config_dir)
+        except Exception as exc:
+            log.debug("retention failed", exc_info=True)
+            log.warning("%s: retention failed: %s: %s", output, type(exc).__name__, exc)
+    try:
+        line.notify = notify.send(config.notify, line, output, current_state(output).text, config_dir)
+    except Exception as exc:   # e.g. a NUL byte in the command
+        log.debug("notify failed", exc_info=True)
+        line.notify = f"notify failed: {type(exc).__name__}: {exc}"
+        log.warning("%s; the verdict stands", line.notify)
     if (line.pruned or line.notify) and line.run_dir is not None and (final / RUN_LINE).is_file():
         with contextlib.suppress(OSError, RuntimeFailure):
             io.write_model(final / RUN_LINE, line)
