@@ -23,7 +23,8 @@ from pixart_cli.commands.common import argv, summary, verbosity
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), required=True,
               help="Nightly configuration (nightly.json).")
 @click.option("--now", "now_text", default=None, metavar="ISO",
-              help="Time to stamp the run with (ISO 8601, default: now, UTC).")
+              help="Time to stamp the run with, or to judge --status / --prune against (ISO 8601, "
+              "default: now, UTC).")
 @click.option("--tail", "tail", type=click.IntRange(min=1), default=None, metavar="N",
               help="Only print the last N runs of the history (no run).")
 @click.option("--force", is_flag=True,
@@ -31,13 +32,13 @@ from pixart_cli.commands.common import argv, summary, verbosity
               "it is older (tests, replays); without it such a night fails with exit 1.")
 @click.option("--status", "show_status", is_flag=True,
               help="Print the current calibration, the last runs (--tail N, default 10) and the "
-              "disk used; exit 0 healthy, 4 unhealthy (no run).")
+              "disk used; exit 0 healthy, 4 unhealthy (does not run a night).")
 @click.option("--json", "as_json", is_flag=True, help="With --status or --prune: JSON on stdout.")
 @click.option("--prune", "do_prune", is_flag=True,
-              help="Apply the retention rules now (no run).")
+              help="Apply the retention rules now (does not run a night).")
 @click.option("--dry-run", is_flag=True, help="With --prune: list what would go, remove nothing.")
 @click.option("--use", "use_run", default=None, metavar="RUN",
-              help="Point current at the accepted run RUN (a stamp or runs/<stamp>) by hand (no run).")
+              help="Point current at the accepted run RUN (a stamp or runs/<stamp>) by hand (does not run a night).")
 def command(config_path: str, now_text: str | None, tail: int | None, force: bool,
             show_status: bool, as_json: bool, do_prune: bool, dry_run: bool,
             use_run: str | None) -> None:
