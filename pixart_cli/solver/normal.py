@@ -318,6 +318,8 @@ def _stack(layout: Layout, g: BlockGroup, evals: list[BlockEval]) -> BlockEval:
         assert e.Jg is not None
         Jg[int(g.start[i]):int(g.start[i + 1]), :, :e.Jg.shape[2]] = e.Jg
     js = [evals[b].Js for b in g.blocks]
-    Js = None if any(j is None for j in js) else np.concatenate(js)   # type: ignore[arg-type]
+    Js: np.ndarray | None = None
+    if all(j is not None for j in js):
+        Js = np.concatenate(js)   # type: ignore[arg-type]
     return BlockEval(np.concatenate([evals[b].r for b in g.blocks]),
                      np.concatenate([evals[b].valid for b in g.blocks]), Jg, Js)

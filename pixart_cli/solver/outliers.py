@@ -97,10 +97,10 @@ def hat_blocks(layout: Layout, ev: Evaluation, active: list[np.ndarray]) -> list
         g = vw.gpad
         Pv = np.matmul(Sp[g[:, :, None], g[:, None, :]], Wv)                     # self pairs
         if len(vw.pa):
-            a, b = vw.pa, vw.pb
-            Sab = Sp[g[a][:, :, None], g[b][:, None, :]]                          # (P, G, G)
-            np.add.at(Pv, a, np.matmul(Sab, Wv[b]))
-            np.add.at(Pv, b, np.matmul(Sab.transpose(0, 2, 1), Wv[a]))
+            va, vb = vw.pa, vw.pb
+            Sab = Sp[g[va][:, :, None], g[vb][:, None, :]]                        # (P, G, G)
+            np.add.at(Pv, va, np.matmul(Sab, Wv[vb]))
+            np.add.at(Pv, vb, np.matmul(Sab.transpose(0, 2, 1), Wv[va]))
         d = Wv.shape[2]
         Cv = np.matmul(Wv.transpose(0, 2, 1), Pv).reshape(len(Wv), d * d)
         P.append(Pv)
