@@ -123,7 +123,9 @@ def _inject(prob, rng: np.random.Generator, fraction: float = 0.12):
     return ks
 
 
-@pytest.mark.parametrize("threshold, expect_pass", [(5.0, True), (7.1, False)])
+@pytest.mark.parametrize("threshold, expect_pass", [
+    pytest.param(5.0, True, id="threshold5"),
+    pytest.param(7.1, False, id="threshold7.1-fails", marks=pytest.mark.slow)])
 def test_injected_outliers_are_flagged(threshold: float, expect_pass: bool) -> None:
     """Outliers of 5.5-8 studentized sigmas among Gaussian noise: with noise of 1 sigma on top,
     P(flagged) at threshold 5 is P(|k + z| > 5), 0.69 at 5.5, 0.98 at 7, 0.999 at 8, ~0.91 over
