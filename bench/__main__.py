@@ -1,4 +1,6 @@
-"""Run every benchmark module, or those named: ``python -m bench [capture solve ...]``.
+"""Run every benchmark module, or those named: ``python -m bench [capture solve ...]``;
+``python -m bench figures [--list] [KEY ...]`` measures every figure README.md and docs/ quote
+(bench/figures.py).
 
 Modules with ``DEFAULT = False`` (long ones: ``scaling``) run only when named.
 
@@ -15,6 +17,10 @@ from pathlib import Path
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["figures"]:
+        from bench import figures
+
+        return figures.main(argv[1:])
     here = Path(__file__).parent
     names = sorted(m.name for m in pkgutil.iter_modules([str(here)]) if m.name.startswith("bench_"))
     if argv:

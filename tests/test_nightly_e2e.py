@@ -162,6 +162,8 @@ def test_knocked_camera_is_reported_by_name_and_only_it(world: dict[str, Any],
     d = {x["camera"]: x for x in last["cameras"]}
     # the knock was 20 mm along x: the aligned change must say so within the ~2-3 mm noise
     assert 15 < d["cam02"]["drift_mm"] < 26 and not d["cam02"]["in_alignment"]
+    # README / docs figure (bench/figures.py collects FIGURE lines from `pytest -s`)
+    print(f"FIGURE nightly_knocked: {d['cam02']['significance']:.1f} sigma, {d['cam02']['drift_mm']:.1f} mm")
     assert all(d[c]["drift_mm"] < 5 for c in ("cam00", "cam01", "cam03"))
     run = _current_ok(tmp_path / "out")
     assert not (run / "raw.json").exists() and (run / "blinks.json").is_file()   # keep_raw false

@@ -161,8 +161,10 @@ def test_cli_outlier_sigma_on_stereo(tmp_path: Path, sigma: str) -> None:
     if sigma == "0":
         assert rejected == 0 and r["n_points"] == 2 * 25 * 54 and "(rejection off)" in res.stderr
         assert abs(r["rms_px"] - rms_cv) < 0.01 * rms_cv, (r["rms_px"], rms_cv)
+        print(f"FIGURE stereo_rms: RMS {r['rms_px']:.4f} px, cv2.stereoCalibrate(flags=0) {rms_cv:.4f} px")
     else:
         # at most 0.5 % of the corners, each camera its share; removing them lowers the RMS a little
         assert 0 < rejected <= 0.005 * 2700 and "(> 5 sigma)" in res.stderr
         assert all(c["n_outliers"] <= 0.005 * 1350 for c in r["cameras"])
         assert 0.95 * rms_cv < r["rms_px"] < rms_cv
+        print(f"FIGURE stereo_rejected: {rejected} of 2,700 corners, RMS {r['rms_px']:.4f} px")
