@@ -71,6 +71,7 @@ class Pipeline:
             raise InvalidInput("rig: robots: the rig describes no robots to track (add a robots list)")
         self.calib = calib
         self.base_id = rig.can.base_id
+        self.period_s = 1.0 / rig.sample_rate_hz
         self.absent_rule = rig.can.absent_rule
         index = {c.camera_id: i for i, c in enumerate(calib.cameras) if c.camera_id is not None}
         if not index:
@@ -145,6 +146,16 @@ class Pipeline:
         gid = np.cumsum(new) - 1
         starts = np.flatnonzero(new)
         n_groups = len(starts)
+        # several samples of one camera with one receive time (a live read that got a burst):
+        # the last keeps the time, the earlier ones are spaced back by the sample period
+        run_start = np.ones(n, dtype=bool)
+        run_start[1:] = (t[1:] != t[:-1]) | (cam[1:] != cam[:-1])
+        if not run_start[starts].all():
+            g_run = (np.cumsum(run_start) - 1)[starts]
+            rb = np.flatnonzero(np.r_[True, g_run[1:] != g_run[:-1]])  # first sample of each run
+            run_last = np.r_[rb[1:], n_groups] - 1
+            back = run_last[np.repeat(np.arange(len(rb)), np.diff(np.r_[rb, n_groups]))] - np.arange(n_groups)
+            t = t - back[gid] * self.period_s
         has0 = np.zeros(n_groups, bool)
         has2 = np.zeros(n_groups, bool)
         has0[gid[first_slot == 0]] = True
@@ -187,6 +198,7 @@ class Pipeline:
             if blobs:
                 out.append(Sample(cam=int(p_cam[a]), t=float(p_t[a]), blobs=blobs,
                                   complete=bool(has0[g] and has2[g])))
+        out.sort(key=lambda smp: smp.t)  # (stable; only bursts moved back in time)
         return out
 
 
@@ -285,8 +297,16 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
     reads: queue.SimpleQueue[Any] = queue.SimpleQueue()
     halt = threading.Event()
 
+    pace = float(getattr(source, "min_interval_s", 0.0))
+
     def reader() -> None:  # the port is read in its own thread, so tracking never delays it
+        last = 0.0
         while not halt.is_set():
+            if pace:  # at most one read per min_interval_s (4 ms for slcan): a read is a batch
+                wait = last + pace - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                last = time.monotonic()
             try:
                 raw = source.read_raw(0.02)
             except BusGone as exc:

@@ -47,6 +47,7 @@ GATE_CHI2 = 25.0
 GATE_M = 0.04
 STATIC_S = 2.0
 STATIC_PX = 2.5
+STATIC_GONE_S = 1.0
 INIT_TOL_M = 0.012
 INIT_CLEAR_M = 0.25
 LOST_S = 0.5
@@ -163,7 +164,7 @@ class Tracker:
         self.patterns = [np.array(r.blink.states(), dtype=bool) for r in robots]  # (L, n)
         self.tracks: list[Track] = []
         self.static: list[list[list[float]]] = [[] for _ in camera_names]  # per cam: [u, v, t0, t1]
-        self.static_fixed: list[list[tuple[float, float]]] = [[] for _ in camera_names]
+        self.static_fixed: list[list[list[float]]] = [[] for _ in camera_names]  # [u, v, t_last]
         self._next_id = 0
         self.counts = {"tracks_started": 0, "tracks_dropped": 0, "named": 0, "unnamed": 0,
                        "static_blobs": 0, "blobs_unused": 0}
@@ -173,7 +174,7 @@ class Tracker:
     def sample(self, s: Sample) -> list[Pose]:
         """Handle one camera sample; returns the pose lines it completes."""
         self._drop_lost(s.t)
-        blobs = [b for b in s.blobs if not self._is_static(s.cam, b)]
+        blobs = [b for b in s.blobs if not self._is_static(s.cam, b, s.t)]
         near = self._near(s, blobs)
         preds = [(tr, *tr.f.predicted(s.t)) for tr in near]
         firm = [i for i, (tr, _, _) in enumerate(preds) if not tr.tentative]
@@ -425,9 +426,19 @@ class Tracker:
 
     # -- static blobs -------------------------------------------------------------------------
 
-    def _is_static(self, cam: int, b: Blob) -> bool:
-        return any(abs(b.uv[0] - u) <= STATIC_PX and abs(b.uv[1] - v) <= STATIC_PX
-                   for u, v in self.static_fixed[cam])
+    def _is_static(self, cam: int, b: Blob, t: float) -> bool:
+        """True for a blob on a known static blob's pixel; a static blob not seen for STATIC_GONE_S
+        is forgotten (it was a robot standing still before its track started, or the sun moved)."""
+        fixed = self.static_fixed[cam]
+        if not fixed:
+            return False
+        hit = False
+        for c in fixed:
+            if abs(b.uv[0] - c[0]) <= STATIC_PX and abs(b.uv[1] - c[1]) <= STATIC_PX:
+                c[2] = t
+                hit = True
+        self.static_fixed[cam] = [c for c in fixed if t - c[2] < STATIC_GONE_S]
+        return hit
 
     def _static_candidates(self, s: Sample, left: list[Blob]) -> None:
         cands = self.static[s.cam]
@@ -436,7 +447,7 @@ class Tracker:
                 if abs(b.uv[0] - c[0]) <= STATIC_PX and abs(b.uv[1] - c[1]) <= STATIC_PX:
                     c[3] = s.t
                     if s.t - c[2] > STATIC_S:
-                        self.static_fixed[s.cam].append((c[0], c[1]))
+                        self.static_fixed[s.cam].append([c[0], c[1], s.t])
                         self.counts["static_blobs"] += 1
                         log.info("camera %s: static blob at (%.0f, %.0f) px ignored (sunlight?)",
                                  self.names[s.cam], c[0], c[1])
