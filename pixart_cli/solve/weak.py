@@ -32,6 +32,7 @@ SIGNIFICANT = 0.2   # a component at least this large (unit vector, normalised s
 LEVELS = ("unobservable", "entangled")
 MAX_ROUNDS = 3      # plan / hold / probe rounds: holding one term can leave the next one entangled
 CHI2_PER_HOLD = 9.0  # a camera's whitened chi-square may grow by this (3 sigma) per held term
+EUCM_CHI2_PER_HOLD = 1.0  # EUCM beta, decided by the chi-square alone: held within its own sigma
 MAX_BIAS = 1.0       # the held solve's projections within this many of its sigmas of the free one's
 MAX_VAR_RATIO = 1.5  # free / held projection variance (median over the observed pixels)
 
@@ -239,8 +240,10 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
     (:func:`noise_scale`), or over the
     pixels it observed the held solve's projections moved by more than MAX_BIAS of their sigmas
     from the free solve's, or the free projections' variance exceeds MAX_VAR_RATIO times the held
-    ones' (the direction is not flat in the image); for EUCM beta the chi-square alone decides
-    (the projection figures are kept for the report). Sets ``bias`` / ``var_ratio`` /
+    ones' (the direction is not flat in the image); for EUCM beta the chi-square alone decides,
+    with EUCM_CHI2_PER_HOLD (the held beta within one sigma, its own noise, of the free one: a
+    beta measured at 2.4 sigma from its start on fisheye data raised the chi-square by 5.6, the cost
+    by 1.5 %, and biased alpha by 15 of its held sigmas), the projection figures kept for the report. Sets ``bias`` / ``var_ratio`` /
     ``chi2_rise`` / ``chi2_limit`` and ``decided_by`` (the first failed test, "none") of the holds."""
     c0, c1 = camera_chi2(before, before, after), camera_chi2(after, before, after)
     s2 = noise_scale(before)
@@ -251,17 +254,19 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
     for k, hs in by.items():
         rise = (c1.get(k, 0.0) - c0.get(k, 0.0)) / s2
         bias, ratio = projection_check(before, after, k, hs[0].free_values)
-        tests = (("chi2", rise > CHI2_PER_HOLD * len(hs)),
+        eucm = all(h.source == "eucm_alpha_beta" for h in hs)
+        limit = (EUCM_CHI2_PER_HOLD if eucm else CHI2_PER_HOLD) * len(hs)
+        tests = (("chi2", rise > limit),
                  ("projection_bias", bool(np.isfinite(bias) and bias > MAX_BIAS)),
                  ("variance_ratio", bool(np.isfinite(ratio) and ratio > MAX_VAR_RATIO)))
         # EUCM beta (only alpha*beta looks determined): the cost decides. Its free solve often sits
         # far along the alpha-beta valley (beta sigma 10-30 on the lab), where the projection
         # figures compare two equally good fits; they are reported, not used.
-        deciding = tests[:1] if all(h.source == "eucm_alpha_beta" for h in hs) else tests
+        deciding = tests[:1] if eucm else tests
         failed = [name for name, bad in deciding if bad]
         for h in hs:
             h.bias, h.var_ratio = _finite(bias), _finite(ratio)
-            h.chi2_rise, h.chi2_limit = _finite(rise), CHI2_PER_HOLD * len(hs)
+            h.chi2_rise, h.chi2_limit = _finite(rise), limit
             h.decided_by = failed[0] if failed else "none"
         seen = bool(failed)
         log.info("camera %s: holding %s: chi-square %+.1f, projection bias %.2f sigma, variance "
