@@ -28,19 +28,21 @@ PIXART = Path(sys.executable).parent / "pixart"
 LIVE_S = float(os.environ.get("BENCH_TRACK_LIVE_S", "20"))
 MINUTES = float(os.environ.get("BENCH_TRACK_MINUTES", "60"))
 PARTS = os.environ.get("BENCH_PARTS", "live,replay").split(",")
+PRESET = os.environ.get("BENCH_TRACK_PRESET", "ceiling16")
+"""ceiling16 (the full 16-camera frame rate, 3,200 frames/s) or ceiling4 (800 frames/s)."""
 
 
 def _load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def simulate(folder: Path, seconds: float, seed: int = 1) -> Path:
-    """A driving run (no board) of ceiling16 with 3 robots, and the true calibration beside it."""
+def simulate(folder: Path, seconds: float, seed: int = 1, preset: str = "ceiling16") -> Path:
+    """A driving run (no board) of ``preset`` with 3 robots, and the true calibration beside it."""
     log = folder / "capture.log"
     if not log.exists():
         folder.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        subprocess.run([str(PIXART), "-q", "simulate", "--preset", "ceiling16", "--out", str(folder),
+        subprocess.run([str(PIXART), "-q", "simulate", "--preset", preset, "--out", str(folder),
                         "--presses", "0", "--robots", "3", "--duration-s", str(seconds), "--seed",
                         str(seed)], check=True)
         print(f"  simulated {seconds:.0f} s in {time.perf_counter() - t0:.1f} s", flush=True)
@@ -70,7 +72,8 @@ def live() -> None:
     from pixart_cli.capture.stage import log_blocks
     from pixart_cli.testing.fake_slcan import FakeSlcan, slcan_line
 
-    folder = simulate(OUT / f"live{LIVE_S:.0f}", LIVE_S + 2)
+    folder = simulate(OUT / f"live{LIVE_S:.0f}{'' if PRESET == 'ceiling16' else PRESET}", LIVE_S + 2,
+                      preset=PRESET)
     lines: list[bytes] = []
     n_t: list[float] = []
     for block in log_blocks(str(folder / "capture.log")):
