@@ -2,7 +2,8 @@
 an HTML comment starting ``<!-- session``) runs as written, in an empty temporary folder, with the
 installed ``pixart`` first on PATH (issue 11 item 2). A line ending in ``# live`` needs hardware (an
 slcan adaptor on /dev/ttyACM0) and is left out; every other line must succeed (``bash -e``), so a
-command, file name or option that drifts from the code fails here."""
+command, file name or option that drifts from the code fails here. A block followed by one marked
+``<!-- output -->`` must print each of its lines exactly (the simulator is deterministic)."""
 
 from __future__ import annotations
 
@@ -15,17 +16,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-MARKER = re.compile(r"<!-- session.*?-->\s*\n```(?:sh|bash)\n(.*?)\n```", re.S)
+MARKER = re.compile(r"<!-- session.*?-->\s*\n```(?:sh|bash)\n(.*?)\n```"
+                    r"(?:\s*\n<!-- output.*?-->\s*\n```\n(.*?)\n```)?", re.S)
 
 
 def session_blocks() -> list[tuple[str, int, str]]:
-    """(file, line, script) of every marked block."""
+    """(file, line, script) of every marked block; a block followed by an ``<!-- output -->`` block
+    gets that output appended to the script as ``#> `` lines (checked against what it prints)."""
     out = []
     for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         text = path.read_text()
         for m in MARKER.finditer(text):
             line = text.count("\n", 0, m.start(1)) + 1
-            out.append((str(path.relative_to(ROOT)), line, m.group(1)))
+            claimed = "".join(f"\n#> {ln}" for ln in (m.group(2) or "").splitlines())
+            out.append((str(path.relative_to(ROOT)), line, m.group(1) + claimed))
     return out
 
 
@@ -53,6 +57,9 @@ def test_session_block_runs_as_written(tmp_path: Path, doc: str, line: int, scri
     assert proc.returncode == 0, (
         f"{doc}:{line}: the session block failed (exit {proc.returncode})\n"
         f"stderr (last 2000 chars): {proc.stderr[-2000:]}")
+    printed = set(proc.stderr.splitlines()) | set(proc.stdout.splitlines())
+    for claimed in (ln[3:] for ln in script.splitlines() if ln.startswith("#> ")):
+        assert claimed in printed, f"{doc}:{line}: claims the output line\n{claimed}\nbut printed\n{proc.stderr}"
     if doc == "README.md":
         # what the block promises exists afterwards
         for name in ("sim/truth.json", "sim/rig.json", "raw.json", "blinks.json", "sets.json", "job.json",

@@ -21,6 +21,7 @@ class Score:
     points: int = 0
     within_3se: int = 0
     within_1px: int = 0
+    z: list[float] = field(default_factory=list)   # (point - true projection) / stderr, per coordinate
     worst_px: float = 0.0
     missed: list[tuple[int, int]] = field(default_factory=list)
 
@@ -79,6 +80,7 @@ def score(truth: Truth, sets: Sets, min_samples: int = 5, match_s: float = 0.05)
                 s.wrong_index += 1
             s.points += 1
             s.within_3se += abs(pt[0] - true[0]) <= 3 * se and abs(pt[1] - true[1]) <= 3 * se
+            s.z.extend(((pt[0] - true[0]) / se, (pt[1] - true[1]) / se))
             s.within_1px += d <= 1.0
             s.worst_px = max(s.worst_px, d)
     return s
