@@ -89,6 +89,22 @@ def solve_sets(rig: Rig, sets: Sets, poses: list[tuple[str, np.ndarray]]) -> Res
         return solve.run(j, Path(d))
 
 
+def to_truth(res: Result, truth: list) -> np.ndarray:
+    """The x, y, yaw motion (4, 4) taking the calibration's floor frame onto the lab's (the robot
+    is driven by what the cameras localise, so a plan's coordinates are the calibration's)."""
+    from pixart_cli import geometry
+    from pixart_cli.solve.relative import length_scale
+
+    tru = {t.name: t for t in truth}
+    pa = np.array([np.asarray(c.T_ref_cam)[:3, 3] for c in res.cameras])
+    Ra = np.array([np.asarray(c.T_ref_cam)[:3, :3] for c in res.cameras])
+    pb = np.array([tru[c.name].T_ref_cam[:3, 3] for c in res.cameras])
+    Rb = np.array([tru[c.name].T_ref_cam[:3, :3] for c in res.cameras])
+    G = geometry.rigid_fit(pa, Ra, pb, Rb, length_scale(pb), geometry.FLOOR4)
+    G[2, 3] = 0.0
+    return G
+
+
 def true_p95(res: Result, truth: list) -> float:
     est = [ls.LocCamera(c.name, c.model, np.asarray(c.values), np.asarray(c.T_ref_cam), c.image_width or 1024,
                         c.image_height or 768) for c in res.cameras]
@@ -182,8 +198,9 @@ def main() -> None:
         p0 = true_p95(res0, truth)
         pl, st = plan.run(rig, res0, heights_m=HEIGHTS, n=max(ks), noise_px=NOISE_PX)
         board = np.asarray(rig.board.points_m)
-        planned = [(p.mount, info.board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad,
-                                             np.array(p.tilt_rad), board.mean(0))) for p in pl.presses]
+        G = to_truth(res0, truth)   # the plan is in the calibration's frame: place it in the lab's
+        planned = [(p.mount, G @ info.board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad,
+                                                 np.array(p.tilt_rad), board.mean(0))) for p in pl.presses]
         share = sum(p.mount == "free" for p in pl.presses) / len(pl.presses)
         fh = sorted({p.height_m for p in pl.presses if p.mount == "free"}) or [0.45]
         flh = [p.height_m for p in pl.presses if p.mount == "floor"] or [0.45]

@@ -20,8 +20,8 @@ import numpy as np
 from pixart_cli import geometry
 from pixart_cli.solver import locsigma as ls
 
-CUTOFF_DEG = 30.0          # an LED further off its axis than this is not seen (the simulator's default)
-MARGIN_PX = 8.0
+CUTOFF_DEG = 26.0   # seen within this of the LED axis: the simulator cuts at 30 deg, 4 deg kept in hand
+MARGIN_PX = 20.0    # and this far inside the image, so a press near an edge of visibility is not planned on luck
 
 
 @dataclass
