@@ -2,8 +2,9 @@
 
 The golden file holds, for each synthetic problem below, the final cost, the free global
 parameters and their sigmas found before the batching (tests/data/solver_minimum_golden.json
-says by which commit). Same data, same start, same stopping rule: the cost must agree to 1e-9
-relative (LM stops on a relative decrease of 1e-10, so the minimum's cost is defined to ~1e-10)
+says by which commit). Same data, same start, same stopping rule: the cost must agree to 1e-7
+relative (LM stops on a relative decrease of 1e-10, so the minimum's cost is defined to ~1e-10;
+1e-7 is the suite's tolerance for costs compared across machines, tests/tolerance.py)
 and every parameter to 1e-3 of its own sigma (weakly determined ones move by ~1e-8 relative
 between builds, far inside that)."""
 
@@ -18,6 +19,7 @@ import pytest
 from pixart_cli.geometry import matrix_to_rotvec
 from pixart_cli.solver import SolveOptions, solve
 from pixart_cli.testing.synthetic import lab_problem
+from tests.tolerance import confirm_equal
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "solver_minimum_golden.json").read_text())
 CASES = {
@@ -50,10 +52,10 @@ def test_same_minimum_as_before_batching(name: str) -> None:
         prob.loss = loss
     sol = solve(prob, SolveOptions(outlier_rejection=False))
     assert sol.success
-    assert sol.final_cost == pytest.approx(want["cost"], rel=1e-9)
+    # the tolerances of every cross-machine comparison (tests/tolerance.py, issue 11)
+    confirm_equal(sol.final_cost, want["cost"], eps=1e-7, relative=True, what=f"{name} cost")
     sd = np.array(want["sd"])
     assert np.all(np.isfinite(sd)) and np.all(sd > 0)
-    dx = np.abs(_params(prob) - np.array(want["x"])) / sd
-    assert dx.max() < 1e-3, (name, dx.max())
-    # the sigmas themselves (covariance from the batched Schur step) agree as closely
-    assert np.sqrt(np.diag(sol.covariance)) == pytest.approx(sd, rel=1e-6)
+    confirm_equal(_params(prob), want["x"], eps=1e-3, sigma=sd, what=f"{name} parameters")
+    # the sigmas themselves (covariance from the batched Schur step) agree closely
+    confirm_equal(np.sqrt(np.diag(sol.covariance)), sd, eps=1e-6, relative=True, what=f"{name} sigmas")
