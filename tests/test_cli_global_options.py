@@ -58,3 +58,11 @@ def test_vv_counts_across_both_places(job: Path) -> None:
 def test_every_subcommand_lists_the_global_options(name: str) -> None:
     text = run_cli([name, "--help"]).output
     assert "-v, --verbose" in text and "-q, --quiet" in text, name
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "x"])
+def test_outlier_sigma_rejects_bad_values(job: Path, value: str) -> None:
+    """--outlier-sigma K: a number >= 0 (0 = off); anything else is a usage error (exit 2) naming
+    the option, before any solving."""
+    res = run_cli(["solve", job, "-o", job.parent / "bad.json", "--outlier-sigma", value], expect=2)
+    assert "--outlier-sigma" in res.output and not (job.parent / "bad.json").exists()
