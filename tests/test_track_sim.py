@@ -249,3 +249,22 @@ def test_with_the_pipelines_own_calibration(tmp_path: Path) -> None:
     for name, s in scores.items():
         assert s.swaps == 0 and s.coverage >= 0.99, (name, s)
         assert s.pos_p95_1cam_mm <= 2.5 * 1000 * floor, (name, s, floor)
+
+
+def main(argv: list[str]) -> int:
+    """``python -m tests.test_track_sim PRESET ROBOTS SECONDS SEED [--sun]``: simulate, track with
+    the true calibration and print each robot's figures (the numbers in docs/track.md)."""
+    import tempfile
+
+    preset, robots, seconds, seed = argv[0], int(argv[1]), float(argv[2]), int(argv[3])
+    with tempfile.TemporaryDirectory() as tmp:
+        truth, rig, lines = simulate_and_track(Path(tmp), preset, robots, seconds, seed, argv[4:])
+        for name, s in score(truth, rig, lines).items():
+            print(name, {k: round(v, 3) if isinstance(v, float) else v for k, v in s.__dict__.items()})
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))
