@@ -244,6 +244,14 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
         for fr in groups.values():
             later.append((blk, "partial", seq, fr))
     trans_prior = {n: bool(t.get("prior")) for n, t in trans.items()}
+    g_init = {init for _, _, init, _ in pending if init in globals_}
+
+    def chain_ok(blk: dict[str, Any]) -> bool:
+        """Every global transform of the chain has a start visgeom can use: a prior value, or a
+        whole-view block initialises it (else visgeom refuses the block's init or uses garbage)."""
+        return all(trans_prior.get(ln.get("name")) or ln.get("name") in g_init
+                   for ln in blk.get("transform_chain", []) if ln.get("name") in globals_)
+
     first: list[dict[str, Any]] = []    # whole views with init (they allocate the sequence first)
     starters: list[dict[str, Any]] = []  # partial views visgeom can start a board pose from
     rest_blocks: list[dict[str, Any]] = []
@@ -260,13 +268,15 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
                 pixart_blocks.append(emit(blk, sub, present, True, "none"))
                 moved["observations"] += len(sub)
     for blk, seq, present, sub in partial:     # a partial view with origin, +x and +y points starts a pose
-        if seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None:
+        if (seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None
+                or not chain_ok(blk)):
             continue
         starters.append(emit(blk, sub, present, False, seq))
         inited.setdefault(seq, set()).update(sub)
     for blk, good, init, seq in pending:
         n = len(blk["object"]["points"])
-        start = {f: ob for f, ob in good.items() if seq is None or f in inited.get(seq, set())}
+        start = {f: ob for f, ob in good.items()
+                 if chain_ok(blk) and (seq is None or f in inited.get(seq, set()))}
         if start:
             (first if init != "none" else rest_blocks).append(emit(blk, start, tuple(range(n)), False, init))
         lost = {f: ob for f, ob in good.items() if f not in start}
@@ -274,9 +284,11 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
             pixart_blocks.append(emit(blk, lost, tuple(range(n)), True, "none"))
             moved["observations"] += len(lost)
     for blk, seq, present, sub in partial:
-        if not (seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None):
+        if not (seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None
+                or not chain_ok(blk)):
             continue
-        ok = {f: ob for f, ob in sub.items() if seq is None or f in inited.get(seq, set())}
+        ok = {f: ob for f, ob in sub.items()
+              if chain_ok(blk) and (seq is None or f in inited.get(seq, set()))}
         if ok:
             rest_blocks.append(emit(blk, ok, present, False, "none"))
         lost = {f: ob for f, ob in sub.items() if f not in ok}
