@@ -63,7 +63,7 @@ LOST_HEADING_RAD = 0.05
 RING_TOL_M = 0.012
 
 
-@dataclass
+@dataclass(slots=True)
 class Blob:
     """One point of a camera sample: slot, pixel and its plane position per robot height."""
 
@@ -74,7 +74,7 @@ class Blob:
     gate_m: float = 0.0  # the camera's calibration uncertainty on the plane, m (gating only)
 
 
-@dataclass
+@dataclass(slots=True)
 class Sample:
     """One camera sample: ``cam`` index, time, blobs; ``complete`` when both frames arrived."""
 
@@ -166,6 +166,7 @@ class Tracker:
         self.static: list[list[list[float]]] = [[] for _ in camera_names]  # per cam: [u, v, t0, t1]
         self.static_fixed: list[list[list[float]]] = [[] for _ in camera_names]  # [u, v, t_last]
         self._next_id = 0
+        self._t_drop = -math.inf
         self.counts = {"tracks_started": 0, "tracks_dropped": 0, "named": 0, "unnamed": 0,
                        "static_blobs": 0, "blobs_unused": 0}
 
@@ -173,7 +174,9 @@ class Tracker:
 
     def sample(self, s: Sample) -> list[Pose]:
         """Handle one camera sample; returns the pose lines it completes."""
-        self._drop_lost(s.t)
+        if s.t - self._t_drop > 0.05:
+            self._drop_lost(s.t)
+            self._t_drop = s.t
         blobs = [b for b in s.blobs if not self._is_static(s.cam, b, s.t)]
         near = self._near(s, blobs)
         preds = [(tr, *tr.f.predicted(s.t)) for tr in near]
