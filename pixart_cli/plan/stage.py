@@ -48,6 +48,29 @@ class PlanState:
     noise_px: float
 
 
+def _wide(name: str) -> float:
+    return WIDE["f"] if name in ("fu", "fv", "fx", "fy") else (
+        WIDE["u"] if name in ("u0", "v0", "cx", "cy") else WIDE["other"])
+
+
+def _release_held(cams: list[ls.LocCamera], C: np.ndarray, rig: Rig) -> np.ndarray:
+    """A parameter the solve held (zero variance) that the rig does not fix gets a wide prior: a
+    later solve with more data frees it again (EUCM beta stays held: unobservable at these fields
+    of view)."""
+    from pixart_cli import cameras as registry
+
+    fixed = {c.name: set(c.fixed or []) for c in rig.cameras}
+    C = C.copy()
+    k = 0
+    for c in cams:
+        for p in registry.info(c.model).params:
+            if C[k, k] <= 0 and p not in fixed.get(c.name, set()) and not (c.model == "eucm" and p == "beta"):
+                C[k, k] = _wide(p) ** 2
+            k += 1
+        k += 6
+    return C
+
+
 def _from_calib(calib: Result) -> tuple[list[ls.LocCamera], np.ndarray, float]:
     loc = (calib.extra or {}).get("localisation")
     if not isinstance(loc, dict) or "covariance" not in loc:
@@ -78,8 +101,7 @@ def _from_rig(rig: Rig) -> tuple[list[ls.LocCamera], np.ndarray]:
             if p in (c.fixed or []) or (c.model == "eucm" and p == "beta"):
                 s = 0.0
             if s is None:
-                s = WIDE["f"] if p in ("fu", "fv", "fx", "fy") else (
-                    WIDE["u"] if p in ("u0", "v0", "cx", "cy") else WIDE["other"])
+                s = _wide(p)
             sig.append(float(s))
         sig += list(c.pose_guess.sigma_m3()) + list(c.pose_guess.sigma_rad3())
         var += [s * s for s in sig]
@@ -119,6 +141,7 @@ def prepare(rig: Rig, calib: Result | None, heights_m: list[float] | None = None
     """The state before planning: cameras, covariance, objective rows and candidates."""
     if calib is not None:
         cams, C, s = _from_calib(calib)
+        C = _release_held(cams, C, rig)
     else:
         cams, C = _from_rig(rig)
         s = DEFAULT_NOISE_PX
