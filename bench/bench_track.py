@@ -91,6 +91,9 @@ def live() -> None:
             dropped, sent = dev.dropped, dev.sent
         lat = re.search(r"latency p50 ([\d.]+) ms, p99 ([\d.]+) ms", err)
         extra = f", latency p50 {lat.group(1)} ms, p99 {lat.group(2)} ms" if lat else ""
+        per_read = re.search(r"CPU per read p50 ([\d.]+) ms, p99 ([\d.]+) ms", err)
+        if per_read:
+            extra += f", tracking CPU per read p50 {per_read.group(1)} ms, p99 {per_read.group(2)} ms"
         print(f"  live {name}: CPU {cpu:.2f} s over {wall:.1f} s ({100 * cpu / wall:.0f} % of a core), "
               f"adaptor sent {sent:,}, dropped {dropped:,}{extra}", flush=True)
         summary = [ln for ln in err.splitlines() if ln.startswith(f"{name}:")]

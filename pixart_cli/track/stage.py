@@ -57,6 +57,7 @@ class TrackRun:
     poses: int = 0
     per_robot: dict[str, int] = field(default_factory=dict)
     latency_s: list[float] = field(default_factory=list)
+    batch_cpu_s: list[float] = field(default_factory=list)  # live: tracking CPU per read (this thread)
     wall_s: float = 0.0
     cpu_s: float = 0.0
     stop_reason: str = "end"
@@ -334,10 +335,12 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
                     break
             gone = [i for i in items if isinstance(i, BaseException)]
             items = [i for i in items if not isinstance(i, BaseException)]
+            c_batch = time.thread_time()
             block = source.decode_many(items)[0] if items else Block.empty()
             run.frames += len(block)
             poses = pipe.blocks(block, hold_last=False)
             writer.write(poses)
+            run.batch_cpu_s.append(time.thread_time() - c_batch)
             if poses:
                 now = time.time()
                 run.latency_s.extend(now - p.t_s for p in poses)

@@ -58,6 +58,9 @@ WITHDRAW_FRAC = 0.2
 """A name is given when at most MISMATCH_FRAC of the notes contradict the code (at the best phase),
 and withdrawn when more than WITHDRAW_FRAC do (host time stamps jitter under load)."""
 VERIFY_EVERY = 100
+IDENTIFY_EVERY = 5
+MAX_NOTES = 400
+"""An unnamed track tries its name every IDENTIFY_EVERY updates (a try costs ~1 ms per robot)."""
 HISTORY_CYCLES = 3
 LOST_HEADING_RAD = 0.05
 RING_TOL_M = 0.012
@@ -224,7 +227,7 @@ class Tracker:
             tr.updates += 1
             tr.pending_cams.add(s.cam)
             tr.pending_leds += len(got)
-            if tr.robot is None or tr.updates % VERIFY_EVERY == 0:
+            if tr.updates % (IDENTIFY_EVERY if tr.robot is None else VERIFY_EVERY) == 0:
                 self._identify(tr)
             if tr.lead is None or tr.lead == s.cam or s.t - tr.lead_t > LEAD_HOLD_S:
                 tr.lead = s.cam
@@ -491,7 +494,8 @@ class Tracker:
         """Whether robot ``r``'s code fits the track's notes at some phase (None: too few notes)."""
         if self.shape_of[r] != tr.shape or not tr.notes:
             return False
-        notes = np.array(tr.notes, dtype=float)
+        skip = max(len(tr.notes) - MAX_NOTES, 0)  # the newest MAX_NOTES are plenty
+        notes = np.array(list(itertools.islice(tr.notes, skip, None)), dtype=float)
         t, led, lit = notes[:, 0], notes[:, 1].astype(int), notes[:, 2] > 0.5
         cyc = self._cycle_s(r)
         if len(t) < 10:
