@@ -1,0 +1,283 @@
+"""Whole commands, as a user runs them, next to their anchors, in one run: ``python -m bench commands``.
+
+Every stage of the README's session runs as a subprocess (``pixart STAGE ...``, start-up and
+imports included), 3 times; the medians of CPU seconds (user + system of the child) and wall
+seconds are printed with the peak memory, on two data sets:
+
+* the sample: ``samples/capture.log.gz`` and ``samples/rig.json`` (4 cameras, 80 presses);
+* a 16-camera night: ``pixart simulate --preset ceiling16 --duration-s D`` with D =
+  ``PIXART_BENCH_COMMANDS_SECONDS`` (default 900 s of capture, a quarter hour, so the whole run
+  stays within a few minutes on 2 shared cores; set 3600 for the hour; the length is printed).
+
+Anchors, measured in the same run, ratio = pixart / anchor (CPU):
+
+* capture: python-can's ``LogReader`` merely iterating the same log (a subprocess as well);
+* solve: on the command's own job, in-process CPU: the initialisation (``solve.init.starts``), all
+  the LM solves the stage makes (probe, weak-direction holds, final) and the last one alone (the
+  LM core);
+  ``mrcal.optimize`` through bench/mrcal_driver.py on the lab's 4-point geometry (2x2 square board,
+  bench_mrcal.lab_speed) with as many board poses as the job; ``scipy.optimize.least_squares``
+  (trf, finite-difference Jacobian with the sparsity pattern, bench_solve.run_scipy, capped) on the
+  job's own problem. A scipy run with an analytic Jacobian is not in bench_solve and is not run.
+
+    .venv/bin/python -m bench commands
+    PIXART_BENCH_COMMANDS_SECONDS=3600 .venv/bin/python -m bench commands
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "samples"
+PIXART = Path(sys.executable).parent / "pixart"
+ROUNDS = int(os.environ.get("PIXART_BENCH_COMMANDS_ROUNDS", "3"))
+SECONDS_16 = float(os.environ.get("PIXART_BENCH_COMMANDS_SECONDS", "900"))
+SCIPY_NFEV = int(os.environ.get("PIXART_BENCH_COMMANDS_SCIPY_NFEV", "30"))
+
+_WRAPPER = """
+import resource, subprocess, sys, time
+t0 = time.perf_counter()
+p = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+wall = time.perf_counter() - t0
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+sys.stderr.buffer.write(p.stderr[-2000:])
+print(wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, p.returncode)
+"""
+
+
+def run_timed(args: list[str], cwd: Path, ok: tuple[int, ...] = (0,)) -> tuple[float, float, int]:
+    """One subprocess run: (wall s, CPU s, peak RSS MB). A small wrapper starts it, so its peak
+    memory is its own and not this process's."""
+    p = subprocess.run([sys.executable, "-c", _WRAPPER, *args], capture_output=True, text=True,
+                       cwd=cwd, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    wall, cpu, rss, rc = p.stdout.split()
+    if int(rc) not in ok:
+        raise RuntimeError(f"{' '.join(args)}: exit {rc}: {p.stderr.strip()[-500:]}")
+    return float(wall), float(cpu), int(rss) // 1024
+
+
+def median_run(args: list[str], cwd: Path, ok: tuple[int, ...] = (0,)) -> dict[str, float]:
+    runs = [run_timed(args, cwd, ok) for _ in range(ROUNDS)]
+    return {"wall": statistics.median(r[0] for r in runs), "cpu": statistics.median(r[1] for r in runs),
+            "mb": max(r[2] for r in runs)}
+
+
+def pixart(*args: str) -> list[str]:
+    return [str(PIXART), "-q", "--no-progress", *args]
+
+
+# ------------------------------------------------------------------ the stages of one data set
+
+def stages(work: Path, rig: Path, log: Path, nightly: bool) -> list[tuple[str, list[str], tuple[int, ...]]]:
+    """The README's session on ``log``: (stage, command, exit codes that count as done)."""
+    w = str(work)
+    out = [
+        ("capture", pixart("capture", "--rig", str(rig), "--from-log", str(log), "-o", f"{w}/raw.json"), (0,)),
+        ("filter", pixart("filter", f"{w}/raw.json", "--rig", str(rig), "-o", f"{w}/blinks.json"), (0,)),
+        ("merge", pixart("merge", f"{w}/blinks.json", "--rig", str(rig), "-o", f"{w}/sets.json"), (0,)),
+        ("job", pixart("job", "--rig", str(rig), f"{w}/sets.json", "-o", f"{w}/job.json"), (0,)),
+        ("solve", pixart("solve", f"{w}/job.json", "-o", f"{w}/result.json"), (0, 4)),
+        ("export", pixart("export", f"{w}/result.json", "-f", "all", "-o", f"{w}/calib"), (0,)),
+        ("report", pixart("report", f"{w}/result.json", "--sets", f"{w}/sets.json", "-o",
+                          f"{w}/report.html"), (0,)),
+        ("localize", pixart("localize", f"{w}/blinks.json", "--calib", f"{w}/result.json",
+                            "--height-m", "0.45", "-o", f"{w}/points.json"), (0,)),
+        ("validate", pixart("validate", f"{w}/result.json"), (0,)),
+    ]
+    if nightly:
+        out.append(("nightly", pixart("nightly", "--config", f"{w}/night/nightly.json"), (0, 4)))
+    return out
+
+
+def _nightly_store(work: Path, rig: Path, log: Path) -> None:
+    """A nightly configuration on the sample: the rig, one log in logs/, the sample's gates."""
+    night = work / "night"
+    (night / "logs").mkdir(parents=True, exist_ok=True)
+    shutil.copy(rig, night / "rig.json")
+    shutil.copy(log, night / "logs" / log.name)
+    cfg = json.loads((SAMPLES / "nightly.json").read_text())
+    cfg.pop("notify", None)
+    (night / "nightly.json").write_text(json.dumps(cfg))
+
+
+def _fresh_nightly(work: Path) -> None:
+    """Each nightly run starts from an empty store (else the second run is a stale night)."""
+    cfg = json.loads((work / "night" / "nightly.json").read_text())
+    shutil.rmtree(work / "night" / str(cfg.get("output", "calibrations")), ignore_errors=True)
+
+
+def time_stages(work: Path, rig: Path, log: Path, nightly: bool) -> dict[str, dict[str, float]]:
+    times: dict[str, dict[str, float]] = {}
+    if nightly:
+        _nightly_store(work, rig, log)
+    for name, cmd, ok in stages(work, rig, log, nightly):
+        if name in ("export", "report", "localize", "validate") and not (work / "result.json").exists():
+            print(f"    {name:9s} skipped: solve wrote no result", flush=True)
+            continue
+        runs = []
+        for _ in range(ROUNDS):
+            if name == "nightly":
+                _fresh_nightly(work)
+            if name == "export":
+                shutil.rmtree(work / "calib", ignore_errors=True)
+            runs.append(run_timed(cmd, ROOT, ok))
+        times[name] = {"wall": statistics.median(r[0] for r in runs),
+                       "cpu": statistics.median(r[1] for r in runs), "mb": max(r[2] for r in runs)}
+        print(f"    {name:9s} {times[name]['cpu']:7.2f} s CPU  {times[name]['wall']:7.2f} s wall  "
+              f"{times[name]['mb']:5d} MB", flush=True)
+    return times
+
+
+# ------------------------------------------------------------------ anchors
+
+def anchor_logreader(log: Path) -> dict[str, float]:
+    """python-can's LogReader iterating the log, as a subprocess (its start-up included)."""
+    code = ("import can, sys; n = sum(1 for _ in can.LogReader(sys.argv[1])); "
+            "print(n, file=sys.stderr)")
+    return median_run([sys.executable, "-c", code, str(log)], ROOT)
+
+
+def anchor_core(job_path: Path) -> dict[str, Any]:
+    """In-process CPU seconds (medians) on the command's own job: the initialisation
+    (``solve.init.starts``), every LM solve the stage makes (probe, weak-direction holds, final:
+    ``solve.handle.solve_handled``) and the last of them alone (the LM core from where the holds
+    left the problem). Also the problem of the best start, for scipy."""
+    import copy
+
+    from pixart_cli.solve import handle
+    from pixart_cli.solve.build import build_problem
+    from pixart_cli.solve.init import starts
+    from pixart_cli.solve.jobio import parse
+
+    job = json.loads(job_path.read_text())
+    init_t: list[float] = []
+    all_t: list[float] = []
+    last_t: list[float] = []
+    info: dict[str, Any] = {}
+    problem = None
+    inner = handle.solve
+    for _ in range(ROUNDS):
+        pj = parse(job, job_path.parent, "job")
+        values = [c.values.copy() for c in pj.cams]
+        fixed = [c.fixed.copy() for c in pj.cams]
+        c0 = time.process_time()
+        tried = starts(pj, values)
+        init_t.append(time.process_time() - c0)
+        _, poses, seq_T = tried[0]
+        problem, _ = build_problem(pj, values, fixed, poses, seq_T)
+        keep = copy.deepcopy(problem)
+        calls: list[tuple[float, int]] = []
+
+        def timed(prob: Any, opts: Any, _calls: list[tuple[float, int]] = calls) -> Any:
+            t0 = time.process_time()
+            sol = inner(prob, opts)
+            _calls.append((time.process_time() - t0, sol.iterations))
+            return sol
+
+        handle.solve = timed   # type: ignore[assignment]
+        try:
+            handle.solve_handled(problem, None)
+        finally:
+            handle.solve = inner   # type: ignore[assignment]
+        all_t.append(sum(t for t, _ in calls))
+        last_t.append(calls[-1][0])
+        info = {"solves": len(calls), "iterations": [it for _, it in calls]}
+        problem = keep
+    n_frames = sum(len(s.T) for s in problem.sequences) if problem is not None else 0
+    return {"init": statistics.median(init_t), "lm_all": statistics.median(all_t),
+            "core": statistics.median(last_t), "frames": n_frames, "problem": problem, **info}
+
+
+def anchor_mrcal(n_side: int, n_presses: int) -> dict[str, Any] | None:
+    """mrcal.optimize and pixart's core on the lab's 4-point geometry of the same size
+    (bench_mrcal.lab_speed: CPU, medians of interleaved rounds)."""
+    from bench import bench_mrcal
+
+    why = bench_mrcal.mrcal_unavailable()
+    if why is not None:
+        print(f"    mrcal: not run ({why})")
+        return None
+    return bench_mrcal.lab_speed(n_side, n_presses, "pinhole", rounds=ROUNDS)
+
+
+def anchor_scipy(problem: Any) -> dict[str, Any]:
+    """scipy least_squares (trf, FD Jacobian with sparsity, bench_solve.run_scipy) on the job's own
+    problem, capped at SCIPY_NFEV evaluations."""
+    import copy
+
+    from bench import bench_solve
+
+    c0 = time.process_time()
+    res, _ = bench_solve.run_scipy(copy.deepcopy(problem), SCIPY_NFEV)
+    return {"cpu": time.process_time() - c0, "nfev": int(res.nfev), "cost": float(res.cost),
+            "status": int(res.status)}
+
+
+# ------------------------------------------------------------------ one data set
+
+def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly: bool,
+              simulate: dict[str, float] | None = None) -> None:
+    print(f"== {title}", flush=True)
+    print(f"  commands (subprocess, -q, medians of {ROUNDS}):", flush=True)
+    t = time_stages(work, rig, log, nightly)
+    if simulate is not None:
+        t = {"simulate": simulate, **t}
+    print("  anchors:", flush=True)
+    lr = anchor_logreader(log)
+    if not (work / "result.json").exists():
+        print(f"    capture: python-can LogReader {lr['cpu']:.2f} s CPU; solve: no result, no solve anchors")
+        return
+    print(f"    python-can LogReader iterating the log: {lr['cpu']:.2f} s CPU", flush=True)
+    core = anchor_core(work / "job.json")
+    print(f"    solve ({core['frames']} board poses): initialisation {core['init']:.2f} s CPU; "
+          f"{core['solves']} LM solves (probe, holds, final) {core['lm_all']:.2f} s, iterations "
+          f"{core['iterations']}; the last alone (LM core) {core['core']:.2f} s", flush=True)
+    mr = anchor_mrcal(n_side, core["frames"])
+    sp = anchor_scipy(core["problem"])
+    print(f"    scipy least_squares FD: {sp['cpu']:.2f} s CPU, {sp['nfev']} evaluations "
+          f"(cap {SCIPY_NFEV}, status {sp['status']})", flush=True)
+    print(f"  {'stage':9s} {'CPU s':>7s} {'wall s':>7s} {'MB':>5s}  anchor (CPU s, ratio = pixart / anchor)")
+    for name, r in t.items():
+        line = f"  {name:9s} {r['cpu']:7.2f} {r['wall']:7.2f} {int(r['mb']):5d}  "
+        if name == "capture":
+            line += f"python-can LogReader {lr['cpu']:.2f} s: x{r['cpu'] / lr['cpu']:.2f}"
+        elif name == "solve":
+            line += (f"LM core {core['core']:.2f} s: x{r['cpu'] / core['core']:.2f}; all {core['solves']} LM "
+                     f"solves {core['lm_all']:.2f} s: x{r['cpu'] / core['lm_all']:.2f}; init {core['init']:.2f} s; "
+                     f"scipy FD ({sp['nfev']} evals) {sp['cpu']:.2f} s: x{r['cpu'] / sp['cpu']:.2f}")
+            if mr is not None:
+                line += (f"; mrcal ({mr['cameras']} cams, {mr['frames']} poses, 2x2 board) "
+                         f"{mr['mrcal_cpu']:.2f} s: x{r['cpu'] / mr['mrcal_cpu']:.2f} "
+                         f"(pixart core there {mr['ours_cpu']:.2f} s: x{mr['ours_cpu'] / mr['mrcal_cpu']:.2f})")
+        print(line, flush=True)
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory(prefix="bench_commands.") as tmp:
+        work = Path(tmp) / "sample"
+        work.mkdir()
+        bench_set("sample: 4 cameras, 80 presses (samples/capture.log.gz)", work,
+                  SAMPLES / "rig.json", SAMPLES / "capture.log.gz", 2, nightly=True)
+        work16 = Path(tmp) / "grid16"
+        sim = median_run(pixart("simulate", "--preset", "ceiling16", "--duration-s", f"{SECONDS_16:g}",
+                                "--seed", "1", "--out", str(work16 / "sim")), ROOT)
+        truth = json.loads((work16 / "sim" / "truth.json").read_text())
+        n_presses = len(truth.get("presses", []))
+        bench_set(f"16-camera grid, {SECONDS_16:g} s of capture ({SECONDS_16 / 3600:.2f} h, {n_presses} "
+                  f"presses; PIXART_BENCH_COMMANDS_SECONDS=3600 for the hour)", work16,
+                  work16 / "sim" / "rig.json", work16 / "sim" / "capture.log", 4, nightly=False,
+                  simulate=sim)
+
+
+if __name__ == "__main__":
+    main()
