@@ -42,6 +42,7 @@ from scipy.sparse.csgraph import connected_components
 
 from pixart_cli import io, progress
 from pixart_cli.errors import InvalidInput
+from pixart_cli.filter.empty import warn_empty
 from pixart_cli.filter.params import REASONS, FilterParams, params_from_options, session_mount  # noqa: F401
 from pixart_cli.formats.capture import CaptureStatus, iter_capture
 from pixart_cli.models.base import InputFile
@@ -561,23 +562,9 @@ def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
     state.timing_only.sort(key=lambda b: (b.t_start_s, b.camera_id))
     out = _result(state, blinks, stuck, rig, p, capture_path, session, status)
     out.mount, out.board_height_m = session_mount(status, rig, mount, board_height_m, where)
-    _warn_empty(out, rig, where)
+    warn_empty(out, rig, where)
     return out
 
-
-def _warn_empty(out: Blinks, rig: Rig, where: str) -> None:
-    """One warning per rig camera that gave no blink, with the likely fix."""
-    names = {c.camera_id: c.name for c in rig.cameras}
-    for c in out.cameras:
-        if c.blinks:
-            continue
-        if not c.frames:
-            log.warning("%s: camera %s (id %d) sent no frame: check its power and wiring, or its "
-                        "camera_id in the rig", where, names.get(c.camera_id), c.camera_id)
-        else:
-            log.warning("%s: camera %s (id %d) got no points (%d frames, %d samples, no blink kept): "
-                        "drive the board under it, or check that nothing covers it", where,
-                        names.get(c.camera_id), c.camera_id, c.frames, c.samples)
 
 
 
