@@ -79,15 +79,16 @@ class BlockIndex:
 @dataclass
 class SeqViews:
     """The views of one non-constant sequence: every (block, free frame) pair of a block with
-    global columns, in block order and within a block in ``BlockIndex.kidx`` order (so block b's
-    views are ``offset[b]:offset[b] + len(kidx)``).
+    global columns, in the order of ``blocks`` and within a block in ``BlockIndex.kidx`` order (so
+    block b's views are ``offset[b]:offset[b] + len(kidx)``).
 
     ``block`` (V,) and ``frame`` (V,) index the views; ``gpad`` (V, G) the global columns of each
     view's block padded with ``n_global`` (a dummy column dropped after accumulation), G the
     largest block width; ``pa``, ``pb`` (P,) every pair of distinct views of the same frame
-    (``pa < pb``); ``blocks`` the blocks with views and ``scatter`` the flat indices into the
-    padded (F+1, F+1) matrix of first each block's (G, G) self-product (its views with
-    themselves), then each pair's (G, G) product; ``to_frame`` sparse (K, V) sums view rows into
+    (``pa < pb``); ``blocks`` the blocks with views (sorted by camera and columns), ``runs``
+    (first, end view) of consecutive blocks with the same columns, and ``scatter`` the flat
+    indices into the padded (F+1, F+1) matrix of first each run's (G, G) self-product (its views
+    with themselves), then each pair's (G, G) product; ``to_frame`` sparse (K, V) sums view rows into
     frames.
     Sizes are linear in the number of observations: no (frames x frames) or (cameras^2 x frames)
     array exists."""
@@ -100,6 +101,7 @@ class SeqViews:
     pa: np.ndarray
     pb: np.ndarray
     blocks: list[int]
+    runs: list[tuple[int, int]]
     scatter: np.ndarray
     to_frame: sp.csr_matrix
 
@@ -107,8 +109,9 @@ class SeqViews:
 def _seq_views(layout: Layout, s: int) -> SeqViews:
     """Build the :class:`SeqViews` of sequence ``s``."""
     F = layout.n_global
-    blocks = [b for b, blk in enumerate(layout.problem.blocks)
-              if blk.seq == s and len(layout.blocks[b].gcols)]
+    blocks = sorted((b for b, blk in enumerate(layout.problem.blocks)
+                     if blk.seq == s and len(layout.blocks[b].gcols)),
+                    key=lambda b: (_run_key(layout, b), b))
     G = max((len(layout.blocks[b].gcols) for b in blocks), default=0)
     offset: dict[int, int] = {}
     vb: list[np.ndarray] = []
@@ -146,14 +149,28 @@ def _seq_views(layout: Layout, s: int) -> SeqViews:
     swap = pa > pb
     pa, pb = np.where(swap, pb, pa), np.where(swap, pa, pb)
     n1 = F + 1
-    gb = np.full((len(blocks), G), F, dtype=np.int64)
-    for i, b in enumerate(blocks):
-        gb[i, :len(layout.blocks[b].gcols)] = layout.blocks[b].gcols
+    # runs of consecutive blocks with the same columns: their views' self-products are summed
+    # together (``runs``: (first view, end view))
+    runs: list[tuple[int, int]] = []
+    run_cols: list[np.ndarray] = []
+    prev: tuple | None = None
+    for b in blocks:
+        gc = layout.blocks[b].gcols
+        o, k = offset[b], len(layout.blocks[b].kidx)
+        if runs and prev == tuple(gc.tolist()):
+            runs[-1] = (runs[-1][0], o + k)
+        else:
+            runs.append((o, o + k))
+            run_cols.append(gc)
+        prev = tuple(gc.tolist())
+    gb = np.full((len(runs), G), F, dtype=np.int64)
+    for i, gc in enumerate(run_cols):
+        gb[i, :len(gc)] = gc
     scatter = np.concatenate([(gb[:, :, None] * n1 + gb[:, None, :]).ravel(),
                               (gpad[pa][:, :, None] * n1 + gpad[pb][:, None, :]).ravel()])
     K = layout.seq_nfree[s]
     to_frame = sp.csr_matrix((np.ones(n), (frame, np.arange(n))), shape=(K, n))
-    return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, scatter, to_frame)
+    return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, runs, scatter, to_frame)
 
 
 @dataclass
@@ -178,8 +195,10 @@ class BlockGroup:
     inv_s: np.ndarray
     used: np.ndarray
     G: int
+    runs: list[tuple[int, int, int]] | None = None  # (first obs, end obs, first block index) of
+    #                                                 consecutive blocks with one camera and columns
     gidx: np.ndarray | None = None                 # (N, G) global column per observation
-    hgg_scatter: np.ndarray | None = None          # (n_blocks * G * G,) into the (F+1)^2 matrix
+    hgg_scatter: np.ndarray | None = None          # (n_runs * G * G,) into the (F+1)^2 matrix
     to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
     to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
 
@@ -192,7 +211,18 @@ def _group_indices(layout: Layout, g: BlockGroup) -> None:
     for i, b in enumerate(g.blocks):
         gb[i, :len(layout.blocks[b].gcols)] = layout.blocks[b].gcols
     g.gidx = np.repeat(gb, np.diff(g.start), axis=0)
-    g.hgg_scatter = (gb[:, :, None] * (F + 1) + gb[:, None, :]).ravel()
+    # runs of consecutive blocks with the same camera, columns and link columns (the groups are
+    # sorted so): projected with one call, their Hgg summed in one product
+    runs: list[tuple[int, int, int]] = []
+    for i, b in enumerate(g.blocks):
+        key = _run_key(layout, b)
+        if runs and _run_key(layout, g.blocks[runs[-1][2]]) == key:
+            runs[-1] = (runs[-1][0], int(g.start[i + 1]), runs[-1][2])
+        else:
+            runs.append((int(g.start[i]), int(g.start[i + 1]), i))
+    g.runs = runs
+    gr = gb[[r[2] for r in runs]] if runs else gb[:0]
+    g.hgg_scatter = (gr[:, :, None] * (F + 1) + gr[:, None, :]).ravel()
     vw = layout.views[g.seq]
     if not g.dof or vw is None:
         return
@@ -215,15 +245,93 @@ def _group_indices(layout: Layout, g: BlockGroup) -> None:
     g.to_view = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(vw.frame), N))
 
 
+@dataclass
+class PriorIndex:
+    """The soft priors as fixed arrays: intrinsics (``cam_cam``, ``cam_param`` the camera and
+    parameter of each prior residual, ``cam_col`` its global column, ``cam_mean``, ``cam_sigma``);
+    poses (``pose`` the pose indices with a prior, ``pose_col`` their first global column, ``Tp``
+    (P, 4, 4) the prior, ``sm``/``sr`` (P, 3) sigmas with inf where none, ``WR`` (P, 3, 3) the
+    rotation weight times the prior rotation or None, ``pose_keep`` (P, 6) which of the
+    [t, r] components are residuals)."""
+
+    cam_cam: np.ndarray
+    cam_param: np.ndarray
+    cam_col: np.ndarray
+    cam_mean: np.ndarray
+    cam_sigma: np.ndarray
+    pose: np.ndarray
+    pose_col: np.ndarray
+    Tp: np.ndarray
+    sm: np.ndarray
+    sr: np.ndarray
+    WR: np.ndarray | None
+    pose_keep: np.ndarray
+
+
+def _finite_sigma(s: np.ndarray | None, n: int) -> np.ndarray:
+    if s is None:
+        return np.full(n, np.inf)
+    a = np.asarray(s, dtype=float).reshape(n)
+    return np.where(np.isfinite(a) & (a > 0), a, np.inf)
+
+
+def _priors(layout: Layout) -> PriorIndex:
+    p = layout.problem
+    cc: list[int] = []
+    cp: list[int] = []
+    col: list[int] = []
+    mean: list[float] = []
+    sig: list[float] = []
+    for c, cam in enumerate(p.cameras):
+        if cam.prior_mean is None or cam.prior_sigma is None:
+            continue
+        sg = _finite_sigma(cam.prior_sigma, len(cam.values))
+        mn = np.asarray(cam.prior_mean, dtype=float)
+        for k, j in enumerate(layout.cam_free[c]):
+            if np.isfinite(sg[j]):
+                cc.append(c)
+                cp.append(int(j))
+                col.append(layout.cam_offset[c] + k)
+                mean.append(float(mn[j]))
+                sig.append(float(sg[j]))
+    poses = [i for i, q in enumerate(p.poses) if layout.pose_offset[i] >= 0 and q.prior_T is not None]
+    Tp = np.array([np.asarray(p.poses[i].prior_T, dtype=float) for i in poses]).reshape(-1, 4, 4)
+    sm = np.array([_finite_sigma(p.poses[i].prior_sigma_m, 3) for i in poses]).reshape(-1, 3)
+    sr = np.array([_finite_sigma(p.poses[i].prior_sigma_rad, 3) for i in poses]).reshape(-1, 3)
+    WR = None
+    if any(p.poses[i].prior_rot_weight is not None for i in poses):
+        WR = np.array([(np.eye(3) if p.poses[i].prior_rot_weight is None
+                        else np.asarray(p.poses[i].prior_rot_weight, dtype=float)) @ Tp[n, :3, :3]
+                       for n, i in enumerate(poses)])
+        # a pose without its own weight keeps the plain log residual
+        for n, i in enumerate(poses):
+            if p.poses[i].prior_rot_weight is None:
+                WR[n] = np.eye(3)
+    keep = np.concatenate([np.isfinite(sm), np.isfinite(sr)], axis=1)
+    return PriorIndex(np.array(cc, dtype=np.int64), np.array(cp, dtype=np.int64),
+                      np.array(col, dtype=np.int64), np.array(mean), np.array(sig),
+                      np.array(poses, dtype=np.int64),
+                      np.array([layout.pose_offset[i] for i in poses], dtype=np.int64),
+                      Tp, sm, sr, WR, keep)
+
+
+def _run_key(layout: Layout, b: int) -> tuple:
+    """Blocks with equal keys share the camera, the global columns and where each link's go."""
+    bi = layout.blocks[b]
+    return (layout.problem.blocks[b].camera, tuple(bi.gcols.tolist()), tuple(bi.link_cols))
+
+
 def _groups(layout: Layout) -> list[BlockGroup]:
-    """Blocks grouped by sequence and chain shape, in first-appearance order."""
+    """Blocks grouped by sequence and chain shape, in first-appearance order; within a group
+    sorted by camera and columns, so that blocks of one camera and columns are consecutive."""
     p = layout.problem
     keys: dict[tuple, list[int]] = {}
     for b, blk in enumerate(p.blocks):
         key = (blk.seq, tuple((lk.kind, bool(lk.direct)) for lk in blk.chain))
         keys.setdefault(key, []).append(b)
     out = []
-    for (seq, chain), bs in keys.items():
+    for (seq, chain), bs0 in keys.items():
+        bs = sorted(bs0, key=lambda b: (_run_key(layout, b), b))
         sizes = [len(p.blocks[b].frame) for b in bs]
         start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         pose_index: list[np.ndarray | None] = []
@@ -348,6 +456,7 @@ class Layout:
                                           link_cols, np.where(used, bidx, -1), kidx, agg,
                                           X, uv, inv_s))
         self.groups = _groups(self)
+        self.priors = _priors(self)
         # the views (block, frame) of each non-constant sequence, for the batched Schur product
         self.views: list[SeqViews | None] = [
             _seq_views(self, s) if dof else None for s, dof in enumerate(self.seq_dof)]

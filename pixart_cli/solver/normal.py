@@ -189,10 +189,8 @@ def _pair_products(Y: np.ndarray, W: np.ndarray, vw: SeqViews, F: int) -> np.nda
     precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the self-products halved."""
     G = Y.shape[1]
     n1 = F + 1
-    own = np.empty((len(vw.blocks), G, G))
-    for i, b in enumerate(vw.blocks):
-        o = vw.offset[b]
-        k = len(vw.block) if i + 1 == len(vw.blocks) else vw.offset[vw.blocks[i + 1]]
+    own = np.empty((len(vw.runs), G, G))
+    for i, (o, k) in enumerate(vw.runs):
         own[i] = 0.5 * np.tensordot(Y[o:k], W[o:k], axes=([0, 2], [0, 2]))
     cross = np.matmul(Y[vw.pa], W[vw.pb].transpose(0, 2, 1))                    # (P, G, G)
     vals = np.concatenate([own.ravel(), cross.ravel()])
@@ -247,7 +245,8 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
 
     Formed per group of blocks (``layout.groups``) on the stacked observations: the per-point
     products are summed into frames and views by precomputed sparse matrices and into ``Hgg`` by
-    one ``bincount``; only the (2 M_b, G) x (G, 2 M_b) products of ``Hgg`` run per block.
+    one ``bincount``; only the (2 M, G) x (G, 2 M) products of ``Hgg`` run per run of blocks
+    with one camera and columns (``BlockGroup.runs``).
     ``groups`` are the per-group evaluations (:func:`residuals.evaluate_blocks`); without them
     they are stacked from ``evals``."""
     F = layout.n_global
@@ -272,9 +271,9 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
         wr = e.r * ww[:, None]                                         # (N, 2)
         Jgw = e.Jg * ww[:, None, None]                                 # (N, 2, G)
         G = g.G
-        own = np.empty((len(g.blocks), G, G))
-        for i in range(len(g.blocks)):
-            lo, hi = int(g.start[i]), int(g.start[i + 1])
+        assert g.runs is not None
+        own = np.empty((len(g.runs), G, G))
+        for i, (lo, hi, _) in enumerate(g.runs):
             own[i] = Jgw[lo:hi].reshape(-1, G).T @ e.Jg[lo:hi].reshape(-1, G)
         Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
         ggp += np.bincount(g.gidx.ravel(), np.einsum("nig,ni->ng", e.Jg, wr).ravel(),

@@ -201,18 +201,19 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     valid = np.empty(N, dtype=bool)
     JX = np.empty((N, 2, 3)) if jac else None
     Jg = np.zeros((N, 2, g.G)) if jac else None
-    for i, b in enumerate(g.blocks):
-        sl = slice(int(g.start[i]), int(g.start[i + 1]))
+    assert g.runs is not None
+    for lo, hi, i in g.runs:                  # one projection per camera (run of blocks)
+        b = g.blocks[i]
         cam = layout.problem.blocks[b].camera
         model = layout.models[cam]
         if not jac:
-            uv[sl], valid[sl] = model.project(st.values[cam], Xc[sl])
+            uv[lo:hi], valid[lo:hi] = model.project(st.values[cam], Xc[lo:hi])
             continue
         assert JX is not None and Jg is not None
-        uv[sl], valid[sl], JX[sl], Jp = model.project_jacobian(st.values[cam], Xc[sl])
+        uv[lo:hi], valid[lo:hi], JX[lo:hi], Jp = model.project_jacobian(st.values[cam], Xc[lo:hi])
         cc = layout.blocks[b].cam_cols
         if len(cc):
-            Jg[sl, :, :len(cc)] = Jp[:, :, cc]
+            Jg[lo:hi, :, :len(cc)] = Jp[:, :, cc]
     valid &= g.used
     r = (g.uv - uv) * g.inv_s[:, None]
     r[~valid] = 0.0
@@ -235,8 +236,7 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
                     assert Js is not None
                     Js += J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
                 else:
-                    for k in range(len(g.blocks)):
-                        lo, hi = int(g.start[k]), int(g.start[k + 1])
+                    for lo, hi, _ in g.runs:
                         o = int(cols[lo]) if hi > lo else -1
                         if o >= 0:
                             Jg[lo:hi, :, o:o + 6] += J6[lo:hi]
@@ -267,56 +267,57 @@ def _finite_sigma(s: np.ndarray | None, n: int) -> np.ndarray:
     return np.where(np.isfinite(s) & (s > 0), s, np.inf)
 
 
+def jr_inv_stack(phi: np.ndarray) -> np.ndarray:
+    """:func:`jr_inv` of each row of ``phi`` (P, 3) -> (P, 3, 3)."""
+    th = np.linalg.norm(phi, axis=1)
+    K = skew(phi).reshape(-1, 3, 3)
+    small = th < 1e-5
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)))
+    return np.eye(3) + 0.5 * K + c[:, None, None] * (K @ K)
+
+
 def evaluate_priors(layout: Layout, st: State, jac: bool = True) -> PriorEval:
-    """Whitened prior residuals on free intrinsics and non-constant poses."""
-    p = layout.problem
-    rs: list[float] = []
-    Jrows: list[np.ndarray] = []
+    """Whitened prior residuals on free intrinsics and non-constant poses, in the order: per
+    camera its free intrinsics with a finite prior sigma, then per pose its translation then
+    rotation components with finite sigmas. Built from ``layout.priors`` (fixed index arrays) with
+    one batched rotation-vector and Jacobian evaluation over all poses."""
+    pr = layout.priors
     F = layout.n_global
-    for c, cam in enumerate(p.cameras):
-        if cam.prior_mean is None or cam.prior_sigma is None:
-            continue
-        sig = _finite_sigma(cam.prior_sigma, len(cam.values))
-        mean = np.asarray(cam.prior_mean, dtype=float)
-        for k, j in enumerate(layout.cam_free[c]):
-            if np.isfinite(sig[j]):
-                rs.append((st.values[c][j] - mean[j]) / sig[j])
-                if jac:
-                    row = np.zeros(F)
-                    row[layout.cam_offset[c] + k] = 1.0 / sig[j]
-                    Jrows.append(row)
-    for i, pose in enumerate(p.poses):
-        o = layout.pose_offset[i]
-        if o < 0 or pose.prior_T is None:
-            continue
-        Tp = np.asarray(pose.prior_T, dtype=float)
-        T = st.T[i]
-        sm = _finite_sigma(pose.prior_sigma_m, 3)
-        sr = _finite_sigma(pose.prior_sigma_rad, 3)
-        dt = T[:3, 3] - Tp[:3, 3]
-        for k in range(3):
-            if np.isfinite(sm[k]):
-                rs.append(dt[k] / sm[k])
-                if jac:
-                    row = np.zeros(F)
-                    row[o + k] = 1.0 / sm[k]
-                    Jrows.append(row)
-        if np.any(np.isfinite(sr)):
-            phi = matrix_to_rotvec(Tp[:3, :3].T @ T[:3, :3])
-            Jr = jr_inv(phi) @ T[:3, :3].T if jac else None
-            if pose.prior_rot_weight is not None:   # visgeom's weighting (PoseVar.prior_rot_weight)
-                WR = np.asarray(pose.prior_rot_weight, dtype=float) @ Tp[:3, :3]
-                phi, Jr = WR @ phi, (WR @ Jr if Jr is not None else None)
+    parts: list[np.ndarray] = []
+    Jparts: list[np.ndarray] = []
+    if len(pr.cam_cam):
+        x = np.array([st.values[c][j] for c, j in zip(pr.cam_cam, pr.cam_param, strict=True)])
+        parts.append((x - pr.cam_mean) / pr.cam_sigma)
+        if jac:
+            Jc = np.zeros((len(x), F))
+            Jc[np.arange(len(x)), pr.cam_col] = 1.0 / pr.cam_sigma
+            Jparts.append(Jc)
+    if len(pr.pose):
+        T = np.array([st.T[i] for i in pr.pose])                               # (P, 4, 4)
+        R = T[:, :3, :3]
+        dt = (T[:, :3, 3] - pr.Tp[:, :3, 3]) / pr.sm                           # inf sigma -> 0
+        phi = matrix_to_rotvec(np.swapaxes(pr.Tp[:, :3, :3], 1, 2) @ R)        # (P, 3)
+        Jr = jr_inv_stack(phi) @ np.swapaxes(R, 1, 2) if jac else None
+        if pr.WR is not None:
+            phi = np.einsum("pij,pj->pi", pr.WR, phi)
+            Jr = pr.WR @ Jr if Jr is not None else None
+        rot = phi / pr.sr
+        vals = np.concatenate([dt, rot], axis=1)                               # (P, 6)
+        parts.append(vals[pr.pose_keep])
+        if jac:
+            assert Jr is not None
+            Jp = np.zeros((len(pr.pose), 6, F))
             for k in range(3):
-                if np.isfinite(sr[k]):
-                    rs.append(phi[k] / sr[k])
-                    if jac:
-                        assert Jr is not None
-                        row = np.zeros(F)
-                        row[o + 3:o + 6] = Jr[k] / sr[k]
-                        Jrows.append(row)
-    r = np.array(rs, dtype=float)
-    J = (np.array(Jrows, dtype=float).reshape(len(rs), F)) if jac else None
+                Jp[np.arange(len(pr.pose)), k, pr.pose_col + k] = 1.0 / pr.sm[:, k]
+            cols = pr.pose_col[:, None] + 3 + np.arange(3)                     # (P, 3)
+            Jp[np.arange(len(pr.pose))[:, None, None], 3 + np.arange(3)[None, :, None],
+               cols[:, None, :]] = Jr / pr.sr[:, :, None]
+            Jparts.append(Jp[pr.pose_keep])
+    r = np.concatenate(parts) if parts else np.zeros(0)
+    J: np.ndarray | None = None
+    if jac:
+        J = np.concatenate(Jparts) if Jparts else np.zeros((0, F))
     return PriorEval(r, J)
 
 
