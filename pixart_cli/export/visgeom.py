@@ -19,8 +19,10 @@ every sequence value, and initialises a board pose only from a whole board (its 
 So :func:`for_visgeom`:
 
 - keeps whole observations in the block; an observation with absent points goes to a block of its
-  own for that camera and set of present points (``object.points`` the present board points, a data
-  file per set of absent points, e.g. ``job_data_missing_0.json``); ``stderr`` keeps 0 for unknown;
+  own for that camera and set of present points (``object.points`` the present board points, and
+  ``object.board_index`` their indices in the whole board, which pixart reads to put the blocks of
+  one camera and chain back together; a data file per set of absent points, e.g.
+  ``job_data_missing_0.json``); ``stderr`` keeps 0 for unknown;
 - sets ``init`` to ``"none"`` where it names a transformation with a prior, or to the block's
   sequence when that has no prior (visgeom initialises the frames not yet initialised from it);
 - puts observations visgeom could not start (a press without value and without a whole-board view
@@ -204,6 +206,9 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
         out["data_file"] = name
         obj = out["object"]
         obj["points"] = [blk["object"]["points"][k] for k in present]
+        whole = blk["object"].get("board_index") or list(range(n))
+        if list(present) != list(range(n)) or "board_index" in blk["object"]:
+            obj["board_index"] = [int(whole[k]) for k in present]   # pixart: the LEDs' board indices
         corners = init_corners(blk["object"]["points"], present)
         remap = {k: i for i, k in enumerate(present)}
         for key in ("corner_ul", "corner_ur", "corner_bl", "corner_br"):   # visgeom reads all four

@@ -76,6 +76,7 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
                 block = images_block(blk, i, cam_index[blk.camera], cams, job_dir, where)
             block.chain, block.seq = chain, seq
             blocks.append(block)
+    blocks = merge_split_blocks(blocks)
     if not blocks:
         raise InvalidInput(f"{name}: data: no images or ir_data block, nothing to solve")
     loss = job.loss or DEFAULT_LOSS
@@ -239,6 +240,45 @@ def board_points(obj: Any, where: str) -> np.ndarray:
     return pts
 
 
+def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
+    """The ir_data blocks of one camera and chain put back into one, points numbered by their
+    ``object.board_index`` (a job written for visgeom splits a camera's views by the set of LEDs
+    seen, docs/visgeom.md): the solve sees the same problem as from one block with absent points.
+    Merged only when no frame appears twice and each board index has one position."""
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, b in enumerate(blocks):
+        if b.labels and b.labels[0].startswith("press ") and len(b.files) == 1:   # ir_data blocks
+            groups.setdefault((b.camera, tuple(b.chain), b.seq), []).append(i)
+    drop: set[int] = set()
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        bs = [blocks[i] for i in members]
+        frames = np.concatenate([b.frame for b in bs])
+        pos: dict[int, np.ndarray] = {}
+        ok = True
+        for b in bs:
+            for k, X in zip(b.point.tolist(), b.X, strict=True):
+                if k in pos and not np.allclose(pos[k], X):
+                    ok = False
+                pos.setdefault(k, X)
+        seen_fp = {(int(f), int(p)) for b in bs for f, p in zip(b.frame, b.point, strict=True)}
+        if not ok or len(seen_fp) != len(frames):
+            continue
+        order = np.lexsort((np.concatenate([b.point for b in bs]), frames))
+        first = bs[0]
+        first.frame = frames[order]
+        first.point = np.concatenate([b.point for b in bs])[order]
+        first.X = np.concatenate([b.X for b in bs])[order]
+        first.uv = np.concatenate([b.uv for b in bs])[order]
+        first.sigma = np.concatenate([b.sigma for b in bs])[order]
+        first.n_board_points = max(b.n_board_points for b in bs)
+        first.labels = max((b.labels for b in bs), key=len)
+        first.files = [f for b in bs for f in b.files]
+        drop.update(members[1:])
+    return [b for i, b in enumerate(blocks) if i not in drop]
+
+
 def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict[str, int],
               job_dir: Path, where: str) -> BlockSpec:
     pts = board_points(blk.object, where)
@@ -296,7 +336,16 @@ def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict
     if blk.image_width and cams[cam].width is None:
         cams[cam].width, cams[cam].height = blk.image_width, blk.image_height
     pidx = np.asarray(pt, dtype=int)
-    return BlockSpec(index, cam, [], "", np.asarray(fr, dtype=int), pidx,
-                     pts[pidx] if len(pidx) else np.zeros((0, 3)),
-                     np.asarray(uv, dtype=float).reshape(-1, 2), sga, len(pts),
+    X = pts[pidx] if len(pidx) else np.zeros((0, 3))
+    n_board = len(pts)
+    bidx = (blk.object.model_extra or {}).get("board_index")
+    if bidx is not None:   # extension: each point's index in the whole board (a split block)
+        if (not isinstance(bidx, list) or len(bidx) != len(pts)
+                or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in bidx)
+                or len(set(bidx)) != len(bidx)):
+            raise InvalidInput(f"{where}.object.board_index: expected {len(pts)} distinct indices >= 0")
+        pidx = np.asarray(bidx, dtype=int)[pidx] if len(pidx) else pidx
+        n_board = max(bidx) + 1
+    return BlockSpec(index, cam, [], "", np.asarray(fr, dtype=int), pidx, X,
+                     np.asarray(uv, dtype=float).reshape(-1, 2), sga, n_board,
                      [f"press {f}" for f in range(len(data))], [str(path)])
