@@ -46,7 +46,8 @@ def test_id_range_edges_through_capture(tmp_path: Path, base_id: int) -> None:
     assert n == 32
     ids = [base_id - 1, base_id, base_id + 1, base_id + n - 1, base_id + n]
     ids = [i for i in ids if i <= 0x7FF]
-    payload = protocol.encode_payload(0x0102, 0x0304, 0x0506, 0x0708).hex().upper()
+    # inside the 1024 x 768 image, each byte order giving another value (0x0201 vs 0x0102 ...)
+    payload = protocol.encode_payload(0x0201, 0x0102, 0x0302, 0x0103).hex().upper()
     log = tmp_path / "edges.log"
     log.write_text("".join(f"({1_700_000_000 + k * 0.01:.6f}) can0 {i:03X}#{payload}\n"
                            for k, i in enumerate(ids)))
@@ -63,7 +64,7 @@ def test_id_range_edges_through_capture(tmp_path: Path, base_id: int) -> None:
     # every byte lands in its coordinate (big-endian uint16 per coordinate, a then b)
     first = got["camera_id"].index(0)
     assert (got["xa"][first], got["ya"][first], got["xb"][first], got["yb"][first]) == \
-        (0x0102, 0x0304, 0x0506, 0x0708)
+        (0x0201, 0x0102, 0x0302, 0x0103)
 
 
 def test_protocol_decode_ids_edges() -> None:
