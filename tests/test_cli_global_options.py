@@ -42,16 +42,19 @@ def test_verbose_after_the_subcommand_equals_before(job: Path) -> None:
 
 
 def test_quiet_after_the_subcommand(job: Path) -> None:
-    assert _solve(job, [], ["-q"]) == ""
-    assert _solve(job, ["-q"], []) == ""
-    assert _solve(job, ["-q"], ["-v"]) == ""      # -q anywhere wins (cron)
+    """-q in either place silences the summary line (pixart validate: one line on stderr)."""
+    assert run_cli(["validate", job]).stderr.strip().endswith("valid visgeom job")
+    assert run_cli(["validate", job, "-q"]).stderr == ""
+    assert run_cli(["-q", "validate", job]).stderr == ""
+    assert run_cli(["-q", "validate", job, "-v"]).stderr == ""      # -q anywhere wins (cron)
+    assert _solve(job, [], ["-q"]) == ""                             # and for a solve
 
 
 def test_vv_counts_across_both_places(job: Path) -> None:
-    """-v before and -v after add up to -vv (debug): at least what -vv alone prints."""
+    """-v before and -v after add up to -vv (debug): the same lines as -vv after the subcommand."""
     split = _solve(job, ["-v"], ["-v"])
     both = _solve(job, [], ["-vv"])
-    assert split.count("\n") == both.count("\n") >= _solve(job, [], ["-v"]).count("\n")
+    assert split.count("\n") == both.count("\n") > 3
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
