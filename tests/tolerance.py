@@ -66,7 +66,7 @@ def confirm_equal(got: Any, want: Any, *, eps: float, sigma: Any = None, relativ
         kind = "worst" if worstcase else "rms"
         raise AssertionError(
             f"{what}: {kind} error {found:.3g} {unit} > eps {eps:g} {unit} "
-            f"(element {i}: got {g[i]!r}, want {w[i]!r}, |diff| {diff[i]:.3g})")
+            f"(element {i}: got {float(g[i])!r}, want {float(w[i])!r}, |diff| {float(diff[i]):.3g})")
     return found
 
 
