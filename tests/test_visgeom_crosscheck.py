@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from pixart_cli import cameras, geometry, io
-from pixart_cli.export.visgeom import for_visgeom, init_corners
+from pixart_cli.formats.visgeom import for_visgeom, init_corners
 from pixart_cli.solve.stage import run
 
 DATA = Path(__file__).parent / "data" / "visgeom"

@@ -15,7 +15,7 @@ from collections import Counter
 from typing import Any
 
 from pixart_cli.errors import InvalidInput
-from pixart_cli.export.visgeom import for_visgeom
+from pixart_cli.formats.visgeom import for_visgeom
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.sets import Sets
