@@ -33,6 +33,12 @@ LEVELS = ("unobservable", "entangled")
 MAX_ROUNDS = 3      # plan / hold / probe rounds: holding one term can leave the next one entangled
 CHI2_PER_HOLD = 9.0  # a camera's whitened chi-square may grow by this (3 sigma) per held term
 EUCM_CHI2_PER_HOLD = 1.0  # EUCM beta, decided by the chi-square alone: held within its own sigma
+EUCM_UNDETERMINED_SIGMA = 1.0  # ... when the data determine beta; a free beta whose sigma exceeds a
+# whole unit (its range is 0.1-10) is a point on the alpha-beta valley, not a measurement: it is held
+# unless holding it costs CHI2_PER_HOLD (3 sigma) like any other hold. On the lab (45 deg field)
+# the free beta's sigma is 9-20 and holding it raised the chi-square by 0.8-1.5: released at the
+# strict limit, its halves landed at beta 10 and 0.5 and cross-validation's linearised projection
+# prediction (sigma 16 along a curved valley) came out 20x the measured disagreement.
 MAX_BIAS = 1.0       # the held solve's projections within this many of its sigmas of the free one's
 MAX_VAR_RATIO = 1.5  # free / held projection variance (median over the observed pixels)
 
@@ -255,7 +261,8 @@ def costly(before: Solution, after: Solution, holds: list[Hold]) -> set[int]:
         rise = (c1.get(k, 0.0) - c0.get(k, 0.0)) / s2
         bias, ratio = projection_check(before, after, k, hs[0].free_values)
         eucm = all(h.source == "eucm_alpha_beta" for h in hs)
-        limit = (EUCM_CHI2_PER_HOLD if eucm else CHI2_PER_HOLD) * len(hs)
+        determined = all(h.free_sigma is not None and h.free_sigma < EUCM_UNDETERMINED_SIGMA for h in hs)
+        limit = (EUCM_CHI2_PER_HOLD if eucm and determined else CHI2_PER_HOLD) * len(hs)
         tests = (("chi2", rise > limit),
                  ("projection_bias", bool(np.isfinite(bias) and bias > MAX_BIAS)),
                  ("variance_ratio", bool(np.isfinite(ratio) and ratio > MAX_VAR_RATIO)))
