@@ -360,15 +360,19 @@ def test_sequence_values_with_null_start_there(tmp_path: Path) -> None:
 
 def test_solved_job_keeps_the_intrinsic_prior(tmp_path: Path) -> None:
     """The solved job replaces ``value`` by the solution and keeps the values_sigma prior's mean in
-    ``prior_value``: re-solving it is the same problem (fx stays held at 780 by its prior)."""
+    ``prior_value``: re-solving it is the same problem (fx stays held at 780 by its prior).
+
+    Outlier rejection is off: the prior holds fx away from the data's value, so the studentized
+    rule flags 2 of 148 points, and the job (which does not record rejections) brings them back;
+    the property under test is that the solved job starts at its own solution."""
     from pixart_cli.solve.stage import run, solved_job
 
     job = _good_job(tmp_path)
     job["cameras"][0].update(value=[780.0, 790.0, 322.0, 250.0], values_sigma=[1e-6, None, None, None])
-    first = run(job, tmp_path)
+    first = run(job, tmp_path, outlier_sigma=0)
     sj = solved_job(first)
     assert sj["cameras"][0]["prior_value"] == [780.0, 790.0, 322.0, 250.0]
     assert sj["cameras"][0]["value"] == first.cameras[0].values
-    again = run(sj, tmp_path)
+    again = run(sj, tmp_path, outlier_sigma=0)
     assert np.allclose(again.cameras[0].values, first.cameras[0].values, rtol=0, atol=1e-6)
     assert again.convergence.iterations <= 3   # from its own solution

@@ -272,12 +272,13 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
         Jgw = e.Jg * ww[:, None, None]                                 # (N, 2, G)
         G = g.G
         assert g.runs is not None
-        own = np.empty((len(g.runs), G, G))
-        for i, (lo, hi, _) in enumerate(g.runs):
-            own[i] = Jgw[lo:hi].reshape(-1, G).T @ e.Jg[lo:hi].reshape(-1, G)
-        Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
-        ggp += np.bincount(g.gidx.ravel(), np.einsum("nig,ni->ng", e.Jg, wr).ravel(),
-                           minlength=n1)
+        if G:   # G = 0: every global variable of the chain is constant (nothing to add here)
+            own = np.empty((len(g.runs), G, G))
+            for i, (lo, hi, _) in enumerate(g.runs):
+                own[i] = Jgw[lo:hi].reshape(-1, G).T @ e.Jg[lo:hi].reshape(-1, G)
+            Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
+            ggp += np.bincount(g.gidx.ravel(), np.einsum("nig,ni->ng", e.Jg, wr).ravel(),
+                               minlength=n1)
         sq = seq[g.seq]
         if sq is None or e.Js is None or g.to_frame is None:
             continue
