@@ -22,10 +22,10 @@ from pixart_cli.models.result import (
     Result,
 )
 from pixart_cli.solve import gates as gatesmod
-from pixart_cli.solve import weak
+from pixart_cli.solve import handle, weak
 from pixart_cli.solve.build import Mapping, build_problem
 from pixart_cli.solve.crossval import compare_halves
-from pixart_cli.solve.handle import default_options, solve_handled
+from pixart_cli.solve.handle import solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
 from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble, finish_verdict
@@ -56,7 +56,7 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
     if outlier_sigma is not None:
         if not (isinstance(outlier_sigma, int | float) and np.isfinite(outlier_sigma) and outlier_sigma >= 0):
             raise UsageError(f"--outlier-sigma: expected a number >= 0 (0 = off), got {outlier_sigma!r}")
-        options = dataclasses.replace(options or default_options(), outlier_sigma=float(outlier_sigma))
+        options = dataclasses.replace(options or handle.default_options(), outlier_sigma=float(outlier_sigma))
     pj = parse(job, Path(job_dir), name)
     if loss is not None:
         if loss not in LOSSES:
