@@ -109,7 +109,7 @@ def prior_gates(pj: ParsedJob, sol: Solution, mp: Mapping,
         detail = (f"{cam}: solved pose {z:.1f} sigma from its pose guess "
                   f"({dpos:.3f} m, {math.degrees(drot):.1f} deg)")
         if z > lim:
-            detail += "; " + _cause(name, T, spec.prior_T, sm, sr, z, raw.get(name), priors, pj, cams)
+            detail += "; " + _cause(name, T, spec.prior_T, sm, sr, lim, raw.get(name), priors, pj, cams)
         out.append(Gate(name="max_prior_sigma", value=z, threshold=lim, passed=z <= lim,
                         camera=cam, detail=detail))
     bad = [g for g in out if not g.passed]
@@ -135,7 +135,7 @@ def prior_gates(pj: ParsedJob, sol: Solution, mp: Mapping,
     return out
 
 
-def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarray, z: float,
+def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarray, lim: float,
            raw: list[float] | None, priors: dict[str, Any], pj: ParsedJob, cams: dict[str, int]) -> str:
     tries: list[tuple[float, str]] = []
     zi, _, _ = _prior_distance(T, geometry.invert(P), sm, sr)
@@ -146,7 +146,7 @@ def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarr
         Pd = geometry.rt_to_T(np.concatenate([raw[:3], np.radians(rv)]))
         zd, _, _ = _prior_distance(T, Pd, sm, sr)
         if np.linalg.norm(rv) > 2 * math.pi:
-            zd = min(zd, z / 2)
+            zd = min(zd, lim)
         tries.append((zd, f"its rotation vector {[round(x, 3) for x in rv]} looks like degrees "
                           "(norm > 2 pi or fits when read as degrees): write radians"))
     for other, spec in priors.items():
@@ -156,7 +156,7 @@ def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarr
         tries.append((zo, f"it sits where the guess of {pj.cams[cams[other]].name} is "
                           f"({zo:.1f} sigma): camera_id swapped or wrong in rig.json?"))
     best = min(tries, key=lambda t: t[0]) if tries else None
-    if best is not None and best[0] < z / 2:
+    if best is not None and best[0] <= lim:   # a mistake that explains the solved pose
         return "likely cause: " + best[1]
     return ("check the pose guess (T_ref_cam, metres, radians) and the camera_id; or the data of "
             "this camera does not fit (see its outliers)")
