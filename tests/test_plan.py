@@ -28,7 +28,7 @@ def test_plan_from_rig_priors(rig: Rig) -> None:
     plan, st = stage.run(rig, None, heights_m=[0.15, 0.9], n=4)
     assert plan.schema_version == "pixart.plan/1" and len(plan.presses) == 4
     afters = [p.after_mm for p in plan.presses]
-    assert plan.predicted.before_mm > afters[0] and all(a >= b - 1e-9 for a, b in zip(afters, afters[1:]))
+    assert plan.predicted.before_mm > afters[0] and all(a >= b - 1e-9 for a, b in zip(afters, afters[1:], strict=False))
     assert plan.predicted.after_mm == pytest.approx(afters[-1], rel=1e-3)
     for p in plan.presses:
         assert p.mount in ("floor", "free") and p.cameras

@@ -129,7 +129,7 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     data_names = {seq: data_name if seq == BOARD or len(heights) == 1 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
                   for seq in heights}
     inited: set[str] = set()
-    for k, cam in enumerate(used):
+    for cam in used:
         old = prev.get(cam.name)
         values = list(old.values) if old is not None and old.model == cam.model else list(cam.values)
         jc: dict[str, Any] = {"name": cam.name, "type": cam.model, "constant": False, "value": values,
