@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from pixart_cli.commands.common import argv, finite_float, output_option, summary, verbosity
@@ -35,7 +37,7 @@ INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.j
               default=3.0, show_default=True, help="Gate (with --cross-validate): reject when the halves "
               "disagree by more than this many times what their sigmas predict.")
 def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cross_validate: bool,
-            loss: str | None, outlier_sigma: float, **gates: float) -> None:
+            loss: str | None, outlier_sigma: float, **gates: Any) -> None:
     """Solve a visgeom job (intrinsics, camera poses, board poses) and write result.json.
 
     Exit 4 when the solve fails or a gate rejects the result (the result is still written, marked

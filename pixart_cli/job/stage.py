@@ -55,9 +55,9 @@ def board_sequences(rig: Rig, sets: Sets, floor: bool = False
     name_of = {h: f"{BOARD}_floor" + (f"_{i}" if i else "") for i, h in enumerate(levels)}
     seq_of: dict[int, str] = {}
     for p in sets.presses:
-        s = mount.get(p.session)
-        if s is not None and s.mount == "floor":
-            h = s.board_height_m if s.board_height_m is not None else rig.board.height_m
+        ps = mount.get(p.session)
+        if ps is not None and ps.mount == "floor":
+            h = ps.board_height_m if ps.board_height_m is not None else rig.board.height_m
             seq_of[p.press] = next(n for v, n in name_of.items() if abs(v - float(h)) < 1e-9)  # type: ignore[arg-type]
     count = Counter(seq_of.get(p.press, BOARD) for p in sets.presses)
     heights: dict[str, float | None] = {}

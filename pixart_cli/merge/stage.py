@@ -347,7 +347,8 @@ def run(blinks: list[Blinks], rig: Rig, *, tol_s: float | None = None,
                                         if out.obs_rejected.get(r)}
     summary["rejected_presses"] = dict(Counter(r.reason.split(":")[0] for r in out.rejected))
     sets.summary = summary
-    for name, c in summary.get("cameras", {}).items():
+    cams = summary.get("cameras")
+    for name, c in (cams.items() if isinstance(cams, dict) else ()):
         if not c.get("complete"):
             log.warning("camera %s has no complete observation (all %d LEDs of one press; %d "
                         "partial): the solve cannot place it; drive the board fully into its view",
