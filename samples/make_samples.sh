@@ -10,6 +10,8 @@
 set -euo pipefail
 
 PIXART="${1:-pixart}"
+# absolute, since the later stages run from inside samples/ (make passes .venv/bin/pixart)
+PIXART="$(cd "$(dirname "$(command -v "$PIXART")")" && pwd)/$(basename "$PIXART")"
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 SEED=2026
 PRESSES=80
