@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from pixart_cli import cameras
 from pixart_cli.cameras.base import CameraModel
 from pixart_cli.geometry import rotvec_to_matrix
-from pixart_cli.solver.problem import Problem
+from pixart_cli.solver.problem import ObsBlock, Problem
 
 log = logging.getLogger(__name__)
 
@@ -353,6 +353,20 @@ def _groups(layout: Layout) -> list[BlockGroup]:
     return out
 
 
+def _usable_observations(problem: Problem) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per block which observations are usable (finite point and observation, positive sigma),
+    and per sequence how many usable points see each of its frames."""
+    counts = [np.zeros(len(s.T), dtype=np.int64) for s in problem.sequences]
+    usable: list[np.ndarray] = []
+    for blk in problem.blocks:
+        frame = np.asarray(blk.frame, dtype=np.int64)
+        ok = (np.all(np.isfinite(blk.uv), axis=1) & np.all(np.isfinite(blk.X), axis=1)
+              & np.isfinite(blk.sigma) & (blk.sigma > 0))
+        usable.append(ok)
+        np.add.at(counts[blk.seq], frame[ok], 1)
+    return usable, counts
+
+
 class Layout:
     """Parameter layout of a problem; see the module docstring."""
 
@@ -360,12 +374,41 @@ class Layout:
         self.problem = problem
         self.models: list[CameraModel] = [cameras.get(c.model) for c in problem.cameras]
         self._validate()
+        self._global_columns()
+        usable, counts = _usable_observations(problem)
+        self._free_frames(counts)
+        self.blocks: list[BlockIndex] = [
+            self._block_index(blk, ok) for blk, ok in zip(problem.blocks, usable, strict=True)]
+        self.groups = _groups(self)
+        self.priors = _priors(self)
+        # the views (block, frame) of each non-constant sequence, for the batched Schur product
+        self.views: list[SeqViews | None] = [
+            _seq_views(self, s) if dof else None for s, dof in enumerate(self.seq_dof)]
+        for g in self.groups:
+            _group_indices(self, g)
+        self.n_used = int(sum(b.used.sum() for b in self.blocks))
+
+    # ------------------------------------------------------------------ building
+    def _global_columns(self) -> None:
+        """The global vector: ``names``, ``n_global``, bounds (``lower``/``upper`` and their
+        arrays, ``bounded``); the cameras' free intrinsics first, then the free poses."""
+        names = self._camera_columns()
+        self._pose_columns(names)
+        self.names = names
+        self.n_global = len(names)
+        self.lower_arr = np.array(self.lower, dtype=float)
+        self.upper_arr = np.array(self.upper, dtype=float)
+        self.bounded = np.isfinite(self.lower_arr) | np.isfinite(self.upper_arr)
+
+    def _camera_columns(self) -> list[str]:
+        """Columns of each camera's free intrinsics (``cam_free``, ``cam_offset``) with the model's
+        bounds; returns their names."""
         names: list[str] = []
         self.cam_free: list[np.ndarray] = []
         self.cam_offset: list[int] = []
         self.lower: list[float] = []
         self.upper: list[float] = []
-        for cam, model in zip(problem.cameras, self.models, strict=True):
+        for cam, model in zip(self.problem.cameras, self.models, strict=True):
             free = np.flatnonzero(~np.asarray(cam.fixed, dtype=bool))
             self.cam_free.append(free)
             self.cam_offset.append(len(names))
@@ -374,8 +417,13 @@ class Layout:
                 names.append(f"{cam.name}.{model.params[j]}")
                 self.lower.append(float(lo[j]))
                 self.upper.append(float(hi[j]))
+        return names
+
+    def _pose_columns(self, names: list[str]) -> None:
+        """6 unbounded columns per non-constant global pose after ``names`` (``pose_offset``, -1
+        for a constant pose)."""
         self.pose_offset: list[int] = []
-        for pose in problem.poses:
+        for pose in self.problem.poses:
             if pose.constant:
                 self.pose_offset.append(-1)
                 continue
@@ -383,26 +431,15 @@ class Layout:
             names += [f"pose:{pose.name}.{c}" for c in POSE_COMPONENTS]
             self.lower += [-np.inf] * 6
             self.upper += [np.inf] * 6
-        self.names = names
-        self.n_global = len(names)
-        self.lower_arr = np.array(self.lower, dtype=float)
-        self.upper_arr = np.array(self.upper, dtype=float)
-        self.bounded = np.isfinite(self.lower_arr) | np.isfinite(self.upper_arr)
 
-        # board frames: count usable points per sequence frame
+    def _free_frames(self, counts: list[np.ndarray]) -> None:
+        """Per sequence its DoF and the frames seen by enough usable points (``seq_dof``,
+        ``seq_free``, ``seq_bindex``, ``seq_nfree``, ``dropped_frames``, ``n_board``)."""
         self.seq_dof: list[int] = []
-        counts = [np.zeros(len(s.T), dtype=np.int64) for s in problem.sequences]
-        base_used: list[np.ndarray] = []
-        for blk in problem.blocks:
-            frame = np.asarray(blk.frame, dtype=np.int64)
-            ok = (np.all(np.isfinite(blk.uv), axis=1) & np.all(np.isfinite(blk.X), axis=1)
-                  & np.isfinite(blk.sigma) & (blk.sigma > 0))
-            base_used.append(ok)
-            np.add.at(counts[blk.seq], frame[ok], 1)
         self.seq_free: list[np.ndarray] = []
         self.seq_bindex: list[np.ndarray] = []
         self.dropped_frames: list[np.ndarray] = []
-        for s, seq in enumerate(problem.sequences):
+        for s, seq in enumerate(self.problem.sequences):
             dof = 0 if seq.constant else (3 if seq.planar_z is not None else 6)
             self.seq_dof.append(dof)
             if dof == 0:
@@ -422,47 +459,42 @@ class Layout:
         self.seq_nfree = [int(f.sum()) for f in self.seq_free]
         self.n_board = sum(k * d for k, d in zip(self.seq_nfree, self.seq_dof, strict=True))
 
-        self.blocks: list[BlockIndex] = []
-        for blk, ok in zip(problem.blocks, base_used, strict=True):
-            frame = np.asarray(blk.frame, dtype=np.int64)
-            dof = self.seq_dof[blk.seq]
-            bidx = self.seq_bindex[blk.seq][frame]
-            used = ok.copy()
-            if dof:
-                used &= bidx >= 0
-            cam_cols = self.cam_free[blk.camera]
-            gcols = list(self.cam_offset[blk.camera] + np.arange(len(cam_cols)))
-            link_cols: list[int] = []
-            seen: dict[int, int] = {}
-            for link in blk.chain:
-                if link.kind == "pose" and self.pose_offset[link.index] >= 0:
-                    if link.index not in seen:
-                        seen[link.index] = len(gcols)
-                        gcols += list(self.pose_offset[link.index] + np.arange(6))
-                    link_cols.append(seen[link.index])
-                else:
-                    link_cols.append(-1)
-            agg = None
-            kidx = np.zeros(0, dtype=np.int64)
-            if dof:
-                m = np.flatnonzero(used)
-                kidx, local = np.unique(bidx[m], return_inverse=True)
-                agg = sp.csr_matrix((np.ones(len(m)), (local, m)), shape=(len(kidx), len(frame)))
-            X = np.where(used[:, None], np.asarray(blk.X, dtype=float), 0.0)
-            uv = np.where(used[:, None], np.asarray(blk.uv, dtype=float), 0.0)
-            inv_s = np.where(used, 1.0 / np.where(used, np.asarray(blk.sigma, dtype=float), 1.0),
-                             0.0)
-            self.blocks.append(BlockIndex(used, np.array(gcols, dtype=np.int64), cam_cols,
-                                          link_cols, np.where(used, bidx, -1), kidx, agg,
-                                          X, uv, inv_s))
-        self.groups = _groups(self)
-        self.priors = _priors(self)
-        # the views (block, frame) of each non-constant sequence, for the batched Schur product
-        self.views: list[SeqViews | None] = [
-            _seq_views(self, s) if dof else None for s, dof in enumerate(self.seq_dof)]
-        for g in self.groups:
-            _group_indices(self, g)
-        self.n_used = int(sum(b.used.sum() for b in self.blocks))
+    def _chain_columns(self, blk: ObsBlock) -> tuple[np.ndarray, list[int]]:
+        """A block's global columns (its camera's free intrinsics, then 6 per non-constant pose of
+        its chain, in first-appearance order) and the offset of each chain link's in them (-1)."""
+        gcols = list(self.cam_offset[blk.camera] + np.arange(len(self.cam_free[blk.camera])))
+        link_cols: list[int] = []
+        seen: dict[int, int] = {}
+        for link in blk.chain:
+            if link.kind == "pose" and self.pose_offset[link.index] >= 0:
+                if link.index not in seen:
+                    seen[link.index] = len(gcols)
+                    gcols += list(self.pose_offset[link.index] + np.arange(6))
+                link_cols.append(seen[link.index])
+            else:
+                link_cols.append(-1)
+        return np.array(gcols, dtype=np.int64), link_cols
+
+    def _block_index(self, blk: ObsBlock, ok: np.ndarray) -> BlockIndex:
+        """The :class:`BlockIndex` of one block whose usable observations are ``ok``."""
+        frame = np.asarray(blk.frame, dtype=np.int64)
+        dof = self.seq_dof[blk.seq]
+        bidx = self.seq_bindex[blk.seq][frame]
+        used = ok.copy()
+        if dof:
+            used &= bidx >= 0
+        gcols, link_cols = self._chain_columns(blk)
+        agg = None
+        kidx = np.zeros(0, dtype=np.int64)
+        if dof:
+            m = np.flatnonzero(used)
+            kidx, local = np.unique(bidx[m], return_inverse=True)
+            agg = sp.csr_matrix((np.ones(len(m)), (local, m)), shape=(len(kidx), len(frame)))
+        X = np.where(used[:, None], np.asarray(blk.X, dtype=float), 0.0)
+        uv = np.where(used[:, None], np.asarray(blk.uv, dtype=float), 0.0)
+        inv_s = np.where(used, 1.0 / np.where(used, np.asarray(blk.sigma, dtype=float), 1.0), 0.0)
+        return BlockIndex(used, gcols, self.cam_free[blk.camera],
+                          link_cols, np.where(used, bidx, -1), kidx, agg, X, uv, inv_s)
 
     # ------------------------------------------------------------------ checks
     def _validate(self) -> None:
