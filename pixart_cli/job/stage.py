@@ -16,8 +16,8 @@ from typing import Any
 
 from pixart_cli.errors import InvalidInput
 from pixart_cli.formats.visgeom import for_visgeom
-from pixart_cli.models.result import Result
-from pixart_cli.models.rig import Rig
+from pixart_cli.models.result import Result, ResultCamera
+from pixart_cli.models.rig import Rig, RigCamera
 from pixart_cli.models.sets import Sets
 
 log = logging.getLogger(__name__)
@@ -81,15 +81,37 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     Cameras of the rig with no observation stay in the job (the solve reports them, and its
     min_observations gate rejects the result).
     """
-    import numpy as np
+    seq_of, heights = board_sequences(rig, sets, floor)
+    frames_of, seen_in, seen = _press_frames(rig, sets, seq_of, heights)
+    for c in rig.cameras:
+        if not seen.get(c.name):
+            log.warning("camera %s has no board observation in the sets", c.name)
+    if not seen:
+        raise InvalidInput("sets: no board observation of any rig camera")
+    used = list(rig.cameras)   # a camera without observations stays: the solve reports it
+    anchored = any(c.pose_guess is not None for c in used)
+    ref_cam = next(c.name for c in used if seen.get(c.name))
+    prev = {c.name: c for c in init_from.cameras} if init_from is not None else {}
+    data_names = _data_file_names(data_name, heights)
+    transformations = _board_transformations(heights)
+    transformations += [_camera_pose(cam, prev.get(cam.name), anchored, ref_cam) for cam in used]
+    job = {"comment": f"written by pixart job from rig {rig.name or ''!s}".strip(),
+           "reference_frame": _reference_frame(heights, anchored, ref_cam),
+           "transformations": transformations,
+           "cameras": [_camera_entry(rig, cam, prev.get(cam.name)) for cam in used],
+           "data": _data_blocks(rig, used, heights, seen_in, data_names)}
+    files = {data_names[seq]: frames_of[seq] for seq in heights}
+    return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)
 
-    from pixart_cli import geometry
 
+def _press_frames(rig: Rig, sets: Sets, seq_of: dict[int, str], heights: dict[str, float | None]
+                  ) -> tuple[dict[str, list[list[dict[str, Any]]]], dict[str, set[str]], dict[str, int]]:
+    """The data file entries of each board sequence, one list per press (``frames_of``), the
+    cameras seen in each sequence (``seen_in``) and the observation count per camera (``seen``)."""
     by_id = rig.camera_by_id()
     by_name = {c.name: c for c in rig.cameras}
     n_press = max((p.press for p in sets.presses), default=-1) + 1
     n_press = max(n_press, max((o.press for o in sets.observations), default=-1) + 1)
-    seq_of, heights = board_sequences(rig, sets, floor)
     frames_of: dict[str, list[list[dict[str, Any]]]] = {n: [[] for _ in range(n_press)] for n in heights}
     seen_in: dict[str, set[str]] = {n: set() for n in heights}
     seen: dict[str, int] = {}
@@ -107,56 +129,76 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
         frames_of[seq][obs.press].append(entry)
         seen_in[seq].add(cam.name)
         seen[cam.name] = seen.get(cam.name, 0) + 1
-    prev = {c.name: c for c in init_from.cameras} if init_from is not None else {}
-    cameras: list[dict[str, Any]] = []
-    transformations: list[dict[str, Any]] = []
+    return frames_of, seen_in, seen
+
+
+def _data_file_names(data_name: str, heights: dict[str, float | None]) -> dict[str, str]:
+    """The data file of each board sequence: ``data_name`` for the free board (or a lone sequence),
+    ``<stem>_<suffix>.json`` for each floor sequence beside it."""
+    stem = data_name[:-5] if data_name.endswith(".json") else data_name
+    return {seq: data_name if seq == BOARD or len(heights) == 1 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
+            for seq in heights}
+
+
+def _board_transformations(heights: dict[str, float | None]) -> list[dict[str, Any]]:
+    """One non-global transformation per board sequence (a floor sequence with its height)."""
+    out: list[dict[str, Any]] = []
     for seq, h in heights.items():
         board: dict[str, Any] = {"name": seq, "global": False, "constant": False, "prior": False}
         if h is not None:
             board["height_m"] = h
-        transformations.append(board)
-    blocks: list[dict[str, Any]] = []
-    used = list(rig.cameras)   # a camera without observations stays: the solve reports it
-    for c in rig.cameras:
-        if not seen.get(c.name):
-            log.warning("camera %s has no board observation in the sets", c.name)
-    if not seen:
-        raise InvalidInput("sets: no board observation of any rig camera")
-    anchored = any(c.pose_guess is not None for c in used)
-    ref_cam = next(c.name for c in used if seen.get(c.name))
+        out.append(board)
+    return out
+
+
+def _camera_entry(rig: Rig, cam: RigCamera, old: ResultCamera | None) -> dict[str, Any]:
+    """The job's camera: the rig's model and intrinsics (``old``'s values when it has the same model)."""
+    values = list(old.values) if old is not None and old.model == cam.model else list(cam.values)
+    jc: dict[str, Any] = {"name": cam.name, "type": cam.model, "constant": False, "value": values,
+                          "camera_id": cam.camera_id, "image_width": rig.image.width,
+                          "image_height": rig.image.height}
+    if cam.fixed:
+        jc["fixed"] = list(cam.fixed)
+    if cam.values_sigma is not None:
+        jc["values_sigma"] = list(cam.values_sigma)
+    return jc
+
+
+def _camera_pose(cam: RigCamera, old: ResultCamera | None, anchored: bool, ref_cam: str
+                 ) -> dict[str, Any]:
+    """The global transformation T_ref_<cam>: initialised from ``old`` or the pose guess, the guess
+    as its prior; without any guess in the rig the reference camera ``ref_cam`` is held at identity."""
+    import numpy as np
+
+    from pixart_cli import geometry
+
+    tr: dict[str, Any] = {"name": pose_name(cam.name), "global": True, "constant": False,
+                          "prior": False}
+    guess = cam.pose_guess
+    if old is not None:
+        tr["prior"] = True
+        tr["value"] = geometry.format_transform(np.asarray(old.T_ref_cam), 6)
+    elif guess is not None:
+        tr["prior"] = True
+        tr["value"] = list(guess.value)
+    if guess is not None:
+        tr["prior_sigma_m"] = guess.sigma_m3()
+        tr["prior_sigma_rad"] = guess.sigma_rad3()
+        if old is not None:   # the prior mean stays the rig's guess; the result only initialises
+            tr["prior_value"] = list(guess.value)
+    elif not anchored and cam.name == ref_cam:
+        tr.update(constant=True, prior=True, value=[0.0] * 6)
+    return tr
+
+
+def _data_blocks(rig: Rig, used: list[RigCamera], heights: dict[str, float | None],
+                 seen_in: dict[str, set[str]], data_names: dict[str, str]) -> list[dict[str, Any]]:
+    """One ``ir_data`` block per camera and board sequence it is seen in (the first sequence keeps
+    every camera); the first block of a sequence initialises it, the others their camera."""
     pts = [list(map(float, p)) for p in rig.board.points_m]
-    stem = data_name[:-5] if data_name.endswith(".json") else data_name
-    data_names = {seq: data_name if seq == BOARD or len(heights) == 1 else f"{stem}_{seq[len(BOARD) + 1:]}.json"
-                  for seq in heights}
+    blocks: list[dict[str, Any]] = []
     inited: set[str] = set()
     for cam in used:
-        old = prev.get(cam.name)
-        values = list(old.values) if old is not None and old.model == cam.model else list(cam.values)
-        jc: dict[str, Any] = {"name": cam.name, "type": cam.model, "constant": False, "value": values,
-                              "camera_id": cam.camera_id, "image_width": rig.image.width,
-                              "image_height": rig.image.height}
-        if cam.fixed:
-            jc["fixed"] = list(cam.fixed)
-        if cam.values_sigma is not None:
-            jc["values_sigma"] = list(cam.values_sigma)
-        cameras.append(jc)
-        tr: dict[str, Any] = {"name": pose_name(cam.name), "global": True, "constant": False,
-                              "prior": False}
-        guess = cam.pose_guess
-        if old is not None:
-            tr["prior"] = True
-            tr["value"] = geometry.format_transform(np.asarray(old.T_ref_cam), 6)
-        elif guess is not None:
-            tr["prior"] = True
-            tr["value"] = list(guess.value)
-        if guess is not None:
-            tr["prior_sigma_m"] = guess.sigma_m3()
-            tr["prior_sigma_rad"] = guess.sigma_rad3()
-            if old is not None:   # the prior mean stays the rig's guess; the result only initialises
-                tr["prior_value"] = list(guess.value)
-        elif not anchored and cam.name == ref_cam:
-            tr.update(constant=True, prior=True, value=[0.0] * 6)
-        transformations.append(tr)
         for si, seq in enumerate(heights):
             if si and cam.name not in seen_in[seq]:
                 continue   # the first sequence keeps every camera (the solve reports unseen ones)
@@ -173,6 +215,11 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
                 "image_width": rig.image.width, "image_height": rig.image.height,
                 "data_file": data_names[seq],
             })
+    return blocks
+
+
+def _reference_frame(heights: dict[str, float | None], anchored: bool, ref_cam: str) -> str:
+    """The job's ``reference_frame`` text: what fixes the frame the solve's poses are in."""
     ref = ("rig frame, anchored by the camera pose priors" if anchored
            else f"camera {ref_cam} (no pose guesses in the rig)")
     flat = sorted({h for h in heights.values() if h is not None})
@@ -182,8 +229,4 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
         ref = ("floor frame: roll, pitch and z from the floor plane of the flat board poses (z = "
                f"{', '.join(f'{h:g}' for h in flat)} m above the floor), x, y and yaw anchored by the "
                "camera pose priors")
-    job = {"comment": f"written by pixart job from rig {rig.name or ''!s}".strip(),
-           "reference_frame": ref, "transformations": transformations, "cameras": cameras,
-           "data": blocks}
-    files = {data_names[seq]: frames_of[seq] for seq in heights}
-    return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)
+    return ref
