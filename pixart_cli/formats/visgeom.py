@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import PurePath
 from typing import Any
 
@@ -52,6 +53,9 @@ def _file_name(stem_file: str, missing: tuple[int, ...], pixart_only: bool) -> s
     return str(p.with_name(stem + tag + (p.suffix or ".json")))
 
 
+_Frames = dict[int, dict[str, Any]]   # frame index -> one camera's observation in that frame
+
+
 def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(job, data files name -> JSON content) that visgeom loads, from ``job`` and its ir_data files
     (``read_data(name)``: a data file's content). Raises ValueError for a data file that is not a
@@ -60,7 +64,38 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
     notes: list[str] = list(job.get("notes") or [])
     trans = {t["name"]: t for t in job.get("transformations", []) if isinstance(t, dict) and "name" in t}
     globals_ = {n for n, t in trans.items() if t.get("global", True)}
-    # the frames of every data file, read once
+    contents = _read_frames(job, read_data)
+    n_frames = max((len(c) for c in contents.values()), default=0)
+    valued = _fill_sequences(trans, n_frames, notes)
+    sorted_obs = _sort_observations(job, contents, trans, globals_, valued)
+    starts = _Starts(globals_, {n: bool(t.get("prior")) for n, t in trans.items()},
+                     {init for _, _, init, _ in sorted_obs.pending if init in globals_})
+    out = _DataFiles(n_frames)
+    visgeom_full, pixart_blocks = _place_observations(sorted_obs, starts, out)
+    empty = _empty_camera_blocks(job, contents, visgeom_full + pixart_blocks, out)
+    job["data"] = visgeom_full + sorted_obs.others + pixart_blocks + empty
+    if out.moved:
+        notes.append(f"{out.moved} observations are in pixart_ir_data blocks, which visgeom skips: "
+                     "their board poses have no start value visgeom can use (seen only with absent points, "
+                     "or not solved)")
+    if empty:
+        notes.append(f"{len(empty)} cameras have no observation visgeom can use (pixart_ir_data blocks)")
+    for c in job.get("cameras", []):
+        if isinstance(c.get("values_sigma"), list):
+            c["values_sigma"] = [0.0 if s is None else s for s in c["values_sigma"]]
+    if notes:
+        job["notes"] = list(dict.fromkeys(notes))
+    return _no_null(job, "job"), {k: _no_null(v, k) for k, v in out.files.items()}
+
+
+def _is_observed(blk: Any, contents: dict[str, list[Any]]) -> bool:
+    """``blk`` is an observation block whose data file was read."""
+    return isinstance(blk, dict) and blk.get("type") in OBS_TYPES and blk.get("data_file") in contents
+
+
+def _read_frames(job: dict[str, Any], read_data: Callable[[str], Any]) -> dict[str, list[Any]]:
+    """The frames of every data file an observation block names, read once; a file not found is left
+    out (its blocks stay as they are)."""
     contents: dict[str, list[Any]] = {}
     for blk in job.get("data", []):
         if isinstance(blk, dict) and blk.get("type") in OBS_TYPES and blk.get("data_file") not in contents:
@@ -70,8 +105,13 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
             if not isinstance(content, list):
                 raise ValueError(f"{blk['data_file']}: expected a JSON array, one entry per frame")
             contents[blk["data_file"]] = content
-    n_frames = max((len(c) for c in contents.values()), default=0)
-    # sequences: a start value for every index; `unused` the placeholders
+    return contents
+
+
+def _fill_sequences(trans: dict[str, dict[str, Any]], n_frames: int, notes: list[str]) -> dict[str, set[int]]:
+    """Gives every sequence with a prior a start value for every index (the nearest solved value, or
+    visgeom's placeholder), listing the placeholders in ``unused`` and in ``notes``; returns each
+    sequence's solved indices."""
     valued: dict[str, set[int]] = {}
     for name, t in trans.items():
         if t.get("global", True):
@@ -100,160 +140,213 @@ def for_visgeom(job: dict[str, Any], read_data: Callable[[str], Any]) -> tuple[d
         elif "unused" in t:
             del t["unused"]
         valued[name] = set(range(len(out_vals))) - unused
-    # observation blocks: whole observations, one block per set of present points, visgeom-safe init
-    later: list[tuple[dict[str, Any], str, str | None, dict[int, dict[str, Any]]]] = []
-    pending: list[tuple[dict[str, Any], dict[int, dict[str, Any]], str, str | None]] = []
-    files: dict[str, list[list[dict[str, Any]]]] = {}
-    inited = {s: set(v) for s, v in valued.items()}
-    moved = {"observations": 0, "blocks": 0}
-    others: list[dict[str, Any]] = []
+    return valued
+
+
+@dataclass
+class _Sorted:
+    """A job's blocks sorted by what visgeom can do with their observations."""
+    others: list[dict[str, Any]] = field(default_factory=list)   # not observation blocks: as they are
+    pending: list[tuple[dict[str, Any], _Frames, str, str | None]] = field(default_factory=list)
+    # ^ (block, whole views visgeom may use, visgeom-safe init, sequence)
+    later: list[tuple[dict[str, Any], str, str | None, _Frames]] = field(default_factory=list)
+    # ^ (block, "pixart" (visgeom cannot use) or "partial" (absent points), sequence, views)
+    inited: dict[str, set[int]] = field(default_factory=dict)   # sequence -> indices with a start
+
+
+def _sort_observations(job: dict[str, Any], contents: dict[str, list[Any]], trans: dict[str, dict[str, Any]],
+                       globals_: set[str], valued: dict[str, set[int]]) -> _Sorted:
+    """Sorts every observation block's views into whole views visgeom may use, whole views it cannot
+    (the solve did not use their board pose) and partial views, one group per set of present points."""
+    s = _Sorted(inited={q: set(v) for q, v in valued.items()})
     cam_names = [c.get("name") for c in job.get("cameras", [])]
+    for blk in job.get("data", []):
+        if not _is_observed(blk, contents):
+            s.others.append(blk)
+            continue
+        frames = _views_of(blk, contents[blk["data_file"]], cam_names)
+        seq = _seq_of(blk, globals_)
+        n = len(blk["object"]["points"])
+        groups = _by_present(frames)
+        full = tuple(range(n))
+        init = _visgeom_init(blk, seq, trans)
+        whole = groups.pop(full, {})
+        unusable = {f for f in whole if seq in valued and f not in valued[seq]}
+        good = {f: ob for f, ob in whole.items() if f not in unusable}
+        if not good:
+            s.later.append((blk, "pixart", None, dict(whole)))
+        else:
+            s.pending.append((blk, good, init, seq))
+            if init == seq and seq is not None:
+                s.inited.setdefault(seq, set()).update(good)
+            if unusable:
+                s.later.append((blk, "pixart", None, {f: whole[f] for f in unusable}))
+        for fr in groups.values():
+            s.later.append((blk, "partial", seq, fr))
+    return s
 
-    def frames_of(blk: dict[str, Any]) -> dict[int, dict[str, Any]]:
-        out: dict[int, dict[str, Any]] = {}
-        for f, entry in enumerate(contents[blk["data_file"]]):
-            for ob in entry if isinstance(entry, list) else []:
-                c = ob.get("camera") if isinstance(ob, dict) else None
-                if isinstance(c, int) and not isinstance(c, bool) and 0 <= c < len(cam_names):
-                    c = cam_names[c]
-                if c == blk.get("camera"):
-                    out[f] = ob
-        return out
 
-    def emit(blk: dict[str, Any], frames: dict[int, dict[str, Any]], present: tuple[int, ...],
-             pixart_only: bool, init: str) -> dict[str, Any]:
+def _views_of(blk: dict[str, Any], content: list[Any], cam_names: list[Any]) -> _Frames:
+    """The block's camera's observation in each frame of its data file (a camera named by its index
+    in the job's cameras counts)."""
+    out: _Frames = {}
+    for f, entry in enumerate(content):
+        for ob in entry if isinstance(entry, list) else []:
+            c = ob.get("camera") if isinstance(ob, dict) else None
+            if isinstance(c, int) and not isinstance(c, bool) and 0 <= c < len(cam_names):
+                c = cam_names[c]
+            if c == blk.get("camera"):
+                out[f] = ob
+    return out
+
+
+def _by_present(frames: _Frames) -> dict[tuple[int, ...], _Frames]:
+    """``frames`` grouped by the indices of their present points (views without any left out)."""
+    groups: dict[tuple[int, ...], _Frames] = {}
+    for f, ob in frames.items():
+        pts = ob.get("points")
+        present = tuple(k for k, p in enumerate(pts) if p is not None) if isinstance(pts, list) else ()
+        if present:
+            groups.setdefault(present, {})[f] = ob
+    return groups
+
+
+def _visgeom_init(blk: dict[str, Any], seq: str | None, trans: dict[str, dict[str, Any]]) -> str:
+    """The block's ``init`` visgeom accepts: a transformation with a prior becomes the block's
+    sequence when that has none, else ``"none"``."""
+    init = blk.get("init", "none")
+    if init != "none" and trans.get(init, {}).get("prior"):
+        init = seq if seq is not None and not trans.get(seq, {}).get("prior") else "none"
+    return init
+
+
+@dataclass(frozen=True)
+class _Starts:
+    """What visgeom has a start value for."""
+    globals_: set[str]
+    prior: dict[str, bool]        # transformation -> has a prior value
+    g_init: set[str]       # global transformations a whole-view block initialises
+
+    def chain_ok(self, blk: dict[str, Any]) -> bool:
+        """Every global transform of the chain has a start visgeom can use: a prior value, or a
+        whole-view block initialises it (else visgeom refuses the block's init or uses garbage)."""
+        return all(self.prior.get(ln.get("name")) or ln.get("name") in self.g_init
+                   for ln in blk.get("transform_chain", []) if ln.get("name") in self.globals_)
+
+    def starts_pose(self, blk: dict[str, Any], seq: str, present: tuple[int, ...]) -> bool:
+        """visgeom can start the board pose of ``seq`` from a partial view with these present points:
+        the sequence has no prior, the points hold the origin, +x and +y, and the chain has a start."""
+        return not (self.prior.get(seq) or init_corners(blk["object"]["points"], present) is None
+                    or not self.chain_ok(blk))
+
+
+class _DataFiles:
+    """The data files of the converted job, filled block by block."""
+
+    def __init__(self, n_frames: int) -> None:
+        self.n_frames = n_frames
+        self.files: dict[str, list[list[dict[str, Any]]]] = {}
+        self.moved = 0   # observations put in pixart_ir_data blocks
+
+    def block(self, blk: dict[str, Any], frames: _Frames, present: tuple[int, ...],
+              pixart_only: bool, init: str) -> dict[str, Any]:
+        """A copy of ``blk`` for the ``present`` points of ``frames`` (written to a data file of its
+        own when points are absent or it is a pixart_ir_data block), ``init`` its init."""
         n = len(blk["object"]["points"])
         missing = tuple(k for k in range(n) if k not in present)
         name = _file_name(blk["data_file"], missing, pixart_only)
-        table = files.setdefault(name, [[] for _ in range(n_frames)])
+        table = self.files.setdefault(name, [[] for _ in range(self.n_frames)])
         for f, ob in frames.items():
             entry: dict[str, Any] = {"camera": blk["camera"], "points": [ob["points"][k] for k in present]}
             se = ob.get("stderr")
             if isinstance(se, list) and len(se) == n:
                 entry["stderr"] = [0.0 if se[k] is None else se[k] for k in present]
             table[f].append(entry)
+        if pixart_only:
+            self.moved += len(frames)
         out = copy.deepcopy(blk)
         out["type"] = PIXART_ONLY if pixart_only else "ir_data"
         out["init"] = init
         out["data_file"] = name
-        obj = out["object"]
-        obj["points"] = [blk["object"]["points"][k] for k in present]
-        whole = blk["object"].get("board_index") or list(range(n))
-        if list(present) != list(range(n)) or "board_index" in blk["object"]:
-            obj["board_index"] = [int(whole[k]) for k in present]   # pixart: the LEDs' board indices
-        corners = init_corners(blk["object"]["points"], present)
-        remap = {k: i for i, k in enumerate(present)}
-        for key in ("corner_ul", "corner_ur", "corner_bl", "corner_br"):   # visgeom reads all four
-            if corners is not None:
-                obj[key] = corners[key]
-            else:
-                obj[key] = remap.get(blk["object"].get(key), 0) if present else 0
+        _present_object(out["object"], blk["object"], present)
         return out
 
-    for blk in job.get("data", []):
-        if not (isinstance(blk, dict) and blk.get("type") in OBS_TYPES and blk.get("data_file") in contents):
-            others.append(blk)
-            continue
-        frames = frames_of(blk)
-        seq = _seq_of(blk, globals_)
-        n = len(blk["object"]["points"])
-        groups: dict[tuple[int, ...], dict[int, dict[str, Any]]] = {}
-        for f, ob in frames.items():
-            pts = ob.get("points")
-            present = tuple(k for k, p in enumerate(pts) if p is not None) if isinstance(pts, list) else ()
-            if present:
-                groups.setdefault(present, {})[f] = ob
-        full = tuple(range(n))
-        init = blk.get("init", "none")
-        if init != "none" and trans.get(init, {}).get("prior"):
-            init = seq if seq is not None and not trans.get(seq, {}).get("prior") else "none"
-        whole = groups.pop(full, {})
-        unusable = {f for f in whole if seq in valued and f not in valued[seq]}
-        good = {f: ob for f, ob in whole.items() if f not in unusable}
-        if not good:
-            later.append((blk, "pixart", None, dict(whole)))
+
+def _present_object(obj: dict[str, Any], whole_obj: dict[str, Any], present: tuple[int, ...]) -> None:
+    """Rewrites ``obj`` (a copy of the board ``whole_obj``) to its ``present`` points: their board
+    indices for pixart, and the four corners visgeom reads."""
+    n = len(whole_obj["points"])
+    obj["points"] = [whole_obj["points"][k] for k in present]
+    whole = whole_obj.get("board_index") or list(range(n))
+    if list(present) != list(range(n)) or "board_index" in whole_obj:
+        obj["board_index"] = [int(whole[k]) for k in present]   # pixart: the LEDs' board indices
+    corners = init_corners(whole_obj["points"], present)
+    remap: dict[Any, int] = {k: i for i, k in enumerate(present)}
+    for key in ("corner_ul", "corner_ur", "corner_bl", "corner_br"):   # visgeom reads all four
+        if corners is not None:
+            obj[key] = corners[key]
         else:
-            pending.append((blk, good, init, seq))
-            if init == seq and seq is not None:
-                inited.setdefault(seq, set()).update(good)
-            if unusable:
-                later.append((blk, "pixart", None, {f: whole[f] for f in unusable}))
-        for fr in groups.values():
-            later.append((blk, "partial", seq, fr))
-    trans_prior = {n: bool(t.get("prior")) for n, t in trans.items()}
-    g_init = {init for _, _, init, _ in pending if init in globals_}
+            obj[key] = remap.get(whole_obj.get(key), 0) if present else 0
 
-    def chain_ok(blk: dict[str, Any]) -> bool:
-        """Every global transform of the chain has a start visgeom can use: a prior value, or a
-        whole-view block initialises it (else visgeom refuses the block's init or uses garbage)."""
-        return all(trans_prior.get(ln.get("name")) or ln.get("name") in g_init
-                   for ln in blk.get("transform_chain", []) if ln.get("name") in globals_)
 
-    first: list[dict[str, Any]] = []    # whole views with init (they allocate the sequence first)
-    starters: list[dict[str, Any]] = []  # partial views visgeom can start a board pose from
-    rest_blocks: list[dict[str, Any]] = []
+def _place_observations(s: _Sorted, starts: _Starts, out: _DataFiles
+                        ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(visgeom's blocks, pixart_ir_data blocks): whole views with init first (they allocate the
+    sequence), then partial views visgeom starts a board pose from, then the views whose board pose
+    has a start; the views without one go to pixart_ir_data blocks."""
     pixart_blocks: list[dict[str, Any]] = []
-    partial: list[tuple[dict[str, Any], str | None, tuple[int, ...], dict[int, dict[str, Any]]]] = []
-    for blk, kind, seq, fr in later:
-        by_present: dict[tuple[int, ...], dict[int, dict[str, Any]]] = {}
-        for f, ob in fr.items():
-            by_present.setdefault(tuple(k for k, p in enumerate(ob["points"]) if p is not None), {})[f] = ob
-        for present, sub in by_present.items():
+    partial: list[tuple[dict[str, Any], str | None, tuple[int, ...], _Frames]] = []
+    for blk, kind, seq, fr in s.later:
+        for present, sub in _by_present(fr).items():
             if kind == "partial":
                 partial.append((blk, seq, present, sub))
             else:
-                pixart_blocks.append(emit(blk, sub, present, True, "none"))
-                moved["observations"] += len(sub)
+                pixart_blocks.append(out.block(blk, sub, present, True, "none"))
+    starters: list[dict[str, Any]] = []
     for blk, seq, present, sub in partial:     # a partial view with origin, +x and +y points starts a pose
-        if (seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None
-                or not chain_ok(blk)):
+        if seq is None or not starts.starts_pose(blk, seq, present):
             continue
-        starters.append(emit(blk, sub, present, False, seq))
-        inited.setdefault(seq, set()).update(sub)
-    for blk, good, init, seq in pending:
-        n = len(blk["object"]["points"])
-        start = {f: ob for f, ob in good.items()
-                 if chain_ok(blk) and (seq is None or f in inited.get(seq, set()))}
-        if start:
-            (first if init != "none" else rest_blocks).append(emit(blk, start, tuple(range(n)), False, init))
-        lost = {f: ob for f, ob in good.items() if f not in start}
-        if lost:
-            pixart_blocks.append(emit(blk, lost, tuple(range(n)), True, "none"))
-            moved["observations"] += len(lost)
+        starters.append(out.block(blk, sub, present, False, seq))
+        s.inited.setdefault(seq, set()).update(sub)
+    first: list[dict[str, Any]] = []
+    rest_blocks: list[dict[str, Any]] = []
+    for blk, good, init, seq in s.pending:
+        started, lost = _started_or_not(blk, good, tuple(range(len(blk["object"]["points"]))), seq, init,
+                                        s.inited, starts, out)
+        (first if init != "none" else rest_blocks).extend(started)
+        pixart_blocks.extend(lost)
     for blk, seq, present, sub in partial:
-        if not (seq is None or trans_prior.get(seq) or init_corners(blk["object"]["points"], present) is None
-                or not chain_ok(blk)):
+        if seq is not None and starts.starts_pose(blk, seq, present):
             continue
-        ok = {f: ob for f, ob in sub.items()
-              if chain_ok(blk) and (seq is None or f in inited.get(seq, set()))}
-        if ok:
-            rest_blocks.append(emit(blk, ok, present, False, "none"))
-        lost = {f: ob for f, ob in sub.items() if f not in ok}
-        if lost:
-            pixart_blocks.append(emit(blk, lost, present, True, "none"))
-            moved["observations"] += len(lost)
-    visgeom_full = first + starters + rest_blocks
-    # a camera whose observations all went elsewhere keeps an (empty) pixart block: the solve reports it
-    seen = {b["camera"] for b in visgeom_full + pixart_blocks}
+        started, lost = _started_or_not(blk, sub, present, seq, "none", s.inited, starts, out)
+        rest_blocks.extend(started)
+        pixart_blocks.extend(lost)
+    return first + starters + rest_blocks, pixart_blocks
+
+
+def _started_or_not(blk: dict[str, Any], frames: _Frames, present: tuple[int, ...], seq: str | None, init: str,
+                    inited: dict[str, set[int]], starts: _Starts, out: _DataFiles
+                    ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """([a visgeom block of the views whose board pose and chain have a start], [a pixart_ir_data
+    block of the others]), each list empty when it has no views."""
+    ok = {f: ob for f, ob in frames.items()
+          if starts.chain_ok(blk) and (seq is None or f in inited.get(seq, set()))}
+    started = [out.block(blk, ok, present, False, init)] if ok else []
+    lost = {f: ob for f, ob in frames.items() if f not in ok}
+    return started, [out.block(blk, lost, present, True, "none")] if lost else []
+
+
+def _empty_camera_blocks(job: dict[str, Any], contents: dict[str, list[Any]], placed: list[dict[str, Any]],
+                         out: _DataFiles) -> list[dict[str, Any]]:
+    """An (empty) pixart_ir_data block for each camera whose observations all went elsewhere: the
+    solve reports it."""
+    seen = {b["camera"] for b in placed}
+    empty: list[dict[str, Any]] = []
     for blk in job.get("data", []):
-        if (isinstance(blk, dict) and blk.get("type") in OBS_TYPES and blk.get("data_file") in contents
-                and blk.get("camera") not in seen):
+        if _is_observed(blk, contents) and blk.get("camera") not in seen:
             seen.add(blk["camera"])
-            pixart_blocks.append(emit(blk, {}, tuple(range(len(blk["object"]["points"]))), True, "none"))
-            moved["blocks"] += 1
-    job["data"] = visgeom_full + others + pixart_blocks
-    if moved["observations"]:
-        notes.append(f"{moved['observations']} observations are in pixart_ir_data blocks, which visgeom skips: "
-                     "their board poses have no start value visgeom can use (seen only with absent points, "
-                     "or not solved)")
-    if moved["blocks"]:
-        notes.append(f"{moved['blocks']} cameras have no observation visgeom can use (pixart_ir_data blocks)")
-    for c in job.get("cameras", []):
-        if isinstance(c.get("values_sigma"), list):
-            c["values_sigma"] = [0.0 if s is None else s for s in c["values_sigma"]]
-    if notes:
-        job["notes"] = list(dict.fromkeys(notes))
-    return _no_null(job, "job"), {k: _no_null(v, k) for k, v in files.items()}
+            empty.append(out.block(blk, {}, tuple(range(len(blk["object"]["points"]))), True, "none"))
+    return empty
 
 
 def init_corners(points: list[list[float]], present: tuple[int, ...]) -> dict[str, int] | None:
