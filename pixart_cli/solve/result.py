@@ -44,118 +44,29 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
     ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
     problem = sol.problem
-    idx = diagnose.index_of(sol)
-    sig = diagnose.sigmas(sol)
-    weak_names = {n for w in sol.weak_directions if w.level == "unobservable"
-                  for n, c in w.components if abs(c) > 0.3}
     poses = camera_poses(pj, problem, mp)
     rel = relative(pj, sol, poses)
-    rel_of = {k: i for i, k in enumerate(rel.cams)} if rel is not None else {}
     residuals, per_cam = _residual_table(pj, sol, mp)
-    warnings: list[Warning_] = []
-    determined: list[dict[str, Any]] = []
-    removed: list[dict[str, Any]] = []   # extra.determined: every direction removed by a hold
-    note_of = dict(notes)
-    cams_out: list[ResultCamera] = []
-    for k, spec in enumerate(pj.cams):
-        pk = mp.cam.get(k)
-        from pixart_cli import cameras as registry
-        params = list(registry.info(spec.model).params)
-        if pk is None:
-            vals, fx = spec.values, np.ones(len(params), dtype=bool)
-        else:
-            vals, fx = problem.cameras[pk].values, np.asarray(problem.cameras[pk].fixed, dtype=bool)
-        sg: list[float | None] = []
-        for j, p in enumerate(params):
-            key = f"{spec.name}.{p}"
-            s = sig[idx[key]] if key in idx and not fx[j] else np.nan
-            sg.append(None if not np.isfinite(s) or key in weak_names else float(s))
-        T_ref_cam, pose_name = poses.get(k, (np.eye(4), None))
-        cov6 = pos_s = rot_s = None
-        if pose_name is not None and f"pose:{pose_name}.tx" in idx:
-            ii = [idx[f"pose:{pose_name}.{c}"] for c in ("tx", "ty", "tz", "rx", "ry", "rz")]
-            C = np.asarray(sol.covariance)[np.ix_(ii, ii)]
-            if np.all(np.isfinite(C)):
-                cov6 = C.tolist()
-                pos_s = np.sqrt(np.clip(np.diag(C)[:3], 0, None)).tolist()
-                rot_s = np.sqrt(np.clip(np.diag(C)[3:], 0, None)).tolist()
-        rcov = rpos = rrot = None
-        if rel is not None and k in rel_of:
-            B = rel.block(rel_of[k])
-            rcov = B.tolist()
-            rpos, rrot = relmod.sigmas(B)
-        st = per_cam.get(k, {"rms": None, "obs": 0, "pts": 0, "out": 0})
-        cams_out.append(ResultCamera(
-            name=spec.name, camera_id=spec.camera_id, model=spec.model, params=params,
-            values=[float(v) for v in vals], sigma=sg, fixed=[p for j, p in enumerate(params) if fx[j]],
-            image_width=spec.width, image_height=spec.height, T_ref_cam=T_ref_cam.tolist(),
-            pose_covariance=cov6, position_sigma_m=pos_s, rotation_sigma_rad=rot_s,
-            relative_pose_covariance=rcov, relative_position_sigma_m=rpos, relative_rotation_sigma_rad=rrot,
-            rms_px=st["rms"], n_observations=st["obs"], n_points=st["pts"], n_outliers=st["out"]))
-        if k in note_of and pk is not None:
-            a, b = float(vals[0]), float(vals[1])
-            key = f"{spec.name}.alpha"
-            s_ab = float(b * sig[idx[key]]) if key in idx and np.isfinite(sig[idx[key]]) else None
-            w, d = diagnose.alpha_beta_warning(spec.name, note_of[k], a, b, s_ab)
-            warnings.append(w)
-            determined.append(d)
-            test = next((h for h in holds or [] if h.camera == pk and h.source == "eucm_alpha_beta"), None)
-            removed.append({"camera": spec.name, "model": spec.model,
-                            "level": "unobservable" if note_of[k] == "alpha_zero" else "entangled",
-                            "held": "beta", "held_value": b, "combination": d["name"],
-                            "value": d["value"], "sigma": d["sigma"],
-                            "direction": None,
-                            "decided_by": "alpha_zero" if test is None else test.decided_by,
-                            "chi2_rise": None if test is None else test.chi2_rise,
-                            "chi2_limit": None if test is None else test.chi2_limit})
+    cams_out = _camera_entries(pj, sol, mp, poses, rel, per_cam)
+    warnings, determined, removed = _alpha_beta_notes(pj, sol, mp, notes, holds)
     hold_w, hold_d = weak.report(holds or [], sol)
     warnings += hold_w
     removed += hold_d
-    mo = gates.get("min_observations")
-    min_obs = DEFAULT_MIN_OBSERVATIONS if mo is None else int(mo)
-    for c in cams_out:
-        if c.n_observations < min_obs:
-            warnings.append(Warning_(
-                code="too_few_observations",
-                message=f"{c.name}: only {c.n_observations} board observations (need {min_obs}); its "
-                        "intrinsics and pose are not determined by the data",
-                advice="drive the board under this camera (tilted and flat poses across its image), "
-                       "or check that the camera is alive", cameras=[c.name]))
-    pose_of = {pk: poses[k][1] for k, pk in mp.cam.items() if k in poses and poses[k][1]}
-    sizes = {pk: (pj.cams[k].width, pj.cams[k].height) for k, pk in mp.cam.items()}
-    warnings += diagnose.focal_height(problem, sol, pose_of, sizes)  # type: ignore[arg-type]
-    if np.isfinite(sol.sigma2) and sol.sigma2 > SIGMA2_RETRY:
-        warnings.append(Warning_(
-            code="residuals_exceed_noise",
-            message=f"the residuals are {np.sqrt(sol.sigma2):.2f} times the stated point errors "
-                    f"(variance factor {sol.sigma2:.3g}); sigmas are scaled up by it",
-            advice="check the point standard errors, outliers and the camera model; a wrong local "
-                   "minimum shows this too: give better pose guesses or --init-from an earlier result",
-            cameras=[]))
-    explained = {f"{pj.cams[k].name}.{p}" for k, _ in notes for p in ("alpha", "beta")}
-    explained |= weak.explained(holds or [])
-    warnings += diagnose.weak_warnings(sol, explained)
+    min_obs = _min_observations(gates)
+    warnings += _too_few_observations(cams_out, min_obs)
+    warnings += _fit_warnings(pj, sol, mp, poses, notes, holds)
     used = [r for r in residuals if not r.outlier]
     d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
-    verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
     derived = _reference(pj)
-    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.principal_point_gates(cams_out, gates)
-                      + gatesmod.prior_gates(pj, sol, mp, poses, gates)
-                      + gatesmod.noise_gate(pj, sol, gates)
-                      + gatesmod.frame_gate(pj, sol, mp, pj.job.reference_frame, derived, gates))
-    finish_verdict(verdict)
+    verdict = _gated_verdict(pj, sol, mp, poses, rms, cams_out, max_rms_px, min_obs, gates, derived)
     worst = sorted(residuals, key=lambda r: -(r.du ** 2 + r.dv ** 2))[:N_WORST]
     ref = pj.job.reference_frame or derived
     board = _board_poses(problem, mp)
     result = Result(
         schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(used),
         verdict=verdict, warnings=warnings, cameras=cams_out, board_poses=board, residuals=residuals,
-        worst_residuals=worst, correlations=diagnose.correlations(sol),
-        convergence=Convergence(success=bool(sol.success), status=str(sol.status),
-                                message=str(sol.message), iterations=int(sol.iterations),
-                                initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
-                                seconds=_finite(sol.seconds)),
+        worst_residuals=worst, correlations=diagnose.correlations(sol), convergence=_convergence(sol),
         extra={"determined_combinations": determined, "determined": removed, "sigma2": _finite(sol.sigma2),
                "intrinsics_covariance": _intrinsics_covariance(pj, sol),
                "rms_per_coordinate_px": None if rms is None else rms / np.sqrt(2.0),
@@ -172,6 +83,153 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     if loc is not None:
         result.extra["frame"], result.extra["localisation"] = loc["frame"], loc
     return result
+
+
+def _camera_entries(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, tuple[np.ndarray, str | None]], rel: relmod.RelativePoses | None,
+                    per_cam: dict[int, dict[str, Any]]) -> list[ResultCamera]:
+    """One ResultCamera per job camera: values, sigmas (None for fixed, undetermined or
+    unobservable parameters), pose and relative-pose uncertainty, residual statistics."""
+    from pixart_cli import cameras as registry
+
+    problem = sol.problem
+    idx = diagnose.index_of(sol)
+    sig = diagnose.sigmas(sol)
+    weak_names = {n for w in sol.weak_directions if w.level == "unobservable"
+                  for n, c in w.components if abs(c) > 0.3}
+    rel_of = {k: i for i, k in enumerate(rel.cams)} if rel is not None else {}
+    cams_out: list[ResultCamera] = []
+    for k, spec in enumerate(pj.cams):
+        pk = mp.cam.get(k)
+        params = list(registry.info(spec.model).params)
+        if pk is None:
+            vals, fx = spec.values, np.ones(len(params), dtype=bool)
+        else:
+            vals, fx = problem.cameras[pk].values, np.asarray(problem.cameras[pk].fixed, dtype=bool)
+        sg: list[float | None] = []
+        for j, p in enumerate(params):
+            key = f"{spec.name}.{p}"
+            s = sig[idx[key]] if key in idx and not fx[j] else np.nan
+            sg.append(None if not np.isfinite(s) or key in weak_names else float(s))
+        T_ref_cam, pose_name = poses.get(k, (np.eye(4), None))
+        cov6, pos_s, rot_s = _pose_uncertainty(sol, idx, pose_name)
+        rcov = rpos = rrot = None
+        if rel is not None and k in rel_of:
+            B = rel.block(rel_of[k])
+            rcov = B.tolist()
+            rpos, rrot = relmod.sigmas(B)
+        st = per_cam.get(k, {"rms": None, "obs": 0, "pts": 0, "out": 0})
+        cams_out.append(ResultCamera(
+            name=spec.name, camera_id=spec.camera_id, model=spec.model, params=params,
+            values=[float(v) for v in vals], sigma=sg, fixed=[p for j, p in enumerate(params) if fx[j]],
+            image_width=spec.width, image_height=spec.height, T_ref_cam=T_ref_cam.tolist(),
+            pose_covariance=cov6, position_sigma_m=pos_s, rotation_sigma_rad=rot_s,
+            relative_pose_covariance=rcov, relative_position_sigma_m=rpos, relative_rotation_sigma_rad=rrot,
+            rms_px=st["rms"], n_observations=st["obs"], n_points=st["pts"], n_outliers=st["out"]))
+    return cams_out
+
+
+def _pose_uncertainty(sol: Solution, idx: dict[str, int], pose_name: str | None
+                      ) -> tuple[list[list[float]] | None, list[float] | None, list[float] | None]:
+    """The (6, 6) covariance of a camera's solved pose transform and its position and rotation
+    sigmas; all None when the camera has no free pose or the covariance is not finite."""
+    if pose_name is None or f"pose:{pose_name}.tx" not in idx:
+        return None, None, None
+    ii = [idx[f"pose:{pose_name}.{c}"] for c in ("tx", "ty", "tz", "rx", "ry", "rz")]
+    C = np.asarray(sol.covariance)[np.ix_(ii, ii)]
+    if not np.all(np.isfinite(C)):
+        return None, None, None
+    return (C.tolist(), np.sqrt(np.clip(np.diag(C)[:3], 0, None)).tolist(),
+            np.sqrt(np.clip(np.diag(C)[3:], 0, None)).tolist())
+
+
+def _alpha_beta_notes(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]],
+                      holds: list[weak.Hold] | None
+                      ) -> tuple[list[Warning_], list[dict[str, Any]], list[dict[str, Any]]]:
+    """For each solved EUCM camera with an alpha/beta note: its warning, its determined
+    combination (``extra.determined_combinations``) and the held beta (``extra.determined``)."""
+    idx = diagnose.index_of(sol)
+    sig = diagnose.sigmas(sol)
+    note_of = dict(notes)
+    warnings: list[Warning_] = []
+    determined: list[dict[str, Any]] = []
+    removed: list[dict[str, Any]] = []   # extra.determined: every direction removed by a hold
+    for k, spec in enumerate(pj.cams):
+        pk = mp.cam.get(k)
+        if k not in note_of or pk is None:
+            continue
+        vals = sol.problem.cameras[pk].values
+        a, b = float(vals[0]), float(vals[1])
+        key = f"{spec.name}.alpha"
+        s_ab = float(b * sig[idx[key]]) if key in idx and np.isfinite(sig[idx[key]]) else None
+        w, d = diagnose.alpha_beta_warning(spec.name, note_of[k], a, b, s_ab)
+        warnings.append(w)
+        determined.append(d)
+        test = next((h for h in holds or [] if h.camera == pk and h.source == "eucm_alpha_beta"), None)
+        removed.append({"camera": spec.name, "model": spec.model,
+                        "level": "unobservable" if note_of[k] == "alpha_zero" else "entangled",
+                        "held": "beta", "held_value": b, "combination": d["name"],
+                        "value": d["value"], "sigma": d["sigma"],
+                        "direction": None,
+                        "decided_by": "alpha_zero" if test is None else test.decided_by,
+                        "chi2_rise": None if test is None else test.chi2_rise,
+                        "chi2_limit": None if test is None else test.chi2_limit})
+    return warnings, determined, removed
+
+
+def _min_observations(gates: dict[str, Any]) -> int:
+    mo = gates.get("min_observations")
+    return DEFAULT_MIN_OBSERVATIONS if mo is None else int(mo)
+
+
+def _too_few_observations(cams_out: list[ResultCamera], min_obs: int) -> list[Warning_]:
+    return [Warning_(
+        code="too_few_observations",
+        message=f"{c.name}: only {c.n_observations} board observations (need {min_obs}); its "
+                "intrinsics and pose are not determined by the data",
+        advice="drive the board under this camera (tilted and flat poses across its image), "
+               "or check that the camera is alive", cameras=[c.name])
+        for c in cams_out if c.n_observations < min_obs]
+
+
+def _fit_warnings(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, tuple[np.ndarray, str | None]],
+                  notes: list[tuple[int, str]], holds: list[weak.Hold] | None) -> list[Warning_]:
+    """Warnings on the fit: focal length against the board height, residuals above the stated
+    noise, weak directions not already explained by an alpha/beta note or a hold."""
+    problem = sol.problem
+    pose_of = {pk: poses[k][1] for k, pk in mp.cam.items() if k in poses and poses[k][1]}
+    sizes = {pk: (pj.cams[k].width, pj.cams[k].height) for k, pk in mp.cam.items()}
+    warnings = list(diagnose.focal_height(problem, sol, pose_of, sizes))  # type: ignore[arg-type]
+    if np.isfinite(sol.sigma2) and sol.sigma2 > SIGMA2_RETRY:
+        warnings.append(Warning_(
+            code="residuals_exceed_noise",
+            message=f"the residuals are {np.sqrt(sol.sigma2):.2f} times the stated point errors "
+                    f"(variance factor {sol.sigma2:.3g}); sigmas are scaled up by it",
+            advice="check the point standard errors, outliers and the camera model; a wrong local "
+                   "minimum shows this too: give better pose guesses or --init-from an earlier result",
+            cameras=[]))
+    explained = {f"{pj.cams[k].name}.{p}" for k, _ in notes for p in ("alpha", "beta")}
+    explained |= weak.explained(holds or [])
+    return warnings + diagnose.weak_warnings(sol, explained)
+
+
+def _gated_verdict(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, tuple[np.ndarray, str | None]], rms: float | None,
+                   cams_out: list[ResultCamera], max_rms_px: float | None, min_obs: int,
+                   gates: dict[str, Any], derived: str) -> Verdict:
+    """The verdict over every gate: convergence, rms and per-camera gates, then those of
+    solve.gates (outliers, principal point, priors, noise, reference frame)."""
+    verdict = _verdict(rms, cams_out, sol, max_rms_px, min_obs, gates)
+    verdict.gates += (gatesmod.outlier_gates(cams_out, gates) + gatesmod.principal_point_gates(cams_out, gates)
+                      + gatesmod.prior_gates(pj, sol, mp, poses, gates)
+                      + gatesmod.noise_gate(pj, sol, gates)
+                      + gatesmod.frame_gate(pj, sol, mp, pj.job.reference_frame, derived, gates))
+    return finish_verdict(verdict)
+
+
+def _convergence(sol: Solution) -> Convergence:
+    return Convergence(success=bool(sol.success), status=str(sol.status),
+                       message=str(sol.message), iterations=int(sol.iterations),
+                       initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
+                       seconds=_finite(sol.seconds))
 
 
 def _intrinsics_covariance(pj: ParsedJob, sol: Solution) -> dict[str, list[list[float]]]:
