@@ -208,10 +208,7 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
     """Draw the truth, the schedule and the poses for ``rig`` (deterministic for ``opts.seed``)."""
     root = np.random.SeedSequence([opts.seed, 0x5117])
     rng_rig, rng_sched, rng_pose, rng_fault = (np.random.default_rng(s) for s in root.spawn(4))
-    top = rig.can.base_id + 2 * max(c.camera_id for c in rig.cameras) + 1
-    if top > 0x7FF:
-        raise UsageError(f"simulate: camera ids up to {max(c.camera_id for c in rig.cameras)} at base "
-                         f"{rig.can.base_id:#x} need CAN id {top:#x}, beyond the 11-bit 0x7FF")
+    _check_can_ids(rig)
     cams = true_cameras(rig, opts, rng_rig)
     points = np.asarray(rig.board.points_m, dtype=float)
     blink = rig.board.blink
@@ -219,8 +216,35 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
     press_len = blink.lead_s + L * blink.period_s
     t0 = opts.start_time_s if opts.start_time_s is not None else START_TIME_S + float(
         np.floor(rng_sched.uniform(0, 1000)))
+    starts, t_end = _press_schedule(opts, press_len, rng_sched)
+    presses, uvs, viss, pds, angs = _draw_presses(rig, opts, cams, points, starts, rng_pose)
+    _warn_unseen(presses, viss)
+    win_start = np.array([p.t_press_s + blink.lead_s + k * blink.period_s
+                          for p in presses for k in range(L)])
+    scene = Scene(
+        rig=rig, opts=opts, t0_s=float(t0), t_end_s=float(t_end), cams=cams, presses=presses,
+        points_m=points, win_start=win_start, win_end=win_start + blink.on_s,
+        win_press=np.repeat(np.arange(len(presses)), L), win_led=np.tile(np.arange(L), len(presses)),
+        uv=np.array(uvs).reshape(-1, len(cams), L, 2), visible=np.array(viss, dtype=bool).reshape(-1, len(cams), L),
+        p_detect=np.array(pds).reshape(-1, len(cams), L), angle_deg=np.array(angs).reshape(-1, len(cams), L))
+    _schedule_faults(scene, rng_fault)
+    if opts.robots:
+        _add_robots(scene)
+    return scene
 
-    # schedule: lead-in, then press, gap, press, ...; with duration_s as many presses as fit
+
+def _check_can_ids(rig: Rig) -> None:
+    """Every camera's two CAN ids must fit the 11-bit standard id space."""
+    top = rig.can.base_id + 2 * max(c.camera_id for c in rig.cameras) + 1
+    if top > 0x7FF:
+        raise UsageError(f"simulate: camera ids up to {max(c.camera_id for c in rig.cameras)} at base "
+                         f"{rig.can.base_id:#x} need CAN id {top:#x}, beyond the 11-bit 0x7FF")
+
+
+def _press_schedule(opts: SimOptions, press_len: float,
+                    rng: np.random.Generator) -> tuple[list[float], float]:
+    """Press start times (lead-in, then press, gap, press, ...; with duration_s as many presses as
+    fit) and the capture end, s after t0."""
     starts: list[float] = []
     t = opts.lead_in_s
     tail = 1.0
@@ -233,12 +257,19 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
         elif len(starts) >= opts.presses:
             break
         starts.append(t)
-        t += press_len + rng_sched.uniform(*opts.gap_s)
+        t += press_len + rng.uniform(*opts.gap_s)
     if not starts and not (opts.robots and opts.presses == 0):
         raise UsageError(f"simulate: duration_s = {opts.duration_s} is too short for one press "
                          f"({opts.lead_in_s + press_len + tail:.1f} s)")
     t_end = opts.duration_s if opts.duration_s is not None else starts[-1] + press_len + tail
+    return starts, t_end
 
+
+def _draw_presses(rig: Rig, opts: SimOptions, cams: list[TrueCamera], points: Array,
+                  starts: list[float], rng: np.random.Generator
+                  ) -> tuple[list[Press], list[Array], list[NDArray[np.bool_]], list[Array], list[Array]]:
+    """One press per start time: its board pose (planned or drawn), its optional moving start and
+    what each camera sees of it (pixels, visibility, detection probability, LED angle)."""
     lo, hi = _footprint(cams, opts.footprint_margin_m)
     centre_b = points.mean(axis=0)
     flat_h = rig.board.height_m if rig.board.height_m is not None else 0.45
@@ -248,55 +279,59 @@ def build_scene(rig: Rig, opts: SimOptions) -> Scene:
     presses: list[Press] = []
     uvs, viss, pds, angs = [], [], [], []
     for i, ts in enumerate(starts):
-        tilted = bool(rng_pose.random() < opts.tilted_fraction)
+        tilted = bool(rng.random() < opts.tilted_fraction)
         if opts.plan_poses is not None:   # follow the plan (the draws above keep the other streams)
             flat, tilted = opts.plan_poses[i % len(opts.plan_poses)]
             T = np.asarray(flat, dtype=float).reshape(4, 4)
             tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
             uv, vis, pd, ang = led_view(T, cams, points, W, H, opts)
         for _ in range(MAX_POSE_DRAWS if opts.plan_poses is None else 0):
-            T, tilt = draw_pose(rng_pose, tilted, lo, hi, centre_b, flat_h, opts)
+            T, tilt = draw_pose(rng, tilted, lo, hi, centre_b, flat_h, opts)
             uv, vis, pd, ang = led_view(T, cams, points, W, H, opts)
             if vis.all(axis=1).any():
                 break
         press = Press(index=i, t_press_s=ts, T_ref_board=T, tilted=tilted, tilt_deg=tilt)
-        if rng_pose.random() < opts.moving_fraction and opts.moving_s > 0:
-            # speed so that the image drifts ~moving_px per sample at the mean camera distance
-            dist = max(cam_z - float(T[2, 3]), 0.3)
-            speed = opts.moving_px * opts.rate_hz / f_nom * dist
-            heading = rng_pose.uniform(-math.pi, math.pi)
-            press.moving = True
-            press.velocity_m_s = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
-            press.t_stop_s = ts + opts.moving_s
+        _maybe_moving(press, opts, rng, f_nom, cam_z)
         presses.append(press)
         uvs.append(uv)
         viss.append(vis)
         pds.append(pd)
         angs.append(ang)
+    return presses, uvs, viss, pds, angs
 
+
+def _maybe_moving(press: Press, opts: SimOptions, rng: np.random.Generator,
+                  f_nom: float, cam_z: float) -> None:
+    """With probability ``opts.moving_fraction`` give ``press`` a moving start: a floor-parallel
+    velocity so that the image drifts ~moving_px per sample at the mean camera distance."""
+    if rng.random() < opts.moving_fraction and opts.moving_s > 0:
+        dist = max(cam_z - float(press.T_ref_board[2, 3]), 0.3)
+        speed = opts.moving_px * opts.rate_hz / f_nom * dist
+        heading = rng.uniform(-math.pi, math.pi)
+        press.moving = True
+        press.velocity_m_s = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        press.t_stop_s = press.t_press_s + opts.moving_s
+
+
+def _warn_unseen(presses: list[Press], viss: list[NDArray[np.bool_]]) -> None:
+    """Log the presses that no camera sees whole (usually bad camera pose guesses)."""
     unseen = [p.index for p, vis in zip(presses, viss, strict=True) if not vis.all(axis=1).any()]
     if unseen:
         log.warning("simulate: %d of %d presses (first: %d) are not fully seen by any camera; "
                     "check the cameras' pose guesses", len(unseen), len(presses), unseen[0])
-    win_start = np.array([p.t_press_s + blink.lead_s + k * blink.period_s
-                          for p in presses for k in range(L)])
-    scene = Scene(
-        rig=rig, opts=opts, t0_s=float(t0), t_end_s=float(t_end), cams=cams, presses=presses,
-        points_m=points, win_start=win_start, win_end=win_start + blink.on_s,
-        win_press=np.repeat(np.arange(len(presses)), L), win_led=np.tile(np.arange(L), len(presses)),
-        uv=np.array(uvs).reshape(-1, len(cams), L, 2), visible=np.array(viss, dtype=bool).reshape(-1, len(cams), L),
-        p_detect=np.array(pds).reshape(-1, len(cams), L), angle_deg=np.array(angs).reshape(-1, len(cams), L))
-    _schedule_faults(scene, rng_fault)
-    if opts.robots:
-        from pixart_cli.simulate import robots as sim_robots
 
-        listed = list(rig.robots or [])
-        chosen = listed[:opts.robots] if listed else sim_robots.default_robots(opts.robots)
-        if len(chosen) < opts.robots:
-            raise UsageError(f"simulate: robots = {opts.robots}, but the rig describes only {len(listed)}")
-        lo_f, hi_f = sim_robots.floor_area(np.array([c.T_ref_cam[:2, 3] for c in cams]))
-        scene.robots = sim_robots.drive(chosen, scene.t_end_s, lo_f, hi_f, opts.seed)
-    return scene
+
+def _add_robots(scene: Scene) -> None:
+    """Choose ``opts.robots`` robots (the rig's, else defaults) and drive them over the floor."""
+    from pixart_cli.simulate import robots as sim_robots
+
+    opts, rig = scene.opts, scene.rig
+    listed = list(rig.robots or [])
+    chosen = listed[:opts.robots] if listed else sim_robots.default_robots(opts.robots)
+    if len(chosen) < opts.robots:
+        raise UsageError(f"simulate: robots = {opts.robots}, but the rig describes only {len(listed)}")
+    lo_f, hi_f = sim_robots.floor_area(np.array([c.T_ref_cam[:2, 3] for c in scene.cams]))
+    scene.robots = sim_robots.drive(chosen, scene.t_end_s, lo_f, hi_f, opts.seed)
 
 
 def _camera_index(scene: Scene, camera_id: int, option: str) -> int:
