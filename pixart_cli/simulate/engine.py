@@ -15,6 +15,7 @@ import math
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,8 +81,44 @@ def block_count(scene: Scene) -> int:
     return max(1, math.ceil(scene.t_end_s / scene.opts.block_s))
 
 
+@dataclass
+class _BlockDraws:
+    """The random draws of one camera's block, always made in this order (so enabling one effect
+    does not move the others): sample times (with jitter), detection, glitch and frame-loss
+    uniforms, pixel noise (LED, sun blob) and the glitch jump targets."""
+
+    t: NDArray[np.float64]  # (n,) sample times, s after t0
+    u_detect: NDArray[np.float64]  # (n,)
+    u_glitch: NDArray[np.float64]  # (n,)
+    u_lost: NDArray[np.float64]  # (n, 2) per frame
+    noise: NDArray[np.float64]  # (n, 2, 2) per sample: LED, sun blob
+    jump_xy: NDArray[np.float64]  # (n, 2)
+
+
 def _camera_block(scene: Scene, ci: int, b: int, tally: Tally) -> Frames:
     """The frames of camera index ``ci`` in block ``b``."""
+    cam = scene.cams[ci]
+    draws = _block_draws(scene, ci, b)
+    if draws is None:
+        return Frames.empty()
+    p, led, detect, uv = _board_sightings(scene, ci, draws)
+    slots, glitch, target = _block_slots(scene, ci, b, draws, detect, uv)
+    alive = np.ones(len(draws.t), dtype=bool)
+    if scene.silent is not None and scene.silent[0] == ci:
+        alive = ~((draws.t >= scene.silent[1]) & (draws.t < scene.silent[2]))
+    keep = (draws.u_lost >= scene.opts.lost_rate) & alive[:, None]  # (n, 2) per frame
+    t_us = np.rint((draws.t + cam.latency_s) * 1e6).astype(np.int64) + round(scene.t0_s * 1e6)
+    _tally_block(scene, ci, tally, draws, p, led, detect, glitch, target, alive, keep, t_us)
+    n = len(t_us)
+    coords = slots.reshape(n, 2, 4).astype(">u2")  # (n, pair, xa ya xb yb) big-endian
+    data = coords.view(np.uint8).reshape(n, 2, 8)
+    ids = scene.rig.can.base_id + 2 * cam.camera_id + np.array([0, 1], dtype=np.int64)
+    frames = Frames(np.repeat(t_us, 2), np.tile(ids, n), data.reshape(2 * n, 8))
+    return frames.take(keep.reshape(-1))
+
+
+def _block_draws(scene: Scene, ci: int, b: int) -> _BlockDraws | None:
+    """The samples camera ``ci`` takes in block ``b`` and their random draws (None: no samples)."""
     opts, cam = scene.opts, scene.cams[ci]
     W, H = scene.rig.image.width, scene.rig.image.height
     lo_t = b * opts.block_s
@@ -90,17 +127,23 @@ def _camera_block(scene: Scene, ci: int, b: int, tally: Tally) -> Frames:
     k1 = max(k0, math.ceil((hi_t - cam.phase_s) / cam.period_s))
     n = k1 - k0
     if n <= 0:
-        return Frames.empty()
+        return None
     rng = np.random.default_rng(np.random.SeedSequence([opts.seed, 0xB10C, b, ci]))
     jitter = np.clip(rng.normal(0.0, opts.jitter_s, n), -JITTER_CLIP * opts.jitter_s,
                      JITTER_CLIP * opts.jitter_s)
     t = cam.phase_s + np.arange(k0, k1) * cam.period_s + jitter
     u_detect, u_glitch = rng.random(n), rng.random(n)
     u_lost = rng.random((n, 2))
-    noise = rng.normal(0.0, opts.noise_px, (n, 2, 2))  # per sample: LED, sun blob
+    noise = rng.normal(0.0, opts.noise_px, (n, 2, 2))
     jump_xy = rng.uniform([0.0, 0.0], [W, H], (n, 2))
+    return _BlockDraws(t, u_detect, u_glitch, u_lost, noise, jump_xy)
 
-    # which LED is lit
+
+def _board_sightings(scene: Scene, ci: int, draws: _BlockDraws
+                     ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64]]:
+    """Per sample: the press and LED of the lit window, whether camera ``ci`` detects it, and its
+    noise-free pixel (moved back along the board's path while the board is still moving)."""
+    t, n = draws.t, len(draws.t)
     w = np.searchsorted(scene.win_start, t, side="right") - 1
     wc = np.clip(w, 0, None)
     if scene.win_start.size:
@@ -110,57 +153,62 @@ def _camera_block(scene: Scene, ci: int, b: int, tally: Tally) -> Frames:
         lit, wc = np.zeros(n, bool), np.zeros(n, np.int64)
         p = led = wc
     if scene.presses:
-        detect = lit & scene.visible[p, ci, led] & (u_detect < scene.p_detect[p, ci, led])
+        detect = lit & scene.visible[p, ci, led] & (draws.u_detect < scene.p_detect[p, ci, led])
         uv = scene.uv[p, ci, led].copy()
         moving = np.array([pr.moving for pr in scene.presses], dtype=bool)
         t_stop = np.array([pr.t_stop_s for pr in scene.presses])
         mv = detect & moving[p] & (t < t_stop[p])
+        if mv.any():
+            uv[mv] = _moving_uv(scene, ci, p[mv], led[mv], t[mv] - t_stop[p[mv]])
     else:
-        detect, uv, mv = np.zeros(n, bool), np.zeros((n, 2)), np.zeros(n, bool)
-    if mv.any():
-        uv[mv] = _moving_uv(scene, ci, p[mv], led[mv], t[mv] - t_stop[p[mv]])
+        detect, uv = np.zeros(n, bool), np.zeros((n, 2))
+    return p, led, detect, uv
 
+
+def _block_slots(scene: Scene, ci: int, b: int, draws: _BlockDraws, detect: NDArray[np.bool_],
+                 uv: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+    """The four blob slots of each sample (sun blob, LED, robots, then glitches and a stuck axis),
+    with the glitch mask and the slot each glitch hit."""
+    W, H = scene.rig.image.width, scene.rig.image.height
+    n = len(draws.t)
     slots = np.full((n, 4, 2), ABSENT, dtype=np.int64)
     led_slot = 0
     if scene.sun_camera == ci and scene.sun_uv is not None:
-        slots[:, 0] = _pixels(scene.sun_uv + noise[:, 1], W, H)
+        slots[:, 0] = _pixels(scene.sun_uv + draws.noise[:, 1], W, H)
         led_slot = 1
-    slots[detect, led_slot] = _pixels(uv[detect] + noise[detect, 0], W, H)
+    slots[detect, led_slot] = _pixels(uv[detect] + draws.noise[detect, 0], W, H)
     if scene.robots:
-        fill_slots(scene, ci, b, t, slots)
+        fill_slots(scene, ci, b, draws.t, slots)
 
-    glitch = u_glitch < opts.glitch_rate
+    glitch = draws.u_glitch < scene.opts.glitch_rate
     target = np.where(detect, led_slot, 0)
     if glitch.any():
-        slots[glitch, target[glitch]] = _pixels(np.floor(jump_xy[glitch]), W, H)
+        slots[glitch, target[glitch]] = _pixels(np.floor(draws.jump_xy[glitch]), W, H)
     if scene.stuck is not None and scene.stuck[0] == ci:
         _, axis, value = scene.stuck
         present = slots[:, :, 1] != ABSENT
         slots[:, :, axis] = np.where(present, value, slots[:, :, axis])
+    return slots, glitch, target
 
-    alive = np.ones(n, dtype=bool)
-    if scene.silent is not None and scene.silent[0] == ci:
-        alive = ~((t >= scene.silent[1]) & (t < scene.silent[2]))
-    keep = (u_lost >= opts.lost_rate) & alive[:, None]  # (n, 2) per frame
 
+def _tally_block(scene: Scene, ci: int, tally: Tally, draws: _BlockDraws, p: NDArray[np.int64],
+                 led: NDArray[np.int64], detect: NDArray[np.bool_], glitch: NDArray[np.bool_],
+                 target: NDArray[np.int64], alive: NDArray[np.bool_], keep: NDArray[np.bool_],
+                 t_us: NDArray[np.int64]) -> None:
+    """Count the logged LED sightings and live samples, and record the jumps and lost frames."""
+    cam, n = scene.cams[ci], len(t_us)
     logged_led = detect & ~glitch & keep[:, 0]  # the LED rides in the first frame (slot 0 or 1)
-    np.add.at(tally.counts, (p[logged_led], ci, led[logged_led]), 1)
+    index: Any = (p[logged_led], ci, led[logged_led])  # numpy's stubs reject a mixed index tuple
+    np.add.at(tally.counts, index, 1)
     tally.n_samples += int(alive.sum())
-    t_us = np.rint((t + cam.latency_s) * 1e6).astype(np.int64) + round(scene.t0_s * 1e6)
     g = glitch & keep[np.arange(n), target // 2]
     if g.any():
         tally.record("jump", cam.camera_id, t_us[g], [f"slot {s}" for s in target[g]])
-    lost = (u_lost < opts.lost_rate) & alive[:, None]
+    lost = (draws.u_lost < scene.opts.lost_rate) & alive[:, None]
     if lost.any():
         rows, pairs = np.nonzero(lost)
         tally.record("lost", cam.camera_id, t_us[rows],
                      [f"frame {q} (slots {2 * q}-{2 * q + 1})" for q in pairs])
-
-    coords = slots.reshape(n, 2, 4).astype(">u2")  # (n, pair, xa ya xb yb) big-endian
-    data = coords.view(np.uint8).reshape(n, 2, 8)
-    ids = scene.rig.can.base_id + 2 * cam.camera_id + np.array([0, 1], dtype=np.int64)
-    frames = Frames(np.repeat(t_us, 2), np.tile(ids, n), data.reshape(2 * n, 8))
-    return frames.take(keep.reshape(-1))
 
 
 def _pixels(uv: NDArray[np.float64], W: int, H: int) -> NDArray[np.int64]:
