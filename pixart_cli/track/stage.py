@@ -297,10 +297,38 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
     t0, c0 = time.perf_counter(), time.process_time()
     reads: queue.SimpleQueue[Any] = queue.SimpleQueue()
     halt = threading.Event()
+    thread = _start_reader(source, reads, halt)
+    ok = False
+    try:
+        while not stop.is_set():
+            if duration_s is not None and time.perf_counter() - t0 >= duration_s:
+                run.stop_reason = "duration"
+                break
+            items = _next_reads(reads)
+            if items is None:
+                continue
+            _handle_reads(items, source, pipe, writer, run, on_poses, channel or interface)
+        else:
+            run.stop_reason = "signal"
+        ok = True
+    finally:
+        halt.set()
+        thread.join(timeout=2)
+        source.close()
+        writer.close(keep=True)
+    run.wall_s, run.cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    run.tracker = dict(pipe.tracker.counts)
+    if not ok:
+        log.info("track: stopped by an error after %d lines", run.poses)
+    return run
 
+
+def _start_reader(source: Any, reads: queue.SimpleQueue[Any], halt: threading.Event) -> threading.Thread:
+    """Read the port in its own thread (so tracking never delays it) until ``halt``: every raw read,
+    or the :class:`BusGone` that ended it, goes to ``reads``."""
     pace = float(getattr(source, "min_interval_s", 0.0))
 
-    def reader() -> None:  # the port is read in its own thread, so tracking never delays it
+    def reader() -> None:
         last = 0.0
         while not halt.is_set():
             if pace:  # at most one read per min_interval_s (4 ms for slcan): a read is a batch
@@ -318,50 +346,42 @@ def live(interface: str, channel: str | None, rig: Rig, calib: Result, output: s
 
     thread = threading.Thread(target=reader, name="pixart-track-reader", daemon=True)
     thread.start()
-    ok = False
+    return thread
+
+
+def _next_reads(reads: queue.SimpleQueue[Any]) -> list[Any] | None:
+    """Everything queued by the reader (waiting up to 20 ms for the first item; None: nothing came)."""
     try:
-        while not stop.is_set():
-            if duration_s is not None and time.perf_counter() - t0 >= duration_s:
-                run.stop_reason = "duration"
-                break
-            try:
-                items = [reads.get(timeout=0.02)]
-            except queue.Empty:
-                continue
-            while True:
-                try:
-                    items.append(reads.get_nowait())
-                except queue.Empty:
-                    break
-            gone = [i for i in items if isinstance(i, BaseException)]
-            items = [i for i in items if not isinstance(i, BaseException)]
-            c_batch = time.thread_time()
-            block = source.decode_many(items)[0] if items else Block.empty()
-            run.frames += len(block)
-            poses = pipe.blocks(block, hold_last=False)
-            writer.write(poses)
-            run.batch_cpu_s.append(time.thread_time() - c_batch)
-            if poses:
-                now = time.time()
-                run.latency_s.extend(now - p.t_s for p in poses)
-                _count(run, poses)
-                if on_poses is not None:
-                    on_poses(poses)
-            if gone:
-                raise RuntimeFailure(f"{channel or interface}: bus lost: {gone[0]}")
-        else:
-            run.stop_reason = "signal"
-        ok = True
-    finally:
-        halt.set()
-        thread.join(timeout=2)
-        source.close()
-        writer.close(keep=True)
-    run.wall_s, run.cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    run.tracker = dict(pipe.tracker.counts)
-    if not ok:
-        log.info("track: stopped by an error after %d lines", run.poses)
-    return run
+        items = [reads.get(timeout=0.02)]
+    except queue.Empty:
+        return None
+    while True:
+        try:
+            items.append(reads.get_nowait())
+        except queue.Empty:
+            return items
+
+
+def _handle_reads(items: list[Any], source: Any, pipe: Pipeline, writer: PoseWriter, run: TrackRun,
+                  on_poses: Callable[[list[Pose]], None] | None, bus_name: str) -> None:
+    """Track one batch of reads at once: decode, track, write and flush the lines, count their
+    latency and CPU; RuntimeFailure once the batch is handled if the reader lost the bus."""
+    gone = [i for i in items if isinstance(i, BaseException)]
+    items = [i for i in items if not isinstance(i, BaseException)]
+    c_batch = time.thread_time()
+    block = source.decode_many(items)[0] if items else Block.empty()
+    run.frames += len(block)
+    poses = pipe.blocks(block, hold_last=False)
+    writer.write(poses)
+    run.batch_cpu_s.append(time.thread_time() - c_batch)
+    if poses:
+        now = time.time()
+        run.latency_s.extend(now - p.t_s for p in poses)
+        _count(run, poses)
+        if on_poses is not None:
+            on_poses(poses)
+    if gone:
+        raise RuntimeFailure(f"{bus_name}: bus lost: {gone[0]}")
 
 
 def check_inputs(rig: Rig, calib: Result, rig_name: str, calib_name: str) -> None:
