@@ -169,12 +169,32 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     layout = Layout(problem)
     st = layout.initial_state()
     used = [b.used.copy() for b in layout.blocks]
+    initial_cost = _evaluate(layout, st, used, jac=False).cost
+    rr = _rejection_rounds(layout, st, used, options)
+    assert initial_cost is not None
+    return _solution(layout, rr, used, options, float(initial_cost), t0)
+
+
+@dataclass
+class _Rounds:
+    """The outcome of the LM runs with outlier rejection: the last run, its state, the outliers
+    (per block (M,) bool), the rejection rounds counted and the LM iterations of all runs."""
+    res: LMResult
+    st: State
+    outlier: list[np.ndarray]
+    rounds: int
+    iterations: int
+
+
+def _rejection_rounds(layout: Layout, st: State, used: list[np.ndarray], options: SolveOptions) -> _Rounds:
+    """LM, then (with rejection on) outlier rounds until the outliers repeat or
+    ``max_outlier_rounds``; each round restarts from the previous solution."""
+    problem = layout.problem
     outlier = [np.zeros_like(u) for u in used]
     total_it = 0
     rounds = 0
     res: LMResult | None = None
     user_loss = problem.loss
-    initial_cost = _evaluate(layout, st, used, jac=False).cost
     # with rejection on, a linear problem is first solved under the Cauchy loss (same scale) so
     # that gross outliers neither drag the fit nor inflate the robust scale; that round's outliers
     # start the rejection rounds, which (like the final solve) use the problem's own loss
@@ -210,10 +230,13 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
         rounds += 1
         log.info("outlier round %d: %d outliers", rounds, sum(int(o.sum()) for o in new_out))
         outlier = new_out
-    assert res is not None and initial_cost is not None
-    ev = res.ev
-    active = [u & ~o for u, o in zip(used, outlier, strict=True)]
-    layout.write_back(st)
+    assert res is not None
+    return _Rounds(res, st, outlier, rounds, total_it)
+
+
+def _pixel_residuals(problem: Problem, ev: Evaluation) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per block the residuals in pixels (whitened residuals times the point sigma; 0 where the
+    sigma is not a positive number) and the mask of points with a valid projection."""
     residuals = []
     valid = []
     for b, e in enumerate(ev.blocks):
@@ -221,6 +244,19 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
         r = e.r * np.where(np.isfinite(sig) & (sig > 0), sig, 0.0)[:, None]
         residuals.append(r)
         valid.append(e.valid.copy())
+    return residuals, valid
+
+
+def _solution(layout: Layout, rr: _Rounds, used: list[np.ndarray], options: SolveOptions,
+              initial_cost: float, t0: float) -> Solution:
+    """The Solution of the final LM run: the solved values written back into the problem,
+    residuals, covariance and observability (when asked for), outliers and counts."""
+    problem = layout.problem
+    res, st, outlier = rr.res, rr.st, rr.outlier
+    ev = res.ev
+    active = [u & ~o for u, o in zip(used, outlier, strict=True)]
+    layout.write_back(st)
+    residuals, valid = _pixel_residuals(problem, ev)
     cov = covariance_and_observability(layout, ev, active, options) if options.compute_covariance \
         else None
     seconds = time.perf_counter() - t0
@@ -230,11 +266,11 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     n_free = F + layout.n_board
     sol = Solution(
         problem=problem, success=res.success, status=res.status, message=res.message,
-        iterations=total_it, initial_cost=float(initial_cost), final_cost=float(ev.cost),
+        iterations=rr.iterations, initial_cost=initial_cost, final_cost=float(ev.cost),
         seconds=seconds, residuals=residuals, valid=valid, outlier=outlier,
         sigma2=cov.sigma2 if cov else float("nan"), param_names=names,
         covariance=cov.covariance if cov else np.full((F, F), np.nan),
-        weak_directions=cov.weak if cov else [], outlier_rounds=rounds,
+        weak_directions=cov.weak if cov else [], outlier_rounds=rr.rounds,
         n_residuals=m_res, n_free=n_free,
         n_outliers=int(sum(int(o.sum()) for o in outlier)),
         outliers_per_camera=per_camera(problem, outlier),
@@ -243,7 +279,7 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
                "at_bound": _at_bound(layout, st),
                "unobservable": cov.unobservable if cov else []},
     )
-    log.info("solve: %s after %d iterations, cost %.6g -> %.6g, %.3f s", res.status, total_it,
+    log.info("solve: %s after %d iterations, cost %.6g -> %.6g, %.3f s", res.status, rr.iterations,
              initial_cost, ev.cost, seconds)
     return sol
 
