@@ -65,13 +65,15 @@ def opencv_stereo() -> tuple[float, list[np.ndarray], np.ndarray]:
 
 @pytest.mark.slow
 def test_stereo_matches_opencv(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import os
+    import shutil
 
     from pixart_cli.solve.stage import run
     from pixart_cli.solver import SolveOptions
 
-    # a relative images.prefix resolves against the job folder (tmp_path), not the working directory
-    job = stereo_job(os.path.relpath(DATA, tmp_path))
+    # a relative images.prefix resolves against the job folder (tmp_path), not the working directory;
+    # paths in a job stay inside its folder, so the images are copied beside it
+    shutil.copytree(DATA, tmp_path / "images")
+    job = stereo_job("images")
     deep = tmp_path / "a" / "b" / "c" / "d" / "e" / "f"
     deep.mkdir(parents=True)
     monkeypatch.chdir(deep)   # from here the relative prefix points nowhere: only the job folder works
