@@ -8,7 +8,6 @@ of those spreads around 1 (wider on the high side for the fast one, whose points
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -60,29 +59,9 @@ def test_intrinsic_sigmas_honest_large_ensemble(tmp_path: Path) -> None:
     fv, u0, v0, alpha*beta): RMS of error / sigma in [0.92, 1.2] (measured 1.063 over 478: the sigmas
     are ~6 % optimistic) -- every sigma made 20 % too large gives 1.063 / 1.2 = 0.886 and leaves the
     band, as does every sigma 20 % too small (1.33)."""
-    from pixart_cli.job.stage import build
-    from pixart_cli.solve.stage import run
-    from tests.test_solve_synthetic import TRUE_INTRINSICS, lab_rig, make_sets, true_poses
+    from tests.test_solve_synthetic import intrinsic_z_scores
 
-    z: list[float] = []
-    for seed in range(100, 124):
-        rig = lab_rig()
-        sets, _ = make_sets(rig, true_poses(rig, seed), presses=100, tilted=0.6, seed=seed)
-        job, files = build(rig, sets)
-        d = tmp_path / f"s{seed}"
-        d.mkdir()
-        for name, content in files.items():
-            (d / name).write_text(json.dumps(content))
-        res = run(job, d)
-        for c in res.cameras:
-            for j in (2, 3, 4, 5):
-                s = c.sigma[j]
-                assert s is not None
-                z.append((c.values[j] - TRUE_INTRINSICS[j]) / s)
-        for comb in res.extra["determined_combinations"]:
-            if comb["name"] == "alpha*beta" and comb["sigma"]:
-                z.append((comb["value"] - TRUE_INTRINSICS[0] * TRUE_INTRINSICS[1]) / comb["sigma"])
-    za = np.asarray(z)
+    za = intrinsic_z_scores(tmp_path, range(100, 124))
     rms = float(np.sqrt(np.mean(za**2)))
     print(f"intrinsic z ensemble: n={len(za)} rms={rms:.3f}")
     assert len(za) >= 400

@@ -249,16 +249,14 @@ def test_cross_validate(tmp_path: Path) -> None:
     assert 0.2 < cv["position_ratio"] < 3 and 0.2 < cv["projection_ratio"] < 3
 
 
-@pytest.mark.slow
-def test_uncertainty_is_honest(tmp_path: Path) -> None:
-    """Pooled over 4 cameras x (fu, fv, u0, v0, alpha*beta) x 6 seeds (120 errors), the RMS of
-    error / reported sigma lies in [0.75, 1.33] and >= 95 % of the errors are within 3 sigma
-    (the issue's acceptance band; measured 1.08 and 99 % for these seeds)."""
+def intrinsic_z_scores(tmp_path: Path, seeds: Any) -> np.ndarray:
+    """(error / reported sigma) of fu, fv, u0, v0 and the determined alpha*beta of every camera,
+    one lab night of 100 presses (60 % tilted) per seed, solved by the stage with its defaults."""
     from pixart_cli.job.stage import build
     from pixart_cli.solve.stage import run
 
     z: list[float] = []
-    for seed in range(20, 26):
+    for seed in seeds:
         rig = lab_rig()
         sets, _ = make_sets(rig, true_poses(rig, seed), presses=100, tilted=0.6, seed=seed)
         job, files = build(rig, sets)
@@ -275,7 +273,15 @@ def test_uncertainty_is_honest(tmp_path: Path) -> None:
         for comb in res.extra["determined_combinations"]:
             if comb["name"] == "alpha*beta" and comb["sigma"]:
                 z.append((comb["value"] - TRUE_INTRINSICS[0] * TRUE_INTRINSICS[1]) / comb["sigma"])
-    za = np.asarray(z)
+    return np.asarray(z)
+
+
+@pytest.mark.slow
+def test_uncertainty_is_honest(tmp_path: Path) -> None:
+    """Pooled over 4 cameras x (fu, fv, u0, v0, alpha*beta) x 6 seeds (120 errors), the RMS of
+    error / reported sigma lies in [0.75, 1.33] and >= 95 % of the errors are within 3 sigma
+    (the issue's acceptance band; measured 1.08 and 99 % for these seeds)."""
+    za = intrinsic_z_scores(tmp_path, range(20, 26))
     assert len(za) >= 96
     assert 0.75 < float(np.sqrt(np.mean(za ** 2))) < 1.33
     assert float(np.mean(np.abs(za) < 3)) >= 0.95
