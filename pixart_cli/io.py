@@ -18,6 +18,7 @@ import logging
 import os
 import sys
 import tempfile
+import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any, NamedTuple, TypeVar
@@ -55,7 +56,7 @@ def read_bytes(path: str | os.PathLike[str]) -> bytes:
     if raw[:2] == b"\x1f\x8b":
         try:
             return gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
+        except (OSError, EOFError, zlib.error) as exc:
             raise InvalidInput(f"{name}: broken gzip data: {exc}") from None
     return raw
 
@@ -328,12 +329,21 @@ def _open_file(path: str | os.PathLike[str], binary: bool) -> IO[Any]:
 
 
 @contextlib.contextmanager
+def _gzip_errors(path: str | os.PathLike[str]) -> Iterator[None]:
+    """A gzip stream that is truncated or corrupt, found while it is read -> InvalidInput naming the file."""
+    try:
+        yield
+    except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        raise InvalidInput(f"{display_name(path)}: broken gzip data: {exc}") from None
+
+
+@contextlib.contextmanager
 def open_text(path: str | os.PathLike[str]) -> Iterator[IO[str]]:
     """Open a text file for reading (``-`` = stdin, ``.gz`` by magic bytes)."""
     if str(path) == STDIO:
         yield sys.stdin
         return
-    with _open_file(path, binary=False) as fh:
+    with _open_file(path, binary=False) as fh, _gzip_errors(path):
         yield fh
 
 
@@ -343,7 +353,7 @@ def open_binary(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     if str(path) == STDIO:
         yield sys.stdin.buffer
         return
-    with _open_file(path, binary=True) as fh:
+    with _open_file(path, binary=True) as fh, _gzip_errors(path):
         yield fh
 
 
