@@ -78,3 +78,66 @@ def test_broken_gzip_json_is_invalid_input(tmp_path: Path, broken) -> None:  # t
     bad = broken(src, tmp_path / "blinks.json.gz", keep=300) if broken is _gz_truncated else broken(src, tmp_path / "blinks.json.gz")
     res = _invoke(["merge", bad, "--rig", SAMPLES / "rig.json", "-o", tmp_path / "sets.json"])
     _one_line_error(res, 3, "blinks.json.gz")
+
+
+# 2. a torn last line of history.jsonl ---------------------------------------------------------
+
+def _history_line(day: int):  # type: ignore[no-untyped-def]
+    from pixart_cli.models.nightly import HistoryLine
+    return HistoryLine(schema_version="pixart.nightly-history/1", date=f"2026-01-{day:02d}T03:00:00+00:00",
+                       verdict="accepted", exit_code=0, run_dir=f"runs/night{day}", rms_px=0.2)
+
+
+def test_torn_history_line_does_not_poison_later_nights(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from pixart_cli.nightly import store
+    path = tmp_path / store.HISTORY
+    store.append_history(path, _history_line(1))
+    store.append_history(path, _history_line(2))
+    whole = path.read_bytes()
+    path.write_bytes(whole[:-25])              # night 2's writer killed mid-line
+    assert [h.run_dir for h in store.read_history(path)] == ["runs/night1"]
+    store.append_history(path, _history_line(3))
+    store.append_history(path, _history_line(4))
+    assert [h.run_dir for h in store.read_history(path)] == ["runs/night1", "runs/night3", "runs/night4"]
+    assert any("torn last line" in r.getMessage() for r in caplog.records)
+
+
+def test_whole_history_line_without_newline_is_kept(tmp_path: Path) -> None:
+    from pixart_cli.nightly import store
+    path = tmp_path / store.HISTORY
+    store.append_history(path, _history_line(1))
+    path.write_bytes(path.read_bytes().rstrip(b"\n"))   # e.g. edited by hand
+    store.append_history(path, _history_line(2))
+    assert [h.run_dir for h in store.read_history(path)] == ["runs/night1", "runs/night2"]
+
+
+# 3. absurd numbers: a lock file's pid ------------------------------------------------------------
+
+HOLDER = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.pwrite(fd, sys.argv[2].encode(), 0)
+print("locked", flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("content", ['{"pid": "abc", "host": "h", "started_unix": "soon"}',
+                                     '{"pid": 1e400, "started_unix": [1]}',
+                                     '{"pid": 99999999999999999999999999, "started_unix": 1e308}'])
+def test_lock_with_non_numeric_pid_is_a_clear_refusal(tmp_path: Path, content: str) -> None:
+    import subprocess
+    import sys
+
+    from pixart_cli.errors import RuntimeFailure
+    from pixart_cli.nightly.store import NightlyLock
+    path = tmp_path / "nightly.lock"
+    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(path), content], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
+        with pytest.raises(RuntimeFailure, match="another nightly run holds the lock"):
+            NightlyLock(path, stale_after_s=3600).acquire()
+    finally:
+        proc.kill()
+        proc.wait()

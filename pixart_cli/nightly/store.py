@@ -14,6 +14,7 @@ import contextlib
 import datetime as dt
 import fcntl
 import logging
+import math
 import os
 import socket
 import time
@@ -51,6 +52,17 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _number(value: Any) -> float | None:
+    """A lock file's number, None when it is not a finite number (a hand-edited or damaged lock)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        return None
+    try:
+        number = float(value)
+    except (ValueError, OverflowError):
+        return None
+    return number if math.isfinite(number) and abs(number) < 2 ** 62 else None
+
+
 class NightlyLock:
     """An exclusive ``fcntl.flock`` on ``path`` whose content names the holder (pid, host, time).
 
@@ -79,8 +91,9 @@ class NightlyLock:
     def _stale(self, info: dict[str, Any] | None) -> str | None:
         if info is None:
             return None
-        age = time.time() - float(info.get("started_unix", time.time()))
-        pid = int(info.get("pid", 0) or 0)
+        started = _number(info.get("started_unix"))
+        age = 0.0 if started is None else time.time() - started
+        pid = int(_number(info.get("pid")) or 0)
         if info.get("host") == socket.gethostname() and pid > 0 and not _pid_alive(pid):
             return f"its pid {pid} is dead"
         if age > self.stale_after_s:
@@ -171,14 +184,39 @@ def append_history(path: Path, line: HistoryLine) -> None:
     """Append one JSON line and flush + fsync it (the caller holds the lock)."""
     data = orjson.dumps(line.model_dump(mode="json")) + b"\n"
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
         try:
+            data = _mend_torn_tail(fd, path) + data
             os.write(fd, data)
             os.fsync(fd)
         finally:
             os.close(fd)
     except OSError as exc:
         raise RuntimeFailure(f"{path}: cannot append: {exc.strerror or exc}") from None
+
+
+def _mend_torn_tail(fd: int, path: Path) -> bytes:
+    """Before an append: a last line cut short by a killed or disk-full writer (no newline, not
+    valid JSON) is cut off with a warning, so that the new line does not join it into a damaged
+    line in the middle that every later read refuses. Returns the bytes to write first (a newline
+    when the last line is whole but lacks its newline)."""
+    size = os.fstat(fd).st_size
+    if size == 0 or os.pread(fd, 1, size - 1) == b"\n":
+        return b""
+    start = max(0, size - (1 << 20))
+    tail = os.pread(fd, size - start, start)
+    cut = tail.rfind(b"\n")
+    fragment = tail[cut + 1:]
+    try:
+        orjson.loads(fragment)
+    except orjson.JSONDecodeError:
+        if cut < 0 and start > 0:      # a last "line" of more than 1 MiB: leave it to the reader
+            return b"\n"
+        log.warning("%s: torn last line (%d bytes, no newline) removed before appending", path,
+                    len(fragment))
+        os.ftruncate(fd, start + cut + 1)
+        return b""
+    return b"\n"
 
 
 def read_history(path: Path) -> list[HistoryLine]:
