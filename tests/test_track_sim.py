@@ -200,55 +200,83 @@ def test_stdout_output_and_same_lines(tmp_path: Path) -> None:
     assert [TrackPose.model_validate(d) for d in _stdout_lines(res)] == lines
 
 
-def aligned_calib(result: Result, truth: Truth) -> Result:
-    """The pipeline's calibration moved onto the truth's frame by the rigid motion that best maps
-    its cameras onto the true ones (its own frame is anchored only by the rig's 0.1 m priors)."""
-    from pixart_cli.geometry import rigid_fit
+def floor_aligned(truth: Truth, lines: list[TrackPose]) -> list[TrackPose]:
+    """The pose lines moved by the x, y, yaw motion that best maps their positions onto the true
+    ones (pooled over every line, as issue 14 aligns localisation errors, tests/test_locsigma_honest.py):
+    a floor session fixes the calibration frame's z, roll and pitch, never its x, y and yaw."""
+    paths = {r.name: np.asarray(r.trajectory) for r in truth.robots or []}
+    t = np.array([ln.t_s for ln in lines]) - LATENCY_S
+    A = np.array([[ln.x_m, ln.y_m] for ln in lines])
+    B = np.array([[np.interp(ti, paths[ln.robot][:, 0], paths[ln.robot][:, 1]),
+                   np.interp(ti, paths[ln.robot][:, 0], paths[ln.robot][:, 2])] for ti, ln in zip(t, lines, strict=True)])
+    ca, cb = A.mean(0), B.mean(0)
+    a, b = A - ca, B - cb
+    th = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    xy = a @ R.T + cb
+    return [ln.model_copy(update={"x_m": float(p[0]), "y_m": float(p[1]), "theta_rad": ln.theta_rad + th})
+            for ln, p in zip(lines, xy, strict=True)]
 
-    Ta = np.array([c.T_ref_cam for c in result.cameras], dtype=float)
-    tc = {c.name: np.asarray(c.T_ref_cam, dtype=float) for c in truth.cameras}
-    Tb = np.array([tc[c.name] for c in result.cameras])
-    G = rigid_fit(Ta[:, :3, 3], Ta[:, :3, :3], Tb[:, :3, 3], Tb[:, :3, :3], 1.0)
-    cams = [c.model_copy(update={"T_ref_cam": (G @ T).tolist()}) for c, T in zip(result.cameras, Ta, strict=True)]
-    return result.model_copy(update={"cameras": cams})
+
+def lab_calibration(tmp_path: Path, preset: str, seed: int, floor_presses: int = 120,
+                    hand_presses: int = 60) -> Path:
+    """The lab's recipe (docs/plan.md): a floor session (the board flat on the robot, filtered
+    ``--mount floor``: 3-DoF presses at the board height, which fix the frame's z, roll and pitch)
+    plus a hand session of tilted presses (they separate focal length from camera height),
+    merged, job, solve. The same seed gives the driving run's cameras. Returns result.json."""
+    night = tmp_path / "night"
+    for session, n, tilted in (("floor", floor_presses, "0"), ("hand", hand_presses, "1")):
+        run_cli(["simulate", "--preset", preset, "--out", night / session, "--presses", str(n),
+                 "--tilted-fraction", tilted, "--seed", str(seed)])
+        run_cli(["capture", "--rig", night / "floor" / "rig.json", "--from-log", night / session / "capture.log",
+                 "-o", tmp_path / f"raw_{session}.json"])
+    rig = night / "floor" / "rig.json"
+    run_cli(["filter", "--rig", rig, tmp_path / "raw_floor.json", "--mount", "floor", "-o", tmp_path / "b_floor.json"])
+    run_cli(["filter", "--rig", rig, tmp_path / "raw_hand.json", "-o", tmp_path / "b_hand.json"])
+    run_cli(["merge", "--rig", rig, tmp_path / "b_floor.json", tmp_path / "b_hand.json", "-o", tmp_path / "sets.json"])
+    run_cli(["job", "--rig", rig, tmp_path / "sets.json", "-o", tmp_path / "job.json"])
+    run_cli(["solve", tmp_path / "job.json", "-o", tmp_path / "result.json"])
+    return tmp_path / "result.json"
+
+
+def track_with_lab_calibration(tmp_path: Path, preset: str, robots: int, duration_s: float,
+                               seed: int) -> tuple[Truth, Rig, list[TrackPose], Result]:
+    result = lab_calibration(tmp_path, preset, seed)
+    sim = tmp_path / "sim"
+    run_cli(["simulate", "--preset", preset, "--out", sim, "--presses", "0", "--robots", str(robots),
+             "--duration-s", str(duration_s), "--seed", str(seed)])
+    truth = io.read_model(sim / "truth.json", Truth)
+    assert truth.cameras == io.read_model(tmp_path / "night" / "floor" / "truth.json", Truth).cameras
+    run_cli(["track", "--rig", sim / "rig.json", "--calib", result, "--from-log", sim / "capture.log",
+             "-o", tmp_path / "tracks.jsonl"])
+    lines = floor_aligned(truth, read_lines(tmp_path / "tracks.jsonl"))
+    return truth, io.read_model(sim / "rig.json", Rig), lines, io.read_model(result, Result)
 
 
 @pytest.mark.slow
-def test_with_the_pipelines_own_calibration(tmp_path: Path) -> None:
-    """A calibration night and a driving run of one rig (same seed): the night through capture ->
-    filter -> merge -> job -> solve, the run tracked with that result (aligned onto the truth's
-    frame to score it). The calibration's own error (mm at the floor) adds to the noise.
-    Measured (seed 3, 100 presses): position p95 ~20-23 mm, heading p95 0.6-4 deg (two cameras that
-    disagree by ~20 mm bend the heading), coverage 100 %, no swap."""
-    night, seed = tmp_path / "night", 3
-    run_cli(["simulate", "--preset", "ceiling4", "--out", night, "--presses", "100", "--seed", str(seed)])
-    run_cli(["capture", "--rig", night / "rig.json", "--from-log", night / "capture.log", "-o", tmp_path / "raw.json"])
-    run_cli(["filter", "--rig", night / "rig.json", tmp_path / "raw.json", "-o", tmp_path / "blinks.json"])
-    run_cli(["merge", "--rig", night / "rig.json", tmp_path / "blinks.json", "-o", tmp_path / "sets.json"])
-    run_cli(["job", "--rig", night / "rig.json", tmp_path / "sets.json", "-o", tmp_path / "job.json"])
-    run_cli(["solve", tmp_path / "job.json", "-o", tmp_path / "result.json"])
-    sim = tmp_path / "sim"
-    run_cli(["simulate", "--preset", "ceiling4", "--out", sim, "--presses", "0", "--robots", "2",
-             "--duration-s", "30", "--seed", str(seed)])
-    truth = io.read_model(sim / "truth.json", Truth)
-    assert truth.cameras == io.read_model(night / "truth.json", Truth).cameras
-    calib = aligned_calib(io.read_model(tmp_path / "result.json", Result), truth)
-    io.write_model(tmp_path / "calib.json", calib)
-    run_cli(["track", "--rig", sim / "rig.json", "--calib", tmp_path / "calib.json",
-             "--from-log", sim / "capture.log", "-o", tmp_path / "tracks.jsonl"])
-    scores = score(truth, io.read_model(sim / "rig.json", Rig), read_lines(tmp_path / "tracks.jsonl"))
-    print({k: v.__dict__ for k, v in scores.items()})
-    # the calibration's own floor uncertainty: its relative rotation sigma times the range (~2.2 m)
-    # plus its position sigma; 0.1-0.4 deg of rotation error is 4-15 mm at the floor, more than the
-    # tracker's noise. The issue's 10 mm / 3 mm goals need a better calibration than 100 presses
-    # give (docs/track.md); here: no swap, the coverage goal, and errors within the calibration's
-    # own 2.5 sigma
-    floor = max(float(np.hypot(np.hypot(*c.relative_position_sigma_m[:2]),
-                               2.2 * np.hypot(*c.relative_rotation_sigma_rad[:2])))
-                for c in calib.cameras if c.relative_position_sigma_m and c.relative_rotation_sigma_rad)
-    for name, s in scores.items():
-        assert s.swaps == 0 and s.coverage >= 0.99, (name, s)
-        assert s.pos_p95_1cam_mm <= 2.5 * 1000 * floor, (name, s, floor)
+@pytest.mark.parametrize(("preset", "seed"), [("ceiling4", 3), ("ceiling16", 2)])
+def test_with_the_pipelines_own_calibration(tmp_path: Path, preset: str, seed: int) -> None:
+    """A calibration night made the lab's way (lab_calibration: 120 floor presses ``--mount floor``
+    + 60 hand presses) and a driving run of one rig (same seed, 3 robots, 30 s), tracked with that
+    result; the poses are aligned onto the truth in x, y and yaw only (floor_aligned), the three
+    degrees of freedom a floor session leaves free. Then the issue's goals hold as with the true
+    cameras: the robots drive at the floor session's board height (0.45 m), where the calibration
+    is constrained directly, so its relative camera sigmas (9-94 mm, mostly the focal/height trade-off
+    along the optical axis) barely reach the floor position.
+    Measured: ceiling4 seed 3 p95 1.1-1.3 mm (one camera), 0.9-1.0 mm (two), heading 0.6-0.75 deg;
+    ceiling16 seed 2: 1.2-1.4 mm, 0.9-1.0 mm, 0.5-0.6 deg; no swap, coverage >= 99.6 %.
+    Before (a free 100-press session, its cameras fitted 6-DoF onto the true ones): 20-23 mm, 0.6-4 deg;
+    the same free calibration with this x, y, yaw alignment of the poses: 1.8-3.4 mm (two cameras
+    2.5-3.4 mm), heading up to 5 deg: the frame's vertical, which only a floor session fixes."""
+    truth, rig, lines, _ = track_with_lab_calibration(tmp_path, preset, 3, 30.0, seed)
+    scores = score(truth, rig, lines)
+    worst = {k: max((getattr(s, k) or 0.0) for s in scores.values())
+             for k in ("pos_p95_1cam_mm", "pos_p95_2cam_mm", "heading_p95_lit_deg")}
+    print(f"FIGURE track_labcal_{preset}: p95 {worst['pos_p95_1cam_mm']:.1f} mm one camera, "
+          f"{worst['pos_p95_2cam_mm']:.1f} mm two, heading {worst['heading_p95_lit_deg']:.2f} deg, "
+          f"swaps {sum(s.swaps for s in scores.values())}, "
+          f"coverage {100 * min(s.coverage for s in scores.values()):.1f} %")
+    _check(scores)
 
 
 def main(argv: list[str]) -> int:
