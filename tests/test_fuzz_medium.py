@@ -141,3 +141,37 @@ def test_lock_with_non_numeric_pid_is_a_clear_refusal(tmp_path: Path, content: s
     finally:
         proc.kill()
         proc.wait()
+
+
+# 3. absurd numbers: a 400-digit candump timestamp, a 1e308 pixel --------------------------------
+
+def _candump_with_time(tmp_path: Path, digits: str) -> Path:
+    lines = gzip.decompress((SAMPLES / "capture.log.gz").read_bytes()).splitlines(keepends=True)[:400]
+    rest = lines[5].split(b")", 1)[1]
+    lines[5] = b"(" + digits.encode() + b")" + rest
+    path = tmp_path / "huge.log"
+    path.write_bytes(b"".join(lines))
+    return path
+
+
+def test_candump_400_digit_timestamp_is_a_malformed_line(tmp_path: Path) -> None:
+    log = _candump_with_time(tmp_path, "9" * 400 + ".000001")
+    args = ["capture", "--from-log", log, "--rig", SAMPLES / "rig.json", "-o", tmp_path / "raw.json"]
+    res = _invoke(args)
+    assert res.exit_code == 0, res.output
+    assert "internal error" not in res.output and "malformed 1" in res.output, res.output
+    _one_line_error(_invoke([*args, "--strict"]), 3, "huge.log", "line 6", "timestamp")
+
+
+@pytest.mark.parametrize("value", [1e308, -1e308, 10 ** 400, 2e6])
+def test_huge_pixel_in_job_data_is_invalid_input(tmp_path: Path, value: float) -> None:
+    import json
+    for p in OUT.glob("job*.json"):
+        shutil.copy(p, tmp_path / p.name)
+    data = json.loads((tmp_path / "job_data.json").read_text())
+    data[1][0]["points"][0][0] = value
+    (tmp_path / "job_data.json").write_text(json.dumps(data))
+    res = _invoke(["solve", tmp_path / "job.json", "-o", tmp_path / "result.json"])
+    where = "line 1" if value == 10 ** 400 else "[1][0].points[0]"   # that one is not a double
+    _one_line_error(res, 3, "job_data.json", where)
+    assert not (tmp_path / "result.json").exists()

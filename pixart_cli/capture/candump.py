@@ -14,6 +14,7 @@ so they equal ``float(text)`` (what python-can's reader returns) exactly.
 from __future__ import annotations
 
 import logging
+import math
 import re
 from collections.abc import Iterator
 from typing import IO
@@ -63,6 +64,8 @@ def parse_line(text: str, lineno: int) -> tuple[float, int, bytes] | Event | Non
     if m is None:
         return Event(lineno, "malformed", f"not a candump -L line: {s[:60]!r}")
     t_s, _, id_text, rest = float(m.group(1)), m.group(2), m.group(3), m.group(4)
+    if not math.isfinite(t_s):
+        return Event(lineno, "malformed", f"timestamp of {len(m.group(1))} characters is not a finite time")
     if len(id_text) not in (3, 8):
         return Event(lineno, "malformed", f"CAN id {id_text!r} is neither 3 nor 8 hex digits")
     can_id = int(id_text, 16)

@@ -26,6 +26,11 @@ KNOWN_BLOCKS = ("images", "ir_data", "pixart_ir_data", "transformation_prior")
 UNSUPPORTED_BLOCKS = ("odometry",)
 
 
+MAX_PIXEL = 1e6
+"""The largest |u|, |v| or stderr a data file may hold, px (any sensor is far smaller; beyond
+this the solver's squares overflow)."""
+
+
 def _sigma3(value: float | list[float] | None) -> np.ndarray | None:
     if value is None:
         return None
@@ -319,8 +324,11 @@ def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict
                 if (not isinstance(p, list) or len(p) != 2
                         or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
                     raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
+                if not all(abs(x) <= MAX_PIXEL for x in p):   # also NaN, inf and 1e308
+                    raise InvalidInput(f"{loc}.points[{k}]: pixel {p} is not a finite image position "
+                                       f"(|u|, |v| <= {MAX_PIXEL:.0e} px)")
                 s = stderr[k] if stderr is not None else None
-                if s is not None and not (isinstance(s, int | float) and s >= 0):
+                if s is not None and not (isinstance(s, int | float) and 0 <= s <= MAX_PIXEL):
                     raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
                 s = s or None   # 0: unknown (jobs written for visgeom have no null)
                 fr.append(f)
