@@ -175,3 +175,38 @@ def test_huge_pixel_in_job_data_is_invalid_input(tmp_path: Path, value: float) -
     where = "line 1" if value == 10 ** 400 else "[1][0].points[0]"   # that one is not a double
     _one_line_error(res, 3, "job_data.json", where)
     assert not (tmp_path / "result.json").exists()
+
+
+# 4. directory inputs: exit 3 and one line, not click's usage block -----------------------------
+
+def _dir_cases(d: Path, raw: Path) -> list[list[object]]:
+    rig, res, sets, blinks = SAMPLES / "rig.json", OUT / "result.json", OUT / "sets.json", OUT / "blinks.json"
+    o = d / "out.json"
+    return [
+        ["capture", "--from-log", d, "--rig", rig, "-o", o],
+        ["capture", "--from-log", SAMPLES / "capture.log.gz", "--rig", d, "-o", o],
+        ["filter", d, "--rig", rig, "-o", o],
+        ["merge", blinks, d, "--rig", rig, "-o", o],
+        ["job", d, "--rig", rig, "-o", o],
+        ["job", sets, "--rig", rig, "--init-from", d, "-o", o],
+        ["solve", d, "-o", o],
+        ["export", d, "-f", "json", "-o", d / "exp"],
+        ["report", d, "-o", d / "r.html"],
+        ["report", res, "--sets", d, "-o", d / "r.html"],
+        ["localize", d, "--calib", res, "-o", o],
+        ["localize", raw, "--calib", d, "-o", o],
+        ["validate", d],
+        ["nightly", "--config", d, "--status"],
+        ["track", "--calib", d, "--from-log", SAMPLES / "capture.log.gz", "--rig", rig, "-o", o],
+        ["plan", "--rig", rig, "--calib", d, "-o", o],
+        ["simulate", "--preset", "ceiling4", "--plan", d, "--out", d / "sim"],
+    ]
+
+
+def test_directory_inputs_are_invalid_input(raw: Path, tmp_path: Path) -> None:
+    d = tmp_path / "adir"
+    d.mkdir()
+    for args in _dir_cases(d, raw):
+        res = _invoke(args)
+        line = _one_line_error(res, 3, str(d), "is a directory")
+        assert line.startswith(f"pixart {args[0]}: error: "), (args, line)

@@ -10,6 +10,7 @@ from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.commands.common import (
     argv,
     finite_float,
+    input_path,
     load_rig,
     output_option,
     rig_option,
@@ -27,7 +28,7 @@ def _interfaces() -> list[str]:
 @click.command("capture")
 @rig_option(required=False)
 @output_option("Capture file to write (JSON Lines; '-' for stdout).")
-@click.option("--from-log", "log_path", type=click.Path(dir_okay=False, allow_dash=True),
+@click.option("--from-log", "log_path", type=input_path(),
               help="Replay a CAN log: candump -L (.log, fast path) or any python-can format "
                    "(.asc .blf .csv .trc .db ...), .gz included.")
 @click.option("--format", "fmt", metavar="NAME",

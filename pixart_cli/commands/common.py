@@ -11,9 +11,36 @@ import click
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+class InputPath(click.Path):
+    """An input file's path (``-`` = stdin when ``allow_dash``). A directory or an unreadable file
+    is invalid input (exit 3, one line naming it), not click's usage block (exit 2); a missing one
+    is left to the reader, which names it the same way."""
+
+    def __init__(self, allow_dash: bool = True) -> None:
+        super().__init__(dir_okay=True, allow_dash=allow_dash)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        import os
+
+        from pixart_cli.errors import InvalidInput
+
+        text = os.fsdecode(value) if isinstance(value, bytes | os.PathLike) else str(value)
+        if not (self.allow_dash and text == "-"):
+            if os.path.isdir(text):
+                raise InvalidInput(f"{text}: is a directory, expected a file")
+            if os.path.exists(text) and not os.access(text, os.R_OK):
+                raise InvalidInput(f"{text}: cannot read: permission denied")
+        return super().convert(value, param, ctx)
+
+
+def input_path(allow_dash: bool = True) -> InputPath:
+    """The click type of an input file argument or option (:class:`InputPath`)."""
+    return InputPath(allow_dash=allow_dash)
+
+
 def rig_option(required: bool = True) -> Callable[[F], F]:
     """``--rig RIG``: the rig description file."""
-    return click.option("--rig", "rig_path", type=click.Path(dir_okay=False, allow_dash=True),
+    return click.option("--rig", "rig_path", type=input_path(),
                         required=required, help="Rig description (rig.json).")
 
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import summary
+from pixart_cli.commands.common import input_path, summary
 from pixart_cli.export import FORMATS
 
 
 @click.command("export")
-@click.argument("result_path", metavar="RESULT", type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("result_path", metavar="RESULT", type=input_path())
 @click.option("-f", "--format", "formats", multiple=True, required=True,
               type=click.Choice([*FORMATS, "all"]),
               help="Export format (repeatable; 'all' = every format). "

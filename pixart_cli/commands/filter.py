@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import finite_float, output_option, rig_option, summary, verbosity
+from pixart_cli.commands.common import (
+    finite_float,
+    input_path,
+    output_option,
+    rig_option,
+    summary,
+    verbosity,
+)
 
 _POSITIVE = finite_float(min=0, min_open=True)
 
 
 @click.command("filter")
-@click.argument("capture", type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("capture", type=input_path())
 @rig_option()
 @output_option("Blinks file to write ('-' for stdout).")
 @click.option("--session", default=None, help="Session name (default: the capture file's stem).")

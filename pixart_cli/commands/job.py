@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import load_rig, output_option, rig_option, summary
+from pixart_cli.commands.common import input_path, load_rig, output_option, rig_option, summary
 
 
 @click.command("job")
 @rig_option()
-@click.argument("sets_path", metavar="SETS", type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("sets_path", metavar="SETS", type=input_path())
 @output_option("Job file to write (its data file is written beside it).")
-@click.option("--init-from", "init_from", type=click.Path(dir_okay=False),
+@click.option("--init-from", "init_from", type=input_path(allow_dash=False),
               help="An earlier result.json whose intrinsics and camera poses start the solve.")
 @click.option("--floor", is_flag=True,
               help="Board poses flat on the floor at the rig's board.height_m (3 DoF each).")

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import argv, finite_float, output_option, summary
+from pixart_cli.commands.common import argv, finite_float, input_path, output_option, summary
 
 
 @click.command("localize")
-@click.argument("source", type=click.Path(dir_okay=False, allow_dash=True))
-@click.option("--calib", "calib_path", type=click.Path(dir_okay=False), required=True,
+@click.argument("source", type=input_path())
+@click.option("--calib", "calib_path", type=input_path(allow_dash=False), required=True,
               help="Calibration (result.json).")
 @click.option("--height-m", type=finite_float(-10.0, 10.0), default=0.45, show_default=True,
               help="Height of the plane single-camera LEDs are placed on, m (reference frame z, "

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import finite_float, output_option, rig_option, summary, verbosity
+from pixart_cli.commands.common import (
+    finite_float,
+    input_path,
+    output_option,
+    rig_option,
+    summary,
+    verbosity,
+)
 
 
 @click.command("merge")
-@click.argument("blinks", nargs=-1, required=True, type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("blinks", nargs=-1, required=True, type=input_path())
 @rig_option()
 @output_option("Sets file to write ('-' for stdout).")
 @click.option("--tolerance-s", type=finite_float(min=0, min_open=True), default=None,

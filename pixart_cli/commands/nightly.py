@@ -16,11 +16,11 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import argv, summary, verbosity
+from pixart_cli.commands.common import argv, input_path, summary, verbosity
 
 
 @click.command("nightly")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False), required=True,
+@click.option("--config", "config_path", type=input_path(allow_dash=False), required=True,
               help="Nightly configuration (nightly.json).")
 @click.option("--now", "now_text", default=None, metavar="ISO",
               help="Time to stamp the run with, or to judge --status / --prune against (ISO 8601, "

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import argv, output_option, rig_option, summary, verbosity
+from pixart_cli.commands.common import (
+    argv,
+    input_path,
+    output_option,
+    rig_option,
+    summary,
+    verbosity,
+)
 
 
 def _heights(ctx: click.Context, param: click.Parameter, value: str | None) -> list[float] | None:
@@ -21,7 +28,7 @@ def _heights(ctx: click.Context, param: click.Parameter, value: str | None) -> l
 
 @click.command("plan")
 @rig_option()
-@click.option("--calib", "calib_path", type=click.Path(dir_okay=False),
+@click.option("--calib", "calib_path", type=input_path(allow_dash=False),
               help="Current calibration (result.json): plan from what it already knows [rig priors].")
 @click.option("--heights-m", callback=_heights, default=None,
               help="LED heights the robots carry, m, comma-separated [the rig's board.height_m].")

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import finite_float, output_option, summary
+from pixart_cli.commands.common import finite_float, input_path, output_option, summary
 
 
 @click.command("report")
-@click.argument("result_path", metavar="RESULT", type=click.Path(dir_okay=False, allow_dash=True))
-@click.option("--sets", "sets_path", type=click.Path(dir_okay=False),
+@click.argument("result_path", metavar="RESULT", type=input_path())
+@click.option("--sets", "sets_path", type=input_path(allow_dash=False),
               help="Board observations (sets.json): image coverage when the result has no residuals.")
-@click.option("--localize", "points_path", type=click.Path(dir_okay=False),
+@click.option("--localize", "points_path", type=input_path(allow_dash=False),
               help="Localised points (points.json from pixart localize): cross-camera agreement.")
 @click.option("--board-height", "board_height_m", type=finite_float(-10.0, 10.0), default=None,
               help="Board plane height for the footprints, m, -10..10 (default: the job's, else "

@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import finite_float, load_rig, rig_option, summary
+from pixart_cli.commands.common import finite_float, input_path, load_rig, rig_option, summary
 from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 
 
@@ -49,7 +49,7 @@ from pixart_cli.simulate.options import FORMATS, PRESET_NAMES
 @click.option("--cutoff-deg", type=finite_float(0.0, 90.0, min_open=True), default=30.0,
               show_default=True,
               help="A camera further off the LED axis than this (deg, below 90) does not see the LED.")
-@click.option("--plan", "plan_path", type=click.Path(dir_okay=False),
+@click.option("--plan", "plan_path", type=input_path(allow_dash=False),
               help="Follow a plan.json (pixart plan): its presses' board poses, in order.")
 @click.option("--plan-mount", type=click.Choice(["floor", "free"]), default=None,
               help="Only the plan's presses of this mount (one session per mount).")

@@ -6,14 +6,21 @@ from typing import Any
 
 import click
 
-from pixart_cli.commands.common import argv, finite_float, output_option, summary, verbosity
+from pixart_cli.commands.common import (
+    argv,
+    finite_float,
+    input_path,
+    output_option,
+    summary,
+    verbosity,
+)
 from pixart_cli.solver.losses import LOSSES
 
 INLINE_RESIDUALS = 20000   # more rows than this go to <result stem>_residuals.json beside the result
 
 
 @click.command("solve")
-@click.argument("job_path", metavar="JOB", type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("job_path", metavar="JOB", type=input_path())
 @output_option("Result file to write (written even when rejected).")
 @click.option("--max-rms", "max_rms", type=finite_float(min=0, min_open=True), help="Gate: reject when the overall RMS exceeds PX.")
 @click.option("--min-observations", "min_obs", type=int, default=3, show_default=True,

@@ -7,15 +7,22 @@ from typing import Any
 import click
 
 from pixart_cli.capture import SLCAN_READERS
-from pixart_cli.commands.common import finite_float, load_rig, output_option, rig_option, summary
+from pixart_cli.commands.common import (
+    finite_float,
+    input_path,
+    load_rig,
+    output_option,
+    rig_option,
+    summary,
+)
 
 
 @click.command("track")
 @rig_option(required=True)
-@click.option("--calib", "calib_path", type=click.Path(dir_okay=False, allow_dash=True), required=True,
+@click.option("--calib", "calib_path", type=input_path(), required=True,
               help="Calibration (result.json): poses come out in its reference frame.")
 @output_option("Pose lines to write (JSON Lines, tracks.jsonl; '-' for stdout).")
-@click.option("--from-log", "log_path", type=click.Path(dir_okay=False, allow_dash=True),
+@click.option("--from-log", "log_path", type=input_path(),
               help="Replay a CAN log (candump -L or any python-can format, .gz included).")
 @click.option("--format", "fmt", metavar="NAME", help="Log format instead of detection by suffix.")
 @click.option("--interface", metavar="NAME",

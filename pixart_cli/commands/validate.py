@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from pixart_cli.commands.common import summary
+from pixart_cli.commands.common import input_path, summary
 
 
 @click.command("validate")
-@click.argument("files", nargs=-1, required=True, type=click.Path(allow_dash=True))
+@click.argument("files", nargs=-1, required=True, type=input_path())
 def command(files: tuple[str, ...]) -> None:
     """Check each FILE (rig, capture, blinks, sets, job, result, ...) against its schema.
 
