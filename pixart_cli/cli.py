@@ -7,7 +7,9 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 from __future__ import annotations
 
 import importlib
+import logging
 import traceback
+import warnings
 from typing import Any
 
 import click
@@ -54,7 +56,9 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with warnings.catch_warnings():
+                warnings.showwarning = _log_warning
+                return super().invoke(ctx)
         except PixartError as exc:
             _fail(ctx, str(exc), exc.exit_code)
         except (click.ClickException, click.exceptions.Exit, click.Abort, SystemExit):
@@ -66,6 +70,13 @@ class LazyGroup(click.Group):
                 traceback.print_exc()
             _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
                   EXIT_RUNTIME)
+
+
+def _log_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                 file: Any = None, line: str | None = None) -> None:
+    """Python warnings (numpy's RuntimeWarnings on overflowing input) go to the debug log (-vv),
+    not raw to stderr: what a user must know is said by the stage's own one-line messages."""
+    logging.getLogger("pixart_cli").debug("%s:%d: %s: %s", filename, lineno, category.__name__, message)
 
 
 def _fail(ctx: click.Context, message: str, code: int) -> None:

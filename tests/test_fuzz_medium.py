@@ -210,3 +210,26 @@ def test_directory_inputs_are_invalid_input(raw: Path, tmp_path: Path) -> None:
         res = _invoke(args)
         line = _one_line_error(res, 3, str(d), "is a directory")
         assert line.startswith(f"pixart {args[0]}: error: "), (args, line)
+
+
+# 5. numpy RuntimeWarnings do not leak to stderr ---------------------------------------------------
+
+def test_numpy_runtime_warnings_do_not_reach_stderr(tmp_path: Path) -> None:
+    """A stderr of 1e-300 px overflows the solver's weights (numpy warns); the user sees the
+    stage's own lines only, the warnings only in the -vv debug log. A subprocess, because pytest
+    records warnings itself."""
+    import json
+    import subprocess
+    import sys
+    for p in OUT.glob("job*.json"):
+        shutil.copy(p, tmp_path / p.name)
+    data = json.loads((tmp_path / "job_data.json").read_text())
+    data[1][0]["stderr"][0] = 1e-300
+    (tmp_path / "job_data.json").write_text(json.dumps(data))
+    pixart = Path(sys.executable).with_name("pixart")
+    args = [str(pixart), "solve", str(tmp_path / "job.json"), "-o", str(tmp_path / "result.json")]
+    quiet = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert quiet.returncode in (0, 3, 4) and "internal error" not in quiet.stderr, quiet.stderr
+    assert "Warning" not in quiet.stderr and "RuntimeWarning" not in quiet.stdout, quiet.stderr
+    debug = subprocess.run([*args, "-vv"], capture_output=True, text=True, timeout=300)
+    assert "RuntimeWarning" in debug.stderr    # still there for whoever debugs
