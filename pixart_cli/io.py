@@ -40,6 +40,11 @@ def display_name(path: str | os.PathLike[str]) -> str:
     return "<stdin>" if str(path) == STDIO else str(path)
 
 
+def output_name(path: str | os.PathLike[str]) -> str:
+    """How an output path is named in messages (``-`` is stdout)."""
+    return "<stdout>" if str(path) == STDIO else str(path)
+
+
 def read_bytes(path: str | os.PathLike[str]) -> bytes:
     """The bytes of a file (``-`` = stdin; ``.gz`` decompressed). Missing file -> InvalidInput."""
     name = display_name(path)

@@ -233,3 +233,20 @@ def test_numpy_runtime_warnings_do_not_reach_stderr(tmp_path: Path) -> None:
     assert "Warning" not in quiet.stderr and "RuntimeWarning" not in quiet.stdout, quiet.stderr
     debug = subprocess.run([*args, "-vv"], capture_output=True, text=True, timeout=300)
     assert "RuntimeWarning" in debug.stderr    # still there for whoever debugs
+
+
+# 6. `-o -` summaries name stdout -------------------------------------------------------------------
+
+@pytest.mark.parametrize("stage", ["merge", "localize", "dbc", "report"])
+def test_dash_output_summary_says_stdout(raw: Path, stage: str) -> None:
+    args: list[object] = {
+        "merge": ["merge", OUT / "blinks.json", "--rig", SAMPLES / "rig.json"],
+        "localize": ["localize", raw, "--calib", OUT / "result.json"],
+        "dbc": ["dbc", "--rig", SAMPLES / "rig.json"],
+        "report": ["report", OUT / "result.json"],
+    }[stage]
+    res = CliRunner().invoke(cli, [str(a) for a in [*args, "-o", "-"]], catch_exceptions=True)
+    assert res.exit_code == 0, res.output[-2000:]
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith(f"{stage}: ")]
+    assert len(lines) == 1, res.stderr
+    assert "<stdout>" in lines[0] and "<stdin>" not in lines[0], lines[0]

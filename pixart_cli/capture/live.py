@@ -173,7 +173,7 @@ def live(interface: str, channel: str | None, rig: Rig | None, output: str, *,
         writer.close()
     if reason == "bus_error":
         raise RuntimeFailure(f"{channel or interface}: bus lost after {sink.frames} frames: {error}; "
-                             f"what was received is in {io.display_name(output)}")
+                             f"what was received is in {io.output_name(output)}")
     return sink.trailer(reason, reconnects=loop.reconnects)
 
 

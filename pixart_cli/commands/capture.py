@@ -73,7 +73,7 @@ def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | 
         trailer = _live(interface, channel, rig, output, bitrate, duration, max_frames, strict,
                         reconnect, slcan_reader)
         source = f"{interface} {channel or ''}".strip()
-    summary(_summary_line(io.display_name(output), source, trailer))
+    summary(_summary_line(io.output_name(output), source, trailer))
     _check_ids(trailer, rig)
 
 

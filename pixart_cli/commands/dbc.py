@@ -23,4 +23,4 @@ def command(rig_path: str | None, output: str) -> None:
     io.check_writable(output)
     text = dbc.render(rig)
     io.write_text_atomic(output, text)
-    summary(f"dbc: {io.display_name(output)}: DBC with {sum(line.startswith('BO_ ') for line in text.splitlines())} messages")
+    summary(f"dbc: {io.output_name(output)}: DBC with {sum(line.startswith('BO_ ') for line in text.splitlines())} messages")

@@ -81,5 +81,5 @@ def command(capture: str, rig_path: str, output: str, session: str | None, extra
     mount_note = (f", floor session at {blinks.board_height_m:g} m" if blinks.mount == "floor"
                   else "")
     summary(f"filter: {len(blinks.blinks)} blinks from {blinks.frames} frames of "
-            f"{sum(1 for c in blinks.cameras if c.frames)} cameras -> {io.display_name(output)}; "
+            f"{sum(1 for c in blinks.cameras if c.frames)} cameras -> {io.output_name(output)}; "
             f"rejected: {rejected}{mount_note}")

@@ -52,4 +52,4 @@ def command(source: str, calib_path: str, height_m: float, output: str) -> None:
     summary(f"localize: {s['n_points']} LEDs ({s['n_triangulated']} triangulated, {s['n_plane']} on "
             f"the plane z = {height_m} m); camera disagreement median "
             f"{'-' if med is None else f'{med:.1f}'} mm, p95 {'-' if p95 is None else f'{p95:.1f}'} mm "
-            f"-> {output}")
+            f"-> {io.output_name(output)}")

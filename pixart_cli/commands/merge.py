@@ -64,6 +64,6 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
     rej = ", ".join(f"{k} {v}" for k, v in {**s["rejected_presses"],
                                            **s["rejected_observations"]}.items()) or "none"
     summary(f"merge: {s['presses']} presses, {s['complete']} complete + {s['partial']} partial "
-            f"observations from {len(blinks)} file(s) -> {io.display_name(output)}; weakest camera "
+            f"observations from {len(blinks)} file(s) -> {io.output_name(output)}; weakest camera "
             f"{weakest} {cams[weakest]['complete']}+{cams[weakest]['partial']}{pair_note}; "
             f"rejected: {rej}")

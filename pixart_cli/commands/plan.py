@@ -72,5 +72,5 @@ def command(rig_path: str, calib_path: str | None, heights_m: list[float] | None
             click.echo(line, err=True)
     nf = sum(p.mount == "floor" for p in plan.presses)
     summary(f"plan: {len(plan.presses)} presses ({nf} floor, {len(plan.presses) - nf} hand-held) -> "
-            f"{io.display_name(output)}; predicted p95 at {','.join(f'{h:g}' for h in plan.target.heights_m)} m: "
+            f"{io.output_name(output)}; predicted p95 at {','.join(f'{h:g}' for h in plan.target.heights_m)} m: "
             f"{plan.predicted.before_mm:.3g} -> {plan.predicted.after_mm:.3g} mm")

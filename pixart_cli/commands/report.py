@@ -37,4 +37,4 @@ def command(result_path: str, sets_path: str | None, points_path: str | None,
     text = report.render(result, sets, points, board_height_m=board_height_m)
     io.write_text_atomic(output, text)
     summary(f"report: {result.verdict.status}, {len(result.cameras)} cameras, "
-            f"{len(text) // 1024} KiB -> {io.display_name(output)}")
+            f"{len(text) // 1024} KiB -> {io.output_name(output)}")

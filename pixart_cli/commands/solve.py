@@ -79,7 +79,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     v = result.verdict
     head = (f"REJECTED ({v.reason})" if v.status == "rejected"
             else ", ".join(x for x in ("accepted", summary_figures(result)) if x))
-    summary(f"solve: {output}: {head}, {len(result.cameras)} cameras, rms {rms} "
+    summary(f"solve: {io.output_name(output)}: {head}, {len(result.cameras)} cameras, rms {rms} "
             f"(per-point), {result.n_points} points, "
             f"{sum(c.n_outliers for c in result.cameras)} outliers rejected"
             f"{f' (> {outlier_sigma:g} sigma)' if outlier_sigma > 0 else ' (rejection off)'}, "

@@ -74,7 +74,7 @@ def command(rig_path: str, calib_path: str, output: str, log_path: str | None, f
         timing += f", latency p50 {p50:.2f} ms, p99 {p99:.2f} ms (frame arrival to line written)"
         c50, c99 = np.percentile(np.asarray(run.batch_cpu_s) * 1000, [50, 99])
         timing += f"; tracking CPU per read p50 {c50:.2f} ms, p99 {c99:.2f} ms"
-    summary(f"track: {io.display_name(output)}: {run.poses} poses from {source} ({run.frames} frames; "
+    summary(f"track: {io.output_name(output)}: {run.poses} poses from {source} ({run.frames} frames; "
             f"{robots}); {run.tracker.get('tracks_started', 0)} tracks started, "
             f"{run.tracker.get('static_blobs', 0)} static blobs ignored; {timing}")
 

@@ -228,7 +228,7 @@ class PoseWriter:
             self.fh.write(b"".join(orjson.dumps(p.as_dict()) + b"\n" for p in poses))
             self.fh.flush()
         except OSError as exc:
-            raise RuntimeFailure(f"{io.display_name(self.output)}: write failed: {exc}") from None
+            raise RuntimeFailure(f"{io.output_name(self.output)}: write failed: {exc}") from None
         self.lines += len(poses)
 
     def close(self, keep: bool = True) -> None:
