@@ -250,3 +250,32 @@ def test_dash_output_summary_says_stdout(raw: Path, stage: str) -> None:
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith(f"{stage}: ")]
     assert len(lines) == 1, res.stderr
     assert "<stdout>" in lines[0] and "<stdin>" not in lines[0], lines[0]
+
+
+# 7. localize on a capture whose timestamps are all equal ------------------------------------------
+
+def test_equal_timestamps_do_not_make_one_quadratic_window(tmp_path: Path) -> None:
+    """All timestamps equal used to put the whole capture into one time window, whose association
+    is quadratic (7 min on the sample night). A window now holds at most one sample's points per
+    camera, so the work stays linear in the capture."""
+    import re
+
+    import numpy as np
+
+    from pixart_cli import io
+    from pixart_cli.localize.stage import POINTS_PER_SAMPLE, read_capture_obs
+    from pixart_cli.models.result import Result
+    text = gzip.decompress((SAMPLES / "capture.log.gz").read_bytes()).decode().splitlines(keepends=True)[:20000]
+    log = tmp_path / "equal.log"
+    log.write_text("".join(re.sub(r"^\(\d+\.\d+\)", "(1765000653.000000)", ln) for ln in text))
+    raw = tmp_path / "raw.json"
+    res = _invoke(["capture", "--from-log", log, "--rig", SAMPLES / "rig.json", "-o", raw])
+    assert res.exit_code == 0, res.output
+    calib = io.read_model(OUT / "result.json", Result)
+    obs = read_capture_obs(str(raw), calib, {})
+    assert len(obs.t) > 500 and np.ptp(obs.t) == 0
+    for g in np.unique(obs.group):
+        cams = obs.cam[obs.group == g]
+        assert np.bincount(cams).max() <= POINTS_PER_SAMPLE, g
+    res = _invoke(["localize", raw, "--calib", OUT / "result.json", "-o", tmp_path / "points.json"])
+    assert res.exit_code == 0 and "internal error" not in res.output, res.output

@@ -32,6 +32,7 @@ from pixart_cli.models.result import Result
 log = logging.getLogger(__name__)
 
 DEFAULT_RATE_HZ = 100.0
+POINTS_PER_SAMPLE = 4   # a PixArt reports at most 4 blobs per sample (slots 0-3)
 ASSOC_RADIUS_M = 0.10  # rays of one LED pass closer than this to each other (loose calibrations too)
 
 
@@ -123,20 +124,28 @@ def _sweep(t0: np.ndarray, t1: np.ndarray, start_based: bool, cam: np.ndarray | 
            repeat_s: float = 0.0) -> np.ndarray:
     """Group ids for sorted intervals. ``start_based``: a group spans [first start, first start's
     end) (capture windows) and a camera already in it more than ``repeat_s`` earlier starts a new
-    one (its next sample); otherwise a group is a run of overlapping intervals (blinks)."""
+    one (its next sample), as does a camera that has already given the points of one sample
+    (:data:`POINTS_PER_SAMPLE`: equal or stuck timestamps cannot make one window of the whole
+    capture, whose association is quadratic); otherwise a group is a run of overlapping intervals
+    (blinks)."""
     group = np.zeros(len(t0), dtype=int)
     g, end = -1, -np.inf
     first: dict[int, float] = {}
+    count: dict[int, int] = {}
     for i in range(len(t0)):
-        again = cam is not None and int(cam[i]) in first and t0[i] - first[int(cam[i])] > repeat_s
+        c = -1 if cam is None else int(cam[i])
+        again = cam is not None and c in first and (t0[i] - first[c] > repeat_s
+                                                    or count[c] >= POINTS_PER_SAMPLE)
         if t0[i] >= end or again:
             g += 1
             end = t1[i]
             first = {}
+            count = {}
         elif not start_based:
             end = max(end, t1[i])
         if cam is not None:
-            first.setdefault(int(cam[i]), float(t0[i]))
+            first.setdefault(c, float(t0[i]))
+            count[c] = count.get(c, 0) + 1
         group[i] = g
     return group
 
