@@ -74,6 +74,12 @@ FIGURES: list[Figure] = [
     Figure("capture_peak_memory_2M", "README.md", r"MB at 0\.5 M frames, ([0-9.]+) MB at 2 M",
            _CAPTURE, r"2,000,000 frames .*?([0-9.]+) MB peak", env={"BENCH_PARTS": "memory"},
            load_dependent=True),
+    Figure("track_live_p99", "README.md", r"latency p99 ([0-9.]+) ms on an idle machine",
+           ("python", "-m", "bench", "track"), r"live track: .*?latency p50 [0-9.]+ ms, p99 ([0-9.]+) ms",
+           env={"BENCH_PARTS": "live", "BENCH_TRACK_LIVE_S": "15"}, load_dependent=True),
+    Figure("track_labcal_one_camera", "README.md", r"after aligning x, y, yaw: p95 [0-9.]+-([0-9.]+) mm one camera",
+           _pytest("tests/test_track_sim.py::test_with_the_pipelines_own_calibration"),
+           r"FIGURE track_labcal: ceiling16 p95 ([0-9.]+) mm one camera"),
 ]
 
 

@@ -272,7 +272,7 @@ def test_with_the_pipelines_own_calibration(tmp_path: Path, preset: str, seed: i
     scores = score(truth, rig, lines)
     worst = {k: max((getattr(s, k) or 0.0) for s in scores.values())
              for k in ("pos_p95_1cam_mm", "pos_p95_2cam_mm", "heading_p95_lit_deg")}
-    print(f"FIGURE track_labcal_{preset}: p95 {worst['pos_p95_1cam_mm']:.1f} mm one camera, "
+    print(f"FIGURE track_labcal: {preset} p95 {worst['pos_p95_1cam_mm']:.1f} mm one camera, "
           f"{worst['pos_p95_2cam_mm']:.1f} mm two, heading {worst['heading_p95_lit_deg']:.2f} deg, "
           f"swaps {sum(s.swaps for s in scores.values())}, "
           f"coverage {100 * min(s.coverage for s in scores.values()):.1f} %")
