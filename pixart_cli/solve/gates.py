@@ -121,7 +121,9 @@ def prior_gates(pj: ParsedJob, sol: Solution, mp: Mapping,
                     "guesses share a mistake: T_cam_ref written instead of T_ref_cam (invert them), "
                     "degrees instead of radians, or a wrong reference frame")
     rot_lim = _thr(gates, "max_prior_rotation_rad")
-    for name in priors if rot_lim is not None else []:
+    if rot_lim is None:
+        return out
+    for name in priors:
         v = raw.get(name)
         if v is None or len(v) != 6:
             continue
