@@ -6,23 +6,17 @@ from typing import Any
 
 import click
 
-from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.commands.common import (
     argv,
-    finite_float,
+    check_interface,
     input_path,
+    live_bus_options,
     load_rig,
     output_option,
     rig_option,
+    stop_on_signals,
     summary,
 )
-
-
-def _interfaces() -> list[str]:
-    """python-can's interface registry (imported only when a live capture is asked for)."""
-    import can
-
-    return sorted(can.interfaces.VALID_INTERFACES)
 
 
 @click.command("capture")
@@ -34,19 +28,12 @@ def _interfaces() -> list[str]:
 @click.option("--format", "fmt", metavar="NAME",
               help="Log format instead of detection by suffix: candump, canutils (python-can's "
                    "candump reader), asc, blf, csv, db, mf4, trc.")
-@click.option("--interface", metavar="NAME",
-              help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...).")
-@click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0.")
-@click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s.")
-@click.option("--duration", type=finite_float(min=0, min_open=True), metavar="S",
-              help="Live: stop after S seconds.")
+@live_bus_options
 @click.option("--frames", "max_frames", type=click.IntRange(min=1), metavar="N",
               help="Live: stop after N frames stored.")
 @click.option("--strict", is_flag=True, help="Any malformed, remote, FD or error frame or DROPCOUNT "
                                                "line is fatal (exit 3, naming the line).")
 @click.option("--reconnect", is_flag=True, help="Live: reopen a lost bus with backoff instead of exit 1.")
-@click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
-              show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
 def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | None,
             interface: str | None, channel: str | None, bitrate: int | None, duration: float | None,
             max_frames: int | None, strict: bool, reconnect: bool, slcan_reader: str) -> None:
@@ -102,26 +89,18 @@ def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None)
 def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: int | None,
           duration: float | None, max_frames: int | None, strict: bool, reconnect: bool,
           slcan_reader: str) -> Any:
-    import signal
-    import threading
 
     from pixart_cli.capture import stage as capture
-    from pixart_cli.errors import UsageError
 
-    if interface not in _interfaces():
-        raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")
-    stop = threading.Event()
-    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    check_interface(interface)
     progress = _Progress()
     try:
-        return capture.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration,
-                            max_frames=max_frames, strict=strict, reconnect=reconnect,
-                            slcan_reader=slcan_reader, stop=stop, on_progress=progress, argv=argv())
+        with stop_on_signals() as stop:
+            return capture.live(interface, channel, rig, output, bitrate=bitrate, duration_s=duration,
+                                max_frames=max_frames, strict=strict, reconnect=reconnect,
+                                slcan_reader=slcan_reader, stop=stop, on_progress=progress, argv=argv())
     finally:
-        for sig, old in handlers.items():
-            signal.signal(sig, old)
-        if progress is not None:
-            progress.end()
+        progress.end()
 
 
 class _Progress:

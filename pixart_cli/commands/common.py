@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import click
@@ -198,3 +201,46 @@ def finite_float(min: float | None = None, max: float | None = None,
     optional inclusive range ``[min, max]`` (``min_open``: min itself excluded), e.g.
     ``click.option("--height-m", type=finite_float(-10, 10))``."""
     return FiniteFloat(min, max, min_open)
+
+
+def live_bus_options(f: F) -> F:
+    """The live-bus options shared by ``capture`` and ``track``: --interface, --channel, --bitrate,
+    --duration and --slcan-reader (choices from :data:`pixart_cli.capture.SLCAN_READERS`)."""
+    from pixart_cli.capture import SLCAN_READERS
+
+    for opt in reversed((
+        click.option("--interface", metavar="NAME",
+                     help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...)."),
+        click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0."),
+        click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s."),
+        click.option("--duration", type=finite_float(min=0, min_open=True), metavar="S",
+                     help="Live: stop after S seconds."),
+        click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
+                     show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one."),
+    )):
+        f = opt(f)
+    return f
+
+
+def check_interface(interface: str) -> None:
+    """UsageError unless ``interface`` is in python-can's registry (imported only for live runs)."""
+    import can
+
+    from pixart_cli.errors import UsageError
+
+    names = sorted(can.interfaces.VALID_INTERFACES)
+    if interface not in names:
+        raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(names)}")
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM while the block runs (a clean stop of a live run); the
+    previous handlers are restored after it."""
+    stop = threading.Event()
+    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)

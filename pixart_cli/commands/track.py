@@ -6,13 +6,14 @@ from typing import Any
 
 import click
 
-from pixart_cli.capture import SLCAN_READERS
 from pixart_cli.commands.common import (
-    finite_float,
+    check_interface,
     input_path,
+    live_bus_options,
     load_rig,
     output_option,
     rig_option,
+    stop_on_signals,
     summary,
 )
 
@@ -25,14 +26,7 @@ from pixart_cli.commands.common import (
 @click.option("--from-log", "log_path", type=input_path(),
               help="Replay a CAN log (candump -L or any python-can format, .gz included).")
 @click.option("--format", "fmt", metavar="NAME", help="Log format instead of detection by suffix.")
-@click.option("--interface", metavar="NAME",
-              help="Live: a python-can interface (socketcan, slcan, virtual, pcan, kvaser, ...).")
-@click.option("--channel", metavar="CH", help="Live: channel, e.g. can0 or /dev/ttyACM0.")
-@click.option("--bitrate", type=click.IntRange(min=1), metavar="BIT/S", help="Live: bus bit rate, bit/s.")
-@click.option("--duration", type=finite_float(min=0, min_open=True), metavar="S",
-              help="Live: stop after S seconds.")
-@click.option("--slcan-reader", type=click.Choice(SLCAN_READERS), default="chunked",
-              show_default=True, help="Live slcan: our chunked reader, or python-can's byte-at-a-time one.")
+@live_bus_options
 @click.option("--udp", "udp", metavar="HOST:PORT",
               help="Also send each pose line as one UDP datagram (for a ROS bridge or a plotter).")
 def command(rig_path: str, calib_path: str, output: str, log_path: str | None, fmt: str | None,
@@ -108,20 +102,10 @@ def _udp_sender(target: str) -> Any:
 
 def _live(interface: str, channel: str | None, rig: Any, calib: Any, output: str, bitrate: int | None,
           duration: float | None, slcan_reader: str, send: Any = None) -> Any:
-    import signal
-    import threading
 
-    from pixart_cli.commands.capture import _interfaces
-    from pixart_cli.errors import UsageError
     from pixart_cli.track import stage
 
-    if interface not in _interfaces():
-        raise UsageError(f"unknown interface {interface!r}, choose one of {', '.join(_interfaces())}")
-    stop = threading.Event()
-    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    check_interface(interface)
+    with stop_on_signals() as stop:
         return stage.live(interface, channel, rig, calib, output, bitrate=bitrate, duration_s=duration,
                           slcan_reader=slcan_reader, stop=stop, on_poses=send)
-    finally:
-        for sig, old in handlers.items():
-            signal.signal(sig, old)
