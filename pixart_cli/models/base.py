@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -40,3 +40,12 @@ class Provenance(Strict):
     argv: list[str] = Field(default_factory=list, description="command line")
     inputs: list[InputFile] = Field(default_factory=list, description="files read")
     created_utc: str | None = Field(None, description="ISO 8601 time the file was written")
+
+
+def omit_none(data: dict[str, Any], *keys: str) -> dict[str, Any]:
+    """``data`` without those of ``keys`` whose value is None: an optional field added later is
+    left out of files that do not use it, so they stay byte-for-byte as before."""
+    for key in keys:
+        if data.get(key) is None:
+            data.pop(key, None)
+    return data

@@ -14,7 +14,7 @@ from pydantic import (
 )
 
 from pixart_cli import cameras
-from pixart_cli.models.base import Strict
+from pixart_cli.models.base import Strict, omit_none
 
 TRANSFORM_LENGTHS = (3, 6, 7, 12)
 
@@ -278,10 +278,7 @@ class Rig(Strict):
     @model_serializer(mode="wrap")
     def _drop_absent_robots(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         """A rig without robots is written as before (no ``robots`` key), so files stay unchanged."""
-        data: dict[str, Any] = handler(self)
-        if data.get("robots") is None:
-            data.pop("robots", None)
-        return data
+        return omit_none(handler(self), "robots")
 
     def pose_guess_problems(self) -> tuple[list[str], list[str]]:
         """(errors, warnings) about the pose guesses, one line each with the fix: rotation vectors

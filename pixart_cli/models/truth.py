@@ -6,7 +6,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, SerializerFunctionWrapHandler, model_serializer
 
-from pixart_cli.models.base import Matrix4, Strict
+from pixart_cli.models.base import Matrix4, Strict, omit_none
 
 
 class TruthCamera(Strict):
@@ -96,10 +96,7 @@ class Truth(Strict):
     @model_serializer(mode="wrap")
     def _drop_absent_robots(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         """A run without robots is written as before (no ``robots`` key)."""
-        data: dict[str, Any] = handler(self)
-        if data.get("robots") is None:
-            data.pop("robots", None)
-        return data
+        return omit_none(handler(self), "robots")
 
 
 ARTIFACTS = [("truth.v1", Truth)]
