@@ -88,6 +88,18 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
     return ParsedJob(job, raw, cams, poses, seqs, blocks, loss, job.loss_scale or 3.0)
 
 
+def _intrinsics(model: Any, meta: Any, value: list[float], where: str) -> np.ndarray:
+    """A camera's intrinsics (``value`` or ``prior_value``) checked: one number per parameter of
+    its model, within the model's domain; InvalidInput naming ``where`` otherwise."""
+    if len(value) != meta.n_params:
+        raise InvalidInput(f"{where}: expected {meta.n_params} numbers for {meta.name} "
+                           f"({', '.join(meta.params)}), got {len(value)}")
+    try:
+        return np.asarray(model.check(value), dtype=float)
+    except ValueError as exc:
+        raise InvalidInput(f"{where}: {exc}") from None
+
+
 def _cameras(job: Job, name: str) -> list[CamSpec]:
     out: list[CamSpec] = []
     seen: set[str] = set()
@@ -101,13 +113,7 @@ def _cameras(job: Job, name: str) -> list[CamSpec]:
         except KeyError as exc:
             raise InvalidInput(f"{where}.type: {exc.args[0]}") from None
         model = cameras.get(c.type)
-        if len(c.value) != meta.n_params:
-            raise InvalidInput(f"{where}.value: expected {meta.n_params} numbers for {c.type} "
-                               f"({', '.join(meta.params)}), got {len(c.value)}")
-        try:
-            values = model.check(c.value)
-        except ValueError as exc:
-            raise InvalidInput(f"{where}.value: {exc}") from None
+        values = _intrinsics(model, meta, c.value, f"{where}.value")
         fixed = np.full(meta.n_params, bool(c.constant))
         for p in c.fixed:
             if p not in meta.params:
@@ -123,15 +129,7 @@ def _cameras(job: Job, name: str) -> list[CamSpec]:
             prior = np.array([np.nan if s is None or s == 0 else s for s in c.values_sigma], dtype=float)
             if np.any(prior[np.isfinite(prior)] <= 0):
                 raise InvalidInput(f"{where}.values_sigma: sigmas must be > 0")
-        mean = None
-        if c.prior_value is not None:
-            if len(c.prior_value) != meta.n_params:
-                raise InvalidInput(f"{where}.prior_value: expected {meta.n_params} numbers, "
-                                   f"got {len(c.prior_value)}")
-            try:
-                mean = model.check(c.prior_value)
-            except ValueError as exc:
-                raise InvalidInput(f"{where}.prior_value: {exc}") from None
+        mean = None if c.prior_value is None else _intrinsics(model, meta, c.prior_value, f"{where}.prior_value")
         out.append(CamSpec(c.name, c.type, values, fixed, prior, c.image_width, c.image_height,
                            c.camera_id, mean))
     return out
