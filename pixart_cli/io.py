@@ -17,9 +17,8 @@ import hashlib
 import logging
 import os
 import sys
-import tempfile
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, NamedTuple, TypeVar
 
@@ -27,6 +26,7 @@ import orjson
 from pydantic import BaseModel, ValidationError
 
 from pixart_cli.errors import InvalidInput, RuntimeFailure
+from pixart_cli.formats import output
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -229,53 +229,27 @@ def dump_json(obj: Any) -> bytes:
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (``-`` = stdout). Failures -> RuntimeFailure."""
-    if str(path) == STDIO:
-        sys.stdout.buffer.write(data)
-        sys.stdout.buffer.flush()
-        return
-    target = Path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    except OSError as exc:
-        raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}") from None
-    try:
-        os.chmod(tmp, _target_mode(target))
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}") from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(directory)
+    """Write ``data`` to ``path`` by the one rule for outputs (:mod:`pixart_cli.formats.output`):
+    ``-`` = stdout; a FIFO or character device is streamed into; a symlink's target is replaced;
+    any other path is replaced atomically (temporary file beside it, fsync, ``os.replace``; the old
+    file's mode kept). Failures -> RuntimeFailure, the old file untouched."""
+    output.write_file(path, data)
+
+
+def write_files_atomic(files: Sequence[tuple[str | os.PathLike[str], bytes]]) -> None:
+    """Write files that belong together so that they switch together: each complete beside its
+    target before the first rename, the renames in order (the file naming the others last)
+    (:func:`pixart_cli.formats.output.write_set`)."""
+    output.write_set(files)
 
 
 def _target_mode(target: Path) -> int:
     """The mode a rewritten file should have: the old file's, else what open() would give."""
-    try:
-        return os.stat(target).st_mode & 0o7777
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
+    return output.target_mode(target)
 
 
 def _fsync_dir(directory: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    output.fsync_dir(directory)
 
 
 def write_model(path: str | os.PathLike[str], model: BaseModel) -> None:
@@ -294,13 +268,16 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
 
 
 def check_writable(path: str | os.PathLike[str]) -> None:
-    """Fail early (RuntimeFailure) when an output path cannot be created, before any work is done."""
+    """Fail early (RuntimeFailure) when an output path cannot be created, before any work is done
+    (a symlink is checked at its target; a FIFO or character device needs write permission)."""
     if str(path) == STDIO:
         return
-    target = Path(path)
+    kind, target = output.target_of(path)
+    if kind == "stream":
+        if not os.access(target, os.W_OK):
+            raise RuntimeFailure(f"{target}: cannot write: permission denied")
+        return
     directory = target.parent if str(target.parent) else Path(".")
-    if target.is_dir():
-        raise RuntimeFailure(f"{target}: is a directory, expected a file path")
     probe_dir = directory
     while not probe_dir.exists() and probe_dir != probe_dir.parent:
         probe_dir = probe_dir.parent
