@@ -28,7 +28,6 @@ def command(result_path: str, formats: tuple[str, ...], out_dir: str, require_ac
     """
     import logging
     from pathlib import Path
-    from typing import Any
 
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
@@ -45,13 +44,8 @@ def command(result_path: str, formats: tuple[str, ...], out_dir: str, require_ac
         logging.getLogger("pixart_cli.commands.export").warning(
             "%s: exporting a REJECTED calibration (%s)", io.display_name(result_path), why)
     chosen = list(FORMATS) if "all" in formats else list(dict.fromkeys(formats))
-    paths: list[Path] = []
-    fits: list[dict[str, Any]] = []
-    for fmt in chosen:
-        dest = Path(out_dir) if len(chosen) == 1 else Path(out_dir) / fmt
-        written, made = export.run_with_fits(result, fmt, dest, result_path=result_path)
-        paths += written
-        fits += made
+    # one folder switched as a whole (several formats: one sub-folder each), never a mix
+    paths, fits = export.run_formats(result, chosen, Path(out_dir), result_path=result_path)
     if fits:
         worst = max(fits, key=lambda f: f["max_px"])
         fit_text = (f"{len(fits)} lens-model fit(s), worst {worst['max_px']:.3g} px, rms "

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,7 +18,7 @@ from pixart_cli.export import FORMATS, FormatInfo
 if TYPE_CHECKING:
     from pixart_cli.models.result import Result
 
-__all__ = ["FORMATS", "FormatInfo", "run", "run_with_fits", "fit_reports"]
+__all__ = ["FORMATS", "FormatInfo", "run", "run_with_fits", "run_formats", "fit_reports"]
 
 log = logging.getLogger(__name__)
 
@@ -40,23 +41,46 @@ def run_with_fits(result: Result, fmt: str, out_dir: Path, *,
                   ) -> tuple[list[Path], list[dict[str, Any]]]:
     """:func:`run`, also returning the fit reports made (the contents of the ``*.fit.json``
     files written, as dicts, in writing order; empty when every camera's intrinsics are exact)."""
-    if fmt not in FORMATS:
-        raise UsageError(f"unknown export format {fmt!r}, choose one of {', '.join(FORMATS)}")
+    return run_formats(result, [fmt], out_dir, result_path=result_path)
+
+
+def run_formats(result: Result, fmts: Sequence[str], out_dir: Path, *,
+                result_path: str | Path | None = None
+                ) -> tuple[list[Path], list[dict[str, Any]]]:
+    """Write ``result`` in every format of ``fmts``: one format into ``out_dir`` itself, several
+    into ``out_dir/<format>/``. The folder switches as a whole (:func:`pixart_cli.formats.output.
+    replace_dir`): it is built beside the old one and swapped in one rename, so an export killed or
+    failing at any moment leaves the old folder or the new one, never a mix; files of the old
+    folder that the export does not write are kept. Returns the paths written and the fit reports
+    (as :func:`run_with_fits`)."""
+    for fmt in fmts:
+        if fmt not in FORMATS:
+            raise UsageError(f"unknown export format {fmt!r}, choose one of {', '.join(FORMATS)}")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RuntimeFailure(f"{out_dir}: not a directory")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RuntimeFailure(f"{out_dir}: cannot create: {exc.strerror or exc}") from None
     from pixart_cli.export import base, canonical
+    from pixart_cli.formats import output
+
+    def fill(folder: Path) -> list[Path]:
+        paths: list[Path] = []
+        for fmt in fmts:
+            dest = folder if len(fmts) == 1 else folder / fmt
+            try:
+                dest.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RuntimeFailure(f"{out_dir}: cannot create: {exc.strerror or exc}") from None
+            if fmt == canonical.EXPORTER.name:
+                made = canonical.EXPORTER.export(result, dest, result_path=result_path)
+            else:
+                made = exporters.get(fmt).export(result, dest)
+            log.info("export %s: %d files", fmt, len(made))
+            paths += made
+        return paths
 
     with base.collect_fits() as fits:
-        if fmt == canonical.EXPORTER.name:
-            paths = canonical.EXPORTER.export(result, out_dir, result_path=result_path)
-        else:
-            paths = exporters.get(fmt).export(result, out_dir)
-    log.info("export %s: %d files in %s", fmt, len(paths), out_dir)
+        written, built = output.replace_dir(out_dir, fill, subfolders=fmts if len(fmts) > 1 else ())
+    paths = [out_dir / p.relative_to(built) for p in written]
     return paths, [f.to_dict() for f in fits]
 
 
