@@ -20,7 +20,7 @@ from pixart_cli.capture.ids import id_mismatch
 from pixart_cli.capture.logs import detect_format, iter_log
 from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
-from pixart_cli.errors import PixartError
+from pixart_cli.errors import PixartError, RuntimeFailure
 from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
 from pixart_cli.models.rig import Rig
@@ -83,12 +83,13 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
             hasher.join()
             src = {"kind": "log", "path": name, "format": fmt, "sha256": digest[0]}
             sink.writer = CaptureWriter(output, make_header(src, rig, start, argv), fsync=False,
-                                        background_sync=True)
+                                        background_sync=True, atomic=True)
         return sink.writer
 
     lines = 0
     t0 = time.monotonic()
     trailer: CaptureTrailer | None = None
+    keep = False   # the new file replaces the output only when complete (also --strict's invalid)
     try:
         for block, events, n in itertools.chain([first] if first is not None else [], blocks):
             sink.add(block, events)
@@ -104,19 +105,27 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         open_writer()
         sink.flush(chunk_frames)
         trailer = sink.trailer("end", lines=lines)
+        keep = True
     except PixartError as exc:
         trailer = sink.trailer("invalid", lines=lines, error=str(exc))
+        keep = not isinstance(exc, RuntimeFailure)   # a failed write (full disk) keeps the old file
         raise
     except KeyboardInterrupt:
         trailer = sink.trailer("signal", lines=lines)
         raise
     finally:
         blocks.close()
-        writer = open_writer()
-        sink.flush(chunk_frames)
-        if trailer is not None:  # an internal error leaves a file without trailer ("interrupted")
-            writer.write_trailer(trailer)
-        writer.close()
+        try:
+            writer = open_writer()
+            sink.flush(chunk_frames)
+            if trailer is not None:  # an internal error or an interrupt keeps the old output
+                writer.write_trailer(trailer)
+        except BaseException:
+            keep = False
+            raise
+        finally:
+            if sink.writer is not None:
+                sink.writer.close(commit=keep)
     log.info("%s: %d frames, %d lines", name, trailer.frames, lines)
     return trailer
 

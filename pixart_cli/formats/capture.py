@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from pydantic import BaseModel
 
 from pixart_cli import io
 from pixart_cli.errors import InvalidInput, RuntimeFailure
+from pixart_cli.formats import output
 from pixart_cli.models.capture import CaptureChunk, CaptureHeader, CaptureTrailer
 
 CHUNK_COLUMNS = ("t_s", "can_id", "dlc", "data", "camera_id", "slot", "xa", "ya", "xb", "yb")
@@ -225,11 +227,16 @@ class CaptureWriter:
     """Appends a capture file line by line. Use as a context manager or call close()."""
 
     def __init__(self, path: str | os.PathLike[str], header: CaptureHeader, fsync: bool = True,
-                 background_sync: bool = False) -> None:
+                 background_sync: bool = False, atomic: bool = False) -> None:
         """``fsync``: fsync every line (live captures); otherwise once, in close(). With
         ``background_sync`` (and not ``fsync``) a thread fsyncs after each chunk while the caller
-        goes on, so that the disk writes overlap the work and close() waits for little."""
+        goes on, so that the disk writes overlap the work and close() waits for little.
+        ``atomic`` (replays): the lines go to a temporary file beside the output, which
+        ``close(commit=True)`` renames over it and ``close(commit=False)`` removes, so a failed
+        capture never replaces the previous file (outputs: :mod:`pixart_cli.formats.output`)."""
         self.path = str(path)
+        self._tmp: str | None = None
+        self._final = Path(self.path)
         self._fsync = fsync
         self._seq = 0
         self.frames = 0
@@ -241,12 +248,23 @@ class CaptureWriter:
                 import sys
 
                 self._fh: IO[bytes] = sys.stdout.buffer
+            elif atomic and output.target_of(self.path)[0] == "file":
+                self._final = output.target_of(self.path)[1]
+                self._final.parent.mkdir(parents=True, exist_ok=True)
+                fd, self._tmp = tempfile.mkstemp(prefix=f".{self._final.name}.", suffix=".tmp",
+                                                 dir=self._final.parent)
+                os.chmod(self._tmp, output.target_mode(self._final))
+                self._fh = os.fdopen(fd, "wb")
             else:
                 Path(self.path).parent.mkdir(parents=True, exist_ok=True)
                 self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
-        self._line(header.model_dump(mode="json"))
+        try:
+            self._line(header.model_dump(mode="json"))
+        except BaseException:
+            self.close(commit=False)
+            raise
         if background_sync and not fsync and self.path != io.STDIO:
             import threading
 
@@ -316,18 +334,32 @@ class CaptureWriter:
     def write_trailer(self, trailer: CaptureTrailer) -> None:
         self._line(trailer.model_dump(mode="json"))
 
-    def close(self) -> None:
+    def close(self, commit: bool = True) -> None:
+        """Flush and close; an ``atomic`` writer then renames its file over the output
+        (``commit``) or removes it. A failure to write -> RuntimeFailure (the output untouched)."""
         if self._bg is not None:
             self._bg_stop = True
             self._bg_wanted.set()
             self._bg.join()
             self._bg = None
-        if self.path != io.STDIO and not self._fh.closed:
-            if not self._fsync:
+        tmp, self._tmp = self._tmp, None
+        try:
+            if self.path != io.STDIO and not self._fh.closed:
+                if not self._fsync:
+                    with contextlib.suppress(OSError):
+                        self._fh.flush()
+                        os.fsync(self._fh.fileno())
+                self._fh.close()
+            if tmp is not None and commit:
+                os.replace(tmp, self._final)
+                output.fsync_dir(self._final.parent)
+                tmp = None
+        except OSError as exc:
+            raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        finally:
+            if tmp is not None:
                 with contextlib.suppress(OSError):
-                    self._fh.flush()
-                    os.fsync(self._fh.fileno())
-            self._fh.close()
+                    os.unlink(tmp)
 
     def __enter__(self) -> CaptureWriter:
         return self
