@@ -89,44 +89,53 @@ def solve_sets(rig: Rig, sets: Sets, poses: list[tuple[str, np.ndarray]]) -> Res
         return solve.run(j, Path(d))
 
 
-def to_truth(res: Result, truth: list) -> np.ndarray:
-    """The x, y, yaw motion (4, 4) taking the calibration's floor frame onto the lab's (the robot
-    is driven by what the cameras localise, so a plan's coordinates are the calibration's)."""
-    from pixart_cli import geometry
-    from pixart_cli.solve.relative import length_scale
-
+def _hits(res: Result, truth: list, h: float, step_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Where each estimated camera localises the true LEDs of a floor grid at height h (its plane
+    hit), and the true x, y: ((N, 2), (N, 2)) pooled over the cameras."""
+    est = [ls.LocCamera(c.name, c.model, np.asarray(c.values), np.asarray(c.T_ref_cam), c.image_width or 1024,
+                        c.image_height or 768) for c in res.cameras]
     tru = {t.name: t for t in truth}
-    pa = np.array([np.asarray(c.T_ref_cam)[:3, 3] for c in res.cameras])
-    Ra = np.array([np.asarray(c.T_ref_cam)[:3, :3] for c in res.cameras])
-    pb = np.array([tru[c.name].T_ref_cam[:3, 3] for c in res.cameras])
-    Rb = np.array([tru[c.name].T_ref_cam[:3, :3] for c in res.cameras])
-    G = geometry.rigid_fit(pa, Ra, pb, Rb, length_scale(pb), geometry.FLOOR4)
-    G[2, 3] = 0.0
+    grid = ls.floor_grid(est, h, step_m)
+    hits, ref = [], []
+    for e in est:
+        t = tru[e.name]
+        tc = ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, e.width, e.height)
+        uv, ok = ls.project(tc, grid)
+        ok &= ls.project(e, grid)[1]
+        if ok.any():
+            hits.append(ls._plane(*ls.rays(e.model, e.values, e.T, uv[ok]), h))
+            ref.append(grid[ok, :2])
+    return np.concatenate(hits), np.concatenate(ref)
+
+
+def _align2(H: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y, yaw motion (Rm (2, 2), ca, cb) best taking points H onto R: R ~ Rm (H - ca) + cb."""
+    ca, cb = H.mean(0), R.mean(0)
+    A, B = H - ca, R - cb
+    th = np.arctan2(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]), np.sum(A * B))
+    return np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]]), ca, cb
+
+
+def to_truth(res: Result, truth: list, heights: list[float] | None = None) -> np.ndarray:
+    """The x, y, yaw motion (4, 4) taking the calibration's floor frame onto the lab's, as a robot
+    driven by what the cameras localise sees it: the best alignment of the cameras' localisations
+    of floor points at the board heights onto the truth (a fit of the camera poses instead is off
+    by the cameras' height / focal trade-off: plan presses landed 20 cm away from where planned)."""
+    hs = heights or [0.45, 0.9]
+    pairs = [_hits(res, truth, h, 0.1) for h in hs]
+    Rm, ca, cb = _align2(np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
+    G = np.eye(4)
+    G[:2, :2] = Rm
+    G[:2, 3] = cb - Rm @ ca
     return G
 
 
 def true_p95(res: Result, truth: list) -> float:
-    est = [ls.LocCamera(c.name, c.model, np.asarray(c.values), np.asarray(c.T_ref_cam), c.image_width or 1024,
-                        c.image_height or 768) for c in res.cameras]
-    tru = {t.name: t for t in truth}
     worst = 0.0
     for h in HEIGHTS:
-        grid = ls.floor_grid(est, h, 0.05)
-        hits, ref = [], []
-        for e in est:
-            t = tru[e.name]
-            tc = ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, e.width, e.height)
-            uv, ok = ls.project(tc, grid)
-            ok &= ls.project(e, grid)[1]
-            if ok.any():
-                hits.append(ls._plane(*ls.rays(e.model, e.values, e.T, uv[ok]), h))
-                ref.append(grid[ok, :2])
-        H, R = np.concatenate(hits), np.concatenate(ref)
-        ca, cb = H.mean(0), R.mean(0)
-        A, B = H - ca, R - cb
-        th = np.arctan2(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]), np.sum(A * B))
-        Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-        err = 1000 * np.linalg.norm(A @ Rm.T + cb - R, axis=1)
+        H, R = _hits(res, truth, h)
+        Rm, ca, cb = _align2(H, R)
+        err = 1000 * np.linalg.norm((H - ca) @ Rm.T + cb - R, axis=1)
         worst = max(worst, float(np.percentile(err, 95)))
     return worst
 
