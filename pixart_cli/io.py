@@ -243,6 +243,12 @@ def write_files_atomic(files: Sequence[tuple[str | os.PathLike[str], bytes]]) ->
     output.write_set(files)
 
 
+def is_stream_output(path: str | os.PathLike[str]) -> bool:
+    """True when ``path`` is ``-`` or is written as a stream (a FIFO or character device, also
+    through a symlink), not replaced as a file: outputs that need files beside them refuse it."""
+    return str(path) == STDIO or output.target_of(path)[0] == "stream"
+
+
 def _target_mode(target: Path) -> int:
     """The mode a rewritten file should have: the old file's, else what open() would give."""
     return output.target_mode(target)

@@ -30,7 +30,7 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
     from pixart_cli.models.result import Result
     from pixart_cli.models.sets import Sets
 
-    if output == "-":
+    if io.is_stream_output(output):
         raise UsageError("-o: the job needs a file path (its data file is written beside it)")
     rig = load_rig(rig_path)
     rig.check_plausible(io.display_name(rig_path))   # pose guesses in degrees / mm / copied: exit 3
@@ -39,9 +39,9 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
     out = Path(output)
     io.check_writable(out)
     job, files = build(rig, sets, prev, data_name=f"{out.stem}_data.json", floor=floor)
-    for name, content in files.items():
-        io.write_json(out.parent / name, content)
-    io.write_json(out, job)
+    # the set switches together: every data file complete before any rename, job.json last
+    io.write_files_atomic([*((out.parent / n, io.dump_json(c)) for n, c in files.items()),
+                           (out, io.dump_json(job))])
     n_obs = sum(len(f) for content in files.values() for f in content)
     summary(f"job: {out}: {len(job['cameras'])} cameras, {n_obs} observations in "
             f"{max((len(c) for c in files.values()), default=0)} presses")

@@ -60,13 +60,11 @@ def command(rig_path: str, calib_path: str | None, heights_m: list[float] | None
     calib = io.read_model(calib_path, Result) if calib_path else None
     plan, state = stage.run(rig, calib, heights_m=heights_m, n=n)
     plan.provenance = Provenance(tool_version=__version__, argv=argv(), inputs=[])
-    io.write_model(output, plan)
+    files: list[tuple[str | Path, bytes]] = []   # the picture and the plan switch together
     if output != "-":
         pth = Path(picture) if picture else Path(output).with_suffix(".png")
-        data = pic.png(plan, state)
-        tmp = pth.with_name(pth.name + ".tmp")
-        tmp.write_bytes(data)
-        tmp.replace(pth)
+        files.append((pth, pic.png(plan, state)))
+    io.write_files_atomic([*files, (output, io.dump_json(plan))])
     if verbosity() >= 0:
         for line in stage.table_lines(plan):
             click.echo(line, err=True)

@@ -67,11 +67,12 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
                  inputs=[InputFile(path=job_path, sha256=io.sha256_file(job_path))],
                  name=io.display_name(job_path), loss=loss, min_observations=min_obs,
                  outlier_sigma=outlier_sigma, **gates)
+    files: list[tuple[Path, bytes]] = []   # a residuals sidecar switches together with its result
     if result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS and output != "-":
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
-        io.write_json(side, [r.model_dump(mode="json") for r in result.residuals])
+        files.append((side, io.dump_json([r.model_dump(mode="json") for r in result.residuals])))
         result.residuals, result.residuals_file = None, side.name
-    io.write_model(output, result)
+    io.write_files_atomic([*files, (Path(output) if output != "-" else output, io.dump_json(result))])
     if verbosity() >= 1:
         from pixart_cli.solve.visgeom_summary import render
         click.echo(render(result), err=True)

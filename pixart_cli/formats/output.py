@@ -65,10 +65,12 @@ def failure(target: str | os.PathLike[str], exc: OSError) -> RuntimeFailure:
 
 
 def target_of(path: str | os.PathLike[str]) -> tuple[str, Path]:
-    """How ``path`` is written: ``("stream", path)`` for a FIFO or character device (also through
-    a symlink), ``("file", real)`` otherwise, ``real`` being the file to replace (a symlink's final
+    """How ``path`` is written: ``("stream", path)`` for ``-``, a FIFO or a character device (also
+    through a symlink), ``("file", real)`` otherwise, ``real`` being the file to replace (a symlink's final
     target, also a dangling one's). A folder, a socket or a block device -> RuntimeFailure."""
     target = Path(path)
+    if str(path) == STDIO:
+        return "stream", target
     try:
         st = os.stat(target)   # follows links
     except FileNotFoundError:
@@ -108,7 +110,15 @@ def _parent(target: Path) -> Path:
 
 
 def write_stream(target: Path, data: bytes) -> None:
-    """Write ``data`` straight into a FIFO or character device (``/dev/full``: ENOSPC)."""
+    """Write ``data`` straight into a FIFO or character device (``/dev/full``: ENOSPC), or to
+    standard output for ``-``."""
+    if str(target) == STDIO:
+        try:
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+        except OSError as exc:
+            raise failure("<stdout>", exc) from None
+        return
     try:
         with open(target, "wb") as fh:
             fh.write(data)
@@ -159,13 +169,6 @@ def _signals_held() -> Iterator[None]:
 
 def write_file(path: str | os.PathLike[str], data: bytes) -> None:
     """Write one output by the rule of the module docstring."""
-    if str(path) == STDIO:
-        try:
-            sys.stdout.buffer.write(data)
-            sys.stdout.buffer.flush()
-        except OSError as exc:
-            raise failure("<stdout>", exc) from None
-        return
     write_set([(path, data)])
 
 
