@@ -224,42 +224,168 @@ def align_point_jacobian(J: Array, xy: Array, M: Array, centre: Array) -> Array:
     return J - _rigid2(xy, centre) @ M
 
 
+@dataclass
+class _Rays:
+    """One camera's rays through the grid points it sees, and the same rays under every parameter
+    step of the central differences: ``ok`` (G,) the grid points seen, ``uv`` (M, 2) their pixels,
+    ``c``, ``d`` the centre (3,) and directions (M, 3) at the solution, ``theta`` per parameter
+    (intrinsics, dt, dr) (step, (c+, d+), (c-, d-)), ``pix`` per pixel axis ((c, d+), (c, d-)) at
+    +-1e-3 px. The same numbers :func:`plane_jacobians` and :func:`pair_jacobians` compute, each ray
+    unprojected once and shared by the plane hits and every pair."""
+
+    ok: Array
+    uv: Array
+    c: Array
+    d: Array
+    theta: list[tuple[float, tuple[Array, Array], tuple[Array, Array]]]
+    pix: list[tuple[Array, Array, Array]]
+
+    def sub(self, m: Array) -> _Rays:
+        """The rays of the seen points ``m`` (M,) bool only."""
+        return _Rays(self.ok, self.uv[m], self.c, self.d[m],
+                     [(e, (cp, dp[m]), (cm, dm[m])) for e, (cp, dp), (cm, dm) in self.theta],
+                     [(c, dp[m], dm[m]) for c, dp, dm in self.pix])
+
+
+def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
+    """:class:`_Rays` of ``cam`` over ``grid``: the camera-frame rays are unprojected once per
+    intrinsic step (a pose step only moves or turns them)."""
+    model = cameras.get(cam.model)
+    uv_all, ok = project(cam, grid)
+    uv = uv_all[ok]
+    P = len(cam.values)
+    d_cam, _ = model.unproject(cam.values, uv)
+    c0, d0 = cam.T[:3, 3], d_cam @ cam.T[:3, :3].T
+    theta = []
+    for k, e in enumerate(_steps(cam)):
+        pair = []
+        for step in (e, -e):
+            v, T = _perturbed(cam, k, step)
+            if k < P:
+                pair.append(rays(cam.model, v, T, uv))
+            else:   # a pose step: the camera-frame rays are those of the solution
+                pair.append((T[:3, 3], d_cam @ T[:3, :3].T))
+        theta.append((float(e), pair[0], pair[1]))
+    pix = []
+    for a in range(2):
+        du = np.zeros(2)
+        du[a] = 1e-3
+        pix.append((c0, rays(cam.model, cam.values, cam.T, uv + du)[1],
+                    rays(cam.model, cam.values, cam.T, uv - du)[1]))
+    return _Rays(ok, uv, c0, d0, theta, pix)
+
+
+def _plane_from(r: _Rays, h: float) -> tuple[Array, Array]:
+    """:func:`plane_jacobians` from the ray bank ``r``."""
+    N = len(r.uv)
+    J = np.zeros((N, 2, len(r.theta)))
+    for k, (e, (cp, dp), (cm, dm)) in enumerate(r.theta):
+        J[:, :, k] = (_plane(cp, dp, h) - _plane(cm, dm, h)) / (2 * e)
+    Ju = np.zeros((N, 2, 2))
+    for a, (c, dp, dm) in enumerate(r.pix):
+        Ju[:, :, a] = (_plane(c, dp, h) - _plane(c, dm, h)) / 2e-3
+    return J, Ju
+
+
+def _pair_from(ra: _Rays, rb: _Rays) -> tuple[Array, Array]:
+    """:func:`pair_jacobians` from the ray banks of both cameras (same points, same order)."""
+    N = len(ra.uv)
+    na = len(ra.theta)
+    J = np.zeros((N, 2, na + len(rb.theta)))
+    for k, (e, (cp, dp), (cm, dm)) in enumerate(ra.theta):
+        J[:, :, k] = (_closest(cp, dp, rb.c, rb.d) - _closest(cm, dm, rb.c, rb.d)) / (2 * e)
+    for k, (e, (cp, dp), (cm, dm)) in enumerate(rb.theta):
+        J[:, :, na + k] = (_closest(ra.c, ra.d, cp, dp) - _closest(ra.c, ra.d, cm, dm)) / (2 * e)
+    Ju = np.zeros((N, 2, 4))
+    for a, (c, dp, dm) in enumerate(ra.pix):
+        Ju[:, :, a] = (_closest(c, dp, rb.c, rb.d) - _closest(c, dm, rb.c, rb.d)) / 2e-3
+    for a, (c, dp, dm) in enumerate(rb.pix):
+        Ju[:, :, 2 + a] = (_closest(ra.c, ra.d, c, dp) - _closest(ra.c, ra.d, c, dm)) / 2e-3
+    return J, Ju
+
+
+@dataclass
+class _Align:
+    """The x, y, yaw alignment of :func:`aligned_jacobians` as it enters a variance: ``M`` (3, n),
+    ``centre`` (2,), ``CM`` = C M^T (n, 3), ``MCM`` = M C M^T (3, 3)."""
+
+    M: Array
+    centre: Array
+    CM: Array
+    MCM: Array
+
+
+def _variance(Jc: Array, idx: Array, C: Array, B: Array | None = None, al: _Align | None = None
+              ) -> Array:
+    """trace(J C J^T) per point (N,) for J (N, 2, n) that is ``Jc`` (N, 2, k) in the columns
+    ``idx`` of the joint layout, minus ``B`` (N, 2, 3) M when aligned; without forming J:
+    Jc C_ii Jc^T - 2 Jc (C M^T)_i B^T + B (M C M^T) B^T."""
+    N, _, k = Jc.shape
+    J2 = Jc.reshape(-1, k)
+    v = np.sum((J2 @ C[np.ix_(idx, idx)]) * J2, axis=1)
+    if B is not None and al is not None:
+        B2 = B.reshape(-1, 3)
+        v = v - 2.0 * np.sum((J2 @ al.CM[idx]) * B2, axis=1) + np.sum((B2 @ al.MCM) * B2, axis=1)
+    out: Array = v.reshape(N, 2).sum(axis=1)
+    return out
+
+
+def _sigma(v: Array, Ju: Array, noise_px: float) -> Array:
+    """:func:`sigma_mm` from the calibration variance ``v`` (N,) and the pixel Jacobian."""
+    if noise_px > 0:
+        v = v + noise_px ** 2 * np.einsum("nak,nak->n", Ju, Ju)
+    out: Array = 1000.0 * np.sqrt(np.clip(v, 0.0, None))
+    return out
+
+
 def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
                noise_px: float = 0.0, pairs: bool = True, align: bool = True) -> HeightMap:
     """The sigma map at height h for the joint covariance ``C`` (layout of ``offsets``). ``align``:
     errors after the best x, y, yaw alignment of the single-camera hits over the seen floor (the
-    motions the floor cannot fix); otherwise ``C`` must already be gauge-free."""
+    motions the floor cannot fix); otherwise ``C`` must already be gauge-free.
+
+    The same figures as :func:`aligned_jacobians`, :func:`pair_jacobians` and :func:`sigma_mm`
+    (the same central differences), computed without the joint (points, 2, n) Jacobians: each
+    camera's rays are unprojected once (:func:`_ray_bank`) and the variances use only each
+    camera's block of ``C`` plus the alignment's (:func:`_variance`)."""
     grid = floor_grid(cams, h, step_m)
     off = offsets(cams)
-    single = np.full((len(cams), len(grid)), np.nan)
-    seen: list[tuple[Array, Array]] = []
+    cols = [np.arange(off[i], off[i] + c.n) for i, c in enumerate(cams)]
+    banks = [_ray_bank(c, grid) for c in cams]
+    planes = [_plane_from(r, h) if r.ok.any() else (np.zeros((0, 2, c.n)), np.zeros((0, 2, 2)))
+              for r, c in zip(banks, cams, strict=True)]
+    al: _Align | None = None
     if align:
-        parts, M, centre = aligned_jacobians(cams, grid, h)
-        for i, (ok, J, Ju) in enumerate(parts):
-            seen.append((project(cams[i], grid)[0], ok))
-            if ok.any():
-                single[i, ok] = sigma_mm(J, C, Ju, noise_px)
-    for i, c in enumerate(cams if not align else []):
-        uv, ok = project(c, grid)
-        seen.append((uv, ok))
-        if ok.any():
-            J, Ju = plane_jacobians(c, uv[ok], h)
-            Ci = C[off[i]:off[i] + c.n, off[i]:off[i] + c.n]
-            single[i, ok] = sigma_mm(J, Ci, Ju, noise_px)
+        allxy = np.concatenate([grid[r.ok, :2] for r in banks])
+        centre = allxy.mean(0) if len(allxy) else np.zeros(2)
+        n = off[-1] + cams[-1].n
+        M = np.zeros((3, n))
+        if len(allxy):
+            B = _rigid2(allxy, centre).reshape(-1, 3)
+            BtJ = np.zeros((3, n))
+            row = 0
+            for i, (J, _) in enumerate(planes):
+                m = 2 * len(J)
+                BtJ[:, cols[i]] = B[row:row + m].T @ J.reshape(m, -1)
+                row += m
+            M = np.linalg.lstsq(B.T @ B, BtJ, rcond=None)[0]
+        CM = C @ M.T
+        al = _Align(M, centre, CM, M @ CM)
+    single = np.full((len(cams), len(grid)), np.nan)
+    for i, (r, (J, Ju)) in enumerate(zip(banks, planes, strict=True)):
+        if r.ok.any():
+            B = _rigid2(grid[r.ok, :2], al.centre) if al is not None else None
+            single[i, r.ok] = _sigma(_variance(J, cols[i], C, B, al), Ju, noise_px)
     pair = np.full(len(grid), np.nan)
     if pairs:
         for i in range(len(cams)):
             for j in range(i + 1, len(cams)):
-                ok = seen[i][1] & seen[j][1]
+                ok = banks[i].ok & banks[j].ok
                 if not ok.any():
                     continue
-                Jp, Ju = pair_jacobians(cams[i], cams[j], seen[i][0][ok], seen[j][0][ok])
-                idx = np.r_[np.arange(off[i], off[i] + cams[i].n), np.arange(off[j], off[j] + cams[j].n)]
-                J = np.zeros((len(Jp), 2, C.shape[0]))
-                J[:, :, idx] = Jp
-                if align:
-                    J = align_point_jacobian(J, grid[ok, :2], M, centre)
-                s = sigma_mm(J, C, Ju, noise_px)
+                Jp, Ju = _pair_from(banks[i].sub(ok[banks[i].ok]), banks[j].sub(ok[banks[j].ok]))
+                B = _rigid2(grid[ok, :2], al.centre) if al is not None else None
+                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, B, al), Ju, noise_px)
                 cur = pair[ok]
                 pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
     return HeightMap(h, grid, single, pair)
