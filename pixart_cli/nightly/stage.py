@@ -243,15 +243,27 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
         try:
             _finish(partial, final, output, line)
         except (OSError, RuntimeFailure) as exc:   # e.g. `current` is a directory, a full disk
+            why = f"cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
+            # the run's own failure (a full disk while it ran) stays the reason; publishing second
+            line.reason = f"{line.reason}; {why}" if error is not None else f"{output}: {why}"
             line.verdict, line.exit_code = "failed", 1
-            line.reason = f"{output}: cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
             error = RuntimeFailure(line.reason)
-            with contextlib.suppress(OSError, RuntimeFailure):
-                io.write_model((final if final.exists() else partial) / RUN_LINE, line)
+            if final.exists():
+                with contextlib.suppress(OSError, RuntimeFailure):
+                    io.write_model(final / RUN_LINE, line)
+            else:   # never point the history at a folder that is not there; free its space
+                shutil.rmtree(partial, ignore_errors=True)
+                line.run_dir = None
         if line.run_dir is None:
             outcome.run_dir = None
         _after(config, config_dir, output, final, line)
-        append_history(output / HISTORY, line)
+        try:
+            append_history(output / HISTORY, line)
+        except RuntimeFailure as exc:
+            if error is None:
+                raise
+            # the run's failure is what the user must see; the history failure is said after it
+            raise RuntimeFailure(f"{error}; and {exc}") from None
         if error is not None:
             raise error
         return outcome

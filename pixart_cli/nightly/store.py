@@ -143,9 +143,12 @@ class NightlyLock:
             now = time.time()
             content = {"pid": os.getpid(), "host": socket.gethostname(), "started_unix": now,
                        "started_utc": dt.datetime.fromtimestamp(now, dt.UTC).isoformat()}
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, orjson.dumps(content) + b"\n", 0)
-            os.fsync(fd)
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, orjson.dumps(content) + b"\n", 0)
+                os.fsync(fd)
+            except OSError as exc:   # a full disk: the flock still holds; the run will say why it fails
+                log.warning("%s: cannot record the holder: %s", self.path, exc.strerror or exc)
             self.fd = fd
             return self
 
