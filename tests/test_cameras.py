@@ -428,6 +428,46 @@ def test_kb_matches_cv2_fisheye(seed: int) -> None:
     assert np.abs(ref.reshape(-1, 2) - uv).max() < 1e-9
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_radtan_unproject_matches_cv2_undistort_points(seed: int) -> None:
+    """The vectorised Newton inversion against OpenCV's own iterative undistortion (run to
+    convergence: 1,000 iterations, eps 1e-16): the undistorted points agree to 1e-9 px (times
+    the focal length), and reprojecting our rays with cv2.projectPoints returns the pixels."""
+    rng = np.random.default_rng(10 + seed)
+    v = np.array([rng.uniform(800, 1500), rng.uniform(800, 1500), rng.uniform(400, 600),
+                  rng.uniform(300, 450), rng.uniform(-0.2, 0.1), rng.uniform(-0.05, 0.05),
+                  rng.uniform(-0.005, 0.005), rng.uniform(-0.005, 0.005), rng.uniform(-0.02, 0.02)])
+    q = np.column_stack([rng.uniform(0, W, 400), rng.uniform(0, H, 400)])
+    rays, ok = cameras.get("radtan").unproject(v, q)
+    assert ok.all()
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1000, 1e-16)
+    ref = cv2.undistortPoints(q.reshape(-1, 1, 2), _K(v), v[[4, 5, 6, 7, 8]], R=None, P=None,
+                              criteria=crit).reshape(-1, 2)
+    ours = rays[:, :2] / rays[:, 2:3]
+    assert np.abs((ours - ref) * v[:2]).max() < 1e-9
+    back, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), _K(v),
+                                v[[4, 5, 6, 7, 8]])
+    assert np.abs(back.reshape(-1, 2) - q).max() < 1e-9
+
+
+def test_smallest_positive_root_matches_companion_eigenvalues() -> None:
+    """The bracketing root finder of the distortion folds against numpy's companion-matrix
+    roots on random polynomials of degree 1-4 (some coefficients zero), to 1e-9 relative."""
+    from pixart_cli.cameras.distortion import smallest_positive_root
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        deg = int(rng.integers(1, 5))
+        c = np.concatenate([[1.0], rng.normal(0, 1, deg) * 10.0 ** rng.uniform(-3, 2, deg)])
+        if rng.random() < 0.2:
+            c[rng.integers(1, deg + 1)] = 0.0
+        cc = np.trim_zeros(c, "b")
+        roots = np.roots(cc[::-1]) if len(cc) > 1 else np.zeros(0)
+        real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
+        want = float(real[real > 0].min()) if (real > 0).any() else math.inf
+        got = smallest_positive_root(list(c))
+        assert got == want or abs(got - want) <= 1e-9 * abs(want), (c, got, want)
+
+
 def test_radtan_and_kb_jacobians_match_opencv() -> None:
     """OpenCV returns analytic Jacobians too: with rvec = tvec = 0, d uv/d tvec is d uv/dX.
     Columns: projectPoints [rvec 3, tvec 3, f 2, c 2, dist 5]; fisheye [f 2, c 2, k 4, om 3,

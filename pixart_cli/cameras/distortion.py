@@ -11,6 +11,7 @@ radial part) and the 2x2 Jacobian determinant is positive (tangential terms incl
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -23,15 +24,85 @@ MAX_ITER = 40
 TOL = 1e-13
 
 
+def _horner(c: list[float], x: float) -> float:
+    """The polynomial with coefficients ``c`` (lowest degree first) at ``x``."""
+    out = 0.0
+    for a in reversed(c):
+        out = out * x + a
+    return out
+
+
+def _bracketed_root(c: list[float], dc: list[float], lo: float, hi: float, flo: float) -> float:
+    """The root of ``c`` in [lo, hi] where it changes sign (``flo`` its value at lo): Newton steps
+    kept inside the shrinking bracket, bisection when a step leaves it (full precision in a few
+    steps, at most ~110 for any bracket of doubles)."""
+    x = 0.5 * (lo + hi)
+    for _ in range(200):
+        fx = _horner(c, x)
+        if fx == 0.0:
+            return x
+        if (fx > 0) == (flo > 0):
+            lo, flo = x, fx
+        else:
+            hi = x
+        if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+            break
+        d = _horner(dc, x)
+        nx = x - fx / d if d != 0.0 else lo - 1.0
+        if abs(nx - x) <= 2e-16 * abs(x) and lo <= nx <= hi:
+            return nx
+        x = nx if lo < nx < hi else 0.5 * (lo + hi)
+    return 0.5 * (lo + hi)
+
+
+def _real_roots(c: list[float], lo: float, hi: float) -> list[float]:
+    """Sorted roots in (lo, hi) of the polynomial ``c`` (lowest degree first, leading coefficient
+    non-zero) where it changes sign: between consecutive roots of its derivative (found the same
+    way, degree by degree) it is monotonic, so each such interval holds at most one, bracketed.
+    (A root where the polynomial touches zero without crossing is not reported.)"""
+    n = len(c) - 1
+    if n <= 0:
+        return []
+    if n == 1:
+        r = -c[0] / c[1]
+        return [r] if lo < r < hi else []
+    if n == 2:
+        disc = c[1] * c[1] - 4.0 * c[2] * c[0]
+        if disc <= 0.0:      # no real root, or a double one (no sign change)
+            return []
+        q = -0.5 * (c[1] + math.copysign(math.sqrt(disc), c[1]))    # stable form
+        pair = sorted([q / c[2], c[0] / q] if q != 0.0 else [0.0, -c[1] / c[2]])
+        return [r for r in pair if lo < r < hi]
+    dc = [k * a for k, a in enumerate(c)][1:]
+    edges = [lo, *_real_roots(dc, lo, hi), hi]
+    out: list[float] = []
+    fa = _horner(c, edges[0])
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        fb = _horner(c, b)
+        if fa == 0.0 and a > lo:
+            out.append(a)
+        elif (fa > 0) != (fb > 0) and fb != 0.0:
+            out.append(_bracketed_root(c, dc, a, b, fa))
+        fa = fb
+    return out
+
+
 def smallest_positive_root(coeffs_low_first: list[float]) -> float:
-    """Smallest positive real root of a polynomial given lowest degree first (inf if none)."""
-    c = np.trim_zeros(np.asarray(coeffs_low_first, dtype=float), "b")
+    """Smallest positive real root (where the sign changes) of a polynomial given lowest degree
+    first (inf if none). Closed-form bracketing in scalar arithmetic (a few microseconds; the
+    companion-matrix eigenvalues of ``np.roots`` cost tens of microseconds per call, and this runs
+    once per camera in every projection)."""
+    c = [float(a) for a in coeffs_low_first]
+    while c and c[-1] == 0.0:
+        c.pop()
     if len(c) <= 1:
         return float("inf")
-    roots = np.roots(c[::-1])
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
-    pos = real[real > 0]
-    return float(pos.min()) if pos.size else float("inf")
+    if not all(math.isfinite(a) for a in c):
+        return float("nan")
+    # every root lies within the Cauchy bound 1 + max |a_i / a_n|
+    bound = 1.0 + max(abs(a / c[-1]) for a in c[:-1])
+    roots = _real_roots(c, 0.0, bound * (1.0 + 1e-12))
+    return roots[0] if roots else float("inf")
 
 
 def radial_limit(k1: float, k2: float, k3: float) -> float:
