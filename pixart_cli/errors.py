@@ -2,13 +2,15 @@
 
 Exit codes (documented in README.md):
 
-== =========================================================
+=== =========================================================
 0  success
 1  runtime failure (a bus vanished, an output not writable, ...)
 2  usage error (bad option or combination of options)
 3  invalid input (a file fails its schema or cannot be parsed)
 4  solve failed, or a quality gate was not met
-== =========================================================
+130 interrupted by SIGINT (Ctrl-C) before the work was done (143: by SIGTERM); a capture replay
+   keeps what it read, its trailer saying ``stop_reason: signal``
+=== =========================================================
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ EXIT_RUNTIME = 1
 EXIT_USAGE = 2
 EXIT_INVALID_INPUT = 3
 EXIT_GATE = 4
+EXIT_INTERRUPTED = 130
+"""128 + SIGINT; a stop by another signal exits 128 + its number (SIGTERM: 143)."""
 
 
 class PixartError(Exception):
@@ -65,3 +69,13 @@ class GateFailed(PixartError):
     """A calibration was produced but a quality gate rejected it. The result is still written."""
 
     exit_code = EXIT_GATE
+
+
+class Interrupted(PixartError):
+    """A signal (SIGINT, SIGTERM) stopped the work before it was done: exit 128 + the signal's number."""
+
+    exit_code = EXIT_INTERRUPTED
+
+    def __init__(self, message: str, signum: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import gzip
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import can
@@ -457,3 +461,173 @@ def test_fast_parser_equals_line_parser_on_damaged_equal_length_lines() -> None:
                for w, t, c, d, k in zip(block.where, block.t_s, block.can_id, block.data, block.dlc, strict=True)]
         assert got == want_frames, trial
         assert [(e.where, e.kind, e.text, e.value) for e in events] == want_events, trial
+
+
+# --- issue 12 (low): bad lines of text logs, truncated BLF, replay stopped by a signal ---------
+
+def _payload_text(fmt: str, data: bytes) -> str:
+    """How each python-can writer spells a payload on its line."""
+    import base64
+
+    if fmt == "csv":
+        return base64.b64encode(data).decode()
+    if fmt in ("log", "canutils"):
+        return data.hex().upper()
+    return " ".join(f"{b:02X}" for b in data)
+
+
+def _spoiled(fmt: str, good: str) -> str:
+    """A payload each reader fails on: hex digits 'ZZ' (csv: not base64, decodes to no bytes)."""
+    if fmt == "csv":
+        return "!!!!"
+    return "ZZ" + good[2:]
+
+
+@pytest.mark.parametrize("fmt", ["asc", "trc", "csv", "canutils", "log"])
+def test_bad_text_line_is_counted_and_skipped(tmp_path: Path, fmt: str) -> None:
+    """A log written by python-can's own writer, spoiled at known lines (the first message, two
+    adjacent ones, the last): without --strict each is a malformed line, named by its line number,
+    and skipped, every other frame kept exactly as from the clean log; --strict is exit 3 naming the
+    first. (python-can's text readers stop at the first line they cannot read; before, the whole
+    log was refused, as 'message N'.)"""
+    suffix = "log" if fmt == "canutils" else fmt
+    msgs = _messages(400)
+    good = tmp_path / f"good.{suffix}"
+    _write(good, msgs)
+    lines = good.read_text().splitlines(keepends=True)
+    bad_msgs = [0, 150, 151, 399]
+    bad_lines = []
+    for k in bad_msgs:
+        text = _payload_text(fmt, bytes(msgs[k].data))
+        [i] = [i for i, ln in enumerate(lines) if text in ln and f"{msgs[k].arbitration_id:X}" in ln.upper()]
+        lines[i] = lines[i].replace(text, _spoiled(fmt, text))
+        bad_lines.append(i + 1)
+    bad = tmp_path / f"bad.{suffix}"
+    bad.write_text("".join(lines))
+    opts = ["--format", "canutils"] if fmt == "canutils" else []
+    run_cli(["capture", *opts, "--from-log", good, "-o", tmp_path / "good.json"])
+    res = run_cli(["capture", *opts, "--from-log", bad, "-o", tmp_path / "bad.json"])
+    assert "malformed 4" in res.output
+    tr = read_capture(tmp_path / "bad.json")[0].trailer
+    assert tr is not None and tr.stop_reason == "end"
+    assert tr.malformed == 4 and tr.malformed_lines == bad_lines
+    assert all(any(p.startswith(f"line {n}:") for p in tr.problems) for n in bad_lines), tr.problems
+    assert tr.lines == len(lines)
+    want = _frames(tmp_path / "good.json")
+    keep = [i for i in range(400) if i not in bad_msgs]
+    got = _frames(tmp_path / "bad.json")
+    for key in ("t_s", "can_id", "xa", "ya", "xb", "yb"):
+        assert got[key] == [want[key][i] for i in keep], key
+    res = run_cli(["capture", *opts, "--strict", "--from-log", bad, "-o", tmp_path / "s.json"],
+                  expect=EXIT_INVALID_INPUT)
+    errors = [ln for ln in res.output.splitlines() if ": error: " in ln]
+    assert len(errors) == 1 and f"line {bad_lines[0]}:" in errors[0] and "--strict" in errors[0]
+
+
+def test_python_can_reader_warnings_are_counted_not_printed(tmp_path: Path) -> None:
+    """python-can's trc reader drops a line it cannot split with a log warning: a malformed line
+    here (its number in the trailer), not a line of python-can's on stderr."""
+    good = tmp_path / "good.trc"
+    _write(good, _messages(50))
+    lines = good.read_text().splitlines(keepends=True)
+    lines.insert(20, "   garbage\n")
+    bad = tmp_path / "bad.trc"
+    bad.write_text("".join(lines))
+    res = run_cli(["capture", "--from-log", bad, "-o", tmp_path / "o.json"])
+    assert "TRCReader" not in res.output
+    tr = read_capture(tmp_path / "o.json")[0].trailer
+    assert tr is not None and tr.frames == 50 and tr.malformed_lines == [21]
+
+
+def _blf_prefix_count(path: Path) -> int:
+    """Messages python-can's own reader finds in a (cut) BLF: the independent count."""
+    with can.BLFReader(str(path)) as reader:
+        return sum(1 for _ in reader)
+
+
+def test_truncated_blf_is_reported(tmp_path: Path) -> None:
+    """A BLF written by can.BLFWriter, cut at several offsets (inside the first container, at a
+    container boundary, near the end, one byte short, and gzipped after the cut): the replay
+    keeps what python-can reads (the first messages, exactly), ends the trailer with
+    stop_reason 'truncated' and the cut in 'error', warns in one line; --strict is exit 3. The
+    whole file is 'end'. (Before, every cut file was accepted as complete.)"""
+    msgs = _messages(12_000)
+    whole = tmp_path / "whole.blf"
+    _write(whole, msgs)
+    data = whole.read_bytes()
+    run_cli(["capture", "--from-log", whole, "-o", tmp_path / "whole.json"])
+    tr = read_capture(tmp_path / "whole.json")[0].trailer
+    assert tr is not None and tr.stop_reason == "end" and tr.frames == 12_000
+    want = _frames(tmp_path / "whole.json")
+    second = data.index(b"LOBJ", data.index(b"LOBJ") + 4)   # the second log container's start
+    for k, cut in enumerate([400, second, len(data) // 2, len(data) - 100, len(data) - 1]):
+        part = tmp_path / f"cut{k}.blf"
+        part.write_bytes(data[:cut])
+        n = _blf_prefix_count(part)
+        assert 0 < n <= 12_000   # one byte short: the last container's padding (all messages)
+        src = part
+        if k == 2:
+            src = tmp_path / f"cut{k}.blf.gz"
+            src.write_bytes(gzip.compress(data[:cut]))
+        out = tmp_path / f"cut{k}.json"
+        res = run_cli(["capture", "--from-log", src, "-o", out])
+        warnings = [ln for ln in res.output.splitlines() if "WARNING" in ln]
+        assert len(warnings) == 1 and "truncated" in warnings[0], res.output
+        assert "stop: truncated" in res.output
+        tr = read_capture(out)[0].trailer
+        assert tr is not None and tr.stop_reason == "truncated" and tr.error and "truncated" in tr.error
+        assert tr.frames == n
+        got = _frames(out)
+        assert got["t_s"] == want["t_s"][:n] and got["xa"] == want["xa"][:n]
+        res = run_cli(["capture", "--strict", "--from-log", src, "-o", tmp_path / "s.json"],
+                      expect=EXIT_INVALID_INPUT)
+        assert "truncated" in res.output and "--strict" in res.output
+
+
+def _candump_lines(k0: int, n: int) -> bytes:
+    out = []
+    for k in range(k0, k0 + n):
+        cid, data = sequence_frame(k)
+        out.append(f"({1_700_000_000 + k * 1e-4:.6f}) can0 {cid:03X}#{data.hex().upper()}\n")
+    return "".join(out).encode()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_replay_stopped_by_a_signal_keeps_what_it_read(tmp_path: Path, sig: signal.Signals) -> None:
+    """A real signal to a `pixart capture --from-log -` subprocess fed from a pipe (candump -L |
+    pixart ...): it stops after the block it is reading, the file holds every frame read, in
+    order, with a trailer saying stop_reason 'signal' and how many, one error line, exit 128 +
+    the signal (130 / 143, the exit-code table), no traceback. (Before: SIGINT exit 130 undocumented,
+    SIGTERM killed it with no trailer.)"""
+    out = tmp_path / "raw.json"
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("pixart")), "capture", "--from-log", "-",
+                             "-o", str(out)], stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdin is not None and proc.stderr is not None
+    sent = 0
+    batch = 20_000
+    deadline = time.monotonic() + 60
+    signalled_at = None
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            proc.stdin.write(_candump_lines(sent, batch))
+            proc.stdin.flush()
+            sent += batch
+            if signalled_at is None and sent >= 400_000:   # several blocks in: mid-replay
+                proc.send_signal(sig)
+                signalled_at = sent
+    except BrokenPipeError:
+        pass
+    rc = proc.wait(30)
+    err = proc.stderr.read().decode()
+    assert rc == 128 + int(sig), err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"interrupted by {sig.name}" in lines[0] and "Traceback" not in err
+    status, _ = read_capture(out)
+    assert status.complete and status.trailer is not None
+    tr = status.trailer
+    assert tr.stop_reason == "signal" and tr.error and f"after {tr.frames} frames" in tr.error
+    assert f"after {tr.frames} frames" in lines[0]
+    got = _frames(out)
+    assert len(got["t_s"]) == tr.frames > 0 and tr.frames <= sent
+    idx = [sequence_index(a, b) for a, b in zip(got["xa"], got["xb"], strict=True)]
+    assert idx == list(range(tr.frames))   # every frame read, in order, none lost in between

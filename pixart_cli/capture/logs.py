@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import gzip
 import logging
-from collections.abc import Generator
+from collections import deque
+from collections.abc import Generator, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -106,62 +107,255 @@ def iter_log(path: str, fmt: str) -> BlockIter:
     yield from _iter_python_can(path, fmt)
 
 
-def _iter_python_can(path: str, fmt: str) -> BlockIter:
+def unit(fmt: str) -> str:
+    """What a log's places are counted in: ``line`` for text formats, ``message`` for the others."""
+    if fmt == "candump":
+        return "line"
+    from can.io.generic import TextIOMessageReader
+
+    return "line" if issubclass(python_can_formats()[fmt], TextIOMessageReader) else "message"
+
+
+class _LineFeed:
+    """The text file a python-can text reader iterates: lines counted as they are handed out.
+
+    python-can's text readers stop at the first line they cannot parse (the generator is dead).
+    To skip that line and go on, a new reader is started on the same feed, which first hands out
+    ``again`` (the lines before the log's first message: its header, so the new reader knows the
+    base, the start time and the columns as the first one did), then the lines after the bad one."""
+
+    def __init__(self, fh: Any) -> None:
+        self.fh = fh
+        self.lineno = 0
+        self.again: deque[str] = deque()
+        self.head: list[str] | None = []   # lines read until the first message (None: known)
+        self.header: list[str] = []
+
+    def __iter__(self) -> _LineFeed:
+        return self
+
+    def __next__(self) -> str:
+        if self.again:
+            return self.again.popleft()
+        line = self.fh.readline()
+        if not line:
+            raise StopIteration
+        self.lineno += 1
+        if self.head is not None:
+            self.head.append(line)
+        return str(line)
+
+    def header_known(self) -> None:
+        """The first message (or the first bad line) is the last line read: the lines before it
+        are the header."""
+        if self.head is not None:
+            self.header = self.head[:-1]
+            self.head = None
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class _ReaderWarnings(logging.Handler):
+    """python-can's readers log (not raise) some lines they drop (trc: 'Failed to parse message'):
+    each becomes a malformed line at the feed's current line instead of a line on stderr."""
+
+    def __init__(self, feed: _LineFeed | None, fmt: str) -> None:
+        super().__init__(logging.WARNING)
+        self.feed, self.fmt = feed, fmt
+        self.events: list[Event] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        where = self.feed.lineno if self.feed is not None else 0
+        self.events.append(Event(where, "malformed", f"python-can's {self.fmt} reader: {record.getMessage()[:80]}"))
+
+
+def _open_reader(path: str, fmt: str) -> tuple[Any, Any, _LineFeed | None]:
+    """(a function making a reader on a file, the first reader, the line feed of a text format)."""
+    from can.io.generic import TextIOMessageReader
+
     name = io.display_name(path)
     reader_cls = python_can_formats()[fmt]
     kwargs: dict[str, Any] = {"relative_timestamp": False} if fmt == "asc" else {}
-    if path == io.STDIO:
-        raise UnsupportedInput(f"{name}: format {fmt} cannot be read from stdin; pass a file")
-    if not Path(path).exists():
-        raise InvalidInput(f"{name}: no such file")
-    try:
-        if _is_gzip(path):
-            from can.io.generic import TextIOMessageReader
+    text = issubclass(reader_cls, TextIOMessageReader)
 
-            mode = "rt" if issubclass(reader_cls, TextIOMessageReader) else "rb"
-            reader = reader_cls(gzip.open(path, mode), **kwargs)
-        else:
-            reader = reader_cls(path, **kwargs)
+    def make(source: Any) -> Any:
+        return reader_cls(source, **kwargs)
+
+    try:
+        if text:
+            fh = (gzip.open(path, "rt", encoding="utf-8", errors="replace") if _is_gzip(path)
+                  else open(path, encoding="utf-8", errors="replace"))  # noqa: SIM115 (closed by the reader)
+            feed = _LineFeed(fh)
+            return make, make(feed), feed
+        return make, make(gzip.open(path, "rb") if _is_gzip(path) else path), None
     except (ImportError, NotImplementedError) as exc:
         raise UnsupportedInput(f"{name}: format {fmt} needs a package that is not installed: {exc}") from None
     except Exception as exc:  # python-can raises many kinds for a bad file
         raise InvalidInput(f"{name}: cannot read as a {fmt} log: {type(exc).__name__}: {exc}") from None
-    index = 0
+
+
+def _messages(path: str, fmt: str, make: Any, reader: Any, feed: _LineFeed | None
+              ) -> Iterator[tuple[Any, int] | Event]:
+    """python-can's messages with their place (line of a text log, else message number), and an
+    Event for each line its reader fails on (text logs: the line is skipped, a new reader goes on
+    after it; other formats: the read ends there, InvalidInput)."""
+    name = io.display_name(path)
+    count = 0
+    last_bad = -1
+    it = iter(reader)
+    while True:
+        try:
+            msg = next(it)
+        except StopIteration:
+            return
+        except (InvalidInput, GeneratorExit):
+            raise
+        except Exception as exc:
+            why = f"{type(exc).__name__}: {exc}"[:120]
+            if feed is None:
+                raise InvalidInput(f"{name}: message {count + 1}: cannot read as a {fmt} log: {why}") from None
+            bad = feed.lineno
+            if bad == last_bad or feed.again:  # nothing new was read: the header itself is bad
+                raise InvalidInput(f"{name}: line {bad}: cannot read as a {fmt} log: {why}") from None
+            last_bad = bad
+            feed.header_known()
+            yield Event(bad, "malformed", f"python-can's {fmt} reader cannot read the line: {why}")
+            feed.again = deque(feed.header)
+            it = iter(make(feed))
+            continue
+        count += 1
+        if feed is None:
+            yield msg, count
+        else:
+            feed.header_known()
+            yield msg, feed.lineno
+
+
+def _iter_python_can(path: str, fmt: str) -> BlockIter:
+    name = io.display_name(path)
+    if path == io.STDIO:
+        raise UnsupportedInput(f"{name}: format {fmt} cannot be read from stdin; pass a file")
+    if not Path(path).exists():
+        raise InvalidInput(f"{name}: no such file")
+    make, reader, feed = _open_reader(path, fmt)
+    warnings = _ReaderWarnings(feed, fmt)
+    can_log = logging.getLogger("can.io")
+    can_log.addHandler(warnings)
+    propagate, can_log.propagate = can_log.propagate, False
+    messages = 0
+    done = 0   # lines (text) or messages counted so far
+
+    def cut(batch: list[Any], where: list[int], events: list[Event]) -> tuple[Block, list[Event], int]:
+        nonlocal done
+        events = sorted(events + warnings.events, key=lambda e: e.where)
+        warnings.events = []
+        block, more = messages_to_block(batch, 1, where=where)
+        events = sorted(events + more, key=lambda e: e.where) if more else events
+        now = feed.lineno if feed is not None else messages
+        n, done = now - done, now
+        return block, events, n
+
     try:
         with reader:
             batch: list[Any] = []
-            for msg in reader:
-                batch.append(msg)
+            where: list[int] = []
+            events: list[Event] = []
+            for item in _messages(path, fmt, make, reader, feed):
+                if isinstance(item, Event):
+                    events.append(item)
+                    continue
+                batch.append(item[0])
+                where.append(item[1])
+                messages += 1
                 if len(batch) >= MESSAGES_PER_BLOCK:
-                    block, events = messages_to_block(batch, index + 1)
-                    index += len(batch)
-                    batch = []
-                    yield block, events, MESSAGES_PER_BLOCK
-            if batch:
-                block, events = messages_to_block(batch, index + 1)
-                index += len(batch)
-                yield block, events, len(batch)
+                    yield cut(batch, where, events)
+                    batch, where, events = [], [], []
+            if batch or events or warnings.events:
+                yield cut(batch, where, events)
     except (InvalidInput, GeneratorExit):
         raise
     except Exception as exc:
-        raise InvalidInput(f"{name}: message {index + 1}: cannot read as a {fmt} log: "
+        raise InvalidInput(f"{name}: message {messages + 1}: cannot read as a {fmt} log: "
                            f"{type(exc).__name__}: {exc}") from None
-    if index == 0 and Path(path).stat().st_size > 0:
+    finally:
+        can_log.removeHandler(warnings)
+        can_log.propagate = propagate
+        if feed is not None:
+            feed.close()
+    if messages == 0 and Path(path).stat().st_size > 0:
         raise InvalidInput(f"{name}: python-can's {fmt} reader found no CAN message in it "
                            f"(not a {fmt} log?)")
+    if fmt == "blf":
+        cut_at = blf_truncation(path)
+        if cut_at is not None:
+            yield Block.empty(), [Event(messages + 1, "truncated", f"truncated: {cut_at}; the capture holds the "
+                                                                  f"{messages} messages before the cut")], 0
 
 
-def messages_to_block(msgs: list[Any], first: int, t_now: float | None = None) -> tuple[Block, list[Event]]:
+def blf_truncation(path: str) -> str | None:
+    """Why the BLF ``path`` (``.gz`` too) is truncated, or None when it is whole.
+
+    python-can's reader stops quietly at a file's end, whatever it had still to read. The walk
+    here goes over the file's objects (the top level holds log containers, each a LOBJ header
+    with its size): a last object that ends past the file's end, or a file shorter than the size
+    its header states (written when the logger closed the file), is a cut file. A header size of
+    0 (a logger that never closed the file) is not compared."""
+    from can.io.blf import FILE_HEADER_STRUCT, OBJ_HEADER_BASE_STRUCT
+
+    with (gzip.open(path, "rb") if _is_gzip(path) else open(path, "rb")) as fh:  # seekable
+        head = fh.read(FILE_HEADER_STRUCT.size)
+        if len(head) < FILE_HEADER_STRUCT.size:
+            return f"file header cut at byte {len(head)}"
+        fields = FILE_HEADER_STRUCT.unpack(head)
+        header_size, stated, objects = int(fields[1]), int(fields[10]), int(fields[12])
+        pos, count = header_size, 0
+        while True:
+            fh.seek(pos)
+            obj = fh.read(OBJ_HEADER_BASE_STRUCT.size)
+            if not obj:
+                break
+            if len(obj) < OBJ_HEADER_BASE_STRUCT.size:
+                return f"object {count + 1}'s header cut at byte {pos + len(obj)}"
+            signature, _, _, size, _ = OBJ_HEADER_BASE_STRUCT.unpack(obj)
+            if signature != b"LOBJ" or size < OBJ_HEADER_BASE_STRUCT.size:
+                return None   # not ours to judge: python-can's reader has read it as it could
+            fh.seek(pos + size - 1)
+            if not fh.read(1):
+                return (f"log container {count + 1} (at byte {pos}, {size} bytes) is cut short"
+                        + (f"; the file's header says {stated} bytes" if stated else ""))
+            count += 1
+            pos += size + size % 4
+        size = _stream_size(fh)
+        if stated and size < stated:
+            return f"the file ends at byte {size}, its header says {stated} bytes ({objects} objects)"
+    return None
+
+
+def _stream_size(fh: Any) -> int:
+    """Bytes in a binary stream (a gzip stream is read to its end: it cannot seek from the end)."""
+    try:
+        return int(fh.seek(0, 2))
+    except (OSError, ValueError):
+        while fh.read(1 << 20):
+            pass
+        return int(fh.tell())
+
+
+def messages_to_block(msgs: list[Any], first: int, t_now: float | None = None,
+                      where: Sequence[int] | None = None) -> tuple[Block, list[Event]]:
     """python-can Messages -> a Block of standard data frames and Events for the rest.
 
-    ``first`` is the 1-based number of the first message; ``t_now`` replaces missing timestamps."""
+    ``first`` is the 1-based number of the first message (``where``: each message's own place, a
+    line of a text log, instead); ``t_now`` replaces missing timestamps."""
     t: list[float] = []
     ids: list[int] = []
     dlc: list[int] = []
     data: list[bytes] = []
-    where: list[int] = []
+    kept: list[int] = []
     events: list[Event] = []
-    for k, msg in enumerate(msgs, start=first):
+    places = range(first, first + len(msgs)) if where is None else where
+    for k, msg in zip(places, msgs, strict=True):
         if msg.is_error_frame:
             events.append(Event(k, "error", "error frame"))
         elif msg.is_remote_frame:
@@ -181,9 +375,9 @@ def messages_to_block(msgs: list[Any], first: int, t_now: float | None = None) -
             ids.append(int(msg.arbitration_id))
             dlc.append(len(payload))
             data.append(payload.ljust(8, b"\0"))
-            where.append(k)
+            kept.append(k)
     n = len(t)
     arr = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(n, 8) if n else np.zeros((0, 8), np.uint8)
     block = Block(np.asarray(t, dtype=np.float64), np.asarray(ids, dtype=np.int64),
-                  np.asarray(dlc, dtype=np.int64), arr, np.asarray(where, dtype=np.int64))
+                  np.asarray(dlc, dtype=np.int64), arr, np.asarray(kept, dtype=np.int64))
     return block, events

@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 MAX_LISTED = 10
 """How many malformed line numbers and problem texts the trailer lists."""
 
-EVENT_KINDS = ("malformed", "remote", "fd", "error", "extended", "dropcount")
+EVENT_KINDS = ("malformed", "remote", "fd", "error", "extended", "dropcount", "truncated")
 
 
 @dataclass
@@ -99,6 +99,7 @@ class Tally:
     remote_frames: int = 0
     fd_frames: int = 0
     dropcount: int = 0
+    truncated: str | None = None
 
     def event(self, ev: Event) -> None:
         """Count one event; raise InvalidInput naming its place when strict."""
@@ -117,6 +118,9 @@ class Tally:
             self.error_frames += 1
         elif ev.kind == "dropcount":
             self.dropcount += int(ev.value)
+        elif ev.kind == "truncated":
+            self.truncated = ev.text
+            log.warning("%s: %s", self.name, self.truncated)
         elif ev.kind == "extended":
             self.unknown_ids[f"{ev.value:08X}"] += 1
             return  # an id we do not use, not a problem of the input
@@ -265,8 +269,11 @@ class Sink:
 
     def trailer(self, stop_reason: str, *, lines: int | None = None, reconnects: int = 0,
                 error: str | None = None) -> CaptureTrailer:
-        """The trailer model for what was seen so far (call flush() first)."""
+        """The trailer model for what was seen so far (call flush() first). A log found truncated
+        ends ``truncated`` instead of ``end``, the cut described in ``error``."""
         t = self.tally
+        if stop_reason == "end" and t.truncated:
+            stop_reason, error = "truncated", error or t.truncated
         return CaptureTrailer(
             type="trailer", frames=self.frames, points=self.points, absent_points=self.absent_points,
             malformed=t.malformed, malformed_lines=t.malformed_lines,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,17 +19,18 @@ from typing import Any
 from pixart_cli import __version__, io, protocol
 from pixart_cli.capture.ids import id_mismatch
 from pixart_cli.capture.logs import detect_format, iter_log
+from pixart_cli.capture.logs import unit as log_unit
 from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
-from pixart_cli.errors import PixartError, RuntimeFailure
+from pixart_cli.errors import Interrupted, PixartError, RuntimeFailure
 from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
 from pixart_cli.models.rig import Rig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["replay", "live", "id_mismatch", "make_header", "ProgressInfo", "CHUNK_FRAMES", "log_blocks", "open_bus",
-           "Block", "BusGone"]
+__all__ = ["replay", "StopRequest", "live", "id_mismatch", "make_header", "ProgressInfo", "CHUNK_FRAMES",
+           "log_blocks", "open_bus", "Block", "BusGone"]
 
 CHUNK_FRAMES = 65_536
 """Frames per chunk line when replaying a log."""
@@ -48,14 +50,29 @@ def make_header(source: dict[str, Any], rig: Rig | None, start_time_s: float | N
     )
 
 
+class StopRequest(threading.Event):
+    """A stop asked for from outside a replay: a signal handler calls :meth:`request` with the
+    signal's number; the replay looks at it after each block of the log."""
+
+    signum: int | None = None
+
+    def request(self, signum: int) -> None:
+        self.signum = int(signum)
+        self.set()
+
+
 def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, fmt: str | None = None,
            argv: list[str] | None = None, on_progress: Callable[[ProgressInfo], None] | None = None,
-           chunk_frames: int = CHUNK_FRAMES) -> CaptureTrailer:
+           chunk_frames: int = CHUNK_FRAMES, stop: StopRequest | None = None) -> CaptureTrailer:
     """Replay the log ``source`` into the capture file ``output``; returns the trailer written.
 
     Raises UnsupportedInput for an unknown format, InvalidInput for an unreadable log or (``strict``)
     the first frame or line that is not a valid classical frame; the file then still ends with a
-    trailer (``stop_reason`` ``invalid``)."""
+    trailer (``stop_reason`` ``invalid``). When ``stop`` is set (a signal) the replay ends after
+    the block being read: the frames so far are written with a trailer (``stop_reason``
+    ``signal``, ``error`` saying where the log was left), it replaces the output as a complete
+    one does, and Interrupted is raised (exit 128 + the signal's number). A truncated log (a BLF
+    cut short) ends ``truncated``, with a warning."""
     name = io.display_name(source)
     fmt = detect_format(source, fmt)
     # the log's SHA-256 (for the header) is computed in a thread while the first blocks are parsed
@@ -75,7 +92,7 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         hasher.join()
         raise
     start = float(first[0].t_s[0]) if first is not None and len(first[0]) else None
-    tally = Tally(name=name, unit="line" if fmt == "candump" else "message", strict=strict)
+    tally = Tally(name=name, unit=log_unit(fmt), strict=strict)
     sink = Sink(None, rig, tally)
 
     def open_writer() -> CaptureWriter:
@@ -102,16 +119,23 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
                 sink.flush(chunk_frames)
             if on_progress is not None:
                 on_progress(ProgressInfo(sink.frames, time.monotonic() - t0, dict(sink.health_counts())))
+            if stop is not None and stop.is_set():
+                raise _interrupted(stop.signum, sink.frames, lines, tally.unit, name, output)
         open_writer()
         sink.flush(chunk_frames)
         trailer = sink.trailer("end", lines=lines)
         keep = True
+    except Interrupted as exc:   # a stop asked for: what was read is the capture, marked as such
+        trailer = sink.trailer("signal", lines=lines, error=str(exc))
+        keep = True
+        raise
     except PixartError as exc:
         trailer = sink.trailer("invalid", lines=lines, error=str(exc))
         keep = not isinstance(exc, RuntimeFailure)   # a failed write (full disk) keeps the old file
         raise
-    except KeyboardInterrupt:
-        trailer = sink.trailer("signal", lines=lines)
+    except KeyboardInterrupt:   # an abrupt stop (a second signal): the old output stays
+        trailer = sink.trailer("signal", lines=lines, error=str(_interrupted(
+            signal.SIGINT, sink.frames, lines, tally.unit, name, output)))
         raise
     finally:
         blocks.close()
@@ -128,6 +152,15 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
                 sink.writer.close(commit=keep)
     log.info("%s: %d frames, %d lines", name, trailer.frames, lines)
     return trailer
+
+
+def _interrupted(signum: int | None, frames: int, lines: int, unit: str, name: str,
+                 output: str) -> Interrupted:
+    """The one-line error of a replay stopped by signal ``signum`` after ``frames`` frames."""
+    sig = signal.Signals(signum or signal.SIGINT)
+    return Interrupted(f"interrupted by {sig.name} after {frames} frames ({lines} {unit}s of {name} read): "
+                       f"{io.output_name(output)} holds them, trailer stop_reason signal; the log was not "
+                       f"replayed to its end", int(sig))
 
 
 def log_blocks(source: str, fmt: str | None = None) -> Iterator[Block]:

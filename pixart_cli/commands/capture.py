@@ -40,7 +40,8 @@ def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | 
     """Record CAN frames into a capture file: live from a bus, or replayed from a log.
 
     Live runs until --duration, --frames, Ctrl-C or SIGTERM (a clean stop: exit 0, nothing lost);
-    chunks are flushed every second, so a killed capture loses at most the last second.
+    chunks are flushed every second, so a killed capture loses at most the last second. A replay
+    stopped by Ctrl-C or SIGTERM keeps what it read (trailer stop_reason signal) and exits 130 / 143.
     Valid frames are kept; everything else is counted in the trailer.
     """
     from pixart_cli import io
@@ -75,15 +76,28 @@ def _check_ids(trailer: Any, rig: Any) -> None:
 
 
 def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:
+    """The replay, SIGINT and SIGTERM asking it to stop after the block it is reading (it then
+    writes what it has with a trailer and exits 130 / 143); a second signal stops at once."""
+    import signal
+
     from pixart_cli.capture import stage as capture
 
+    stop = capture.StopRequest()
+
+    def handler(signum: int, _frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.request(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     progress = _Progress()
     try:
         return capture.replay(log_path, rig, output, strict=strict, fmt=fmt, argv=argv(),
-                              on_progress=progress)
+                              on_progress=progress, stop=stop)
     finally:
-        if progress is not None:
-            progress.end()
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
+        progress.end()
 
 
 def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: int | None,

@@ -91,7 +91,7 @@ class CaptureTrailer(Strict):
     fd_frames: int = Field(0, description="CAN FD frames (not decoded)")
     dropcount: int = Field(0, description="sum of candump DROPCOUNT reports / adaptor drops")
     end_time_s: float | None = Field(None, description="receive time of the last frame")
-    stop_reason: str = Field("end", description="end, duration, frames, signal, bus_error, invalid (--strict or an unreadable log)")
+    stop_reason: str = Field("end", description="end, duration, frames, signal, bus_error, invalid (--strict or an unreadable log), truncated (a cut log)")
     cameras: list[CameraHealth] = Field(default_factory=list, description="health per camera")
     problems: list[str] = Field(
         default_factory=list,
