@@ -15,7 +15,12 @@ from pixart_cli.commands.common import input_path, load_rig, output_option, rig_
               help="An earlier result.json whose intrinsics and camera poses start the solve.")
 @click.option("--floor", is_flag=True,
               help="Board poses flat on the floor at the rig's board.height_m (3 DoF each).")
-def command(rig_path: str, sets_path: str, output: str, init_from: str | None, floor: bool) -> None:
+@click.option("--mark", "marks", multiple=True, metavar="PRESS:X,Y[,SIGMA]",
+              help="A press on a marked floor point (repeat; two or more fix the frame's x, y and yaw): "
+              "PRESS its index in sets.json or t=UNIX_S, X, Y the mark in m, SIGMA the placement m "
+              "(default 0.002). Replaces the rig's floor_marks.")
+def command(rig_path: str, sets_path: str, output: str, init_from: str | None, floor: bool,
+            marks: tuple[str, ...]) -> None:
     """Write a visgeom-style calibration job from a rig and its board observations (sets.json).
 
     The job has one board-pose sequence, one global transform per camera (the rig's pose guess as
@@ -38,7 +43,10 @@ def command(rig_path: str, sets_path: str, output: str, init_from: str | None, f
     prev = io.read_model(init_from, Result) if init_from else None
     out = Path(output)
     io.check_writable(out)
-    job, files = build(rig, sets, prev, data_name=f"{out.stem}_data.json", floor=floor)
+    from pixart_cli.job.marks import parse_cli
+
+    job, files = build(rig, sets, prev, data_name=f"{out.stem}_data.json", floor=floor,
+                       marks=parse_cli(marks) if marks else None)
     # the set switches together: every data file complete before any rename, job.json last
     io.write_files_atomic([*((out.parent / n, io.dump_json(c)) for n, c in files.items()),
                            (out, io.dump_json(job))])

@@ -16,8 +16,9 @@ from typing import Any
 
 from pixart_cli.errors import InvalidInput
 from pixart_cli.formats.visgeom import for_visgeom
+from pixart_cli.job.marks import job_marks
 from pixart_cli.models.result import Result, ResultCamera
-from pixart_cli.models.rig import Rig, RigCamera
+from pixart_cli.models.rig import FloorMark, Rig, RigCamera
 from pixart_cli.models.sets import Sets
 
 log = logging.getLogger(__name__)
@@ -73,13 +74,15 @@ def board_sequences(rig: Rig, sets: Sets, floor: bool = False
 
 
 def build(rig: Rig, sets: Sets, init_from: Result | None = None,
-          data_name: str = "job_data.json", *, floor: bool = False) -> tuple[dict, dict[str, Any]]:
+          data_name: str = "job_data.json", *, floor: bool = False,
+          marks: list[FloorMark] | None = None) -> tuple[dict, dict[str, Any]]:
     """The visgeom job (dict) and its data files (name -> JSON content) for ``rig`` and ``sets``.
 
     ``init_from``: an earlier result whose intrinsics and camera poses become the initial values
     (priors keep the rig's sigmas). ``floor``: board poses flat at ``rig.board.height_m`` (3 DoF).
     Cameras of the rig with no observation stay in the job (the solve reports them, and its
-    min_observations gate rejects the result).
+    min_observations gate rejects the result). ``marks``: presses on marked floor points
+    (``--mark``; None: the rig's ``floor_marks``), written as the job's ``floor_marks``.
     """
     seq_of, heights = board_sequences(rig, sets, floor)
     frames_of, seen_in, seen = _press_frames(rig, sets, seq_of, heights)
@@ -100,6 +103,12 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
            "transformations": transformations,
            "cameras": [_camera_entry(rig, cam, prev.get(cam.name)) for cam in used],
            "data": _data_blocks(rig, used, heights, seen_in, data_names)}
+    default = BOARD if BOARD in heights else next(iter(heights))
+    seq_for = {p.press: seq_of.get(p.press, default) for p in sets.presses}
+    fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations})
+    if fm:
+        job["floor_marks"] = fm
+        job["reference_frame"] = _marked_frame(job["reference_frame"], len(fm))
     files = {data_names[seq]: frames_of[seq] for seq in heights}
     return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)
 
@@ -230,3 +239,9 @@ def _reference_frame(heights: dict[str, float | None], anchored: bool, ref_cam: 
                f"{', '.join(f'{h:g}' for h in flat)} m above the floor), x, y and yaw anchored by the "
                "camera pose priors")
     return ref
+
+
+def _marked_frame(ref: str, n: int) -> str:
+    """The reference frame text when ``n`` marked presses fix x, y and yaw."""
+    head = ref.split(", x, y and yaw anchored by")[0] if ref.startswith("floor frame") else ref
+    return f"{head}, x, y and yaw from {n} presses on marked floor points"

@@ -50,7 +50,8 @@ def add_sigmas(points: list[LocalizedPoint], calib: Result, height_m: float) -> 
         Jc, Ju = ls.plane_jacobians(cam, uv, height_m)
         J = np.zeros((len(sel), 2, C.shape[0]))
         J[:, :, off[i]:off[i] + cam.n] = Jc
-        J = ls.align_point_jacobian(J, X[:, :2], M, centre)
+        if loc.get("removed", ["tx"]):   # [] when marked floor points fix x, y, yaw: nothing aligned
+            J = ls.align_point_jacobian(J, X[:, :2], M, centre)
         s = ls.sigma_mm(J, C, Ju, noise)
         for p, v in zip(sel, s, strict=True):
             p.sigma_mm = round(float(v), 4) if np.isfinite(v) else None

@@ -168,6 +168,20 @@ DataBlock = Annotated[ImagesBlock | IrDataBlock | PixartIrDataBlock | Transforma
                       Field(discriminator="type")]
 
 
+class JobMark(Strict):
+    """Extension: a board pose whose board point ``point_m`` sat on the marked floor point
+    (``x_m``, ``y_m``) of the reference frame (``pixart job --mark``, the rig's ``floor_marks``);
+    two or more fix the frame's x, y and yaw (docs/plan.md)."""
+
+    sequence: str = Field(description="a declared sequence transformation")
+    index: int = Field(ge=0, description="the sequence index (press)")
+    point_m: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        description="the board point on the mark (the board centre), board frame, m")
+    x_m: float = Field(description="x of the mark in the reference frame, m")
+    y_m: float = Field(description="y of the mark in the reference frame, m")
+    sigma_m: float = Field(gt=0, description="placement error, 1 sigma per horizontal axis, m")
+
+
 class Job(Strict):
     """A visgeom job (``transformations``, ``cameras``, ``data``) with pixart extensions."""
 
@@ -181,6 +195,8 @@ class Job(Strict):
     notes: list[str] | None = Field(None, description="extension: what the writer changed or moved for "
                                     "visgeom (e.g. observations in pixart_ir_data blocks), one line each")
     reference_frame: str | None = Field(None, description="extension: what the reference frame is")
+    floor_marks: list[JobMark] | None = Field(
+        None, description="extension: presses on marked floor points, which fix the frame's x, y and yaw")
 
 
 ARTIFACTS = [("job.visgeom", Job)]

@@ -100,6 +100,49 @@ class Board(Strict):
         "(e.g. [0.45, 0.9] with a spacer; default [height_m]); `pixart plan` chooses among them")
 
 
+MARK_TIME_TOLERANCE_S = 5.0     # a floor mark given by time names the press starting nearest, this close
+MIN_MARK_SPREAD_M = 0.05        # marks closer together than this cannot fix a yaw
+
+
+class FloorMark(Strict):
+    """A press made with the board centre (the mean of ``board.points_m``) on a marked floor point
+    ``(x_m, y_m)`` of the lab's frame. Two or more marks fix the calibration frame's x, y and yaw
+    (docs/plan.md): an origin and a point on +x, say."""
+
+    press: int | None = Field(None, ge=0, description="the press, by its index in sets.json")
+    t_s: float | None = Field(None, description="or the press by time: the press whose start "
+                              f"(sets.json t_start_s, Unix s) is nearest, within {MARK_TIME_TOLERANCE_S:g} s")
+    x_m: float = Field(description="x of the marked point in the lab's frame, m")
+    y_m: float = Field(description="y of the marked point in the lab's frame, m")
+    sigma_m: float = Field(0.002, gt=0, description="how well the board centre sat on the mark, "
+                           "1 sigma per horizontal axis, m")
+
+    @model_validator(mode="after")
+    def _one_press(self) -> FloorMark:
+        if (self.press is None) == (self.t_s is None):
+            raise ValueError("give the press of a floor mark by index (press) or by time (t_s), one of them")
+        return self
+
+    def label(self) -> str:
+        """How a message names the mark: ``press 12`` or ``t_s 1734640000.5``."""
+        return f"press {self.press}" if self.press is not None else f"t_s {self.t_s:.3f}"
+
+
+def check_marks(marks: list[FloorMark], where: str) -> None:
+    """Two or more marks, no press twice, spread enough to fix a yaw; ValueError naming ``where``."""
+    if len(marks) < 2:
+        raise ValueError(f"{where}: at least two floor marks are needed to fix x, y and yaw, got {len(marks)}")
+    keys = [(m.press, m.t_s) for m in marks]
+    for i, k in enumerate(keys):
+        if k in keys[:i]:
+            raise ValueError(f"{where}[{i}]: {marks[i].label()} is marked twice")
+    xy = [(m.x_m, m.y_m) for m in marks]
+    spread = max(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 for a in xy for b in xy)
+    if spread < MIN_MARK_SPREAD_M:
+        raise ValueError(f"{where}: the marked points are within {spread * 1000:.0f} mm of each other; "
+                         f"they need at least {MIN_MARK_SPREAD_M * 1000:.0f} mm apart to fix the yaw")
+
+
 class PoseGuess(Strict):
     """A rough camera pose and how rough it is."""
 
@@ -252,6 +295,9 @@ class Rig(Strict):
     sample_rate_hz: float = Field(100.0, gt=0, description="each sensor's nominal sample rate, Hz")
     cameras: list[RigCamera] = Field(min_length=1, description="cameras of the rig")
     robots: list[Robot] | None = Field(None, description="robots carrying LEDs, for pixart track")
+    floor_marks: list[FloorMark] | None = Field(
+        None, description="presses made with the board centre on marked floor points (two or more): "
+        "they fix the calibration frame's x, y and yaw (`pixart job --mark` gives them instead)")
 
     @model_validator(mode="after")
     def _unique(self) -> Rig:
@@ -273,12 +319,14 @@ class Rig(Strict):
                 raise ValueError(f"cameras[{i}].camera_id: duplicate camera id {cam.camera_id}")
             seen_names.add(cam.name)
             seen_ids.add(cam.camera_id)
+        if self.floor_marks is not None:
+            check_marks(self.floor_marks, "floor_marks")
         return self
 
     @model_serializer(mode="wrap")
     def _drop_absent_robots(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        """A rig without robots is written as before (no ``robots`` key), so files stay unchanged."""
-        return omit_none(handler(self), "robots")
+        """A rig without robots or floor marks is written as before (no such key), so files stay unchanged."""
+        return omit_none(handler(self), "robots", "floor_marks")
 
     def pose_guess_problems(self) -> tuple[list[str], list[str]]:
         """(errors, warnings) about the pose guesses, one line each with the fix: rotation vectors

@@ -17,7 +17,7 @@ from pixart_cli import cameras, geometry, io
 from pixart_cli.errors import InvalidInput, UnsupportedInput
 from pixart_cli.models.job import ImagesBlock, IrDataBlock, Job, TransformationPriorBlock
 from pixart_cli.solve.images import images_block
-from pixart_cli.solve.specs import BlockSpec, CamSpec, ParsedJob, PoseSpec, SeqSpec, resolve_path
+from pixart_cli.solve.specs import BlockSpec, CamSpec, MarkSpec, ParsedJob, PoseSpec, SeqSpec, resolve_path
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,24 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
     if not blocks:
         raise InvalidInput(f"{name}: data: no images or ir_data block, nothing to solve")
     loss = job.loss or DEFAULT_LOSS
-    return ParsedJob(job, raw, cams, poses, seqs, blocks, loss, job.loss_scale or 3.0)
+    return ParsedJob(job, raw, cams, poses, seqs, blocks, loss, job.loss_scale or 3.0,
+                     _marks(job, seqs, name))
+
+
+def _marks(job: Job, seqs: dict[str, SeqSpec], name: str) -> list[MarkSpec]:
+    """The job's ``floor_marks``: each on a declared sequence, no press twice, two or more."""
+    out: list[MarkSpec] = []
+    for i, m in enumerate(job.floor_marks or []):
+        where = f"{name}: floor_marks[{i}]"
+        if m.sequence not in seqs:
+            raise InvalidInput(f"{where}.sequence: unknown sequence transformation {m.sequence!r}")
+        if any(o.seq == m.sequence and o.index == m.index for o in out):
+            raise InvalidInput(f"{where}: {m.sequence}[{m.index}] is marked twice")
+        out.append(MarkSpec(m.sequence, m.index, np.asarray(m.point_m, dtype=float),
+                            np.array([m.x_m, m.y_m]), float(m.sigma_m)))
+    if len(out) == 1:
+        raise InvalidInput(f"{name}: floor_marks: one mark cannot fix a yaw; give two or more")
+    return out
 
 
 def _intrinsics(model: Any, meta: Any, value: list[float], where: str) -> np.ndarray:

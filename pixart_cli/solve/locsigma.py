@@ -80,6 +80,8 @@ def table(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, str |
     if not cams:
         return None
     removed = FLOOR3 if floor else RIGID6
+    marks = (sol.extra or {}).get("floor_marks") or {}
+    marked = bool(marks.get("used"))   # solve/marks.py: x, y, yaw fixed by marked floor points
     Cr = C
     s = noise_px(pj, sol)
     if heights is None:
@@ -88,8 +90,8 @@ def table(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, str |
         hs = heights
     rows = []
     for h in hs:
-        cal = ls.height_map(cams, Cr, h, step_m, 0.0)
-        tot = ls.height_map(cams, Cr, h, step_m, s, pairs=False)
+        cal = ls.height_map(cams, Cr, h, step_m, 0.0, align=not marked)
+        tot = ls.height_map(cams, Cr, h, step_m, s, pairs=False, align=not marked)
         rows.append({
             "height_m": h,
             "calib_single": ls.stats(cal.single.ravel()), "calib_pair": ls.stats(cal.pair),
@@ -104,7 +106,11 @@ def table(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, str |
              "sigma": {k: round(float(v) * (1000.0 if k.startswith("t") else 1000.0), 4)
                        for k, v in zip(removed, fs, strict=True)},
              "sigma_units": "mm for tx ty tz, mrad for rx ry rz"}
-    return {"definition": DEFINITION, "removed": list(removed), "noise_px": round(s, 4),
+    if marked:
+        frame.update(kind=("floor_marked" if floor else "marked"), fixed_by_marks=["x", "y", "yaw"],
+                     anchored_by=f"{marks['used']} presses on marked floor points", marks=marks["marks"],
+                     moved=marks["moved"])
+    return {"definition": DEFINITION, "removed": [] if marked else list(removed), "noise_px": round(s, 4),
             "frame": frame,
             "grid_step_m": step_m, "heights": rows,
             "cameras": [{"name": c.name, "model": c.model, "n_params": c.n} for c in cams],

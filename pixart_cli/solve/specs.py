@@ -75,6 +75,18 @@ class BlockSpec:
 
 
 @dataclass
+class MarkSpec:
+    """A press on a marked floor point (the job's ``floor_marks``): sequence ``seq`` index ``index``
+    has its board point ``point`` (3,) at ``xy`` (2,) of the reference frame, to ``sigma_m``."""
+
+    seq: str
+    index: int
+    point: np.ndarray
+    xy: np.ndarray
+    sigma_m: float
+
+
+@dataclass
 class ParsedJob:
     """The job as arrays."""
 
@@ -86,6 +98,7 @@ class ParsedJob:
     blocks: list[BlockSpec]
     loss: str
     loss_scale: float
+    marks: list[MarkSpec] = field(default_factory=list)   # presses on marked floor points
 
 
 def resolve_path(rel: str, job_dir: Path) -> Path | None:

@@ -28,6 +28,7 @@ from pixart_cli.solve.crossval import compare_halves
 from pixart_cli.solve.handle import solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
+from pixart_cli.solve.marks import fix_frame
 from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble, finish_verdict
 from pixart_cli.solver import Solution, SolveOptions
 from pixart_cli.solver.losses import LOSSES
@@ -83,6 +84,7 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
             break
     assert best is not None
     sol, refixed, mp, _, holds = best
+    fix_frame(pj, sol, mp)   # marked floor points: the frame's x, y, yaw onto them (solve/marks.py)
     inv = {v: k for k, v in mp.cam.items()}
     notes += [(inv[k], why) for k, why in refixed]
     result = assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
