@@ -12,6 +12,7 @@ Poses: ``ResultCamera.T_ref_cam`` (4, 4) maps camera-frame points into the refer
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import re
@@ -50,14 +51,48 @@ def collect_fits() -> Iterator[list[FitReport]]:
 
 
 class Exporter(ABC):
-    """One export format."""
+    """One export format. Every format's ``export`` first refuses (InvalidInput, exit 3) a result
+    whose cameras would write the same file (:func:`check_camera_files`): nothing is overwritten."""
 
     name: str
     description: str
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        inner = cls.__dict__.get("export")
+        if inner is None or getattr(inner, "_checks_cameras", False):
+            return
+
+        @functools.wraps(inner)
+        def export(self: Exporter, result: Result, out_dir: Path, *args: Any, **kw: Any) -> list[Path]:
+            check_camera_files(result)
+            paths: list[Path] = inner(self, result, out_dir, *args, **kw)
+            return paths
+
+        export._checks_cameras = True  # type: ignore[attr-defined]
+        cls.export = export  # type: ignore[method-assign]
+
     @abstractmethod
     def export(self, result: Result, out_dir: Path) -> list[Path]:
         """Write this format's files for ``result`` into ``out_dir``; return the paths written."""
+
+
+def check_camera_files(result: Result) -> None:
+    """InvalidInput naming the cameras when two would be written to the same file: the same name,
+    names that are one file name once made safe (``cam/00`` and ``cam_00``), or the same
+    camera_id (pixart-ros names its files by id). Result validation refuses equal names and ids
+    already; this also covers a result built in memory."""
+    for what, key in (("file name", lambda c: file_stem(c.name)), ("camera_id", lambda c: c.camera_id)):
+        first: dict[Any, str] = {}
+        for cam in result.cameras:
+            k = key(cam)
+            if k is None:
+                continue
+            if k in first:
+                raise InvalidInput(f"result: cameras {first[k]!r} and {cam.name!r} have the same {what} "
+                                   f"{k!r}: their exported files would overwrite each other; rename one "
+                                   f"(nothing exported)")
+            first[k] = cam.name
 
 
 def file_stem(name: str) -> str:

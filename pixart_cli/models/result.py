@@ -177,6 +177,21 @@ class Result(Strict):
     provenance: Provenance = Field(description="tool version, command line, input hashes")
     job: dict[str, Any] | None = Field(None, description="the job that produced the result, as solved")
 
+    @field_validator("cameras")
+    @classmethod
+    def _unique_cameras(cls, value: list[ResultCamera]) -> list[ResultCamera]:
+        """A camera's name names its exported files (its camera_id those of pixart-ros): two
+        cameras of one name or id would overwrite each other's."""
+        for key in ("name", "camera_id"):
+            first: dict[Any, int] = {}
+            for i, cam in enumerate(value):
+                v = getattr(cam, key)
+                if v is not None and v in first:
+                    raise ValueError(f"cameras[{first[v]}] and cameras[{i}] have the same {key} "
+                                     f"{v!r}; each camera needs its own")
+                first.setdefault(v, i)
+        return value
+
     @field_validator("residuals_file")
     @classmethod
     def _bare_name(cls, value: str | None) -> str | None:

@@ -321,7 +321,9 @@ def _agreement_section(points: Points) -> str:
 def attach_residuals(result: Result, result_path: str) -> Result:
     """``result`` with its residual table loaded from ``residuals_file`` (beside ``result_path``)
     when it is not embedded; unchanged when there is no such file. A file that exists but does not
-    parse is InvalidInput naming it."""
+    parse, is not a regular file, leads out of the result's folder or is larger than
+    io.MAX_REFERENCED_BYTES is InvalidInput naming it."""
+    import os
     from pathlib import Path
 
     from pydantic import TypeAdapter, ValidationError
@@ -332,10 +334,14 @@ def attach_residuals(result: Result, result_path: str) -> Result:
 
     if result.residuals is not None or not result.residuals_file or result_path == "-":
         return result
-    path = Path(result_path).parent / result.residuals_file
-    if not path.is_file():
+    folder = Path(result_path).parent
+    path = folder / result.residuals_file
+    if not os.path.lexists(path):
         log.warning("%s: residuals_file %s not found; report without residuals", result_path, path)
         return result
+    # beside the result only, a regular file, at most io.MAX_REFERENCED_BYTES (a symlink out, a
+    # FIFO or /dev/zero under that name is refused, not read)
+    path = io.referenced_file(result.residuals_file, folder, f"{io.display_name(result_path)}: residuals_file")
     try:
         rows = TypeAdapter(list[Residual]).validate_python(io.read_json(path))
     except ValidationError as exc:
