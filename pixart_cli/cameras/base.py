@@ -66,6 +66,34 @@ class CameraModel(ABC):
         Jp[~valid] = 0.0
         return uv, valid, JX, Jp
 
+    def project_jacobian_runs(self, values: list[Array], lengths: list[int], X: Array
+                              ) -> tuple[Array, Mask, Array, Array]:
+        """:meth:`project_jacobian` of consecutive runs of points, run i (``lengths[i]`` points of
+        ``X`` (N, 3)) with parameters ``values[i]`` (several cameras of this model at once).
+        Models whose formulas broadcast over per-point parameters evaluate all runs in one pass
+        (:meth:`_eval_rows`); the others loop over the runs."""
+        rows = self._eval_rows(values, lengths, X)
+        if rows is not None:
+            uv, valid, JX, Jp = rows
+        else:
+            parts = []
+            o = 0
+            for v, n in zip(values, lengths, strict=True):
+                parts.append(self._eval(v, X[o:o + n], True))
+                o += n
+            uv = np.concatenate([p[0] for p in parts])
+            valid = np.concatenate([p[1] for p in parts])
+            JX = np.concatenate([p[2] for p in parts])    # type: ignore[misc]
+            Jp = np.concatenate([p[3] for p in parts])    # type: ignore[misc]
+        JX[~valid] = 0.0
+        Jp[~valid] = 0.0
+        return uv, valid, JX, Jp
+
+    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
+                   ) -> tuple[Array, Mask, Array, Array] | None:
+        """The stacked evaluation behind :meth:`project_jacobian_runs` (None: not available)."""
+        return None
+
     @abstractmethod
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
         """Pixels (N, 2) to unit-norm rays (N, 3) in the camera frame, and a validity mask (N,)."""
@@ -98,6 +126,13 @@ class CameraModel(ABC):
     def describe(self) -> str:
         """``name [p1, p2, ...]`` for messages."""
         return f"{self.name} [{', '.join(self.params)}]"
+
+
+def per_point(values: list[Array], lengths: list[int]) -> Array:
+    """The parameter vectors of consecutive runs repeated per point, as columns (P, N)."""
+    V = np.asarray(values, dtype=float)
+    out: Array = np.repeat(V, lengths, axis=0).T
+    return out
 
 
 def as_points(X: ArrayLike) -> Array:

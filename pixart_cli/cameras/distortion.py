@@ -114,11 +114,12 @@ def distort(x: Array, y: Array, k: Array, jac: bool = True, jac_params: bool = T
             ) -> tuple[Array, Array, Array | None, Array | None]:
     """Distort normalised points.
 
-    x, y: (N,); k: (k1, k2, k3, p1, p2). Returns xd, yd (N,), and if ``jac`` the Jacobian with
-    respect to (x, y) (N, 2, 2) and, if also ``jac_params``, with respect to (k1, k2, k3, p1, p2)
-    (N, 2, 5) (else None).
+    x, y: (N,); k: (k1, k2, k3, p1, p2), each a number or per point (5, N). Returns xd, yd (N,),
+    and if ``jac`` the Jacobian with respect to (x, y) (N, 2, 2) and, if also ``jac_params``, with
+    respect to (k1, k2, k3, p1, p2) (N, 2, 5) (else None).
     """
-    k1, k2, k3, p1, p2 = (float(a) for a in k)
+    k = np.asarray(k, dtype=float)
+    k1, k2, k3, p1, p2 = (float(a) for a in k) if k.ndim == 1 else k
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
@@ -152,9 +153,12 @@ def distort(x: Array, y: Array, k: Array, jac: bool = True, jac_params: bool = T
     return xd, yd, Jn, Jk
 
 
-def in_domain(x: Array, y: Array, Jn: Array, k: Array) -> Mask:
-    """True where (x, y) lies inside the invertible region of the distortion (see module doc)."""
-    s_max = radial_limit(float(k[0]), float(k[1]), float(k[2]))
+def in_domain(x: Array, y: Array, Jn: Array, k: Array, s_max: float | Array | None = None
+              ) -> Mask:
+    """True where (x, y) lies inside the invertible region of the distortion (see module doc);
+    ``s_max`` the fold (:func:`radial_limit`, per point or one number) when already known."""
+    if s_max is None:
+        s_max = radial_limit(float(k[0]), float(k[1]), float(k[2]))
     det = Jn[:, 0, 0] * Jn[:, 1, 1] - Jn[:, 0, 1] * Jn[:, 1, 0]
     ok: Mask = (x * x + y * y < s_max) & (det > 0)
     return ok

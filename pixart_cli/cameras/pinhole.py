@@ -20,6 +20,7 @@ from pixart_cli.cameras.base import (
     as_points,
     bounds_of,
     normalize_rays,
+    per_point,
 )
 
 log = logging.getLogger(__name__)
@@ -36,8 +37,19 @@ class Pinhole(CameraModel):
 
     def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
               ) -> tuple[Array, Mask, Array | None, Array | None]:
-        fx, fy, cx, cy = self.values_of(values)
-        P = as_points(X)
+        return self._formulas(self.values_of(values), as_points(X), jac)
+
+    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
+                   ) -> tuple[Array, Mask, Array, Array]:
+        uv, valid, JX, Jp = self._formulas(per_point(values, lengths), as_points(X), True)
+        assert JX is not None and Jp is not None
+        return uv, valid, JX, Jp
+
+    @staticmethod
+    def _formulas(v: Array, P: Array, jac: bool
+                  ) -> tuple[Array, Mask, Array | None, Array | None]:
+        """The projection with parameters ``v`` (4,) or per point (4, N)."""
+        fx, fy, cx, cy = v
         x, y, z = P.T
         valid = z > 0
         zs = np.where(valid, z, 1.0)

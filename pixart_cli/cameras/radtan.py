@@ -28,6 +28,7 @@ from pixart_cli.cameras.base import (
     as_points,
     bounds_of,
     normalize_rays,
+    per_point,
 )
 
 log = logging.getLogger(__name__)
@@ -48,29 +49,47 @@ class RadTan(CameraModel):
 
     @staticmethod
     def _k(v: Array) -> Array:
-        """(k1, k2, k3, p1, p2) in the distortion helper's order."""
-        return np.array([v[4], v[5], v[8], v[6], v[7]])
+        """(k1, k2, k3, p1, p2) in the distortion helper's order (of (9,) or per point (9, N))."""
+        return v[[4, 5, 8, 6, 7]]
 
     def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
               ) -> tuple[Array, Mask, Array | None, Array | None]:
         v = self.values_of(values)
-        fx, fy, cx, cy = v[:4]
         k = self._k(v)
-        P = as_points(X)
+        s_max = distortion.radial_limit(float(k[0]), float(k[1]), float(k[2]))
+        return self._formulas(v, k, s_max, as_points(X), jac)
+
+    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
+                   ) -> tuple[Array, Mask, Array, Array]:
+        V = per_point(values, lengths)                                        # (9, N)
+        s_max = np.repeat([distortion.radial_limit(float(v[4]), float(v[5]), float(v[8]))
+                           for v in values], lengths)
+        uv, valid, JX, Jp = self._formulas(V, self._k(V), s_max, as_points(X), True)
+        assert JX is not None and Jp is not None
+        return uv, valid, JX, Jp
+
+    @staticmethod
+    def _formulas(v: Array, k: Array, s_max: float | Array, P: Array, jac: bool
+                  ) -> tuple[Array, Mask, Array | None, Array | None]:
+        """The projection with parameters ``v`` (9,) or per point (9, N), ``k`` their
+        distortion in the helper's order and ``s_max`` the fold (r^2) of the radial part."""
+        fx, fy, cx, cy = v[:4]
         x, y, z = P.T
         front = z > 0
         iz = 1.0 / np.where(front, z, 1.0)
         xn, yn = x * iz, y * iz
         xd, yd, Jn, Jk = distortion.distort(xn, yn, k, jac=True, jac_params=jac)
         assert Jn is not None
-        valid = front & distortion.in_domain(xn, yn, Jn, k)
+        valid = front & distortion.in_domain(xn, yn, Jn, k, s_max)
         uv = np.stack([fx * xd + cx, fy * yd + cy], axis=1)
         if not jac:
             return uv, valid, None, None
         assert Jk is not None
         n = len(P)
         # chain rule through d(xn, yn)/dX = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]], written out
-        F = np.array([fx, fy])[None, :, None]
+        F = np.stack(np.broadcast_arrays(fx, fy), axis=-1)[..., :, None]   # (1 or N, 2, 1)
+        if F.ndim == 2:
+            F = F[None]
         JX = np.empty((n, 2, 3))
         JX[:, :, 0] = Jn[:, :, 0] * iz[:, None]
         JX[:, :, 1] = Jn[:, :, 1] * iz[:, None]

@@ -201,6 +201,12 @@ class BlockGroup:
     hgg_scatter: np.ndarray | None = None          # (n_runs * G * G,) into the (F+1)^2 matrix
     to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
     to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
+    run_model: str | None = None                   # the one camera model of all runs, or None
+    run_cam_cols: np.ndarray | None = None         # the free intrinsics shared by all runs (None:
+    #                                                they differ between runs)
+    link_fast: list[int | None] | None = None      # per link: its one column offset when every
+    #                                                observation with the pose free has it there
+    #                                                and the others only padding (else None)
 
 
 def _group_indices(layout: Layout, g: BlockGroup) -> None:
@@ -223,6 +229,7 @@ def _group_indices(layout: Layout, g: BlockGroup) -> None:
     g.runs = runs
     gr = gb[[r[2] for r in runs]] if runs else gb[:0]
     g.hgg_scatter = (gr[:, :, None] * (F + 1) + gr[:, None, :]).ravel()
+    _run_shapes(layout, g)
     vw = layout.views[g.seq]
     if not g.dof or vw is None:
         return
@@ -243,6 +250,30 @@ def _group_indices(layout: Layout, g: BlockGroup) -> None:
     r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
     g.to_view = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(vw.frame), N))
+
+
+def _run_shapes(layout: Layout, g: BlockGroup) -> None:
+    """What lets a group's evaluation skip its per-run loops: one camera model for all runs
+    (``run_model``), the same free intrinsics (``run_cam_cols``), and per chain link one column
+    offset for all observations (``link_fast``)."""
+    assert g.runs is not None
+    p = layout.problem
+    cams = [p.blocks[g.blocks[i]].camera for _, _, i in g.runs]
+    names = {p.cameras[c].model for c in cams}
+    g.run_model = names.pop() if len(names) == 1 else None
+    ccs = [layout.blocks[g.blocks[i]].cam_cols for _, _, i in g.runs]
+    g.run_cam_cols = ccs[0] if ccs and all(np.array_equal(c, ccs[0]) for c in ccs) else None
+    nb = np.repeat([len(layout.blocks[b].gcols) for b in g.blocks], np.diff(g.start))
+    fast: list[int | None] = []
+    for kind, cols in zip((k for k, _ in g.chain), g.link_col, strict=True):
+        free = cols >= 0
+        if kind == "seq" or not free.any():
+            fast.append(None)
+            continue
+        o = int(cols[free][0])
+        ok = bool(np.all(cols[free] == o)) and bool(np.all(nb[~free] <= o))
+        fast.append(o if ok else None)
+    g.link_fast = fast
 
 
 @dataclass

@@ -142,23 +142,6 @@ def evaluate_block(layout: Layout, st: State, b: int, jac: bool = True) -> Block
     return BlockEval(r, valid, Jg, Js)
 
 
-def _link_jac(A: np.ndarray, R: np.ndarray, t: np.ndarray, p: np.ndarray, direct: bool
-              ) -> np.ndarray:
-    """``A @ d(A_i p)/d(dt, dr)`` (N,2,6) for ``A`` (N,2,3), without forming the (N,3,6) local
-    Jacobian: with ``a^T [v]x = (a x v)^T`` the direct link gives ``[A, (R p) x A]`` and the
-    inverse one ``[-B, B x (p - t)]`` with ``B = A R^T`` (rows crossed with the vector)."""
-    N = len(A)
-    J = np.empty((N, 2, 6))
-    if direct:
-        J[:, :, :3] = A
-        J[:, :, 3:] = -cross_rows(A, bmv(R, p))
-    else:
-        B = np.matmul(A, np.swapaxes(R, -1, -2))
-        J[:, :, :3] = -B
-        J[:, :, 3:] = cross_rows(B, p - t)
-    return J
-
-
 def evaluate_blocks(layout: Layout, st: State, jac: bool = True
                     ) -> tuple[list[BlockEval], list[BlockEval]]:
     """:func:`evaluate_block` of every block, computed group by group (``layout.groups``: blocks
@@ -188,61 +171,59 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         Rs.append(np.ascontiguousarray(T[:, :3, :3])[idx])
         ts.append(np.ascontiguousarray(T[:, :3, 3])[idx])
     n = len(g.chain)
-    p_in: list[np.ndarray] = [g.X] * n
+    # forward through the chain, keeping per link the vector its Jacobian crosses with:
+    # R p (direct link) or p - t (inverse link)
+    lever: list[np.ndarray] = [g.X] * n
     p = g.X
     for i in range(n - 1, -1, -1):
-        p_in[i] = p
         if g.chain[i][1]:
-            p = bmv(Rs[i], p) + ts[i]
+            lever[i] = bmv(Rs[i], p)
+            p = lever[i] + ts[i]
         else:
-            p = btmv(Rs[i], p - ts[i])
+            lever[i] = p - ts[i]
+            p = btmv(Rs[i], lever[i])
     Xc = p
-    uv = np.empty((N, 2))
-    valid = np.empty(N, dtype=bool)
-    JX = np.empty((N, 2, 3)) if jac else None
-    Jg = np.zeros((N, 2, g.G)) if jac else None
     assert g.runs is not None
-    for lo, hi, i in g.runs:                  # one projection per camera (run of blocks)
-        b = g.blocks[i]
-        cam = layout.problem.blocks[b].camera
-        model = layout.models[cam]
-        if not jac:
-            uv[lo:hi], valid[lo:hi] = model.project(st.values[cam], Xc[lo:hi])
-            continue
-        assert JX is not None and Jg is not None
-        uv[lo:hi], valid[lo:hi], JX[lo:hi], Jp = model.project_jacobian(st.values[cam], Xc[lo:hi])
-        cc = layout.blocks[b].cam_cols
-        if len(cc):
-            Jg[lo:hi, :, :len(cc)] = Jp[:, :, cc]
+    Jg = None
+    if not jac:
+        uv = np.empty((N, 2))
+        valid = np.empty(N, dtype=bool)
+        for lo, hi, i in g.runs:                  # one projection per camera (run of blocks)
+            cam = layout.problem.blocks[g.blocks[i]].camera
+            uv[lo:hi], valid[lo:hi] = layout.models[cam].project(st.values[cam], Xc[lo:hi])
+    else:
+        uv, valid, JX, Jg = _project_group(layout, st, g, Xc)
     valid &= g.used
     r = (g.uv - uv) * g.inv_s[:, None]
     r[~valid] = 0.0
     Js = None
     if jac:
-        assert JX is not None and Jg is not None
+        assert Jg is not None
         scale = np.where(valid, -g.inv_s, 0.0)[:, None, None]   # d r = -d uv / sigma
         Jg *= scale
-        JXs = JX * scale
+        A = JX * scale                        # d r / d (output of link i), (N, 2, 3)
         dof = g.dof
         Js = np.zeros((N, 2, dof)) if dof else None
-        Rpre: np.ndarray | None = None          # rotation of the links before link i (None: I)
         for i, (kind, direct) in enumerate(g.chain):
             cols = g.link_col[i]
             needs = bool(dof) if kind == "seq" else bool(np.any(cols >= 0))
-            if needs:
-                A = JXs if Rpre is None else JXs @ Rpre             # d r / d (A_i p), (N,2,3)
-                J6 = _link_jac(A, Rs[i], ts[i], p_in[i], direct)
-                if kind == "seq":
-                    assert Js is not None
-                    Js += J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
-                else:
-                    for lo, hi, _ in g.runs:
-                        o = int(cols[lo]) if hi > lo else -1
-                        if o >= 0:
-                            Jg[lo:hi, :, o:o + 6] += J6[lo:hi]
-            if i + 1 < n:
-                RA = Rs[i] if direct else np.swapaxes(Rs[i], -1, -2)
-                Rpre = RA if Rpre is None else Rpre @ RA
+            last = i + 1 == n
+            # d r / d (dt, dr) of link i: [A, (R p) x A] (direct) or [-B, B x (p - t)] with
+            # B = A R^T (inverse; B is also d r / d (output of link i + 1))
+            if direct:
+                J6 = _link_jac6(A, lever[i], True) if needs else None
+                if not last:
+                    A = np.matmul(A, Rs[i])
+            else:
+                A = np.matmul(A, _transposed(Rs[i]))
+                J6 = _link_jac6(A, lever[i], False) if needs else None
+            if J6 is None:
+                continue
+            if kind == "seq":
+                assert Js is not None
+                Js += J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
+            else:
+                _add_link_columns(Jg, J6, g, i)
     out = []
     for i, b in enumerate(g.blocks):
         sl = slice(int(g.start[i]), int(g.start[i + 1]))
@@ -250,6 +231,77 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         out.append(BlockEval(r[sl], valid[sl], None if Jg is None else Jg[sl, :, :nb],
                              None if Js is None else Js[sl]))
     return BlockEval(r, valid, Jg, Js), out
+
+
+def _transposed(R: np.ndarray) -> np.ndarray:
+    """``R^T`` of a stack, contiguous (a strided operand makes ``np.matmul`` ~5x slower)."""
+    return np.ascontiguousarray(np.swapaxes(R, -1, -2))
+
+
+def _link_jac6(B: np.ndarray, v: np.ndarray, direct: bool) -> np.ndarray:
+    """(N, 2, 6) ``[B, -(B x v)]`` (direct link, ``B`` = A, ``v`` = R p) or ``[-B, B x v]``
+    (inverse link, ``B`` = A R^T, ``v`` = p - t), rows of ``B`` crossed with ``v``."""
+    J = np.empty((len(B), 2, 6))
+    if direct:
+        J[:, :, :3] = B
+        J[:, :, 3:] = cross_rows(B, v)
+        J[:, :, 3:] *= -1.0
+    else:
+        np.negative(B, out=J[:, :, :3])
+        J[:, :, 3:] = cross_rows(B, v)
+    return J
+
+
+def _add_link_columns(Jg: np.ndarray, J6: np.ndarray, g: BlockGroup, i: int) -> None:
+    """Add link i's (N, 2, 6) Jacobian into the group's columns: in one operation when every
+    observation with the link's pose free has it at the same offset and the others have only
+    padding there (``BlockGroup.link_fast``), else run by run."""
+    fast = g.link_fast[i] if g.link_fast is not None else None
+    if fast is not None:
+        Jg[:, :, fast:fast + 6] += J6
+        return
+    assert g.runs is not None
+    cols = g.link_col[i]
+    for lo, hi, _ in g.runs:
+        o = int(cols[lo]) if hi > lo else -1
+        if o >= 0:
+            Jg[lo:hi, :, o:o + 6] += J6[lo:hi]
+
+
+def _project_group(layout: Layout, st: State, g: BlockGroup, Xc: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels, validity, d uv / d X_cam (N, 2, 3) and the group's Jacobian array (N, 2, G) with
+    the cameras' intrinsic columns filled (d uv / d values): all runs of one camera model in one
+    stacked evaluation."""
+    assert g.runs is not None
+    N = len(Xc)
+    Jg = np.zeros((N, 2, g.G))
+    cams = [layout.problem.blocks[g.blocks[i]].camera for _, _, i in g.runs]
+    if g.run_model is not None:
+        model = layout.models[cams[0]]
+        uv, valid, JX, Jp = model.project_jacobian_runs(
+            [st.values[c] for c in cams], [hi - lo for lo, hi, _ in g.runs], Xc)
+        cc = g.run_cam_cols
+        if cc is not None:
+            if len(cc):
+                Jg[:, :, :len(cc)] = Jp[:, :, cc]
+            return uv, valid, JX, Jg
+    else:
+        uv = np.empty((N, 2))
+        valid = np.empty(N, dtype=bool)
+        JX = np.empty((N, 2, 3))
+        Jp = None
+    for (lo, hi, i), cam in zip(g.runs, cams, strict=True):
+        b = g.blocks[i]
+        cc = layout.blocks[b].cam_cols
+        if Jp is None:
+            uv[lo:hi], valid[lo:hi], JX[lo:hi], Jpr = layout.models[cam].project_jacobian(
+                st.values[cam], Xc[lo:hi])
+        else:
+            Jpr = Jp[lo:hi]
+        if len(cc):
+            Jg[lo:hi, :, :len(cc)] = Jpr[:, :, cc]
+    return uv, valid, JX, Jg
 
 
 @dataclass
