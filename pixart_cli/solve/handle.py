@@ -51,6 +51,7 @@ def _solve_handled(problem: Problem, opts: SolveOptions
         if beta0[k] is not None:
             cam.values[1] = beta0[k]
         log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
+    stale = bool(refix)   # sol is not the solution of the current holds (alpha_zero set after it)
     holds: list[weak.Hold] = []
     ab = weak.eucm_beta_holds(sol, [k for k, why in candidates if why == "alpha_beta"], beta0)
     if ab:   # only alpha*beta looks determined: hold beta only if the data's noise explains the rise
@@ -61,13 +62,13 @@ def _solve_handled(problem: Problem, opts: SolveOptions
             weak.release(sol.problem, [h for h in ab if h.camera in bad])
         refix += [(h.camera, "alpha_beta") for h in ab if h.kept]
         sol = solve(sol.problem, probe) if bad else held   # released: back to the free minimum
+        stale = False
         holds += ab
         for h in ab:
             log.info("camera %s: beta %s (%s test%s)", sol.problem.cameras[h.camera].name,
                      "held" if h.kept else "left free", h.decided_by,
                      "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
     skip = {k for k, _ in candidates}
-    resolved = bool(refix)   # sol is the solution of the current holds
     for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
         more = weak.plan(sol.problem, sol, start, skip=skip)
         if not more:
@@ -79,10 +80,10 @@ def _solve_handled(problem: Problem, opts: SolveOptions
             weak.release(sol.problem, [h for h in more if h.camera in bad])
             skip |= bad
             held = solve(sol.problem, probe)
-        sol, resolved = held, True
+        sol, stale = held, False
         holds += more
-    if refix or resolved or not sol.success:
-        sol = solve(sol.problem, opts)
+    if stale or not sol.success:   # else sol converged under the same stopping rules (the probe
+        sol = solve(sol.problem, opts)   # options differ only in max_iterations): no re-solve
     return sol, refix, holds
 
 
