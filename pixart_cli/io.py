@@ -14,9 +14,9 @@ from __future__ import annotations
 import contextlib
 import gzip
 import hashlib
+import io as _stdio
 import logging
 import os
-import sys
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -26,7 +26,7 @@ import orjson
 from pydantic import BaseModel, ValidationError
 
 from pixart_cli.errors import InvalidInput, RuntimeFailure
-from pixart_cli.formats import output
+from pixart_cli.formats import output, source
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -45,31 +45,26 @@ def output_name(path: str | os.PathLike[str]) -> str:
     return "<stdout>" if str(path) == STDIO else str(path)
 
 
-def read_bytes(path: str | os.PathLike[str]) -> bytes:
-    """The bytes of a file (``-`` = stdin; ``.gz`` decompressed). Missing file -> InvalidInput."""
-    name = display_name(path)
-    try:
-        if str(path) == STDIO:
-            return sys.stdin.buffer.read()
-        raw = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise InvalidInput(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise InvalidInput(f"{name}: is a directory, expected a file") from None
-    except OSError as exc:
-        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            return gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise InvalidInput(f"{name}: broken gzip data: {exc}") from None
-    return raw
+def read_bytes(path: str | os.PathLike[str], *, max_bytes: int = source.MAX_DOCUMENT_BYTES,
+               json_text: bool = False) -> bytes:
+    """The bytes of a file (``-`` = stdin; ``.gz`` decompressed), read once from one handle (a
+    FIFO or ``<(...)`` works; its SHA-256 is kept for :func:`sha256_file`). Missing file,
+    directory, device, more than ``max_bytes`` or broken gzip -> InvalidInput. With
+    ``json_text``, bytes that cannot be JSON text (``/dev/zero``, random data) are refused at the
+    first piece that holds them."""
+    with source.open_source(path) as src, _gzip_errors(path):
+        return src.read_all(max_bytes, json_text=json_text)
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str | None:
-    """Hex SHA-256 of a file's bytes as stored (None for stdin or an unreadable file)."""
+    """Hex SHA-256 of a file's bytes as stored (None for stdin or an unreadable file). An input
+    this process read to its end is not read again (its digest was taken while it was read); a
+    pipe, FIFO or device is never opened for it (None unless it was read)."""
     if str(path) == STDIO:
         return None
+    known = source.known_sha256(path)
+    if known is not None or not source.is_regular(path):
+        return known
     digest = hashlib.sha256()
     try:
         with open(path, "rb") as fh:
@@ -97,7 +92,7 @@ def parse_json(data: bytes, name: str) -> Any:
 
 def read_json(path: str | os.PathLike[str]) -> Any:
     """Parse a JSON file (``-`` = stdin)."""
-    return parse_json(read_bytes(path), display_name(path))
+    return parse_json(read_bytes(path, json_text=True), display_name(path))
 
 
 def format_loc(loc: tuple[int | str, ...]) -> str:
@@ -218,7 +213,7 @@ def parse_json_lines(data: bytes, name: str, model: type[BaseModel]) -> JsonLine
 def read_json_lines(path: str | os.PathLike[str], model: type[M]) -> list[M]:
     """The validated records of a JSON Lines file of one model (:func:`parse_json_lines`: a torn
     last line is skipped with a warning). Missing or unreadable file -> InvalidInput."""
-    return parse_json_lines(read_bytes(path), display_name(path), model).items
+    return parse_json_lines(read_bytes(path, json_text=True), display_name(path), model).items
 
 
 def dump_json(obj: Any) -> bytes:
@@ -297,23 +292,21 @@ GZIP_MAGIC = b"\x1f\x8b"
 
 
 def _open_file(path: str | os.PathLike[str], binary: bool) -> IO[Any]:
-    """Open a file for reading, gunzipping by magic bytes; failures -> InvalidInput naming it."""
-    name = display_name(path)
-    try:
-        with open(path, "rb") as probe:
-            gz = probe.read(2) == GZIP_MAGIC
-        if binary:
-            raw: IO[bytes] = gzip.open(path, "rb") if gz else open(path, "rb")  # type: ignore[assignment]  # noqa: SIM115
-            return raw
-        if gz:
-            return gzip.open(path, "rt", encoding="utf-8", errors="replace")
-        return open(path, encoding="utf-8", errors="replace")  # noqa: SIM115
-    except FileNotFoundError:
-        raise InvalidInput(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise InvalidInput(f"{name}: is a directory, expected a file") from None
-    except OSError as exc:
-        raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
+    """Open a file for reading, gunzipping by magic bytes; failures -> InvalidInput naming it.
+    (Prefer :func:`open_input`, which reads a pipe once and keeps its digest.)"""
+    src = source.open_source(path)
+    if binary:
+        return src.stream
+    return _stdio.TextIOWrapper(src.stream, encoding="utf-8", errors="replace")
+
+
+def open_input(path: str | os.PathLike[str]) -> source.Source:
+    """Open an input once, from one handle (:class:`pixart_cli.formats.source.Source`): ``.stream``
+    (decompressed binary), ``.gzip``, ``.lines()`` (capped line length; binary refused at the first
+    line), ``.read_all()`` (capped), ``.unread()`` to hand sniffed bytes back. Its SHA-256 is taken
+    while it is read (:func:`sha256_file` / :func:`input_file` then read nothing again). A FIFO or
+    ``<(...)`` works; a device is refused (InvalidInput). Use as a context manager."""
+    return source.open_source(path)
 
 
 @contextlib.contextmanager
@@ -325,24 +318,28 @@ def _gzip_errors(path: str | os.PathLike[str]) -> Iterator[None]:
         raise InvalidInput(f"{display_name(path)}: broken gzip data: {exc}") from None
 
 
+gzip_errors = _gzip_errors
+"""Public name of :func:`_gzip_errors` for readers of an :func:`open_input` stream."""
+
+
 @contextlib.contextmanager
 def open_text(path: str | os.PathLike[str]) -> Iterator[IO[str]]:
-    """Open a text file for reading (``-`` = stdin, ``.gz`` by magic bytes)."""
-    if str(path) == STDIO:
-        yield sys.stdin
-        return
-    with _open_file(path, binary=False) as fh, _gzip_errors(path):
-        yield fh
+    """Open a text file for reading (``-`` = stdin, ``.gz`` by magic bytes), from one handle: a
+    pipe or stdin closed before its end can be opened again (:mod:`pixart_cli.formats.source`)."""
+    with source.open_source(path) as src, _gzip_errors(path):
+        text = _stdio.TextIOWrapper(src.stream, encoding="utf-8", errors="replace")
+        try:
+            yield text
+        finally:
+            with contextlib.suppress(ValueError):
+                text.detach()
 
 
 @contextlib.contextmanager
 def open_binary(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
-    """Open a file for binary reading (``-`` = stdin, ``.gz`` by magic bytes)."""
-    if str(path) == STDIO:
-        yield sys.stdin.buffer
-        return
-    with _open_file(path, binary=True) as fh, _gzip_errors(path):
-        yield fh
+    """Open a file for binary reading (``-`` = stdin, ``.gz`` by magic bytes), from one handle."""
+    with source.open_source(path) as src, _gzip_errors(path):
+        yield src.stream
 
 
 def input_file(path: str | os.PathLike[str]) -> dict[str, str | None]:

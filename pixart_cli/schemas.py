@@ -51,23 +51,23 @@ def detect_and_validate(path: str) -> str:
     Raises InvalidInput (one line, file and place) when the file is not valid.
     """
     name = io.display_name(path)
-    data = io.read_bytes(path)
-    first = data.lstrip()[:1]
-    if first == b"{":
-        head = data.split(b"\n", 1)[0]
+    with io.open_input(path) as src, io.gzip_errors(path):   # read once, from one handle: a pipe works
+        head = src.stream.readline(8 << 20)
+        src.unread(head)
         try:
-            obj = orjson.loads(head)
+            obj = orjson.loads(head) if head.lstrip()[:1] == b"{" else None
         except orjson.JSONDecodeError:
             obj = None
         if isinstance(obj, dict) and obj.get("type") == "header":
-            from pixart_cli.formats.capture import CaptureStatus, iter_capture
+            from pixart_cli.formats.capture import CaptureStatus, iter_capture_source
 
             status = CaptureStatus()
-            for _ in iter_capture(path, status, validate_chunks=True):
+            for _ in iter_capture_source(src, status):
                 pass
             return f"{name}: valid capture ({status.describe()})"
-        if isinstance(obj, dict) and "schema_version" in obj and data.strip().count(b"\n") >= 1:
-            return _validate_json_lines(data, name)
+        data = src.read_all(json_text=True)
+    if isinstance(obj, dict) and "schema_version" in obj and data.strip().count(b"\n") >= 1:
+        return _validate_json_lines(data, name)
     obj = io.parse_json(data, name)
     if isinstance(obj, dict) and "schema_version" in obj:
         version = obj["schema_version"]

@@ -80,7 +80,7 @@ def test_bad_inputs_exit_with_one_line(tmp_path: Path, sample_rig_path: Path) ->
                                .replace(b'"xb":[', b'"xb":[null,', 1)
                                .replace(b'"yb":[', b'"yb":[null,', 1)]) + b"\n")
     res = run_cli(["filter", bad, "--rig", sample_rig_path, "-o", out], expect=3)
-    assert "chunk 0: xa: expected numbers or null" in res.output
+    assert "line 2: xa[0]: expected an integer pixel 0..65535 or null, got 'x'" in res.output
     # a capture is not a blinks file
     res = run_cli(["merge", raw, "--rig", sample_rig_path, "-o", out], expect=3)
     assert str(raw) in res.output

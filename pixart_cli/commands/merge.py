@@ -39,9 +39,9 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
 
     rig = load_rig(rig_path)
     io.check_writable(output)
-    sources = [InputFile(**io.input_file(path)) for path in blinks]
-    stage.check_files(blinks, [src.sha256 for src in sources])
+    stage.check_files(blinks, [io.sha256_file(path) for path in blinks])  # a pipe is not opened here
     inputs = [io.read_model(path, Blinks) for path in blinks]
+    sources = [InputFile(**io.input_file(path)) for path in blinks]  # a pipe's digest: taken while read
     sets = stage.run(inputs, rig, tol_s=tolerance_s,
                      names=[io.display_name(path) for path in blinks])
     sets.sources = sources

@@ -21,9 +21,8 @@ from pydantic import BaseModel
 from pixart_cli import io
 from pixart_cli.errors import InvalidInput, RuntimeFailure
 from pixart_cli.formats import output
-from pixart_cli.models.capture import CaptureChunk, CaptureHeader, CaptureTrailer
-
-CHUNK_COLUMNS = ("t_s", "can_id", "dlc", "data", "camera_id", "slot", "xa", "ya", "xb", "yb")
+from pixart_cli.formats.chunk import CHUNK_COLUMNS, check_chunk
+from pixart_cli.models.capture import CaptureHeader, CaptureTrailer
 
 
 @dataclass
@@ -373,30 +372,39 @@ def _validate_line(model: type[BaseModel], obj: Any, name: str, lineno: int) -> 
 
 
 def iter_capture(path: str | os.PathLike[str], status: CaptureStatus,
-                 validate_chunks: bool = False) -> Iterator[dict[str, list[Any]]]:
+                 validate_chunks: bool = True) -> Iterator[dict[str, list[Any]]]:
     """Yield each chunk's columns (a dict of lists) in order, filling ``status`` as it goes.
 
-    The header is checked with its model; chunks are checked for equal column lengths, or with the
-    full model when ``validate_chunks`` is true (slower; used by ``pixart validate``).
+    The input is opened once (a FIFO or ``<(...)`` works; its SHA-256 is taken while it is read,
+    :func:`pixart_cli.io.sha256_file`). The header and trailer are checked with their models,
+    every chunk with :func:`pixart_cli.formats.chunk.check_chunk`, the one chunk check of every
+    reader (``validate_chunks`` is kept for callers; chunks are always checked). Binary data
+    (``/dev/zero``, random bytes) is refused at the first line, a line longer than
+    :data:`pixart_cli.formats.source.MAX_LINE_BYTES` before it is read whole.
     Raises InvalidInput naming file and line for anything but a torn *last* line.
     """
-    name = io.display_name(path)
-    with io.open_binary(path) as fh:
-        lineno = 0
+    with io.open_input(path) as src:
+        yield from iter_capture_source(src, status)
+
+
+def iter_capture_source(src: Any, status: CaptureStatus) -> Iterator[dict[str, list[Any]]]:
+    """:func:`iter_capture` of an input already opened with :func:`pixart_cli.io.open_input`
+    (bytes it handed back with ``unread`` come first)."""
+    name = src.name
+    with io.gzip_errors(src.path):
         pending: tuple[int, bytes] | None = None
-        for raw in fh:
-            lineno += 1
+        for lineno, raw in src.lines():
             if pending is not None:
-                yield from _handle(pending, status, name, validate_chunks, last=False)
+                yield from _handle(pending, status, name, True, last=False)
             pending = (lineno, raw)
         if pending is None:
             raise InvalidInput(f"{name}: empty file, expected a capture (JSON Lines)")
-        yield from _handle(pending, status, name, validate_chunks, last=True)
+        yield from _handle(pending, status, name, True, last=True)
     if status.header is None:
         raise InvalidInput(f"{name}: line 1: expected a capture header line")
 
 
-def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, full: bool,
+def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, _full: bool,
             last: bool) -> Iterator[dict[str, list[Any]]]:
     lineno, raw = item
     if not raw.strip():
@@ -428,10 +436,7 @@ def _handle(item: tuple[int, bytes], status: CaptureStatus, name: str, full: boo
     if status.trailer is not None:
         raise InvalidInput(f"{name}: line {lineno}: data after the trailer line")
     if kind == "chunk":
-        if full:
-            _validate_line(CaptureChunk, obj, name, lineno)
-        else:
-            _check_columns(obj, name, lineno)
+        check_chunk(obj, f"{name}: line {lineno}")
         status.chunks += 1
         status.frames += len(obj["t_s"])
         yield obj
@@ -454,17 +459,6 @@ def _not_a_capture(first_line: bytes) -> str:
     return f"not a capture file (JSON Lines written by `pixart capture`): {hint}"
 
 
-def _check_columns(obj: dict[str, Any], name: str, lineno: int) -> None:
-    try:
-        n = len(obj["t_s"])
-        for col in CHUNK_COLUMNS:
-            if len(obj[col]) != n:
-                raise InvalidInput(f"{name}: line {lineno}: {col}: expected {n} entries, "
-                                   f"got {len(obj[col])}")
-    except (KeyError, TypeError) as exc:
-        raise InvalidInput(f"{name}: line {lineno}: chunk is missing column {exc}") from None
-
-
 def read_capture(path: str | os.PathLike[str]) -> tuple[CaptureStatus, list[dict[str, list[Any]]]]:
     """Read a whole capture into memory (small files, tests). Large files: use iter_capture."""
     status = CaptureStatus()
@@ -475,12 +469,17 @@ def read_capture(path: str | os.PathLike[str]) -> tuple[CaptureStatus, list[dict
 def is_capture(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is a capture file: its first line is a JSON ``{"type": "header", ...}``.
 
-    Reads one line only (``-``: consumes stdin's first line; gzip by magic bytes). A missing or
-    unreadable file is InvalidInput naming it; any other content (a JSON document, a CAN log) is
-    False.
+    Reads one line only (gzip by magic bytes); a pipe or stdin can still be read whole afterwards
+    (:mod:`pixart_cli.formats.source` keeps its first bytes). A missing or unreadable file is
+    InvalidInput naming it; any other content (a JSON document, a CAN log) is False.
     """
-    with io.open_text(path) as fh:
-        line = fh.readline()
+    with io.open_input(path) as src, io.gzip_errors(path):
+        line = src.stream.readline(1 << 20)
+    return is_capture_header(line)
+
+
+def is_capture_header(line: bytes) -> bool:
+    """Whether one line is a capture's header line."""
     try:
         obj = orjson.loads(line)
     except orjson.JSONDecodeError:

@@ -22,7 +22,12 @@ import numpy as np
 
 from pixart_cli import cameras, io
 from pixart_cli.errors import InvalidInput
-from pixart_cli.formats.capture import CaptureStatus, is_capture, iter_capture
+from pixart_cli.formats.capture import (
+    CaptureStatus,
+    is_capture_header,
+    iter_capture,
+    iter_capture_source,
+)
 from pixart_cli.localize import sigma
 from pixart_cli.models.base import InputFile
 from pixart_cli.models.blinks import Blinks
@@ -33,6 +38,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_RATE_HZ = 100.0
 POINTS_PER_SAMPLE = 4   # a PixArt reports at most 4 blobs per sample (slots 0-3)
+SNIFF_BYTES = 8 << 20  # the first line read to tell a capture (header line) from a blinks file
 ASSOC_RADIUS_M = 0.10  # rays of one LED pass closer than this to each other (loose calibrations too)
 
 
@@ -52,13 +58,15 @@ def _camera_index(calib: Result) -> dict[int, int]:
     return {c.camera_id: i for i, c in enumerate(calib.cameras) if c.camera_id is not None}
 
 
-def read_capture_obs(path: str, calib: Result, dropped: dict[str, int],
+def read_capture_obs(path: str | Any, calib: Result, dropped: dict[str, int],
                      unknown: set[int] | None = None) -> Observations:
-    """Points of a capture file, grouped into windows of half a sample period. Camera ids the
-    calibration lacks are added to ``unknown`` (their points are dropped)."""
+    """Points of a capture file (a path, or an input opened with :func:`pixart_cli.io.open_input`),
+    grouped into windows of half a sample period. Camera ids the calibration lacks are added to
+    ``unknown`` (their points are dropped)."""
     status = CaptureStatus()
     t_l, cid_l, x_l, y_l = [], [], [], []
-    for chunk in iter_capture(path, status):
+    chunks = iter_capture(path, status) if isinstance(path, str) else iter_capture_source(path, status)
+    for chunk in chunks:
         t = np.asarray(chunk["t_s"], dtype=float)
         cid = np.array(chunk["camera_id"], dtype=float)
         for xs, ys in (("xa", "ya"), ("xb", "yb")):
@@ -231,10 +239,13 @@ def read_observations(source_path: str, calib: Result, dropped: dict[str, int],
                       unknown: set[int] | None = None) -> tuple[str, Observations]:
     """("capture" | "blinks", the observations) of a capture or blinks file; camera ids the
     calibration lacks are added to ``unknown``."""
-    if is_capture(source_path):
-        return "capture", read_capture_obs(source_path, calib, dropped, unknown)
-    data = io.read_json(source_path)
     name = io.display_name(source_path)
+    with io.open_input(source_path) as src, io.gzip_errors(source_path):   # read once: a pipe works
+        first = src.stream.readline(SNIFF_BYTES)
+        src.unread(first)
+        if is_capture_header(first):
+            return "capture", read_capture_obs(src, calib, dropped, unknown)
+        data = io.parse_json(src.read_all(json_text=True), name)
     if not (isinstance(data, dict) and data.get("schema_version") == "pixart.blinks/1"):
         raise InvalidInput(f"{name}: expected a capture file (JSON Lines with a header line) or a "
                            "blinks file (pixart.blinks/1)")
