@@ -16,7 +16,8 @@ an output. :func:`write_set` switches several files that belong together (each o
 before the first rename, the file naming the others last); :func:`replace_dir` builds a folder
 beside the old one and swaps the two in one rename.
 
-``PIXART_WRITE_HOOK=moment:seconds[,...]`` sleeps at a named moment (``tmp``: temporary file
+``PIXART_WRITE_HOOK=moment:seconds[,...]`` sleeps at a named moment (creating the file
+``PIXART_WRITE_HOOK_MARK`` names first) (``tmp``: temporary file
 created, nothing in it; ``data``: data written, before the rename; ``set``: every file of a set
 written, before the renames; ``dir``: a folder built, before the swap): the window the
 fault-injection tests (tests/test_faults_writers.py) kill a writer in.
@@ -49,13 +50,17 @@ T = TypeVar("T")
 
 
 def hook(moment: str) -> None:
-    """Sleep at ``moment`` when ``PIXART_WRITE_HOOK`` names it (fault-injection tests only)."""
+    """Sleep at ``moment`` when ``PIXART_WRITE_HOOK`` names it (fault-injection tests only),
+    first creating the file ``PIXART_WRITE_HOOK_MARK`` names (the test's signal to kill)."""
     spec = os.environ.get(HOOK_ENV)
     if not spec:
         return
     for item in spec.split(","):
         name, _, seconds = item.partition(":")
         if name == moment:
+            mark = os.environ.get(HOOK_ENV + "_MARK")
+            if mark:
+                Path(mark).write_text(moment)
             time.sleep(float(seconds or 30))
 
 

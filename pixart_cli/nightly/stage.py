@@ -234,6 +234,9 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
             log.debug("nightly run failed", exc_info=True)
             line.reason = f"internal error: {type(exc).__name__}: {exc}"
             error = RuntimeFailure(line.reason)
+        except KeyboardInterrupt:   # Ctrl-C: no half run left behind, a history line, current alone
+            _interrupted(partial, output, line, started)
+            raise
         line.seconds = round(time.monotonic() - started, 3)
         line.run_dir = os.path.relpath(final, output)
         if line.verdict == "accepted" and not lock.owned():
@@ -267,6 +270,15 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
         if error is not None:
             raise error
         return outcome
+
+
+def _interrupted(partial: Path, output: Path, line: HistoryLine, started: float) -> None:
+    """An interrupted run: its folder removed, a failed history line (best effort)."""
+    shutil.rmtree(partial, ignore_errors=True)
+    line.reason, line.run_dir = "interrupted (SIGINT); current left alone", None
+    line.seconds = round(time.monotonic() - started, 3)
+    with contextlib.suppress(RuntimeFailure):
+        append_history(output / HISTORY, line)
 
 
 def _finish(partial: Path, final: Path, output: Path, line: HistoryLine) -> None:
