@@ -231,7 +231,8 @@ def _check_refused(run: Run, what: str) -> None:
     assert run.peak_mb < PEAK_MB, (what, run.peak_mb)
 
 
-FAST_KINDS = ["rig", "raw.json (filter)", "blinks", "localize (raw.json)"]
+DEVICE_KINDS = ["raw.json (validate)", "blinks"]     # the fast suite; every kind: the slow test
+PIPE_KINDS = ["raw.json (filter)", "localize (raw.json)"]
 
 
 def _kind(name: str) -> Kind:
@@ -239,15 +240,38 @@ def _kind(name: str) -> Kind:
 
 
 @pytest.mark.parametrize("variant", ["zero", "urandom", "sparse"])
-@pytest.mark.parametrize("name", FAST_KINDS)
+@pytest.mark.parametrize("name", DEVICE_KINDS)
 def test_device_and_sparse_inputs_are_refused_within_memory(work: Path, name: str, variant: str) -> None:
     _check_refused(run_case(work, _kind(name), variant), f"{name} {variant}")
 
 
 @pytest.mark.parametrize("variant", ["fifo", "procsub"])
-@pytest.mark.parametrize("name", FAST_KINDS)
+@pytest.mark.parametrize("name", PIPE_KINDS)
 def test_fifo_and_process_substitution_read_like_the_file(work: Path, name: str, variant: str) -> None:
     _same_as_regular(work, _kind(name), variant)
+
+
+def test_stdin_zeros_refused_and_a_piped_capture_sniffed_once(work: Path) -> None:
+    """``- < /dev/zero`` is refused at the first bytes; localize reads a capture piped to stdin
+    (its first line is sniffed to tell a capture from blinks, then the same stream is read)."""
+    run = run_measured(["bash", "-c", f"exec {PIXART[0]} validate - < /dev/zero"], work)
+    _check_refused(run, "validate - < /dev/zero")
+    out = work / "out-stdin"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+    kind = _kind("localize (raw.json)")
+    run_case(work, kind, "regular")
+    run = run_measured(["bash", "-c", f"cat raw.json | exec {PIXART[0]} localize --calib result.json - "
+                        f"-o {out}/points.json"], work)
+    assert run.code == 0, run.stderr[-1500:]
+    got, expected = normalized(out / "points.json"), normalized(work / "out-regular" / "points.json")
+    raw_digest = expected["source"]["sha256"]
+    assert got["source"]["sha256"] is None                                # stdin: no digest
+    expected["source"]["sha256"] = None
+    for inp in expected["provenance"]["inputs"]:
+        if inp["sha256"] == raw_digest:
+            inp["sha256"] = None
+    assert got == expected
 
 
 def _same_as_regular(work: Path, kind: Kind, variant: str) -> None:
@@ -300,3 +324,115 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# -- one chunk check for every reader of a capture ------------------------------------------------
+
+CHUNK_VALUES = [None, True, False, -1, 0, 1, 3, 4, 8, 9, 1023, 65_535, 65_536, 2 ** 29, 2 ** 70, 10 ** 400,
+                1.5, 5.0, -0.0, 1e11, -1e11, 1e308, "x", "", "0A", "0a0b", "ZZ", [], {}, [1], {"a": 1}]
+
+
+@pytest.fixture(scope="module")
+def small_capture(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[bytes]]:
+    """A capture of the sample night's first 6,000 log lines (header, one chunk, trailer) and the
+    files filter and localize need."""
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    d = tmp_path_factory.mktemp("chunks")
+    import gzip
+
+    with gzip.open(SAMPLES / "capture.log.gz", "rb") as fh:
+        (d / "capture.log").write_bytes(b"".join(fh.readline() for _ in range(6000)))
+    shutil.copy(SAMPLES / "rig.json", d / "rig.json")
+    shutil.copy(OUT / "result.json", d / "result.json")
+    res = CliRunner().invoke(cli, ["capture", "--rig", str(d / "rig.json"), "--from-log", str(d / "capture.log"),
+                                   "-o", str(d / "raw.json")])
+    assert res.exit_code == 0, res.output
+    lines = (d / "raw.json").read_bytes().splitlines(keepends=True)
+    assert [json.loads(ln)["type"] for ln in lines] == ["header", "chunk", "trailer"]
+    return d, lines
+
+
+def _chunk_outcome(args: list[str]) -> tuple[int, str | None]:
+    """(exit code, the error text when the chunk line was refused, else None)."""
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    res = CliRunner().invoke(cli, args, catch_exceptions=True)
+    text = res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), (args, repr(res.exception))
+    assert "Traceback" not in text and "internal error" not in text, (args, text[-2000:])
+    assert res.exit_code in (0, 1, 3), (args, res.exit_code, text[-2000:])
+    errors = [ln for ln in text.splitlines() if ": error: " in ln]
+    if res.exit_code == 3:
+        assert len(errors) == 1, text[-2000:]
+        if "raw.json: line 2: " in errors[0]:
+            return 3, errors[0].split(": error: ", 1)[1]
+    return res.exit_code, None
+
+
+def test_validate_filter_and_localize_agree_on_every_mutated_chunk(small_capture: tuple[Path, list[bytes]]) -> None:
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from pixart_cli.formats.chunk import CHUNK_COLUMNS
+
+    d, lines = small_capture
+    chunk = json.loads(lines[1])
+    n = len(chunk["t_s"])
+    case = d / "case"
+    case.mkdir(exist_ok=True)
+    raw = case / "raw.json"
+    examples = int(os.environ.get("PIXART_FUZZ_EXAMPLES", "25"))
+
+    @settings(max_examples=examples, deadline=None, derandomize="PIXART_FUZZ_EXAMPLES" not in os.environ,
+              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    @given(st.sampled_from(["value", "value", "value", "value", "column", "drop", "extra", "seq", "length"]),
+           st.sampled_from(CHUNK_COLUMNS), st.integers(0, n - 1), st.sampled_from(CHUNK_VALUES))
+    def check(how: str, col: str, at: int, value: Any) -> None:
+        obj = json.loads(lines[1])
+        if how == "value":
+            obj[col][at] = value
+        elif how == "column":
+            obj[col] = value
+        elif how == "drop":
+            del obj[col]
+        elif how == "extra":
+            obj["extra"] = value
+        elif how == "seq":
+            obj["seq"] = value
+        else:
+            obj[col] = obj[col][:at]
+        raw.write_bytes(lines[0] + json.dumps(obj).encode() + b"\n" + lines[2])
+        outcomes = {
+            "validate": _chunk_outcome(["validate", str(raw)]),
+            "filter": _chunk_outcome(["filter", "--rig", str(d / "rig.json"), str(raw), "-o", str(case / "b.json")]),
+            "localize": _chunk_outcome(["localize", "--calib", str(d / "result.json"), str(raw),
+                                        "-o", str(case / "p.json")]),
+        }
+        refused = {tool: msg for tool, (_, msg) in outcomes.items()}
+        assert len(set(refused.values())) == 1, (how, col, at, value, outcomes)
+
+    check()
+
+
+def test_the_chunk_cases_of_the_issue_are_refused_alike(small_capture: tuple[Path, list[bytes]]) -> None:
+    """Values a reader once took (filter) or crashed on (localize) while validate refused them."""
+    d, lines = small_capture
+    case = d / "case"
+    case.mkdir(exist_ok=True)
+    raw = case / "raw.json"
+    for col, value in (("xa", "12"), ("xa", 1.5), ("xa", True), ("t_s", None), ("t_s", "1"), ("camera_id", 2.5),
+                       ("slot", [0]), ("data", 7), ("can_id", -1), ("dlc", 9), ("yb", {"a": 1}), ("ya", 2 ** 70)):
+        obj = json.loads(lines[1])
+        obj[col][0] = value
+        raw.write_bytes(lines[0] + json.dumps(obj).encode() + b"\n" + lines[2])
+        msgs = {_chunk_outcome(args)[1] for args in (
+            ["validate", str(raw)],
+            ["filter", "--rig", str(d / "rig.json"), str(raw), "-o", str(case / "b.json")],
+            ["localize", "--calib", str(d / "result.json"), str(raw), "-o", str(case / "p.json")])}
+        assert len(msgs) == 1 and None not in msgs, (col, value, msgs)
+        assert f"{col}[0]" in msgs.pop()
