@@ -61,7 +61,7 @@ def command(rig_path: str, calib_path: str | None, heights_m: list[float] | None
     plan, state = stage.run(rig, calib, heights_m=heights_m, n=n)
     plan.provenance = Provenance(tool_version=__version__, argv=argv(), inputs=[])
     files: list[tuple[str | Path, bytes]] = []   # the picture and the plan switch together
-    if output != "-":
+    if picture or not io.is_stream_output(output):   # a plan streamed to a pipe: no picture beside it
         pth = Path(picture) if picture else Path(output).with_suffix(".png")
         files.append((pth, pic.png(plan, state)))
     io.write_files_atomic([*files, (output, io.dump_json(plan))])
