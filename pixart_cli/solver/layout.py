@@ -199,6 +199,7 @@ class BlockGroup:
     #                                                 consecutive blocks with one camera and columns
     gidx: np.ndarray | None = None                 # (N, G) global column per observation
     hgg_scatter: np.ndarray | None = None          # (n_runs * G * G,) into the (F+1)^2 matrix
+    run_gcols: np.ndarray | None = None            # (n_runs, G) each run's global columns (F: pad)
     to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
     to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
     run_model: str | None = None                   # the one camera model of all runs, or None
@@ -229,6 +230,7 @@ def _group_indices(layout: Layout, g: BlockGroup) -> None:
     g.runs = runs
     gr = gb[[r[2] for r in runs]] if runs else gb[:0]
     g.hgg_scatter = (gr[:, :, None] * (F + 1) + gr[:, None, :]).ravel()
+    g.run_gcols = gr
     _run_shapes(layout, g)
     vw = layout.views[g.seq]
     if not g.dof or vw is None:

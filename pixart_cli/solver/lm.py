@@ -25,6 +25,11 @@ MAX_DAMPING = 1e16
 # directions (a rig-wide focal/scale trade at ratio ~1e-8) need a damping well below their
 # eigenvalue ratio before LM moves along them, so shrink faster
 LAMBDA_SHRINK = 0.1
+# least squares (linear loss) starts near Gauss-Newton: the lab's 4-point boards make every board
+# pose's depth and tilt weakly determined (eigenvalue ratios ~1e-6 of their diagonal), and a
+# Marquardt damping of 1e-3 there takes ~10 extra iterations to shrink away; robust losses are
+# not convex and keep the cautious ``SolveOptions.initial_damping``
+LINEAR_INITIAL_DAMPING = 1e-6
 # a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
 # |g_i| / sqrt(H_ii 2 cost) is below this
 STALL_GTOL = 1e-4
@@ -84,6 +89,8 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
     ev = _evaluate(layout, st, active)
     initial = ev.cost
     lam = float(options.initial_damping)
+    if p.loss == "linear":
+        lam = min(lam, LINEAR_INITIAL_DAMPING)
     nu = 2.0
     status, message, success = "max_iterations", "maximum number of iterations reached", False
     it = 0

@@ -58,6 +58,16 @@ class NormalEquations:
     def n_global(self) -> int:
         return len(self.gg)
 
+    def WvT(self, s: int) -> np.ndarray | None:
+        """``Wv[s]`` transposed per view, (V, d, G), contiguous (a strided operand makes
+        ``np.matmul`` several times slower); formed once per assembly."""
+        cache = self.__dict__.setdefault("_wvt", {})
+        if s not in cache:
+            Wv = self.Wv[s]
+            cache[s] = None if Wv is None else np.ascontiguousarray(Wv.transpose(0, 2, 1))
+        out: np.ndarray | None = cache[s]
+        return out
+
     def gradient_parts(self) -> list[np.ndarray]:
         return [self.gg] + [s.gb.ravel() for s in self.seq if s is not None]
 
@@ -102,7 +112,9 @@ class NormalEquations:
             Y = np.matmul(Wv, Binv[vw.frame])                          # (V, G, d)
             yg = np.einsum("vgd,vd->vg", Y, sq.gb[vw.frame])            # (V, G)
             rhs += np.bincount(vw.gpad.ravel(), yg.ravel(), minlength=F + 1)[:F]
-            S -= _pair_products(Y, Wv, vw, F)
+            WvT = self.WvT(s)
+            assert WvT is not None
+            S -= _pair_products(Y, Wv, WvT, vw, F)
         if frozen is not None and frozen.any():
             S[frozen, :] = 0.0
             S[:, frozen] = 0.0
@@ -181,18 +193,20 @@ class NormalEquations:
         return np.concatenate(parts)
 
 
-def _pair_products(Y: np.ndarray, W: np.ndarray, vw: SeqViews, F: int) -> np.ndarray:
+def _pair_products(Y: np.ndarray, W: np.ndarray, WT: np.ndarray, vw: SeqViews, F: int
+                   ) -> np.ndarray:
     """``Hgb Hbb^-1 Hbg`` of one sequence, (F, F): ``sum_k W_a[k] Hbb_k^-1 W_b[k]^T`` over every
     pair of views ``a``, ``b`` of the same frame k, given ``Y = W Hbb^-1`` per view. A view with
     itself is summed per block (one (G, K_b d) x (K_b d, G) product each); pairs of distinct views
     in one batched matmul; both are scattered into the matrix by one ``bincount`` over the
-    precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the self-products halved."""
+    precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the self-products halved. ``WT`` is
+    ``W`` transposed per view (contiguous)."""
     G = Y.shape[1]
     n1 = F + 1
     own = np.empty((len(vw.runs), G, G))
     for i, (o, k) in enumerate(vw.runs):
         own[i] = 0.5 * np.tensordot(Y[o:k], W[o:k], axes=([0, 2], [0, 2]))
-    cross = np.matmul(Y[vw.pa], W[vw.pb].transpose(0, 2, 1))                    # (P, G, G)
+    cross = np.matmul(Y[vw.pa], WT[vw.pb])                                       # (P, G, G)
     vals = np.concatenate([own.ravel(), cross.ravel()])
     Q = np.bincount(vw.scatter, vals, minlength=n1 * n1).reshape(n1, n1)[:F, :F]
     out: np.ndarray = Q + Q.T
@@ -274,11 +288,14 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
         assert g.runs is not None
         if G:   # G = 0: every global variable of the chain is constant (nothing to add here)
             own = np.empty((len(g.runs), G, G))
+            gr = np.empty((len(g.runs), G))
             for i, (lo, hi, _) in enumerate(g.runs):
-                own[i] = Jgw[lo:hi].reshape(-1, G).T @ e.Jg[lo:hi].reshape(-1, G)
+                JwT = Jgw[lo:hi].reshape(-1, G).T
+                own[i] = JwT @ e.Jg[lo:hi].reshape(-1, G)
+                gr[i] = JwT @ e.r[lo:hi].ravel()          # J^T W r
             Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
-            ggp += np.bincount(g.gidx.ravel(), np.einsum("nig,ni->ng", e.Jg, wr).ravel(),
-                               minlength=n1)
+            assert g.run_gcols is not None
+            ggp += np.bincount(g.run_gcols.ravel(), gr.ravel(), minlength=n1)
         sq = seq[g.seq]
         if sq is None or e.Js is None or g.to_frame is None:
             continue
