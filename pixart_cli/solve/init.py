@@ -25,6 +25,8 @@ from __future__ import annotations
 import heapq
 import logging
 from collections import defaultdict
+from collections.abc import Callable, Sequence
+from typing import overload
 
 import numpy as np
 
@@ -131,6 +133,38 @@ def _components(nodes: list[int], weight: dict[tuple[int, int], int]) -> list[li
 Start = tuple[str, dict[str, np.ndarray], dict[str, dict[int, np.ndarray]]]
 
 
+class Starts(Sequence[Start]):
+    """The starts of :func:`starts`, best (smallest score) first. A start whose score without its
+    partial-view frames (a lower bound: those frames only add to it) already exceeds every
+    complete start's is finished (:func:`partial_frames`, score) only when a caller reaches it;
+    the order is the same as if every start had been finished at once."""
+
+    def __init__(self, ready: list[tuple[float, Start]],
+                 pending: list[Callable[[], tuple[float, Start]]]) -> None:
+        self._ready = [s for _, s in sorted(ready, key=lambda x: x[0])]
+        self._pending = pending
+
+    def _finish(self) -> None:
+        if self._pending:
+            done = sorted((f() for f in self._pending), key=lambda x: x[0])
+            self._pending = []
+            self._ready += [s for _, s in done]
+
+    def __len__(self) -> int:
+        return len(self._ready) + len(self._pending)
+
+    @overload
+    def __getitem__(self, i: int) -> Start: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[Start]: ...
+
+    def __getitem__(self, i: int | slice) -> Start | list[Start]:
+        if isinstance(i, slice) or not 0 <= i < len(self._ready):
+            self._finish()
+        return self._ready[i]
+
+
 def initialise(pj: ParsedJob, values: list[np.ndarray]) -> tuple[dict[str, np.ndarray],
                                                                    dict[str, dict[int, np.ndarray]]]:
     """Initial pose T per global transformation and per sequence {frame: T} (the best start).
@@ -139,45 +173,63 @@ def initialise(pj: ParsedJob, values: list[np.ndarray]) -> tuple[dict[str, np.nd
     return poses, seq_T
 
 
-def starts(pj: ParsedJob, values: list[np.ndarray]) -> list[Start]:
+def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
     """The initial values to try, best first: ``("spanning tree", ...)`` from the data, and, when
     every transform of the chains has a value (the rig's guesses), ``("pose values", ...)``; ordered
-    by their capped reprojection score (few or noisy shared views can mislead the tree)."""
+    by their capped reprojection score (few or noisy shared views can mislead the tree). A start
+    that cannot come first is finished only when reached (:class:`Starts`)."""
     ext = [np.ptp(b.X, axis=0).max() for b in pj.blocks if len(b.X)]
     consensus_mod.set_scale_hint(float(np.median(ext)) if ext else 1.0)
     cands = observation_candidates(pj, values)
     hard = {n for n, p in pj.poses.items() if p.constant}
-    data_T, data_seq, data_score = _initialise_with(pj, values, cands, hard, use_data=True)
-    out: list[tuple[float, Start]] = [(data_score, ("spanning tree", data_T, data_seq))]
+    ready: list[tuple[float, Start]] = []
+    pending: list[Callable[[], tuple[float, Start]]] = []
+
+    def add(label: str, use_data: bool, seq_values: bool = False) -> None:
+        best = max((sc for sc, _ in ready), default=None)
+        T, seq, score, finish = _initialise_with(pj, values, cands, hard, use_data=use_data,
+                                                 seq_values=seq_values, defer_above=best)
+        if finish is None:
+            log.debug("initial reprojection score: %s %.4g", label, score)
+            ready.append((score, (label, T, seq)))
+            return
+        log.debug("initial reprojection score: %s >= %.4g without its partial-view frames "
+                  "(above %.4g): finished when tried", label, score, best)
+
+        def done(finish: Callable[[], tuple[dict[str, dict[int, np.ndarray]], float]] = finish,
+                 T: dict[str, np.ndarray] = T) -> tuple[float, Start]:
+            seq_T, total = finish()
+            log.debug("initial reprojection score: %s %.4g", label, total)
+            return total, (label, T, seq_T)
+
+        pending.append(done)
+
+    add("spanning tree", use_data=True)
     valued = all(pj.poses[name].T is not None for b in pj.blocks for name, is_seq, _ in b.chain
                  if not is_seq)
     if valued and any(p.prior_T is not None for p in pj.poses.values()):
-        prior_T, prior_seq, prior_score = _initialise_with(pj, values, cands, hard, use_data=False)
-        log.debug("initial reprojection score: spanning tree %.4g, pose values %.4g", data_score,
-                  prior_score)
-        out.append((prior_score, ("pose values", prior_T, prior_seq)))
+        add("pose values", use_data=False)
     seqs_used = {b.seq for b in pj.blocks}
     if valued and seqs_used and all(pj.seqs[s].prior and pj.seqs[s].values for s in seqs_used):
         # a solved job (pixart export --format visgeom): start where the earlier solve ended
-        job_T, job_seq, job_score = _initialise_with(pj, values, cands, hard, use_data=False,
-                                                     seq_values=True)
-        log.debug("initial reprojection score: job values %.4g", job_score)
-        out.append((job_score, ("job values", job_T, job_seq)))
-    out.sort(key=lambda x: x[0])
-    return [s for _, s in out]
+        add("job values", use_data=False, seq_values=True)
+    return Starts(ready, pending)
 
 
 def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]],
-                     hard: set[str], use_data: bool, seq_values: bool = False
-                     ) -> tuple[dict[str, np.ndarray], dict[str, dict[int, np.ndarray]], float]:
+                     hard: set[str], use_data: bool, seq_values: bool = False,
+                     defer_above: float | None = None
+                     ) -> tuple[dict[str, np.ndarray], dict[str, dict[int, np.ndarray]], float,
+                                Callable[[], tuple[dict[str, dict[int, np.ndarray]], float]] | None]:
     """One start. ``use_data``: place the cameras by the spanning tree (else keep the transforms'
     values); ``seq_values``: frames with a value in the job start from it (a solved job). Frames no
     camera saw with 4 or more points are initialised from their partial views (:func:`_partial_frames`).
-    Returns (poses, sequence frames, capped reprojection score over every initialised frame)."""
+    Returns (poses, sequence frames, capped reprojection score over every initialised frame, None);
+    with ``defer_above``, when the score of the frames before the partial views already exceeds it:
+    (poses, those frames, that score, a function giving the finished frames and score later)."""
     T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
     assigned: set[str] = set(hard) if use_data else set(T)
-    seq_T: dict[str, dict[int, np.ndarray]] = {}
-    total = 0.0
+    full: list[tuple[str, dict[str, np.ndarray | None], dict[int, np.ndarray]]] = []
     for seq in pj.seqs:
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
         placed = {pj.blocks[i].camera for i in blocks}   # a camera's absent-LED blocks need no views
@@ -203,11 +255,27 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
                 raise SolveFailed(msg)
             more, _ = _init_frames(pj, seq, every, cands, values, T)   # the detached cameras' own views
             frames = {**more, **frames}
-        frames = partial_frames(pj, seq, values, T, frames)
-        seq_T[seq] = frames
-        total += score_frames(pj, seq, values, T, frames)
+        full.append((seq, {n: (None if t is None else t.copy()) for n, t in T.items()}, frames))
     poses = {n: (t if t is not None else np.eye(4)) for n, t in T.items()}
-    return poses, seq_T, total
+    vals = [np.array(v, dtype=float, copy=True) for v in values]
+
+    def finish() -> tuple[dict[str, dict[int, np.ndarray]], float]:
+        """Each sequence's frames plus those from partial views, and the summed score (the
+        transforms as they were when the sequence was initialised)."""
+        seq_T: dict[str, dict[int, np.ndarray]] = {}
+        total = 0.0
+        for seq, Ts, frames in full:
+            frames = partial_frames(pj, seq, vals, Ts, frames)
+            seq_T[seq] = frames
+            total += score_frames(pj, seq, vals, Ts, frames)
+        return seq_T, total
+
+    if defer_above is not None:
+        bound = sum(score_frames(pj, seq, vals, Ts, frames) for seq, Ts, frames in full)
+        if bound > defer_above:
+            return poses, {seq: frames for seq, _, frames in full}, bound, finish
+    seq_T, total = finish()
+    return poses, seq_T, total, None
 
 
 REFINE_ROUNDS = 3
