@@ -425,3 +425,32 @@ def test_sixteen_camera_grid() -> None:
     shared = {(int(a), int(b)) for a, b in zip(vw.block[vw.pa], vw.block[vw.pb], strict=True)}
     shared |= {(b, b) for b in vw.blocks}
     assert len(shared) < 16 * 17 // 2              # far cameras share no press
+
+
+def test_progress_callback_old_and_new_forms() -> None:
+    """``SolveOptions.progress`` of the original form (iteration, cost) still gets two numbers; a
+    callback taking ``step`` and ``damping`` also gets the step norm and the LM damping, for the
+    same accepted steps. The last reported cost is the final cost; the steps shrink to nothing."""
+    import copy
+
+    prob, _ = lab_problem(40, seed=21)
+    old: list[tuple] = []
+    new: list[tuple] = []
+
+    def two(iteration, cost):
+        old.append((iteration, cost))
+
+    def four(iteration, cost, step=None, damping=None):
+        new.append((iteration, cost, step, damping))
+
+    a = solve(copy.deepcopy(prob), SolveOptions(outlier_rejection=False, compute_covariance=False,
+                                                progress=two))
+    b = solve(copy.deepcopy(prob), SolveOptions(outlier_rejection=False, compute_covariance=False,
+                                                progress=four))
+    assert len(old) == a.iterations == len(new) == b.iterations > 2
+    assert [o[:2] for o in old] == [n[:2] for n in new]
+    assert [n[0] for n in new] == list(range(1, len(new) + 1))
+    assert new[-1][1] == b.final_cost
+    steps = np.array([n[2] for n in new])
+    assert np.all(steps > 0) and steps[-1] < 1e-3 * steps[0]
+    assert all(n[3] > 0 for n in new)

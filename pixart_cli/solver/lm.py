@@ -3,8 +3,10 @@ bounds and iterative outlier rejection by studentized residuals (:mod:`outliers`
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +84,28 @@ def _x_norm(layout: Layout, st: State) -> float:
     return float(np.sqrt(s))
 
 
+def progress_caller(cb: Callable[..., None] | None
+                    ) -> Callable[[int, float, float, float], None] | None:
+    """``SolveOptions.progress`` as a function of (iteration, cost, step, damping): a callback
+    that takes keywords ``step`` and ``damping`` (or ``**kwargs``) gets them, one of the original
+    form ``(iteration, cost)`` gets only those two (backwards compatible)."""
+    if cb is None:
+        return None
+    try:
+        params = inspect.signature(cb).parameters.values()
+    except (TypeError, ValueError):      # pragma: no cover - builtins without a signature
+        params = []   # type: ignore[assignment]
+    names = {p.name for p in params}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params) or {"step", "damping"} <= names:
+        def full(it: int, cost: float, step: float, lam: float) -> None:
+            cb(it, cost, step=step, damping=lam)
+        return full
+
+    def short(it: int, cost: float, step: float, lam: float) -> None:
+        cb(it, cost)
+    return short
+
+
 def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOptions,
            it0: int = 0) -> LMResult:
     """Levenberg-Marquardt from ``st`` with points ``active`` (per block (M,) bool)."""
@@ -97,6 +121,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
     if not np.isfinite(ev.cost):
         return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial)
     ne: NormalEquations | None = None
+    report = progress_caller(options.progress)
     while it < options.max_iterations:
         w = point_weights(p, ev, active)
         ne = assemble(layout, ev.blocks, w, ev.prior, ev.groups)
@@ -143,8 +168,8 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         step = float(np.sqrt(hg @ hg + sum(float(np.sum(h * h)) for h in hbs if h is not None)))
         xnorm = _x_norm(layout, ev.st)
         ev = new
-        if options.progress is not None:
-            options.progress(it0 + it, ev.cost)
+        if report is not None:
+            report(it0 + it, ev.cost, step, lam)
         log.debug("LM iteration %d: cost %.6g lambda %.3g step %.3g", it0 + it, ev.cost, lam, step)
         if dcost <= options.ftol * ev.cost:
             status, message, success = "converged_ftol", "relative cost decrease below ftol", True

@@ -133,7 +133,9 @@ class SolveOptions:
     outlier_rejection: bool = True
     outlier_sigma: float = 5.0       # K: reject studentized residual norms > K robust sigmas; 0 = off
     max_outlier_rounds: int = 5
-    progress: Callable[[int, float], None] | None = None   # (iteration, cost)
+    # called after each accepted step with (iteration, cost); a callback that also takes the
+    # keywords ``step`` (norm of the step) and ``damping`` (LM lambda after it) gets them too
+    progress: Callable[..., None] | None = None
     null_ratio: float = 1e-10        # normalised eigenvalue ratio: direction unobservable
     poor_ratio: float = 1e-8         # normalised eigenvalue ratio: direction poorly determined
     intrinsic_ratio: float = 1e-4    # same, within one camera's intrinsics: "entangled"
