@@ -87,7 +87,7 @@ WRITERS = {w.name: w for w in [
     Writer("dbc", lambda i, o: ["dbc", "--rig", str(i / "rig.json"), "-o", o], "rig.dbc", "file",
            validates=False),
     Writer("plan", lambda i, o: ["plan", "--rig", str(i / "rig.json"), "-n", "2", "-o", o], "plan.json",
-           "set", ("plan.png",), streams=False, validates=False),
+           "set", ("plan.png",), validates=False),
     *(_export(f) for f in ("json", "opencv", "ros", "pixart-ros", "visgeom", "all")),
 ]}
 FAST = {"dbc", "job", "export-json"}   # a file, a set, a folder; the rest is slow
@@ -483,8 +483,8 @@ def test_dash_output_is_stdout(name: str, inp: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", _params([n for n, w in WRITERS.items() if not w.streams], fast={"job"}))
 def test_writers_of_several_files_refuse_a_stream(name: str, inp: Path, tmp_path: Path) -> None:
-    """job, plan and export write files beside or inside their output: a device is refused (job:
-    usage error 2; export: not a directory, 1; plan: its picture is streamed too, exit 0)."""
+    """job and export write files beside or inside their output: a device is refused (job: usage
+    error 2; export: not a directory, 1), nothing written beside it."""
     w = WRITERS[name]
     dev = tmp_path / "null"
     try:
@@ -492,13 +492,10 @@ def test_writers_of_several_files_refuse_a_stream(name: str, inp: Path, tmp_path
     except (PermissionError, OSError):
         pytest.skip("cannot make a device node here")
     res = run(w.argv(inp, dev))
-    if name == "plan":
-        assert res.returncode == 0, res.stderr
-    else:
-        assert res.returncode in (1, 2), res.stderr
-        one_line_error(res.stderr)
+    assert res.returncode in (1, 2), res.stderr
+    one_line_error(res.stderr)
     assert stat.S_ISCHR(dev.lstat().st_mode)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["null"] + (["null.png"] if name == "plan" else [])
+    assert [p.name for p in tmp_path.iterdir()] == ["null"]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -643,3 +640,64 @@ def test_nightly_killed_mid_write(sig: signal.Signals, night: Path, tmp_path: Pa
     hist = _history(d)
     assert hist[-1]["verdict"] == "accepted" and ".partial" not in str(hist[-1]["run_dir"])
     assert os.readlink(d / "cal" / "current") == hist[-1]["run_dir"]
+
+
+# --------------------------------------------------------------------------------------------------
+# track (its own pose writer follows the same rule)
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A short simulated drive (one robot) and its true calibration."""
+    from pixart_cli import io
+    from pixart_cli.models.truth import Truth
+    from tests.test_track_sim import true_calib
+
+    d = tmp_path_factory.mktemp("drive")
+    res = run([PIXART, "-q", "simulate", "--preset", "ceiling4", "--out", str(d / "sim"), "--presses", "0",
+               "--robots", "1", "--duration-s", "2", "--seed", "9"])
+    assert res.returncode == 0, res.stderr
+    io.write_model(d / "calib.json", true_calib(io.read_model(d / "sim" / "truth.json", Truth)))
+    return d
+
+
+def _track(d: Path, out: Path | str) -> list[str]:
+    return [PIXART, "-q", "track", "--rig", str(d / "sim" / "rig.json"), "--from-log",
+            str(d / "sim" / "capture.log"), "--calib", str(d / "calib.json"), "-o", str(out)]
+
+
+@slow
+@pytest.mark.parametrize("case", ["file-size-limit", "symlink", "fifo", "device"])
+def test_track_output_follows_the_rule(case: str, drive: Path, tmp_path: Path) -> None:
+    out = tmp_path / "tracks.jsonl"
+    if case == "file-size-limit":
+        out.write_bytes(SENTINEL)
+        res = run(_track(drive, out), preexec=_limit_fsize(512))
+        assert res.returncode == 1, res.stderr
+        one_line_error(res.stderr, "File too large")
+        assert out.read_bytes() == SENTINEL and not temps(tmp_path)
+        return
+    if case == "symlink":
+        real = tmp_path / "real.jsonl"
+        real.write_bytes(SENTINEL)
+        out.symlink_to(real)
+        res = run(_track(drive, out))
+        assert res.returncode == 0, res.stderr
+        assert out.is_symlink() and real.read_bytes() != SENTINEL and real.read_bytes().count(b"\n") > 10
+    elif case == "fifo":
+        os.mkfifo(out)
+        got: list[bytes] = []
+        reader = _reader(out, got)
+        res = run(_track(drive, out))
+        reader.join(60)
+        assert res.returncode == 0, res.stderr
+        assert stat.S_ISFIFO(out.lstat().st_mode) and got and got[0].count(b"\n") > 10
+    else:
+        try:
+            os.mknod(out, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+        except (PermissionError, OSError):
+            pytest.skip("cannot make a device node here")
+        res = run(_track(drive, out))
+        assert res.returncode == 0, res.stderr
+        assert stat.S_ISCHR(out.lstat().st_mode)
+    assert not temps(tmp_path)

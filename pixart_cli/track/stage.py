@@ -26,7 +26,6 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
@@ -35,6 +34,7 @@ import orjson
 from pixart_cli import cameras, io, protocol
 from pixart_cli.capture.stage import Block, BusGone, log_blocks, open_bus
 from pixart_cli.errors import InvalidInput, RuntimeFailure, UsageError
+from pixart_cli.formats import output as output_rule
 from pixart_cli.localize.stage import Observations, plane_hit, rays_of
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
@@ -209,10 +209,16 @@ class PoseWriter:
     def __init__(self, output: str) -> None:
         self.output = output
         self.tmp: str | None = None
+        kind, target = output_rule.target_of(output)   # one rule for outputs (formats/output.py)
+        self.target = target
         if output == io.STDIO:
             self.fh: IO[bytes] = sys.stdout.buffer
+        elif kind == "stream":   # a FIFO or device: streamed into, never replaced
+            try:
+                self.fh = open(target, "wb")  # noqa: SIM115 - closed in close()
+            except OSError as exc:
+                raise RuntimeFailure(f"{output}: cannot write: {exc.strerror or exc}") from None
         else:
-            target = Path(output)
             try:
                 fd, self.tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
                                                 dir=target.parent if str(target.parent) else ".")
@@ -233,13 +239,18 @@ class PoseWriter:
 
     def close(self, keep: bool = True) -> None:
         if self.tmp is None:
+            if self.output != io.STDIO and not self.fh.closed:
+                try:
+                    self.fh.close()
+                except OSError as exc:
+                    raise RuntimeFailure(f"{self.output}: cannot write: {exc.strerror or exc}") from None
             return
         try:
             self.fh.flush()
             os.fsync(self.fh.fileno())
             self.fh.close()
             if keep:
-                os.replace(self.tmp, self.output)
+                os.replace(self.tmp, self.target)
             else:
                 os.unlink(self.tmp)
         except OSError as exc:
