@@ -13,8 +13,9 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
 
 * capture: python-can's ``LogReader`` merely iterating the same log (a subprocess as well);
 * solve: on the command's own job, in-process CPU: the initialisation (``solve.init.starts``), all
-  the LM solves the stage makes (probe, weak-direction holds, final) and the last one alone (the
-  LM core);
+  the LM solves the stage makes (probe, weak-direction holds, final) and the LM core alone (one
+  ``solver.solve`` from the same start on the problem the result is the minimum of, its holds
+  applied up front: the work a solve of this job cannot avoid);
   ``mrcal.optimize`` through bench/mrcal_driver.py on the lab's 4-point geometry (2x2 square board,
   bench_mrcal.lab_speed) with as many board poses as the job; ``scipy.optimize.least_squares``
   (trf, finite-difference Jacobian with the sparsity pattern, bench_solve.run_scipy, capped) on the
@@ -22,6 +23,14 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
 
     .venv/bin/python -m bench commands
     PIXART_BENCH_COMMANDS_SECONDS=3600 .venv/bin/python -m bench commands
+
+The solve row alone on given jobs (the whole command as a subprocess, start-up included, next to
+the LM core on the same job, medians of 3):
+
+    .venv/bin/python -m bench.bench_commands --solve samples/out/job.json [JOB ...]
+
+(a 16-camera job with 2,000 presses: ``pixart simulate --preset ceiling16 --presses 2000 --seed 1``,
+then capture, filter, merge and job as in :func:`stages`.)
 """
 
 from __future__ import annotations
@@ -149,20 +158,26 @@ def anchor_logreader(log: Path) -> dict[str, float]:
 
 def anchor_core(job_path: Path) -> dict[str, Any]:
     """In-process CPU seconds (medians) on the command's own job: the initialisation
-    (``solve.init.starts``), every LM solve the stage makes (probe, weak-direction holds, final:
-    ``solve.handle.solve_handled``) and the last of them alone (the LM core from where the holds
-    left the problem). Also the problem of the best start, for scipy."""
+    (``solve.init.starts``, the start tried first), every LM solve the stage makes (probe,
+    weak-direction holds, final: ``solve.handle.solve_handled``) and the LM core alone: one
+    ``solver.solve`` with the stage's options from the same start on the problem the result is the
+    minimum of (the holds the stage ends with applied up front, so the core does not crawl along
+    the alpha-beta valleys the probe exists to find), to the same final cost. Also the problem of
+    the best start, for scipy."""
     import copy
+
+    import numpy as np
 
     from pixart_cli.solve import handle
     from pixart_cli.solve.build import build_problem
     from pixart_cli.solve.init import starts
     from pixart_cli.solve.jobio import parse
+    from pixart_cli.solver import solve
 
     job = json.loads(job_path.read_text())
     init_t: list[float] = []
     all_t: list[float] = []
-    last_t: list[float] = []
+    core_t: list[float] = []
     info: dict[str, Any] = {}
     problem = None
     inner = handle.solve
@@ -171,11 +186,11 @@ def anchor_core(job_path: Path) -> dict[str, Any]:
         values = [c.values.copy() for c in pj.cams]
         fixed = [c.fixed.copy() for c in pj.cams]
         c0 = time.process_time()
-        tried = starts(pj, values)
+        _, poses, seq_T = starts(pj, values)[0]
         init_t.append(time.process_time() - c0)
-        _, poses, seq_T = tried[0]
         problem, _ = build_problem(pj, values, fixed, poses, seq_T)
         keep = copy.deepcopy(problem)
+        core_p = copy.deepcopy(problem)
         calls: list[tuple[float, int]] = []
 
         def timed(prob: Any, opts: Any, _calls: list[tuple[float, int]] = calls) -> Any:
@@ -186,16 +201,24 @@ def anchor_core(job_path: Path) -> dict[str, Any]:
 
         handle.solve = timed   # type: ignore[assignment]
         try:
-            handle.solve_handled(problem, None)
+            sol, _, _ = handle.solve_handled(problem, None)
         finally:
             handle.solve = inner   # type: ignore[assignment]
         all_t.append(sum(t for t, _ in calls))
-        last_t.append(calls[-1][0])
-        info = {"solves": len(calls), "iterations": [it for _, it in calls]}
+        for cam, done in zip(core_p.cameras, sol.problem.cameras, strict=True):
+            held = np.asarray(done.fixed, dtype=bool)
+            cam.fixed = held.copy()
+            cam.values = np.where(held, done.values, cam.values)   # held values (alpha*beta kept)
+        c0 = time.process_time()
+        core = solve(core_p, handle.default_options())
+        core_t.append(time.process_time() - c0)
+        info = {"solves": len(calls), "iterations": [it for _, it in calls],
+                "core_iterations": core.iterations,
+                "core_cost_rel": abs(core.final_cost - sol.final_cost) / max(abs(sol.final_cost), 1e-300)}
         problem = keep
     n_frames = sum(len(s.T) for s in problem.sequences) if problem is not None else 0
     return {"init": statistics.median(init_t), "lm_all": statistics.median(all_t),
-            "core": statistics.median(last_t), "frames": n_frames, "problem": problem, **info}
+            "core": statistics.median(core_t), "frames": n_frames, "problem": problem, **info}
 
 
 def anchor_mrcal(n_side: int, n_presses: int) -> dict[str, Any] | None:
@@ -241,7 +264,9 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
     core = anchor_core(work / "job.json")
     print(f"    solve ({core['frames']} board poses): initialisation {core['init']:.2f} s CPU; "
           f"{core['solves']} LM solves (probe, holds, final) {core['lm_all']:.2f} s, iterations "
-          f"{core['iterations']}; the last alone (LM core) {core['core']:.2f} s", flush=True)
+          f"{core['iterations']}; LM core alone (one solve from the start, final holds up front) "
+          f"{core['core']:.2f} s, {core['core_iterations']} iterations, same cost to "
+          f"{core['core_cost_rel']:.0e}", flush=True)
     mr = anchor_mrcal(n_side, core["frames"])
     sp = anchor_scipy(core["problem"])
     print(f"    scipy least_squares FD: {sp['cpu']:.2f} s CPU, {sp['nfev']} evaluations "
@@ -279,5 +304,26 @@ def main() -> None:
                   simulate=sim)
 
 
+def solve_rows(jobs: list[str]) -> None:
+    """The solve row on existing jobs: the command (subprocess, CPU and wall, medians of ROUNDS)
+    and in-process the initialisation, all the stage's LM solves and the LM core alone."""
+    with tempfile.TemporaryDirectory(prefix="bench_solve_rows.") as tmp:
+        for job in jobs:
+            jp = Path(job).resolve()
+            cmd = median_run(pixart("solve", str(jp), "-o", f"{tmp}/result.json"), ROOT, ok=(0, 4))
+            core = anchor_core(jp)
+            print(f"{job}: {core['frames']} board poses", flush=True)
+            print(f"  pixart solve (whole command) {cmd['cpu']:6.2f} s CPU {cmd['wall']:6.2f} s wall "
+                  f"{int(cmd['mb']):5d} MB", flush=True)
+            print(f"  LM core alone                {core['core']:6.2f} s CPU ({core['core_iterations']} "
+                  f"iterations, same final cost to {core['core_cost_rel']:.0e}): command / core "
+                  f"x{cmd['cpu'] / core['core']:.2f}", flush=True)
+            print(f"  of which in the command: initialisation {core['init']:.2f} s, {core['solves']} LM "
+                  f"solves {core['lm_all']:.2f} s (iterations {core['iterations']})", flush=True)
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--solve"]:
+        solve_rows(sys.argv[2:])
+    else:
+        main()
