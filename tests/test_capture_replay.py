@@ -628,6 +628,6 @@ def test_replay_stopped_by_a_signal_keeps_what_it_read(tmp_path: Path, sig: sign
     assert tr.stop_reason == "signal" and tr.error and f"after {tr.frames} frames" in tr.error
     assert f"after {tr.frames} frames" in lines[0]
     got = _frames(out)
-    assert len(got["t_s"]) == tr.frames > 0 and tr.frames <= sent
+    assert len(got["t_s"]) == tr.frames > 0 and tr.frames <= sent + batch   # + a write cut by the exit
     idx = [sequence_index(a, b) for a, b in zip(got["xa"], got["xb"], strict=True)]
     assert idx == list(range(tr.frames))   # every frame read, in order, none lost in between

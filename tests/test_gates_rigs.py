@@ -164,3 +164,57 @@ def test_crossval_gate_uses_measured_over_predicted() -> None:
     (g,) = gates.crossval_gate({"position_ratio": 1.3, "projection_ratio": 0.4, "cameras": []}, {})
     assert g.passed
     assert gates.crossval_gate(cv, {"max_crossval_ratio": None}) == []
+
+
+def _knocked_night(d: Path, shift_m: float, tilt_deg: float) -> Path:
+    """A night whose camera cam01 is knocked midway: 40 presses simulated with the ceiling4 truth,
+    then 40 more (``--exact``: the truth of the first part as the rig) with cam01 moved by
+    ``shift_m`` along x and turned by ``tilt_deg`` about its x axis, the two capture logs one after
+    the other. Returns the folder with rig.json (the nominal rig) and sets.json."""
+    run_cli(["simulate", "--preset", "ceiling4", "--out", d / "a", "--presses", 40, "--seed", SEED])
+    truth = json.loads((d / "a" / "truth.json").read_text())
+    rig = json.loads((d / "a" / "rig.json").read_text())
+    for cam, true in zip(rig["cameras"], truth["cameras"], strict=True):
+        T = np.asarray(json.loads(true["T_ref_cam"]) if isinstance(true["T_ref_cam"], str)
+                       else true["T_ref_cam"], dtype=float)
+        if cam["name"] == "cam01":
+            T[:3, :3] = T[:3, :3] @ geometry.rotvec_to_matrix(np.radians([tilt_deg, 0.0, 0.0]))
+            T[:3, 3] += [shift_m, 0.0, 0.0]
+        cam["values"] = true["values"]
+        cam["pose_guess"]["value"] = geometry.format_transform(T, 6)
+    (d / "b_rig.json").write_text(json.dumps(rig))
+    run_cli(["simulate", "--rig", d / "b_rig.json", "--exact", "--out", d / "b", "--presses", 40,
+             "--seed", SEED + 1, "--start-time", truth["t_end_s"] + 5.0])
+    log = d / "night.log"
+    log.write_bytes((d / "a" / "capture.log").read_bytes() + (d / "b" / "capture.log").read_bytes())
+    rp = d / "a" / "rig.json"
+    run_cli(["capture", "--rig", rp, "--from-log", log, "-o", d / "cap.jsonl"])
+    run_cli(["filter", "--rig", rp, d / "cap.jsonl", "-o", d / "blinks.json"])
+    run_cli(["merge", "--rig", rp, d / "blinks.json", "-o", d / "sets.json"])
+    run_cli(["job", "--rig", rp, d / "sets.json", "-o", d / "job.json"])
+    return d
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("knock", [False, True], ids=["steady", "knocked"])
+def test_camera_knocked_midway_fails_the_crossvalidation_gate(tmp_path: Path, knock: bool) -> None:
+    """issue 12 item 1 (cross-validation gate, ``solve --cross-validate``): a camera knocked by
+    5 mm and 0.2 deg halfway through the night. Measured (15 s steady, 1-5 min knocked on 2 shared cores): the halves
+    disagree 6.6 x what their own sigmas predict (limit 3); the same two-part night without the
+    knock passes. The summary line and result.json's verdict carry the ratio and the limit."""
+    d = _knocked_night(tmp_path, 0.005 if knock else 0.0, 0.2 if knock else 0.0)
+    code, res, text = _solve(d, "--cross-validate")
+    [g] = [g for g in res["verdict"]["gates"] if g["name"] == "max_crossval_ratio"]
+    assert g["threshold"] == gates.DEFAULTS["max_crossval_ratio"] and g["value"] is not None
+    assert g["value"] == pytest.approx(max(r for r in (res["cross_validation"]["position_ratio"],
+                                                       res["cross_validation"]["projection_ratio"])
+                                           if r is not None))
+    summary = [ln for ln in text.splitlines() if ln.startswith("solve: ")][0]
+    if not knock:
+        assert code == 0 and res["verdict"]["status"] == "accepted", res["verdict"]["reason"]
+        assert g["passed"] and g["value"] < g["threshold"]
+        assert "cross-validation measured/predicted positions" in summary and f"{g['value']:.2f}" in summary
+        return
+    bad = _rejected(code, res, text)
+    assert "max_crossval_ratio" in bad and g["value"] > g["threshold"]
+    assert f"cross-validation measured/predicted {g['value']:.3g} > {g['threshold']:g}" in summary
