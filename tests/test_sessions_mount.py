@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -101,3 +102,67 @@ def test_filter_merge_cli_carry_the_mount(tmp_path: Path, pixart) -> None:  # ty
     pixart(["merge", str(tmp_path / "b.json"), "--rig", str(rig), "-o", str(tmp_path / "s.json")])
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["sessions"] == [{"name": "robot", "mount": "floor", "board_height_m": 0.45}]
+
+
+def _hand_first(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The job's hand sequence before the floor one (as jobs were before the floor sequence came
+    first): the solve then starts the cameras from the tilted hand presses."""
+    from pixart_cli.job import stage as job_stage
+
+    orig = job_stage.board_sequences
+
+    def hand_first(rig: Rig, sets: Sets, floor: bool = False):  # type: ignore[no-untyped-def]
+        seq_of, heights = orig(rig, sets, floor)
+        return seq_of, dict(sorted(heights.items(), key=lambda kv: kv[0] != BOARD))
+
+    monkeypatch.setattr(job_stage, "board_sequences", hand_first)
+
+
+def _wrong_hand_poses(tmp: Path, res: Any) -> list[int]:
+    """Hand presses whose solved board rotation is more than 5 deg from the truth's."""
+    import numpy as np
+
+    from pixart_cli.models.truth import Truth
+
+    sets = io.read_model(tmp / "sets.json", Sets)
+    truth = io.read_model(tmp / "night" / "hand" / "truth.json", Truth)
+    solved = {b.press: np.asarray(b.T_ref_board) for b in res.board_poses}
+    bad = []
+    for p in sets.presses:
+        if "hand" not in p.session or p.press not in solved:
+            continue
+        t = next(t for t in truth.presses if t.led_on_s and abs(t.led_on_s[0] - p.t_start_s) < 0.05)
+        R = solved[p.press][:3, :3].T @ np.asarray(t.T_ref_board)[:3, :3]
+        if np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) > 5:
+            bad.append(p.press)
+    return bad
+
+
+@pytest.mark.slow
+def test_tilted_presses_on_the_wrong_mirror_are_turned_over(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """Simulated lab seed 13 (120 floor + 60 tilted hand presses, 41 of them seen by one camera)
+    solved with the hand sequence first: the start puts 8 single-camera tilted presses on their
+    wrong IPPE mirror (~30 deg off), LM keeps them, their 32 points (5 % of cam00) are rejected and
+    the outlier gate rejects the result. After the solve the other mirror of every board with
+    rejected points is scored at the solved cameras (solve/mirrors.py) and the solve restarted from
+    it: no outlier, every hand press within 5 deg of the truth, result accepted."""
+    from pixart_cli.solve import mirrors
+    from pixart_cli.solve import stage as solve_stage
+    from tests.test_floor_marks import lab_night
+
+    sets_p, rig_p = lab_night(tmp_path, 13)
+    _hand_first(monkeypatch)
+    from pixart_cli.job.stage import build
+
+    job, files = build(io.read_model(rig_p, Rig), io.read_model(sets_p, Sets), data_name="job_data.json")
+    assert [t["name"] for t in job["transformations"] if not t["global"]][0] == BOARD
+    for name, content in files.items():
+        io.write_json(tmp_path / name, content)
+    res = solve_stage.run(job, tmp_path)
+    assert res.verdict.status == "accepted"
+    assert sum(c.n_outliers for c in res.cameras) == 0
+    assert _wrong_hand_poses(tmp_path, res) == []
+    monkeypatch.setattr(mirrors, "better_mirrors", lambda *a: {})   # without the check: the old failure
+    res = solve_stage.run(job, tmp_path)
+    assert res.verdict.status == "rejected" and len(_wrong_hand_poses(tmp_path, res)) >= 4

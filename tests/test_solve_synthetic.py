@@ -492,16 +492,24 @@ def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: b
         assert ang < 3.0
 
 
-def test_frame_left_bare_by_rejection_converges(tmp_path: Path) -> None:
+def test_frame_left_bare_by_rejection_converges(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Lab seed 22, 40 presses: press 38 (4 LEDs in cam02, 1 in cam01) starts on the wrong mirror
     pose (~20 deg off); the Cauchy round settles it where two of cam02's points are flagged, which
     left the frame 3 points for its 6 DoF (no redundancy, no information on the cameras but a
     barely determined, strongly nonlinear pose): LM crept at damping ~1 and hit the 400-iteration
     limit (rejected). The solver now rejects every point of such a frame: converged, accepted,
-    and the truth within 3 sigma (intrinsics, camera positions)."""
+    and the truth within 3 sigma (intrinsics, camera positions). Since solve/mirrors.py the solve
+    turns such a press over to its other mirror after the first solve and re-solves (no outlier
+    left); the bare-frame path is checked with that step off."""
+    from pixart_cli.solve import mirrors
+
     rig = lab_rig()
     poses = true_poses(rig, 22)
     sets, _ = make_sets(rig, poses, presses=40, seed=22)
+    (tmp_path / "turned").mkdir()
+    turned = solve_cli(tmp_path / "turned", rig, sets)
+    assert turned["verdict"]["status"] == "accepted" and sum(c["n_outliers"] for c in turned["cameras"]) == 0
+    monkeypatch.setattr(mirrors, "better_mirrors", lambda *a: {})
     res = solve_cli(tmp_path, rig, sets)
     assert res["convergence"]["success"] and res["verdict"]["status"] == "accepted"
     assert res["convergence"]["iterations"] < 400

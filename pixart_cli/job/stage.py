@@ -108,7 +108,7 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
     fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations})
     if fm:
         job["floor_marks"] = fm
-        job["reference_frame"] = _marked_frame(job["reference_frame"], len(fm))
+        job["reference_frame"] = _marked_frame(str(job["reference_frame"]), len(fm))
     files = {data_names[seq]: frames_of[seq] for seq in heights}
     return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)
 

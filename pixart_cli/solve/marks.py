@@ -29,6 +29,7 @@ from pixart_cli import cameras, geometry
 from pixart_cli.errors import UnsupportedInput
 from pixart_cli.solve.build import Mapping
 from pixart_cli.solve.jobio import ParsedJob
+from pixart_cli.solve.specs import MarkSpec
 from pixart_cli.solver import Solution
 from pixart_cli.solver.robust import weight
 
@@ -151,13 +152,13 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
     if not pj.marks:
         return None
     problem = sol.problem
-    used = []
+    used: list[tuple[MarkSpec, int]] = []
     for m in pj.marks:
         s = mp.seq.get(m.seq)
         ok = s is not None and m.index < len(problem.sequences[s].T) and any(
             blk.seq == s and np.any((blk.frame == m.index) & sol.valid[b] & ~sol.outlier[b])
             for b, blk in enumerate(problem.blocks))
-        if not ok:
+        if s is None or not ok:
             log.warning("floor mark on %s[%d]: the press was not solved (no used observation); "
                         "left out", m.seq, m.index)
             continue
@@ -170,8 +171,7 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
     if any(p.constant for p in problem.poses):
         raise UnsupportedInput("floor_marks: a camera pose is held constant (no pose guesses in the rig); "
                                "marks need the frame anchored by pose guesses")
-    centre = lambda m, s: problem.sequences[s].T[m.index][:3, :3] @ m.point + problem.sequences[s].T[m.index][:3, 3]  # noqa: E731
-    c0 = np.array([centre(m, s)[:2] for m, s in used])
+    c0 = np.array([(problem.sequences[s].T[m.index] @ np.r_[m.point, 1.0])[:2] for m, s in used])
     mk = np.array([m.xy for m, _ in used])
     wm = np.array([1.0 / m.sigma_m ** 2 for m, _ in used])
     G = _fit2(c0, mk, wm)

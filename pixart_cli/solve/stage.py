@@ -22,7 +22,7 @@ from pixart_cli.models.result import (
     Result,
 )
 from pixart_cli.solve import gates as gatesmod
-from pixart_cli.solve import handle, weak
+from pixart_cli.solve import handle, mirrors, weak
 from pixart_cli.solve.build import Mapping, build_problem
 from pixart_cli.solve.crossval import compare_halves
 from pixart_cli.solve.handle import solve_handled
@@ -84,6 +84,15 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
             break
     assert best is not None
     sol, refixed, mp, _, holds = best
+    flips = mirrors.better_mirrors(pj, sol, mp)   # boards left on the wrong IPPE mirror: re-solve
+    if flips:
+        vals, poses, seq_T = mirrors.restart(pj, sol, mp, flips, values)
+        problem, mp2 = build_problem(pj, vals, fixed, poses, seq_T)
+        sol2, refix2, holds2 = solve_handled(problem, options)
+        log.info("re-solved with %d boards on their other mirror: %d -> %d outliers",
+                 sum(map(len, flips.values())), sol.n_outliers, sol2.n_outliers)
+        if sol2.n_outliers < sol.n_outliers:
+            sol, refixed, mp, holds = sol2, refix2, mp2, holds2
     fix_frame(pj, sol, mp)   # marked floor points: the frame's x, y, yaw onto them (solve/marks.py)
     inv = {v: k for k, v in mp.cam.items()}
     notes += [(inv[k], why) for k, why in refixed]
