@@ -107,10 +107,11 @@ def progress_caller(cb: Callable[..., None] | None
 
 
 def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOptions,
-           it0: int = 0) -> LMResult:
-    """Levenberg-Marquardt from ``st`` with points ``active`` (per block (M,) bool)."""
+           it0: int = 0, ev0: Evaluation | None = None) -> LMResult:
+    """Levenberg-Marquardt from ``st`` with points ``active`` (per block (M,) bool); ``ev0`` its
+    evaluation (with Jacobians, under the problem's current loss) when already known."""
     p = layout.problem
-    ev = _evaluate(layout, st, active)
+    ev = ev0 if ev0 is not None else _evaluate(layout, st, active)
     initial = ev.cost
     lam = float(options.initial_damping)
     if p.loss == "linear":
@@ -201,8 +202,13 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     layout = Layout(problem)
     st = layout.initial_state()
     used = [b.used.copy() for b in layout.blocks]
-    initial_cost = _evaluate(layout, st, used, jac=False).cost
-    rr = _rejection_rounds(layout, st, used, options)
+    ev0 = None
+    if _pre_round(problem, options):   # the first LM run is under another loss
+        initial_cost = _evaluate(layout, st, used, jac=False).cost
+    else:                              # the first LM run starts from this very evaluation
+        ev0 = _evaluate(layout, st, used)
+        initial_cost = ev0.cost
+    rr = _rejection_rounds(layout, st, used, options, ev0)
     assert initial_cost is not None
     return _solution(layout, rr, used, options, float(initial_cost), t0)
 
@@ -218,9 +224,17 @@ class _Rounds:
     iterations: int
 
 
-def _rejection_rounds(layout: Layout, st: State, used: list[np.ndarray], options: SolveOptions) -> _Rounds:
+def _pre_round(problem: Problem, options: SolveOptions) -> bool:
+    """Whether the rejection rounds start with a Cauchy pre-round (see :func:`_rejection_rounds`)."""
+    return bool(options.outlier_rejection and options.outlier_sigma > 0
+                and problem.loss == "linear")
+
+
+def _rejection_rounds(layout: Layout, st: State, used: list[np.ndarray], options: SolveOptions,
+                      ev0: Evaluation | None = None) -> _Rounds:
     """LM, then (with rejection on) outlier rounds until the outliers repeat or
-    ``max_outlier_rounds``; each round restarts from the previous solution."""
+    ``max_outlier_rounds``; each round restarts from the previous solution. ``ev0``: the
+    evaluation at ``st`` of all ``used`` points under the problem's loss, for the first run."""
     problem = layout.problem
     outlier = [np.zeros_like(u) for u in used]
     total_it = 0
@@ -231,13 +245,14 @@ def _rejection_rounds(layout: Layout, st: State, used: list[np.ndarray], options
     # that gross outliers neither drag the fit nor inflate the robust scale; that round's outliers
     # start the rejection rounds, which (like the final solve) use the problem's own loss
     rejecting = options.outlier_rejection and options.outlier_sigma > 0
-    pre_round = rejecting and user_loss == "linear"
+    pre_round = _pre_round(problem, options)
     while True:
         active = [u & ~o for u, o in zip(used, outlier, strict=True)]
         round_loss = "cauchy" if pre_round else user_loss
         problem.loss = round_loss
         try:
-            res = run_lm(layout, st, active, options, total_it)
+            res = run_lm(layout, st, active, options, total_it, ev0)
+            ev0 = None
         finally:
             problem.loss = user_loss
         total_it += res.iterations

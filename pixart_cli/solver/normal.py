@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from pixart_cli.solver.layout import BlockGroup, Layout, SeqViews
+from pixart_cli.solver.groups import BlockGroup, SeqViews
+from pixart_cli.solver.layout import Layout
 from pixart_cli.solver.residuals import BlockEval, PriorEval
 
 log = logging.getLogger(__name__)
@@ -279,7 +280,7 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
         for s, vw in enumerate(layout.views)]
     for gi, g in enumerate(layout.groups):
         e = groups[gi] if groups is not None else _stack(layout, g, evals)
-        assert e.Jg is not None and g.gidx is not None and g.hgg_scatter is not None
+        assert e.Jg is not None and g.hgg_scatter is not None
         ww = np.concatenate([weights[b] for b in g.blocks])
         ww = np.where(e.valid, ww, 0.0)
         wr = e.r * ww[:, None]                                         # (N, 2)

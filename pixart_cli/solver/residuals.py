@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pixart_cli.geometry import matrix_to_rotvec, skew
-from pixart_cli.solver.layout import PLANAR_COLUMNS, BlockGroup, Layout, State
+from pixart_cli.solver.groups import BlockGroup
+from pixart_cli.solver.layout import PLANAR_COLUMNS, Layout, State
 from pixart_cli.solver.stacked import bmv, btmv, cross_rows
 
 log = logging.getLogger(__name__)
