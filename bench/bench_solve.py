@@ -2,9 +2,12 @@
 
 For each problem, in the same run: pixart's Levenberg-Marquardt (analytic Jacobians, Schur
 complement on board poses), ``scipy.optimize.least_squares`` (trf, finite-difference Jacobian with
-the sparsity pattern of the layout, ``x_scale='jac'``) on the SAME residual function, and, when
+the sparsity pattern of the layout, ``x_scale='jac'``) on the SAME residual function, the same
+given OUR analytic Jacobian as a sparse matrix (trf with ``tr_solver='lsmr'``; on the lab also
+MINPACK's dense ``lm``), and, when
 ``pyceres`` is importable, Ceres (sparse Schur, Python cost functions with analytic Jacobians, one
-per camera and press) on the same model. Prints absolute times and final costs and the ratios.
+per camera and press) on the same model. Prints absolute times (process CPU seconds: the machine
+may be shared) and final costs and the ratios.
 
     .venv/bin/python -m bench solve            # default sizes, 1-3 minutes
     .venv/bin/python -c "import bench.bench_solve as b; b.pure_noise_rejections()"
@@ -13,8 +16,8 @@ It ends with the pure-noise rejection counts: points flagged at 5 sigma on data 
 by the solver's studentized test and by the raw-norm rule it replaced.
     PIXART_BENCH_SCIPY_NFEV=200 PIXART_BENCH_CERES_SECONDS=600 .venv/bin/python -m bench solve
 
-The baselines are capped (scipy: 300 evaluations on the lab, 30 on the grid; Ceres: 30 s on the
-grid), which the output says when it happens.
+The baselines are capped (scipy: 300 evaluations on the lab, 30 on the grid, dense lm 100; Ceres:
+30 s on the grid), which the output says when it happens.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 # caps of the baselines (neither converges in reasonable time at tight tolerances)
 SCIPY_NFEV_LAB = int(os.environ.get("PIXART_BENCH_SCIPY_NFEV_LAB", "300"))
 SCIPY_NFEV_GRID = int(os.environ.get("PIXART_BENCH_SCIPY_NFEV", "30"))
+SCIPY_NFEV_LM = int(os.environ.get("PIXART_BENCH_SCIPY_NFEV_LM", "100"))
 CERES_SECONDS_GRID = float(os.environ.get("PIXART_BENCH_CERES_SECONDS", "30"))
 
 
@@ -48,9 +52,9 @@ def _copy(prob):
 def run_ours(prob):
     from pixart_cli.solver import SolveOptions, solve
 
-    t = time.perf_counter()
+    t = time.process_time()
     sol = solve(prob, SolveOptions(outlier_rejection=False, compute_covariance=False))
-    t_solve = time.perf_counter() - t
+    t_solve = time.process_time() - t
     return sol, t_solve
 
 
@@ -96,11 +100,138 @@ def run_scipy(prob, max_nfev):
         r0 += 2 * m
     n_res = len(fun(np.zeros(n)))
     sparsity = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_res, n)).tocsr()
-    t = time.perf_counter()
+    t = time.process_time()
     res = scipy.optimize.least_squares(fun, np.zeros(n), jac_sparsity=sparsity, method="trf",
                                        x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10,
                                        max_nfev=max_nfev)
-    return res, time.perf_counter() - t
+    return res, time.process_time() - t
+
+
+class AnalyticResiduals:
+    """Our residuals and OUR analytic Jacobian as functions of one flat vector ``x`` (the step
+    from the start, as :func:`run_scipy`'s finite-difference version uses), for
+    ``scipy.optimize.least_squares``: ``fun(x)`` the whitened residual vector (points of every
+    block, then the priors) and ``jac(x)`` the sparse (CSR) Jacobian d fun / d x.
+
+    The solver's Jacobians are with respect to a perturbation at the current state
+    (``R <- Exp(d) R``); with ``R = Exp(x_r) R_0`` a change of ``x_r`` is the perturbation
+    ``J_l(x_r) dx_r`` (SO(3) left Jacobian), so the rotation columns are multiplied by it.
+    Translations, intrinsics and planar [x, y, theta] are additive. The sparsity structure is
+    fixed; each call fills its data."""
+
+    def __init__(self, prob):
+        import scipy.sparse as sp
+
+        from pixart_cli.solver.layout import Layout
+
+        self.sp = sp
+        self.lay = lay = Layout(prob)
+        self.st0 = lay.initial_state()
+        F = lay.n_global
+        off = [F]
+        for k, d in zip(lay.seq_nfree, lay.seq_dof, strict=True):
+            off.append(off[-1] + k * d)
+        self.F, self.off, self.n = F, off, off[-1]
+        rows, cols = [], []
+        r0 = 0
+        for b, bi in enumerate(lay.blocks):
+            blk = prob.blocks[b]
+            m = len(blk.frame)
+            rr = r0 + np.arange(2 * m).reshape(m, 2)
+            nb = len(bi.gcols)
+            rows.append(np.broadcast_to(rr[:, :, None], (m, 2, nb)).ravel())
+            cols.append(np.broadcast_to(bi.gcols[None, None, :], (m, 2, nb)).ravel())
+            d = lay.seq_dof[blk.seq]
+            if d:
+                fc = off[blk.seq] + np.maximum(bi.bidx, 0)[:, None] * d + np.arange(d)   # (m, d)
+                rows.append(np.broadcast_to(rr[:, :, None], (m, 2, d)).ravel())
+                cols.append(np.broadcast_to(fc[:, None, :], (m, 2, d)).ravel())
+            r0 += 2 * m
+        self.n_point_rows = r0
+        from pixart_cli.solver.residuals import evaluate_priors
+        npr = len(evaluate_priors(lay, self.st0, jac=False).r)
+        if npr:   # priors: dense rows over the global columns
+            rows.append(np.repeat(r0 + np.arange(npr), F))
+            cols.append(np.tile(np.arange(F), npr))
+        self.m = r0 + npr
+        rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
+        # the CSR order of the data, once
+        order = sp.csr_matrix((np.arange(1, len(rows_a) + 1, dtype=float), (rows_a, cols_a)),
+                              shape=(self.m, self.n))
+        self.perm = order.data.astype(np.int64) - 1
+        self.indices, self.indptr = order.indices, order.indptr
+        # rotation columns (first of 3) of the free global poses and 6-DoF board frames
+        rot = [o + 3 for o in lay.pose_offset if o >= 0]
+        for s, (k, d) in enumerate(zip(lay.seq_nfree, lay.seq_dof, strict=True)):
+            if d == 6:
+                rot += list(off[s] + 6 * np.arange(k) + 3)
+        self.rot = np.array(rot, dtype=np.int64)
+        self._cache = None
+
+    def state(self, x):
+        lay = self.lay
+        db = []
+        for s, (k, d) in enumerate(zip(lay.seq_nfree, lay.seq_dof, strict=True)):
+            db.append(x[self.off[s]:self.off[s] + k * d].reshape(k, d) if d else None)
+        return lay.retract(self.st0, x[:self.F], db)
+
+    def _evaluate(self, x, jac):
+        from pixart_cli.solver.residuals import evaluate_blocks, evaluate_priors
+        st = self.state(x)
+        evals, _ = evaluate_blocks(self.lay, st, jac)
+        pr = evaluate_priors(self.lay, st, jac)
+        return evals, pr
+
+    def fun(self, x):
+        evals, pr = self._evaluate(x, False)
+        return np.concatenate([e.r.ravel() for e in evals] + [pr.r])
+
+    def jac(self, x):
+        from pixart_cli.geometry import so3_left_jacobian
+        evals, pr = self._evaluate(x, True)
+        parts = []
+        for e in evals:
+            parts.append(e.Jg.ravel())
+            if e.Js is not None:
+                parts.append(e.Js.ravel())
+        if pr.J is not None and len(pr.r):
+            parts.append(pr.J.ravel())
+        data = np.concatenate(parts)[self.perm]
+        J = self.sp.csr_matrix((data, self.indices, self.indptr), shape=(self.m, self.n))
+        if not len(self.rot):
+            return J
+        # d perturbation / d x: identity but J_l(x_r) on each rotation triple
+        Jl = so3_left_jacobian(x[self.rot[:, None] + np.arange(3)])               # (R, 3, 3)
+        r_idx = np.broadcast_to((self.rot[:, None] + np.arange(3))[:, :, None], Jl.shape)
+        c_idx = np.broadcast_to((self.rot[:, None] + np.arange(3))[:, None, :], Jl.shape)
+        keep = np.ones(self.n, dtype=bool)
+        keep[(self.rot[:, None] + np.arange(3)).ravel()] = False
+        eye = np.flatnonzero(keep)
+        D = self.sp.csr_matrix((np.concatenate([np.ones(len(eye)), Jl.ravel()]),
+                                (np.concatenate([eye, r_idx.ravel()]),
+                                 np.concatenate([eye, c_idx.ravel()]))), shape=(self.n, self.n))
+        return (J @ D).tocsr()
+
+
+def run_scipy_analytic(prob, max_nfev, method="trf"):
+    """``scipy.optimize.least_squares`` given our residuals and analytic sparse Jacobian
+    (:class:`AnalyticResiduals`), ``x_scale='jac'``, tolerances 1e-10: ``trf`` with
+    ``tr_solver='lsmr'`` (sparse), or ``lm`` (MINPACK, dense Jacobian: small problems only).
+    Returns (result, seconds, final cost of our solver's definition at scipy's x)."""
+    import scipy.optimize
+
+    ar = AnalyticResiduals(prob)
+    x0 = np.zeros(ar.n)
+    t = time.process_time()
+    if method == "lm":
+        res = scipy.optimize.least_squares(ar.fun, x0, jac=lambda x: ar.jac(x).toarray(),
+                                           method="lm", x_scale="jac", ftol=1e-10, xtol=1e-10,
+                                           gtol=1e-10, max_nfev=max_nfev)
+    else:
+        res = scipy.optimize.least_squares(ar.fun, x0, jac=ar.jac, method="trf",
+                                           tr_solver="lsmr", x_scale="jac", ftol=1e-10,
+                                           xtol=1e-10, gtol=1e-10, max_nfev=max_nfev)
+    return res, time.process_time() - t
 
 
 def run_ceres(prob, max_seconds=None):
@@ -193,9 +324,9 @@ def run_ceres(prob, max_seconds=None):
     if max_seconds is not None:
         options.max_solver_time_in_seconds = max_seconds
     summary = pyceres.SolverSummary()
-    t = time.perf_counter()
+    t = time.process_time()
     pyceres.solve(options, problem, summary)
-    return summary, time.perf_counter() - t
+    return summary, time.process_time() - t
 
 
 def pure_noise_rejections(n_seeds: int = 5) -> None:
@@ -234,7 +365,8 @@ def main() -> None:
     except ImportError:
         have_ceres = False
     run_ours(lab_problem(20, seed=99)[0])        # warm-up: imports and caches out of the timing
-    print("same residuals (whitened, linear loss), same start; tolerances 1e-10; one BLAS thread")
+    print("same residuals (whitened, linear loss), same start; tolerances 1e-10; one BLAS thread; "
+          "time = process CPU seconds")
     print(f"{'problem':16s} {'solver':26s} {'points':>6s} {'press':>5s} {'time s':>8s} "
           f"{'iters':>5s} {'final cost':>14s} {'t/t_ours':>8s} {'cost/ours':>10s}")
 
@@ -252,12 +384,21 @@ def main() -> None:
         note = f"status {res.status}" + (f" (capped at {nfev} evaluations)" if res.nfev >= nfev
                                          else "")
         row(name, "scipy trf fd+sparsity", npts, K, t_sp, res.nfev, res.cost, t0, c0, note)
+        for method, label, cap in (("trf", "scipy trf lsmr, our jac", nfev),
+                                   ("lm", "scipy lm (dense), our jac", SCIPY_NFEV_LM)):
+            if method == "lm" and name != "lab 4 cameras":
+                continue          # MINPACK's dense QR of a (2 M, 6 K) matrix: the lab only
+            res, t_sp = run_scipy_analytic(_copy(prob), cap, method)
+            capped = res.nfev >= cap
+            note = f"status {res.status}" + (f" (capped at {cap} evaluations)" if capped else "")
+            row(name, label, npts, K, t_sp, res.nfev, res.cost, t0, c0, note)
         if have_ceres:
             summary, t_c = run_ceres(_copy(prob), ceres_s)
             it = summary.num_successful_steps + summary.num_unsuccessful_steps
             cap = f" (capped at {ceres_s:g} s)" if ceres_s is not None else ""
             row(name, "ceres sparse-schur (py)", npts, K, t_c, it, summary.final_cost, t0, c0,
                 f"{summary.termination_type.name}{cap}; Python cost functions")
-    print("scipy: iters = function evaluations (each Jacobian costs ~40 more by finite "
-          "differences); ceres: iterations; pixart: LM iterations")
+    print("scipy: iters = function evaluations (fd: each Jacobian costs ~40 more by finite "
+          "differences; 'our jac': scipy given pixart's analytic sparse Jacobian, one per "
+          "iteration); ceres: iterations; pixart: LM iterations")
     pure_noise_rejections()
