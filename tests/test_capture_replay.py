@@ -325,7 +325,10 @@ def test_chunk_arrays_encode_like_lists(tmp_path: Path) -> None:
         if key in ("type", "seq"):
             continue
         assert fast[key] == slow[0][key] + slow[1][key], key
-    run_cli(["validate", tmp_path / "c.json"])
+    # pixels above 65,535 (to reach the encoder's non-table path) cannot come off the wire (u16):
+    # every capture reader refuses them (formats.chunk.check_chunk)
+    res = run_cli(["validate", tmp_path / "c.json"], expect=3)
+    assert "expected an integer pixel 0..65535 or null" in res.output
 
 
 def test_kernel_filters_pass_exactly_the_camera_ids() -> None:

@@ -20,6 +20,8 @@ JSON integers only where the model says int (``5.0``, ``true`` or ``"5"`` are re
 
 from __future__ import annotations
 
+import itertools
+import operator
 import re
 from typing import Any
 
@@ -33,6 +35,7 @@ T_ABS_MAX_S = 1e10
 ID_MAX = (1 << 29) - 1
 POINT_MAX = 65_535
 
+_NONE = type(None)
 _INT = frozenset((int,))
 _INT_NULL = frozenset((int, type(None)))
 _NUMBER = frozenset((int, float))
@@ -61,25 +64,23 @@ def _bad(where: str, col: str, i: int, value: Any, want: str) -> InvalidInput:
     return InvalidInput(f"{where}: {col}[{i}]: expected {want}, got {_shown(value)}")
 
 
-def _numeric(col: str, values: list[Any], where: str) -> np.ndarray:
-    """The column as float64 (null -> NaN), every entry of an allowed type and within range."""
+def _numeric(col: str, values: list[Any], where: str) -> np.ndarray | None:
+    """Check one numeric column (every entry of an allowed type and within range); returns its
+    null mask (None when no entry is null)."""
     allowed, lo, hi, want = _RULES[col]
-    if not set(map(type, values)) <= allowed:
+    types = set(map(type, values))
+    if not types <= allowed:
         i = next(i for i, v in enumerate(values) if type(v) not in allowed)
         raise _bad(where, col, i, values[i], want)
-    try:
-        arr = np.array(values, dtype=np.float64)
-    except (OverflowError, ValueError, TypeError):   # an integer too large for a float
-        i = next(i for i, v in enumerate(values) if v is not None and abs(v) > 1e300)
-        raise _bad(where, col, i, values[i], want) from None
-    with np.errstate(invalid="ignore"):
-        out = (arr < lo) | (arr > hi) | np.isinf(arr)
-    if type(None) not in allowed:
-        out |= np.isnan(arr)
-    if out.any():
-        i = int(np.flatnonzero(out)[0])
+    null: np.ndarray | None = None
+    present = values
+    if _NONE in types:
+        null = np.fromiter(map(operator.is_, values, itertools.repeat(None)), dtype=bool, count=len(values))
+        present = [v for v in values if v is not None]
+    if present and not (lo <= min(present) and max(present) <= hi):   # NaN cannot be parsed from JSON
+        i = next(i for i, v in enumerate(values) if v is not None and not lo <= v <= hi)
         raise _bad(where, col, i, values[i], want)
-    return arr
+    return null
 
 
 def check_chunk(obj: dict[str, Any], where: str) -> None:
@@ -101,14 +102,17 @@ def check_chunk(obj: dict[str, Any], where: str) -> None:
     for col in CHUNK_COLUMNS:
         if len(obj[col]) != n:
             raise InvalidInput(f"{where}: {col}: expected {n} entries (one per frame), got {len(obj[col])}")
-    arrays = {col: _numeric(col, obj[col], where) for col in _RULES}
+    nulls = {col: _numeric(col, obj[col], where) for col in _RULES}
     for a, b in _PAIRS:
-        odd = np.isnan(arrays[a]) != np.isnan(arrays[b])
+        na, nb = nulls[a], nulls[b]
+        if na is None and nb is None:
+            continue
+        odd = (na if na is not None else np.zeros(n, bool)) != (nb if nb is not None else np.zeros(n, bool))
         if odd.any():
             i = int(np.flatnonzero(odd)[0])
             raise InvalidInput(f"{where}: {a}[{i}], {b}[{i}]: expected both null or neither, got "
                                f"{_shown(obj[a][i])}, {_shown(obj[b][i])}")
-    _check_data(obj["data"], arrays["dlc"], where)
+    _check_data(obj["data"], np.array(obj["dlc"], dtype=np.int64), where)
 
 
 def _check_data(data: list[Any], dlc: np.ndarray, where: str) -> None:

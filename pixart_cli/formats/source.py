@@ -274,15 +274,17 @@ class Source:
                 if not piece.endswith(b"\n"):
                     piece += stream.readline(PIECE_BYTES)
                 front = b""
-            else:
-                piece = stream.readline(PIECE_BYTES)
+            else:   # the first line in pieces (binary refused early), then whole lines up to the cap
+                piece = stream.readline(PIECE_BYTES if lineno == 0 else max_line + 1)
             if not piece:
                 return
             lineno += 1
-            if not piece.endswith(b"\n") and len(piece) >= PIECE_BYTES:
-                piece = self._long_line(piece, lineno, max_line)
             if lineno == 1:
                 self._check_text(piece[:PIECE_BYTES], lineno)
+                if not piece.endswith(b"\n") and len(piece) >= PIECE_BYTES:
+                    piece = self._long_line(piece, lineno, max_line)
+            elif len(piece) > max_line:
+                raise self._too_long(lineno, max_line)
             yield lineno, piece
 
     def _check_text(self, piece: bytes, lineno: int) -> None:
@@ -290,6 +292,10 @@ class Source:
         if at is not None:
             raise InvalidInput(f"{self.name}: line {lineno}: not JSON: byte 0x{piece[at]:02x} at "
                                f"column {at + 1} (binary data, not a text file)")
+
+    def _too_long(self, lineno: int, max_line: int) -> InvalidInput:
+        return InvalidInput(f"{self.name}: line {lineno}: longer than {max_line >> 20} MiB, more than "
+                            "any line of this kind; refusing to read it")
 
     def _long_line(self, piece: bytes, lineno: int, max_line: int) -> bytes:
         parts = [piece]
@@ -302,8 +308,7 @@ class Source:
             self._check_text(more, lineno)
             size += len(more)
             if size > max_line:
-                raise InvalidInput(f"{self.name}: line {lineno}: longer than {max_line >> 20} MiB, "
-                                   "more than any line of this kind; refusing to read it")
+                raise self._too_long(lineno, max_line)
             parts.append(more)
         return b"".join(parts)
 
