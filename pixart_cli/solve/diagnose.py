@@ -91,7 +91,7 @@ def alpha_beta(problem: Problem, sol: Solution) -> list[tuple[int, str]]:
 
 def board_tilts(problem: Problem, cam: int) -> tuple[np.ndarray, np.ndarray]:
     """Per observation of camera ``cam`` (frames of its blocks): tilt of the board normal from the
-    optical axis, deg, and the board centre's pixel (N,2)."""
+    optical axis, deg, and the board centre's pixel (N,2). All frames of a block at once."""
     from pixart_cli import cameras, geometry
 
     tilts, centres = [], []
@@ -99,17 +99,22 @@ def board_tilts(problem: Problem, cam: int) -> tuple[np.ndarray, np.ndarray]:
     for blk in problem.blocks:
         if blk.camera != cam or not len(blk.frame):
             continue
-        for f in np.unique(blk.frame):
-            T = np.eye(4)
-            for link in blk.chain:
-                Ti = problem.sequences[link.index].T[f] if link.kind == "seq" else problem.poses[link.index].T
-                T = T @ (Ti if link.direct else geometry.invert(Ti))
-            n = T[:3, 2]
-            tilts.append(np.degrees(np.arccos(min(1.0, abs(n[2])))))
-            c = geometry.transform(T, blk.X[blk.frame == f].mean(axis=0))
-            uv, _ = model.project(problem.cameras[cam].values, c[None, :])
-            centres.append(uv[0])
-    return np.asarray(tilts), np.asarray(centres).reshape(-1, 2)
+        frames, inv = np.unique(blk.frame, return_inverse=True)
+        T = np.broadcast_to(np.eye(4), (len(frames), 4, 4))
+        for link in blk.chain:
+            Ti = (problem.sequences[link.index].T[frames] if link.kind == "seq"
+                  else problem.poses[link.index].T)
+            T = T @ (Ti if link.direct else geometry.invert(Ti))
+        tilts.append(np.degrees(np.arccos(np.minimum(1.0, np.abs(T[:, 2, 2])))))
+        n = np.bincount(inv.ravel(), minlength=len(frames)).astype(float)
+        mean = np.stack([np.bincount(inv.ravel(), weights=blk.X[:, j], minlength=len(frames))
+                         for j in range(3)], axis=1) / n[:, None]
+        c = np.einsum("fij,fj->fi", T[:, :3, :3], mean) + T[:, :3, 3]
+        uv, _ = model.project(problem.cameras[cam].values, c)
+        centres.append(uv)
+    if not tilts:
+        return np.zeros(0), np.zeros((0, 2))
+    return np.concatenate(tilts), np.concatenate(centres).reshape(-1, 2)
 
 
 def missing_regions(centres: np.ndarray, tilts: np.ndarray, width: int | None,

@@ -421,15 +421,17 @@ def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
             seq = problem.sequences[si]
             used = {int(f) for blk in problem.blocks if blk.seq == si for f in blk.frame}
             fmt = 3 if seq.planar_z is not None else 6
-            vals: list[list[float] | None] = []
-            for f, Tf in enumerate(seq.T):
-                if f not in used:
-                    vals.append(None)
-                    continue
-                try:
-                    vals.append(geometry.format_transform(Tf, fmt))
-                except ValueError:
-                    vals.append(geometry.format_transform(Tf, 6))
+            vals: list[list[float] | None] = [None] * len(seq.T)
+            if fmt == 6 and used:   # every used frame at once (format_transform's 6 numbers)
+                fs = sorted(used)
+                for f, rt in zip(fs, geometry.T_to_rt(np.asarray(seq.T)[fs]).tolist(), strict=True):
+                    vals[f] = rt
+            else:
+                for f in sorted(used):
+                    try:
+                        vals[f] = geometry.format_transform(seq.T[f], fmt)
+                    except ValueError:
+                        vals[f] = geometry.format_transform(seq.T[f], 6)
             t["value"] = vals
             t["prior"] = True
     return job
