@@ -247,6 +247,62 @@ def test_job_writes_marks_and_names_bad_presses(tmp_path: Path, pixart) -> None:
     assert "at least two" in r.stderr
 
 
+def test_marks_move_the_frame_onto_them_and_keep_the_rig(tmp_path: Path) -> None:
+    """The sample job (a pose-priors frame) with two marks at the solved board centres of two
+    presses moved by a known x, y, yaw H: the solve moves every pose by exactly H (the marks are
+    consistent: no misfit), the rig's shape and its relative covariance are untouched, result.json
+    says ``marked``, the frame's yaw sigma shrinks from the guesses' ~60 mrad to the marks' and
+    boards' own, roll, pitch and z stay the guesses', and localisation sigma is not aligned."""
+    from pixart_cli.localize.sigma import add_sigmas
+    from pixart_cli.models.points import LocalizedPoint
+    from pixart_cli.solve import stage as solve
+
+    out = SAMPLES / "out"
+    base = io.read_model(out / "result.json", Result)
+    rig = io.read_model(SAMPLES / "rig.json", Rig)
+    centre = np.mean(np.asarray(rig.board.points_m), axis=0)
+    cen = {b.press: (np.asarray(b.T_ref_board) @ np.r_[centre, 1.0])[:3] for b in base.board_poses}
+    ks = sorted(cen)
+    # two presses far apart at one height (marks at different heights leave yaw tied to the
+    # guesses' roll and pitch when no floor session fixes them)
+    a, b = max(((p, q) for i, p in enumerate(ks) for q in ks[i + 1:] if abs(cen[p][2] - cen[q][2]) < 0.03),
+               key=lambda pq: float(np.linalg.norm(cen[pq[0]][:2] - cen[pq[1]][:2])))
+    H = np.eye(4)
+    H[:3, :3] = geometry.rot_z(0.02)
+    H[:2, 3] = [0.1, -0.05]
+    job = json.loads((out / "job.json").read_text())
+    job["floor_marks"] = [{"sequence": "T_ref_board", "index": k, "point_m": centre.tolist(),
+                           "x_m": float((H @ np.r_[cen[k], 1.0])[0]), "y_m": float((H @ np.r_[cen[k], 1.0])[1]),
+                           "sigma_m": 0.0005} for k in (a, b)]
+    res = solve.run(job, out)
+    fr = res.extra["frame"]
+    assert fr["kind"] == "marked" and fr["fixed_by_marks"] == ["x", "y", "yaw"]
+    assert fr["moved"]["yaw_rad"] == pytest.approx(0.02, abs=2e-4)
+    assert [m["residual_mm"] for m in fr["marks"]] == pytest.approx([0.0, 0.0], abs=0.05)
+    for c0, c1 in zip(base.cameras, res.cameras, strict=True):
+        T0, T1 = np.asarray(c0.T_ref_cam), np.asarray(c1.T_ref_cam)
+        assert np.allclose(T1[:3, 3], (H @ T0)[:3, 3], atol=2e-4)     # 0.2 mm (re-solve tolerance)
+        assert np.allclose(T1[:3, :3], (H @ T0)[:3, :3], atol=2e-4)
+        assert np.allclose(c1.relative_position_sigma_m, c0.relative_position_sigma_m, rtol=0.02)
+    s0, s1 = base.extra["frame"]["sigma"], fr["sigma"]
+    assert s0["rz"] > 40 and s1["rz"] < 0.1 * s0["rz"]
+    # without a floor session roll and pitch stay the guesses' (~70 mrad): tilting the rig about the
+    # marks moves the cameras' centroid (~2.5 m up) sideways, so its x, y are less pinned than by the
+    # guesses' own 0.1 m positions, which no longer count; z stays the guesses'
+    assert s1["rx"] == pytest.approx(s0["rx"], rel=0.05) and s1["tz"] == pytest.approx(s0["tz"], rel=0.05)
+    assert res.extra["localisation"]["removed"] == []
+    cam = res.cameras[0]
+    X = (np.asarray(cam.T_ref_cam) @ np.r_[0.0, 0.0, 2.0, 1.0])[:3]
+    pts = [LocalizedPoint(t_s=0.0, xyz_m=[float(X[0]), float(X[1]), 0.45], method="plane", cameras=[cam.name])]
+    add_sigmas(pts, res, 0.45)
+    aligned = res.model_copy(deep=True)
+    aligned.extra["localisation"]["removed"] = ["tx", "ty", "rz"]
+    pa = [p.model_copy() for p in pts]
+    add_sigmas(pa, aligned, 0.45)
+    assert pts[0].sigma_mm is not None and pa[0].sigma_mm is not None
+    assert pts[0].sigma_mm > pa[0].sigma_mm   # the frame's own uncertainty is in it
+
+
 def _z(fig: dict[str, Any]) -> np.ndarray:
     fr = fig["marked"]["frame"]
     sig = np.array([fr["sigma"]["tx"], fr["sigma"]["ty"], fr["sigma"]["rz"]])

@@ -200,7 +200,7 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
         if problem.sequences[s].planar_z is not None:
             Jc_blocks.append(np.array([[1.0, 0.0, -v[1]], [0.0, 1.0, v[0]]]))
         else:
-            Jc_blocks.append(np.c_[np.eye(2), -_skew(v[None])[0][:2]])
+            Jc_blocks.append(np.c_[np.eye(2, 3), -_skew(v[None])[0][:2]])
     A = np.vstack(A_rows)
     D = A.shape[0]
     K = len(used)
