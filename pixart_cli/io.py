@@ -288,16 +288,7 @@ def check_writable(path: str | os.PathLike[str]) -> None:
         raise RuntimeFailure(f"{target}: cannot write: {probe_dir} is not a directory")
 
 
-GZIP_MAGIC = b"\x1f\x8b"
-
-
-def _open_file(path: str | os.PathLike[str], binary: bool) -> IO[Any]:
-    """Open a file for reading, gunzipping by magic bytes; failures -> InvalidInput naming it.
-    (Prefer :func:`open_input`, which reads a pipe once and keeps its digest.)"""
-    src = source.open_source(path)
-    if binary:
-        return src.stream
-    return _stdio.TextIOWrapper(src.stream, encoding="utf-8", errors="replace")
+GZIP_MAGIC = source.GZIP_MAGIC
 
 
 def open_input(path: str | os.PathLike[str]) -> source.Source:
