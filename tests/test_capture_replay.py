@@ -634,3 +634,33 @@ def test_replay_stopped_by_a_signal_keeps_what_it_read(tmp_path: Path, sig: sign
     assert len(got["t_s"]) == tr.frames > 0 and tr.frames <= sent + batch   # + a write cut by the exit
     idx = [sequence_index(a, b) for a, b in zip(got["xa"], got["xb"], strict=True)]
     assert idx == list(range(tr.frames))   # every frame read, in order, none lost in between
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_replay_waiting_on_a_quiet_pipe_stops_at_the_signal(tmp_path: Path, sig: signal.Signals) -> None:
+    """`candump | pixart capture --from-log -` on a bus gone quiet: the replay is blocked reading
+    the pipe (which stays open) when the signal comes; it stops then, not at the next data, with
+    the frames read written as above (the same exit code, trailer and order)."""
+    out = tmp_path / "raw.json"
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("pixart")), "capture", "--from-log", "-",
+                             "-o", str(out)], stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdin is not None and proc.stderr is not None
+    proc.stdin.write(_candump_lines(0, 150_000))
+    proc.stdin.flush()
+    deadline = time.monotonic() + 60   # a first chunk on disk: the replay runs, then waits for data
+    while not list(tmp_path.glob(".raw.json.*")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(sig)
+    try:
+        rc = proc.wait(30)
+    finally:
+        proc.stdin.close()
+        if proc.poll() is None:
+            proc.kill()
+    err = proc.stderr.read().decode()
+    assert rc == 128 + int(sig), err
+    tr = read_capture(out)[0].trailer
+    assert tr is not None and tr.stop_reason == "signal" and 0 < tr.frames <= 150_000
+    got = _frames(out)
+    assert [sequence_index(a, b) for a, b in zip(got["xa"], got["xb"], strict=True)] == list(range(tr.frames))

@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from pixart_cli import __version__, io, protocol
+from pixart_cli.capture.candump import iter_blocks as candump_blocks
 from pixart_cli.capture.ids import id_mismatch
 from pixart_cli.capture.logs import detect_format, iter_log
 from pixart_cli.capture.logs import unit as log_unit
@@ -29,7 +30,7 @@ from pixart_cli.models.rig import Rig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["replay", "StopRequest", "live", "id_mismatch", "make_header", "ProgressInfo", "CHUNK_FRAMES",
+__all__ = ["replay", "StopRequest", "StopNow", "live", "id_mismatch", "make_header", "ProgressInfo", "CHUNK_FRAMES",
            "log_blocks", "open_bus", "Block", "BusGone"]
 
 CHUNK_FRAMES = 65_536
@@ -50,15 +51,34 @@ def make_header(source: dict[str, Any], rig: Rig | None, start_time_s: float | N
     )
 
 
+class StopNow(Exception):
+    """Raised by a signal handler into a replay blocked reading its log (see
+    :meth:`StopRequest.blocked_reading`); the replay ends as for a stop seen between blocks."""
+
+
 class StopRequest(threading.Event):
     """A stop asked for from outside a replay: a signal handler calls :meth:`request` with the
-    signal's number; the replay looks at it after each block of the log."""
+    signal's number; the replay looks at it after each block of the log. A replay waiting for a
+    quiet pipe would only see it with the next data: the handler then raises :class:`StopNow`."""
 
     signum: int | None = None
 
     def request(self, signum: int) -> None:
         self.signum = int(signum)
         self.set()
+
+    @staticmethod
+    def blocked_reading(frame: Any) -> bool:
+        """True when the signal came while the candump reader (its loop, or what it calls: the
+        read of the input, the parse of a block, neither of which touches the capture) runs in
+        ``frame`` or a frame it called: raising StopNow there leaves nothing half done."""
+        for _ in range(64):
+            if frame is None:
+                return False
+            if frame.f_code is candump_blocks.__code__:
+                return True
+            frame = frame.f_back
+        return False
 
 
 def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, fmt: str | None = None,
@@ -129,6 +149,12 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
         trailer = sink.trailer("signal", lines=lines, error=str(exc))
         keep = True
         raise
+    except StopNow:              # the same, asked for while the log's reader waited for data
+        stopped = _interrupted(stop.signum if stop is not None else None, sink.frames, lines,
+                               tally.unit, name, output)
+        trailer = sink.trailer("signal", lines=lines, error=str(stopped))
+        keep = True
+        raise stopped from None
     except PixartError as exc:
         trailer = sink.trailer("invalid", lines=lines, error=str(exc))
         keep = not isinstance(exc, RuntimeFailure)   # a failed write (full disk) keeps the old file

@@ -84,10 +84,12 @@ def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None)
 
     stop = capture.StopRequest()
 
-    def handler(signum: int, _frame: Any) -> None:
+    def handler(signum: int, frame: Any) -> None:
         if stop.is_set():
             raise KeyboardInterrupt
         stop.request(signum)
+        if stop.blocked_reading(frame):   # waiting for a quiet pipe: stop now, not at the next data
+            raise capture.StopNow
 
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     progress = _Progress()
