@@ -436,3 +436,56 @@ def test_the_chunk_cases_of_the_issue_are_refused_alike(small_capture: tuple[Pat
             ["localize", "--calib", str(d / "result.json"), str(raw), "-o", str(case / "p.json")])}
         assert len(msgs) == 1 and None not in msgs, (col, value, msgs)
         assert f"{col}[0]" in msgs.pop()
+
+
+# -- the read-once machinery itself (formats.source) ---------------------------------------------
+
+def _writer(fifo: Path, parts: list[bytes], pause_s: float = 0.0) -> threading.Thread:
+    def run() -> None:
+        with open(fifo, "wb", buffering=0) as fh:
+            for part in parts:
+                fh.write(part)
+                time.sleep(pause_s)
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_fifo_is_hashed_while_read_and_a_sniff_hands_its_bytes_on(tmp_path: Path) -> None:
+    import gzip
+    import hashlib
+
+    from pixart_cli import io
+
+    data = b"".join(b'{"line": %d}\n' % i for i in range(200_000))     # ~3 MB, more than a pipe holds
+    stored = gzip.compress(data)
+    fifo = tmp_path / "in.gz"
+    os.mkfifo(fifo)
+    # the gzip magic arrives one byte at a time: still sniffed
+    t = _writer(fifo, [stored[:1], stored[1:2], stored[2:]], pause_s=0.05)
+    with io.open_input(fifo) as src:
+        first = src.stream.readline()                 # a sniffing reader stops after one line ...
+    assert src.gzip and first == b'{"line": 0}\n'
+    assert io.read_bytes(fifo) == data                # ... the next reader gets every byte
+    t.join(10)
+    assert io.sha256_file(fifo) == hashlib.sha256(stored).hexdigest()   # not opened again
+    assert io.input_file(fifo)["sha256"] == hashlib.sha256(stored).hexdigest()
+
+
+def test_caps_refuse_before_reading_whole(tmp_path: Path) -> None:
+    from pixart_cli.errors import InvalidInput
+    from pixart_cli.formats.source import open_source
+
+    p = tmp_path / "big.json"
+    p.write_bytes(b"[" + b"1," * 600_000 + b"1]")
+    with open_source(p) as src, pytest.raises(InvalidInput, match="larger than 1 MiB"):
+        src.read_all(max_bytes=1 << 20, json_text=True)
+    p.write_bytes(b'{"a": 1}\n' + b"x" * (3 << 20) + b"\n")
+    with open_source(p) as src, pytest.raises(InvalidInput, match="line 2: longer than 2 MiB"):
+        list(src.lines(max_line=2 << 20))
+    p.write_bytes(b"(1700000000.000000) can0 064#00\n")       # a CAN log given for a JSON document
+    with open_source(p) as src, pytest.raises(InvalidInput, match="line 1 column 1: not valid JSON"):
+        src.read_all(json_text=True)
+    p.write_bytes(b'{"a": "\x00"}')
+    with open_source(p) as src, pytest.raises(InvalidInput, match="byte 0x00 at offset 7"):
+        src.read_all(json_text=True)
