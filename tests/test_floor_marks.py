@@ -301,6 +301,29 @@ def test_marks_move_the_frame_onto_them_and_keep_the_rig(tmp_path: Path) -> None
     add_sigmas(pa, aligned, 0.45)
     assert pts[0].sigma_mm is not None and pa[0].sigma_mm is not None
     assert pts[0].sigma_mm > pa[0].sigma_mm   # the frame's own uncertainty is in it
+    # a mark 0.1 m off (a wrong press, a mis-measured point): both sit ~50 mm off, named in warnings
+    job["floor_marks"][1]["x_m"] += 0.1
+    bad = solve.run(job, out)
+    assert [m["residual_mm"] > 40 for m in bad.extra["frame"]["marks"]] == [True, True]
+    assert sum(w.code == "floor_mark_misfit" for w in bad.warnings) == 2
+
+
+def test_rig_marks_go_into_the_job_and_mark_replaces_them(tmp_path: Path, pixart) -> None:  # type: ignore[no-untyped-def]
+    sets = SAMPLES / "out" / "sets.json"
+    s = io.read_model(sets, Sets)
+    k0, k1 = s.presses[1].press, s.presses[-2].press
+    rig = tmp_path / "rig.json"
+    rig.write_text(json.dumps(_rig_with_marks([{"press": k0, "x_m": 0.0, "y_m": 0.0},
+                                               {"press": k1, "x_m": 1.0, "y_m": 0.5, "sigma_m": 0.004}])))
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "job.json")])
+    fm = json.loads((tmp_path / "job.json").read_text())["floor_marks"]
+    assert [(m["index"], m["x_m"], m["y_m"], m["sigma_m"]) for m in fm] == [(k0, 0.0, 0.0, 0.002), (k1, 1.0, 0.5, 0.004)]
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j2.json"), "--mark", f"{k1}:2,0",
+            "--mark", f"{k0}:0,2"])
+    fm = json.loads((tmp_path / "j2.json").read_text())["floor_marks"]
+    assert [(m["index"], m["x_m"], m["y_m"]) for m in fm] == [(k1, 2.0, 0.0), (k0, 0.0, 2.0)]
+    pixart(["job", "--rig", str(SAMPLES / "rig.json"), str(sets), "-o", str(tmp_path / "j3.json")])
+    assert "floor_marks" not in json.loads((tmp_path / "j3.json").read_text())
 
 
 def _z(fig: dict[str, Any]) -> np.ndarray:

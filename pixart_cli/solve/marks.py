@@ -27,6 +27,7 @@ import numpy as np
 
 from pixart_cli import cameras, geometry
 from pixart_cli.errors import UnsupportedInput
+from pixart_cli.models.result import Warning_
 from pixart_cli.solve.build import Mapping
 from pixart_cli.solve.jobio import ParsedJob
 from pixart_cli.solve.specs import MarkSpec
@@ -153,6 +154,7 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
         return None
     problem = sol.problem
     used: list[tuple[MarkSpec, int]] = []
+    notes: list[dict[str, Any]] = []
     for m in pj.marks:
         s = mp.seq.get(m.seq)
         ok = s is not None and m.index < len(problem.sequences[s].T) and any(
@@ -161,12 +163,18 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
         if s is None or not ok:
             log.warning("floor mark on %s[%d]: the press was not solved (no used observation); "
                         "left out", m.seq, m.index)
+            notes.append({"code": "floor_mark_unused", "message": f"the marked press {m.seq}[{m.index}] "
+                          "was not solved (no used observation): its mark is left out",
+                          "advice": "mark a press that cameras saw whole"})
             continue
         used.append((m, s))
     if len(used) < 2:
         log.warning("fewer than two marked presses were solved: x, y and yaw stay anchored by the "
                     "camera pose priors")
-        sol.extra["floor_marks"] = {"used": 0, "marks": []}
+        notes.append({"code": "floor_marks_too_few", "message": "fewer than two marked presses were "
+                      "solved: x, y and yaw stay anchored by the camera pose priors",
+                      "advice": "mark two or more presses that cameras saw"})
+        sol.extra["floor_marks"] = {"used": 0, "marks": [], "warnings": notes}
         return None
     if any(p.constant for p in problem.poses):
         raise UnsupportedInput("floor_marks: a camera pose is held constant (no pose guesses in the rig); "
@@ -242,10 +250,18 @@ def fix_frame(pj: ParsedJob, sol: Solution, mp: Mapping) -> dict[str, Any] | Non
         if sr > 0 and r > RESIDUAL_WARN_SIGMA * sr:
             log.warning("floor mark on %s[%d] is %.1f mm off the other marks (%.1f sigma): a wrong press "
                         "or a mis-measured mark?", m.seq, m.index, 1000 * r, r / sr)
+            notes.append({"code": "floor_mark_misfit", "message": f"the marked press {m.seq}[{m.index}] "
+                          f"sits {1000 * r:.1f} mm off its mark after the fit ({r / sr:.1f} sigma)",
+                          "advice": "check the press index or time and the mark's coordinates"})
     th = float(np.arctan2(G[1, 0], G[0, 0]))
     info = {"used": K, "moved": {"x_m": round(float(G[0, 3]), 6), "y_m": round(float(G[1, 3]), 6),
-                                 "yaw_rad": round(th, 6)}, "marks": rows}
+                                 "yaw_rad": round(th, 6)}, "marks": rows, "warnings": notes}
     sol.extra["floor_marks"] = info
     log.info("frame moved onto %d marked floor points by x %.4f m, y %.4f m, yaw %.5f rad", K,
              G[0, 3], G[1, 3], th)
     return info
+
+
+def result_warnings(sol: Solution) -> list[Warning_]:
+    """result.json warnings of the marks (unused, too few, misfit) that :func:`fix_frame` noted."""
+    return [Warning_(**w) for w in (sol.extra.get("floor_marks") or {}).get("warnings", [])]

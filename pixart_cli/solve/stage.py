@@ -29,6 +29,7 @@ from pixart_cli.solve.handle import solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
 from pixart_cli.solve.marks import fix_frame
+from pixart_cli.solve.marks import result_warnings as marks_warnings
 from pixart_cli.solve.result import GATES, SIGMA2_RETRY, assemble, finish_verdict
 from pixart_cli.solver import Solution, SolveOptions
 from pixart_cli.solver.losses import LOSSES
@@ -98,6 +99,7 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
     notes += [(inv[k], why) for k, why in refixed]
     result = assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
                       inputs=_inputs(pj, inputs), holds=holds)
+    result.warnings += marks_warnings(sol)
     if cross_validate:
         result.cross_validation = _cross_validate(pj, sol, mp, options)
         result.verdict.gates += gatesmod.crossval_gate(result.cross_validation, gates)
