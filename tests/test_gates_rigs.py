@@ -199,9 +199,14 @@ def _knocked_night(d: Path, shift_m: float, tilt_deg: float) -> Path:
 @pytest.mark.parametrize("knock", [False, True], ids=["steady", "knocked"])
 def test_camera_knocked_midway_fails_the_crossvalidation_gate(tmp_path: Path, knock: bool) -> None:
     """issue 12 item 1 (cross-validation gate, ``solve --cross-validate``): a camera knocked by
-    5 mm and 0.2 deg halfway through the night. Measured (15 s steady, 1-5 min knocked on 2 shared cores): the halves
-    disagree 6.6 x what their own sigmas predict (limit 3); the same two-part night without the
-    knock passes. The summary line and result.json's verdict carry the ratio and the limit."""
+    5 mm and 0.2 deg halfway through the night. Measured: the halves disagree 6.6 x what their own
+    sigmas predict (limit 3; 4.9 x for a 2 mm / 0.1 deg knock); the same two-part night without
+    the knock passes. The summary line and result.json's verdict carry the ratio and the limit.
+    How: the halves are even / odd presses, so each holds presses from before and after the
+    knock; neither fits cam01's two poses and one half ends at max_iterations hundreds of mm
+    from the other (cross_validation.converged [true, false]), which the gate reports as
+    disagreement far beyond the prediction. (The outlier gate rejects the night too: cam01 45 %.)
+    Time: 15 s steady; the knocked solve runs to its iteration limits, 1-5 min on 2 shared cores."""
     d = _knocked_night(tmp_path, 0.005 if knock else 0.0, 0.2 if knock else 0.0)
     code, res, text = _solve(d, "--cross-validate")
     [g] = [g for g in res["verdict"]["gates"] if g["name"] == "max_crossval_ratio"]
@@ -217,4 +222,5 @@ def test_camera_knocked_midway_fails_the_crossvalidation_gate(tmp_path: Path, kn
         return
     bad = _rejected(code, res, text)
     assert "max_crossval_ratio" in bad and g["value"] > g["threshold"]
+    assert any(b["camera"] == "cam01" for b in bad.get("max_outlier_fraction", []))
     assert f"cross-validation measured/predicted {g['value']:.3g} > {g['threshold']:g}" in summary
