@@ -26,8 +26,8 @@ class SeqViews:
     (``pa < pb``); ``blocks`` the blocks with views (sorted by camera and columns), ``runs``
     (first, end view) of consecutive blocks with the same columns, and ``scatter`` the flat
     indices into the padded (F+1, F+1) matrix of first each run's (G, G) self-product (its views
-    with themselves), then each pair's (G, G) product; ``to_frame`` sparse (K, V) sums view rows into
-    frames.
+    with themselves), then each pair's (G, G) product transposed (rows of view ``pb``, columns of
+    view ``pa``); ``to_frame`` sparse (K, V) sums view rows into frames.
     Sizes are linear in the number of observations: no (frames x frames) or (cameras^2 x frames)
     array exists."""
 
@@ -105,7 +105,7 @@ def seq_views(layout: Layout, s: int) -> SeqViews:
     for i, gc in enumerate(run_cols):
         gb[i, :len(gc)] = gc
     scatter = np.concatenate([(gb[:, :, None] * n1 + gb[:, None, :]).ravel(),
-                              (gpad[pa][:, :, None] * n1 + gpad[pb][:, None, :]).ravel()])
+                              (gpad[pb][:, :, None] * n1 + gpad[pa][:, None, :]).ravel()])
     K = layout.seq_nfree[s]
     to_frame = sp.csr_matrix((np.ones(n), (frame, np.arange(n))), shape=(K, n))
     return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, runs, scatter, to_frame)

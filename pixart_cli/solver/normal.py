@@ -110,12 +110,12 @@ class NormalEquations:
             vw = self.layout.views[s]
             if sq is None or Binv is None or Wv is None or vw is None or not len(vw.frame):
                 continue
-            Y = np.matmul(Wv, Binv[vw.frame])                          # (V, G, d)
-            yg = np.einsum("vgd,vd->vg", Y, sq.gb[vw.frame])            # (V, G)
-            rhs += np.bincount(vw.gpad.ravel(), yg.ravel(), minlength=F + 1)[:F]
             WvT = self.WvT(s)
             assert WvT is not None
-            S -= _pair_products(Y, Wv, WvT, vw, F)
+            YT = np.matmul(Binv[vw.frame], WvT)          # (V, d, G): (W Hbb^-1)^T per view
+            yg = np.einsum("vdg,vd->vg", YT, sq.gb[vw.frame])           # (V, G)
+            rhs += np.bincount(vw.gpad.ravel(), yg.ravel(), minlength=F + 1)[:F]
+            S -= _pair_products(YT, Wv, WvT, vw, F)
         if frozen is not None and frozen.any():
             S[frozen, :] = 0.0
             S[:, frozen] = 0.0
@@ -194,20 +194,22 @@ class NormalEquations:
         return np.concatenate(parts)
 
 
-def _pair_products(Y: np.ndarray, W: np.ndarray, WT: np.ndarray, vw: SeqViews, F: int
+def _pair_products(YT: np.ndarray, W: np.ndarray, WT: np.ndarray, vw: SeqViews, F: int
                    ) -> np.ndarray:
     """``Hgb Hbb^-1 Hbg`` of one sequence, (F, F): ``sum_k W_a[k] Hbb_k^-1 W_b[k]^T`` over every
-    pair of views ``a``, ``b`` of the same frame k, given ``Y = W Hbb^-1`` per view. A view with
-    itself is summed per block (one (G, K_b d) x (K_b d, G) product each); pairs of distinct views
-    in one batched matmul; both are scattered into the matrix by one ``bincount`` over the
-    precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the self-products halved. ``WT`` is
-    ``W`` transposed per view (contiguous)."""
-    G = Y.shape[1]
+    pair of views ``a``, ``b`` of the same frame k, given ``YT = (W Hbb^-1)^T`` (V, d, G) and
+    ``WT = W^T`` (V, d, G) per view, both contiguous. A view with itself is summed per run of
+    blocks with the same columns (one (G, V_r d) x (V_r d, G) product each, no copies); pairs of
+    distinct views in one batched matmul, as ``W_b Y_a^T``; both are scattered into the matrix
+    by one ``bincount`` over the precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the
+    self-products halved."""
+    G = YT.shape[2]
     n1 = F + 1
     own = np.empty((len(vw.runs), G, G))
     for i, (o, k) in enumerate(vw.runs):
-        own[i] = 0.5 * np.tensordot(Y[o:k], W[o:k], axes=([0, 2], [0, 2]))
-    cross = np.matmul(Y[vw.pa], WT[vw.pb])                                       # (P, G, G)
+        own[i] = YT[o:k].reshape(-1, G).T @ WT[o:k].reshape(-1, G)
+    own *= 0.5
+    cross = np.matmul(W[vw.pb], YT[vw.pa])                                       # (P, G, G)
     vals = np.concatenate([own.ravel(), cross.ravel()])
     Q = np.bincount(vw.scatter, vals, minlength=n1 * n1).reshape(n1, n1)[:F, :F]
     out: np.ndarray = Q + Q.T
