@@ -12,7 +12,12 @@ true LED projections over the floor at 0.15, 0.45 and 0.9 m localised by each ca
 truth in x, y and yaw only, p95 of the errors (worst height). The plan's own prediction is printed
 beside it.
 
-    python -m bench plan          # BENCH_PLAN_SEEDS=2 BENCH_PLAN_K=5,10,20,40 BENCH_PLAN_TARGET_MM=3
+    python -m bench plan    # BENCH_PLAN_PRESET=ceiling4 BENCH_PLAN_SEEDS=1,2 BENCH_PLAN_K=5,10,20,40
+                            # BENCH_PLAN_K_MORE=80,160 (random, grid only) BENCH_PLAN_TARGET_MM=3,5
+    BENCH_PLAN_PRESET=ceiling16 BENCH_PLAN_SEEDS=1 python -m bench plan   # the 16-camera grid
+
+Each seed line prints the plan's wall time and peak traced memory (tracemalloc) and the ratio
+measured / predicted p95 after k planned presses (the plan's own prediction check).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 
 from pixart_cli import io
 from pixart_cli.job import stage as job
+from pixart_cli.models.plan import Plan
 from pixart_cli.models.result import Result
 from pixart_cli.models.rig import Rig
 from pixart_cli.models.sets import Observation, Press, Session, Sets
@@ -42,8 +48,8 @@ BASE = 30
 NOISE_PX = 0.1
 
 
-def lab(seed: int) -> tuple[Rig, list]:
-    rig = simulate.preset("ceiling4")
+def lab(seed: int, preset: str = "ceiling4") -> tuple[Rig, list]:
+    rig = simulate.preset(preset)
     rig.board.height_m = 0.45
     rig.board.heights_m = [0.45, 0.9]
     opts = SimOptions(seed=seed)
@@ -191,55 +197,101 @@ def mixed(rig: Rig, truth: list, n: int, free_share: float, free_heights: list[f
     return out
 
 
+def base_presses(rig: Rig) -> int:
+    """Baseline flat presses: BASE on the 4-camera ring, 8 per camera on larger rigs."""
+    return BASE if len(rig.cameras) <= 4 else 8 * len(rig.cameras)
+
+
+def plan_lab(seed: int, n: int, preset: str = "ceiling4"
+             ) -> tuple[Rig, list, list, Result, Plan, list, dict[str, float]]:
+    """A lab for ``seed``: (rig, truth, baseline poses, baseline result, plan of ``n`` presses from
+    it, the plan's presses placed in the lab, the plan's wall time s and peak traced memory MB)."""
+    import tracemalloc
+
+    rig, truth = lab(seed, preset)
+    rng = np.random.default_rng(seed + 100)
+    base = random_floor(rig, truth, base_presses(rig), rng)
+    res0 = solve_sets(rig, observe(rig, truth, base, np.random.default_rng(seed + 200)), base)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    pl, _ = plan.run(rig, res0, heights_m=HEIGHTS, n=n, noise_px=NOISE_PX)
+    stats = {"time_s": time.perf_counter() - t0, "peak_mb": tracemalloc.get_traced_memory()[1] / 1e6}
+    tracemalloc.stop()
+    board = np.asarray(rig.board.points_m)
+    G = to_truth(res0, truth)   # the plan is in the calibration's frame: place it in the lab's
+    planned = [(p.mount, G @ info.board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad,
+                                             np.array(p.tilt_rad), board.mean(0))) for p in pl.presses]
+    return rig, truth, base, res0, pl, planned, stats
+
+
+def prediction(seed: int, ks: list[int]) -> list[tuple[int, float, float]]:
+    """[(k, measured p95 mm, the plan's predicted p95 mm)] after following the first k presses of
+    a plan made from the baseline calibration (the plan's own prediction check)."""
+    rig, truth, base, _, pl, planned, _ = plan_lab(seed, max(ks))
+    out = []
+    for k in ks:
+        poses = base + planned[:k]
+        r = solve_sets(rig, observe(rig, truth, poses, np.random.default_rng(seed + 200)), poses)
+        out.append((k, true_p95(r, truth), float(pl.presses[k - 1].after_mm or np.nan)))
+    return out
+
+
 def main() -> None:
+    preset = os.environ.get("BENCH_PLAN_PRESET", "ceiling4")
     seeds = [int(s) for s in os.environ.get("BENCH_PLAN_SEEDS", "1,2").split(",")]
     ks = [int(k) for k in os.environ.get("BENCH_PLAN_K", "5,10,20,40").split(",")]
-    target = float(os.environ.get("BENCH_PLAN_TARGET_MM", "3"))
-    rows: dict[str, dict[int, list[float]]] = {s: {k: [] for k in [0] + ks} for s in ("plan", "random", "grid")}
+    more = [int(k) for k in os.environ.get("BENCH_PLAN_K_MORE", "80,160").split(",") if k]
+    goals = [float(v) for v in os.environ.get("BENCH_PLAN_TARGET_MM", "3,5").split(",")]
+    kall = ks + [k for k in more if k > max(ks)]
+    rows: dict[str, dict[int, list[float]]] = {s: {k: [] for k in [0] + kall} for s in ("plan", "random", "grid")}
     pred: dict[int, list[float]] = {k: [] for k in [0] + ks}
     t0 = time.perf_counter()
     for seed in seeds:
-        rig, truth = lab(seed)
+        rig, truth, base, res0, pl, planned, st = plan_lab(seed, max(ks), preset)
         rng = np.random.default_rng(seed + 100)
-        base = random_floor(rig, truth, BASE, rng)
-        noise = np.random.default_rng(seed + 200)
-        res0 = solve_sets(rig, observe(rig, truth, base, noise), base)
+        random_floor(rig, truth, len(base), rng)   # the baseline's draws again, so rng continues as before
         p0 = true_p95(res0, truth)
-        pl, st = plan.run(rig, res0, heights_m=HEIGHTS, n=max(ks), noise_px=NOISE_PX)
-        board = np.asarray(rig.board.points_m)
-        G = to_truth(res0, truth)   # the plan is in the calibration's frame: place it in the lab's
-        planned = [(p.mount, G @ info.board_pose(np.array([p.x_m, p.y_m, p.height_m]), p.yaw_rad,
-                                                 np.array(p.tilt_rad), board.mean(0))) for p in pl.presses]
         share = sum(p.mount == "free" for p in pl.presses) / len(pl.presses)
         fh = sorted({p.height_m for p in pl.presses if p.mount == "free"}) or [0.45]
         flh = [p.height_m for p in pl.presses if p.mount == "floor"] or [0.45]
-        rnd = mixed(rig, truth, max(ks), share, fh, rng, grid=False, floor_heights=flh)
-        grd = mixed(rig, truth, max(ks), share, fh, rng, grid=True, floor_heights=flh)
+        rnd = mixed(rig, truth, max(kall), share, fh, rng, grid=False, floor_heights=flh)
+        grd = mixed(rig, truth, max(kall), share, fh, rng, grid=True, floor_heights=flh)
         for s in rows:
             rows[s][0].append(p0)
         pred[0].append(pl.predicted.before_mm or float("nan"))
-        for k in ks:
-            pred[k].append(pl.presses[k - 1].after_mm or float("nan"))
-            for name, extra in (("plan", planned), ("random", rnd), ("grid", grd)):
+        for k in kall:
+            runs = (("plan", planned), ("random", rnd), ("grid", grd)) if k in ks else (("random", rnd), ("grid", grd))
+            if k in ks:
+                pred[k].append(pl.presses[k - 1].after_mm or float("nan"))
+            for name, extra in runs:
                 poses = base + extra[:k]
                 r = solve_sets(rig, observe(rig, truth, poses, np.random.default_rng(seed + 200)), poses)
                 rows[name][k].append(true_p95(r, truth))
-        print(f"seed {seed}: plan {len(pl.presses)} presses, {100 * share:.0f} % hand-held, floor at "
-              f"{', '.join(f'{h:g} m x{flh.count(h)}' for h in sorted(set(flh)))}, "
-              f"{time.perf_counter() - t0:.0f} s", flush=True)
+        ratio = ", ".join(f"{k}: {rows['plan'][k][-1] / pred[k][-1]:.2f}" for k in ks)
+        print(f"seed {seed}: {preset}, baseline {len(base)} flat presses; plan -n {max(ks)} in {st['time_s']:.1f} s, "
+              f"peak {st['peak_mb']:.0f} MB traced; {100 * share:.0f} % hand-held, floor at "
+              f"{', '.join(f'{h:g} m x{flh.count(h)}' for h in sorted(set(flh)))}; measured / predicted "
+              f"p95 after k planned presses {ratio}; {time.perf_counter() - t0:.0f} s", flush=True)
     print(f"p95 single-camera localisation error, worst of {HEIGHTS} m, mean over seeds {seeds} "
-          f"(baseline {BASE} random floor presses at 0.45 m):")
+          f"({preset}, baseline random floor presses at 0.45 m):")
     print("  added   plan (predicted)   random    grid")
-    for k in [0] + ks:
-        print(f"  {k:5d}   {np.mean(rows['plan'][k]):6.2f} ({np.mean(pred[k]):6.2f})   "
-              f"{np.mean(rows['random'][k]):6.2f}  {np.mean(rows['grid'][k]):6.2f}  mm")
+    for k in [0] + kall:
+        pv = (f"{np.mean(rows['plan'][k]):6.2f} ({np.mean(pred[k]):6.2f})" if k in pred else " " * 15)
+        print(f"  {k:5d}   {pv}   {np.mean(rows['random'][k]):6.2f}  {np.mean(rows['grid'][k]):6.2f}  mm")
 
-    def needed(name: str) -> float:
-        for k in [0] + ks:
-            if np.mean(rows[name][k]) <= target:
+    def needed(name: str, goal: float) -> float:
+        for k in [0] + kall:
+            if rows[name][k] and np.mean(rows[name][k]) <= goal:
                 return float(k)
         return float("inf")
 
-    n_plan, n_rand, n_grid = needed("plan"), needed("random"), needed("grid")
-    print(f"presses to reach p95 <= {target:g} mm: plan {n_plan:g}, random {n_rand:g}, grid {n_grid:g}"
-          + (f"; random / plan = {n_rand / n_plan:.2g}x" if 0 < n_plan < float('inf') else ""))
+    for goal in goals:
+        n_plan, n_rand, n_grid = needed("plan", goal), needed("random", goal), needed("grid", goal)
+
+        def ratio_of(n_other: float, n_plan: float = n_plan) -> str:
+            if not (0 < n_plan < float("inf")):
+                return "n/a"
+            return f">{max(kall) / n_plan:.2g}x" if n_other == float("inf") else f"{n_other / n_plan:.2g}x"
+
+        print(f"presses to reach p95 <= {goal:g} mm: plan {n_plan:g}, random {n_rand:g}, grid {n_grid:g} "
+              f"(of {[0] + kall}); random / plan {ratio_of(n_rand)}, grid / plan {ratio_of(n_grid)}")

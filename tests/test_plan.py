@@ -36,11 +36,12 @@ def test_plan_from_rig_priors(rig: Rig) -> None:
             assert p.tilt_rad == [0.0, 0.0] and p.height_m in (0.45, 0.9)
     # independent bookkeeping: inverse of prior information + the chosen presses' information
     board = np.asarray(rig.board.points_m)
-    U, _ = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    fac = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    nf = int(st.free.sum())
     chosen = [int(np.flatnonzero((np.abs(st.cand.xyz - [p.x_m, p.y_m, p.height_m]) < 1e-3).all(1)
                                  & (np.abs(st.cand.yaw - p.yaw_rad) < 1e-3)
                                  & (np.abs(st.cand.tilt - p.tilt_rad) < 1e-3).all(1))[0]) for p in plan.presses]
-    Info = np.linalg.inv(st.C0) + sum(U[m].T @ U[m] for m in chosen)
+    Info = np.linalg.inv(st.C0) + sum(fac.dense(m, nf).T @ fac.dense(m, nf) for m in chosen)
     C = np.linalg.inv(Info)
     assert stage.target(st.rows, C)[0] == pytest.approx(plan.predicted.after_mm, rel=1e-3)
 
@@ -51,8 +52,10 @@ def test_floor_press_factor_ignores_the_unknown_board_pose(rig: Rig) -> None:
     its own pose's pixel motion), and it carries information only on cameras that see it."""
     plan, st = stage.run(rig, None, n=1)
     board = np.asarray(rig.board.points_m)
-    U, seen = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    fac = info.factors(st.cams, board, st.cand, st.noise_px, st.free)
+    seen = fac.seen
     m = int(np.flatnonzero(seen.any(1) & (st.cand.mount == "floor"))[0])
+    U = {m: fac.dense(m, int(st.free.sum()))}
     off = np.r_[0, np.cumsum([c.n for c in st.cams])]
     for i in np.flatnonzero(~seen[m]):
         cols = st.free[off[i]:off[i + 1]].sum()

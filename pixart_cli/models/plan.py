@@ -12,17 +12,24 @@ from pixart_cli.models.base import Provenance, Strict
 class PlanTarget(Strict):
     """What the plan minimises."""
 
-    kind: Literal["localisation_p95_mm"] = Field(
-        description="p95 over the seen floor of the single-camera localisation sigma (calibration "
-        "part, floor frame) at the heights")
-    heights_m: list[float] = Field(min_length=1, description="LED heights the robots carry, m")
+    kind: Literal["localisation_p95_mm", "focal_sigma", "worst_camera_height"] = Field(
+        description="localisation_p95_mm: p95 over the seen floor of the single-camera localisation "
+        "sigma (calibration part, floor frame) at the heights, worst height, mm; focal_sigma: the "
+        "focal-length sigma of 'camera' (RMS of its two focal parameters), px; worst_camera_height: "
+        "the largest sigma of a camera's height, mm")
+    camera: str | None = Field(None, description="focal_sigma: the camera")
+    units: str = Field("mm", description="units of the target's figures (predicted.target_*)")
+    heights_m: list[float] = Field(min_length=1, description="LED heights the robots carry, m "
+                                   "(the localisation figures before_mm/after_mm are at these)")
 
 
 class PlanPredicted(Strict):
     """The target before and after following the whole plan."""
 
-    before_mm: float | None = Field(description="target now, mm (null: not determined yet)")
-    after_mm: float | None = Field(description="target after every press of the plan, mm")
+    before_mm: float | None = Field(description="localisation p95 now, mm (null: not determined yet)")
+    after_mm: float | None = Field(description="localisation p95 after every press of the plan, mm")
+    target_before: float | None = Field(None, description="the target's figure now (target.units)")
+    target_after: float | None = Field(None, description="the target's figure after the plan")
 
 
 class PlanPress(Strict):
@@ -36,8 +43,9 @@ class PlanPress(Strict):
     height_m: float = Field(description="board centre height above the floor, m")
     tilt_rad: list[float] = Field(min_length=2, max_length=2, description="rotations about the "
                                   "board's own x and y axes after the yaw, rad")
-    gain: float = Field(description="fraction of the target removed by this press (before it / after it)")
-    after_mm: float | None = Field(None, description="target after this press, mm")
+    gain: float = Field(description="fraction of the target removed by this press (1 - after it / before it)")
+    after_mm: float | None = Field(None, description="localisation p95 after this press, mm")
+    target_after: float | None = Field(None, description="the target's figure after this press")
     cameras: list[str] = Field(default_factory=list, description="cameras predicted to see all LEDs")
 
 

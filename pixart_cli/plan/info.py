@@ -7,8 +7,8 @@ LEDs (inside the image, within the LED's cutoff angle) observes 4 points with pi
 With ``J`` the Jacobian of those pixels over the calibration's parameters (joint layout of
 solver/locsigma.py) and ``B`` over the press's own board pose, the press adds the information
 ``U^T U`` with ``U = (I - B B^+) J / s``: the board pose is marginalised (it is unknown until the
-press is solved). The factor ``U`` (r, n) is what the greedy selection uses (Woodbury update of
-the covariance).
+press is solved). The factor ``U`` is what the greedy selection uses (Woodbury update of the
+covariance); it is kept compact (the rows and columns of the cameras that see the press).
 """
 
 from __future__ import annotations
@@ -34,6 +34,15 @@ class Candidates:
     yaw: np.ndarray
     tilt: np.ndarray
     T: np.ndarray
+
+    def take(self, keep: np.ndarray) -> Candidates:
+        return Candidates(self.mount[keep], self.xyz[keep], self.yaw[keep], self.tilt[keep], self.T[keep])
+
+
+def seen_by(cams: list[ls.LocCamera], cand: Candidates, board: np.ndarray, cutoff_deg: float = CUTOFF_DEG
+            ) -> np.ndarray:
+    """(M, C) bool: which cameras see every LED of each candidate."""
+    return np.stack([visible(c, cand.T, board, cutoff_deg) for c in cams], axis=1)
 
 
 def board_pose(xyz: np.ndarray, yaw: float, tilt: np.ndarray, centre_b: np.ndarray) -> np.ndarray:
@@ -104,48 +113,104 @@ def _pixels(cam: ls.LocCamera, values: np.ndarray, T_cam: np.ndarray, X: np.ndar
     return ls.project(c, X)[0]
 
 
-def factors(cams: list[ls.LocCamera], board: np.ndarray, cand: Candidates, noise_px: float,
-            free: np.ndarray, cutoff_deg: float = CUTOFF_DEG) -> tuple[np.ndarray, np.ndarray]:
-    """(U (M, r, nf), seen (M, C) bool): per candidate the information factor over the ``free``
-    (n,) parameters of the joint layout (r = 8 rows per camera, zero rows where unseen)."""
-    off = ls.offsets(cams)
-    n = off[-1] + cams[-1].n
-    M, L = len(cand.T), len(board)
-    seen = np.stack([visible(c, cand.T, board, cutoff_deg) for c in cams], axis=1)
-    X = led_points(cand.T, board).reshape(-1, 3)
-    centre = cand.T[:, :3, :3] @ board.mean(0) + cand.T[:, :3, 3]
-    rows = 2 * L
-    Jth = np.zeros((M, len(cams) * rows, n))
-    Jb = np.zeros((M, len(cams) * rows, 6))
-    for i, c in enumerate(cams):
-        if not seen[:, i].any():
-            continue
-        r0 = i * rows
-        for k, e in enumerate(ls._steps(c)):
-            vp, Tp = ls._perturbed(c, k, e)
-            vm, Tm = ls._perturbed(c, k, -e)
-            d = (_pixels(c, vp, Tp, X) - _pixels(c, vm, Tm, X)) / (2 * e)
-            Jth[:, r0:r0 + rows, off[i] + k] = d.reshape(M, rows)
-        q = (X.reshape(M, L, 3) - centre[:, None, :])
-        for k in range(6):
-            e = 1e-6
+@dataclass
+class Factors:
+    """Per candidate the information factor over the free parameters, compactly: ``U`` (M, r, k)
+    with r = 8 rows per seen camera and k the seen cameras' parameter columns (zero padded), whose
+    columns are the free parameters ``cols`` (M, k) (padding: column 0 with a zero factor);
+    ``seen`` (M, C) bool. A candidate's information is ``U[m].T @ U[m]`` on ``cols[m]``."""
+
+    U: np.ndarray
+    cols: np.ndarray
+    seen: np.ndarray
+
+    def dense(self, m: int, nf: int) -> np.ndarray:
+        """The factor of candidate ``m`` over all ``nf`` free parameters (r, nf)."""
+        out = np.zeros((self.U.shape[1], nf))
+        np.add.at(out.T, self.cols[m], self.U[m].T)
+        return out
+
+    def take(self, keep: np.ndarray) -> Factors:
+        return Factors(self.U[keep], self.cols[keep], self.seen[keep])
+
+
+def _camera_jacobians(c: ls.LocCamera, X: np.ndarray, centre: np.ndarray, L: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(d pixels / d camera parameters (M, 2L, n), d pixels / d board pose (M, 2L, 6)) of the LEDs
+    X (M*L, 3) whose boards are centred at ``centre`` (M, 3)."""
+    M = len(centre)
+    Jth = np.zeros((M, 2 * L, c.n))
+    for k, e in enumerate(ls._steps(c)):
+        vp, Tp = ls._perturbed(c, k, e)
+        vm, Tm = ls._perturbed(c, k, -e)
+        Jth[:, :, k] = ((_pixels(c, vp, Tp, X) - _pixels(c, vm, Tm, X)) / (2 * e)).reshape(M, 2 * L)
+    Xm = X.reshape(M, L, 3)
+    q = Xm - centre[:, None, :]
+    Jb = np.zeros((M, 2 * L, 6))
+    for k in range(6):
+        e = 1e-6
+        if k < 3:
             dX = np.zeros((M, L, 3))
-            if k < 3:
-                dX[:, :, k] = e
-            else:
-                w = np.zeros(3)
-                w[k - 3] = e
-                dX = np.cross(w[None, None, :], q)
-            up = _pixels(c, c.values, c.T, (X.reshape(M, L, 3) + dX).reshape(-1, 3))
-            dn = _pixels(c, c.values, c.T, (X.reshape(M, L, 3) - dX).reshape(-1, 3))
-            Jb[:, r0:r0 + rows, k] = ((up - dn) / (2 * e)).reshape(M, rows)
-        mask = ~seen[:, i]
-        Jth[mask, r0:r0 + rows] = 0.0
-        Jb[mask, r0:r0 + rows] = 0.0
-    floor = cand.mount == "floor"
-    Jb[floor] = Jb[floor][:, :, [0, 1, 0, 0, 0, 5]] * np.array([1, 1, 0, 0, 0, 1])[None, None, :]
-    # U = (I - Jb Jb^+) Jth / s
-    G = np.einsum("mrk,mrl->mkl", Jb, Jb) + 1e-12 * np.eye(6)[None]
-    coef = np.linalg.solve(G, np.einsum("mrk,mrn->mkn", Jb, Jth))
-    U = (Jth - np.einsum("mrk,mkn->mrn", Jb, coef)) / noise_px
-    return U[:, :, free], seen
+            dX[:, :, k] = e
+        else:
+            w = np.zeros(3)
+            w[k - 3] = e
+            dX = np.cross(w[None, None, :], q)
+        up = _pixels(c, c.values, c.T, (Xm + dX).reshape(-1, 3))
+        dn = _pixels(c, c.values, c.T, (Xm - dX).reshape(-1, 3))
+        Jb[:, :, k] = ((up - dn) / (2 * e)).reshape(M, 2 * L)
+    return Jth, Jb
+
+
+def factors(cams: list[ls.LocCamera], board: np.ndarray, cand: Candidates, noise_px: float,
+            free: np.ndarray, cutoff_deg: float = CUTOFF_DEG, chunk: int = 2000,
+            seen: np.ndarray | None = None) -> Factors:
+    """The information factors of every candidate (module docstring), ``chunk`` candidates at a
+    time so the memory is that of the compact factors (a few seen cameras each), not of every
+    camera's rows over every parameter. ``seen`` (M, C): which cameras observed each press (presses
+    already made), instead of the visibility model."""
+    off = ls.offsets(cams)
+    fidx = np.cumsum(free) - 1                       # joint layout -> free index
+    L = len(board)
+    if seen is None:
+        seen = seen_by(cams, cand, board, cutoff_deg)
+    smax = max(int(seen.sum(1).max()) if len(seen) else 1, 1)
+    w = max(c.n for c in cams)
+    r, k = 2 * L * smax, w * smax
+    M = len(cand.T)
+    U = np.zeros((M, r, k))
+    cols = np.zeros((M, k), dtype=np.int64)
+    slot = np.cumsum(seen, axis=1) - 1               # a camera's place among the seen ones
+    sel = np.zeros(6, dtype=bool)
+    for a in range(0, M, chunk):
+        b = min(M, a + chunk)
+        T = cand.T[a:b]
+        X = led_points(T, board).reshape(-1, 3)
+        centre = T[:, :3, :3] @ board.mean(0) + T[:, :3, 3]
+        Jth = np.zeros((b - a, r, k))
+        Jb = np.zeros((b - a, r, 6))
+        colfree = np.zeros((b - a, k), dtype=bool)
+        for i, c in enumerate(cams):
+            mi = np.flatnonzero(seen[a:b, i])
+            if not len(mi):
+                continue
+            jt, jb = _camera_jacobians(c, X.reshape(b - a, L, 3)[mi].reshape(-1, 3), centre[mi], L)
+            sl = slot[a:b, i][mi]
+            for j in np.unique(sl):
+                g = mi[sl == j]
+                h = sl == j
+                Jth[g, 2 * L * j:2 * L * (j + 1), w * j:w * j + c.n] = jt[h]
+                Jb[g, 2 * L * j:2 * L * (j + 1)] = jb[h]
+                jcols = off[i] + np.arange(c.n)
+                cols[a + g, w * j:w * j + c.n] = np.where(free[jcols], fidx[jcols], 0)
+                colfree[g, w * j:w * j + c.n] = free[jcols]
+        floor = cand.mount[a:b] == "floor"
+        sel[:] = [True, True, False, False, False, True]
+        Jb[floor] = Jb[floor] * sel[None, None, :]
+        # U = (I - Jb Jb^+) Jth / s: the press's own board pose marginalised
+        G = np.einsum("mrk,mrl->mkl", Jb, Jb) + 1e-12 * np.eye(6)[None]
+        coef = np.linalg.solve(G, np.einsum("mrk,mrn->mkn", Jb, Jth))
+        Uc = (Jth - np.einsum("mrk,mkn->mrn", Jb, coef)) / noise_px
+        Uc *= colfree[:, None, :]
+        U[a:b] = Uc
+    return Factors(U, cols, seen)

@@ -1,5 +1,6 @@
 """The plan's floor picture: the predicted single-camera sigma after the plan over the seen floor
-(worst height), the cameras, and the numbered presses (circles: floor, triangles: hand-held)."""
+(worst height), the cameras, the numbered presses (circles: floor, triangles: hand-held) and the
+presses already made (grey crosses, with ``--sets``)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ def png(plan: Plan, state: object) -> bytes:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from pixart_cli.plan.stage import PlanState, sigmas
+    from pixart_cli.plan.stage import PlanState
+    from pixart_cli.plan.targets import sigmas
 
     assert isinstance(state, PlanState)
     after = sigmas(state.rows, state.C)
@@ -34,6 +36,10 @@ def png(plan: Plan, state: object) -> bytes:
     for c in state.cams:
         ax.plot(c.T[0, 3], c.T[1, 3], "k+", ms=10)
         ax.annotate(c.name, (c.T[0, 3], c.T[1, 3]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    if state.made is not None and len(state.made.T):
+        ax.plot(state.made.xyz[:, 0], state.made.xyz[:, 1], "x", color="0.5", ms=5,
+                label=f"{len(state.made.T)} presses made (--sets)")
+        ax.legend(loc="upper right", fontsize=7)
     for p in plan.presses:
         ax.plot(p.x_m, p.y_m, "o" if p.mount == "floor" else "^", color="tab:red", ms=9, mfc="none")
         ax.annotate(str(p.index + 1), (p.x_m, p.y_m), fontsize=7, color="tab:red", ha="center", va="center")
