@@ -69,6 +69,7 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
         if isinstance(blk, TransformationPriorBlock):
             _apply_prior_block(blk, poses, f"{name}: data[{i}]")
     blocks: list[BlockSpec] = []
+    files: dict[Path, tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]] = {}
     for i, blk in enumerate(job.data):
         if isinstance(blk, ImagesBlock | IrDataBlock):   # PixartIrDataBlock is an IrDataBlock
             where = f"{name}: data[{i}]"
@@ -76,7 +77,7 @@ def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
                 raise InvalidInput(f"{where}.camera: unknown camera {blk.camera!r}")
             chain, seq = _chain(blk.transform_chain, poses, seqs, where)
             if isinstance(blk, IrDataBlock):
-                block = _ir_block(blk, i, cams, cam_index, job_dir, where)
+                block = _ir_block(blk, i, cams, cam_index, job_dir, where, files)
             else:
                 block = images_block(blk, i, cam_index[blk.camera], cams, job_dir, where)
             block.chain, block.seq = chain, seq
@@ -275,13 +276,10 @@ def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
             continue
         bs = [blocks[i] for i in members]
         frames = np.concatenate([b.frame for b in bs])
-        pos: dict[int, np.ndarray] = {}
-        ok = True
-        for b in bs:
-            for k, X in zip(b.point.tolist(), b.X, strict=True):
-                if k in pos and not np.allclose(pos[k], X):
-                    ok = False
-                pos.setdefault(k, X)
+        pts_all, X_all = np.concatenate([b.point for b in bs]), np.concatenate([b.X for b in bs])
+        _, first, inv = np.unique(pts_all, return_index=True, return_inverse=True)
+        ref = X_all[first][inv.ravel()]   # each index's first position; np.allclose(ref, X) per row
+        ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
         seen_fp = {(int(f), int(p)) for b in bs for f, p in zip(b.frame, b.point, strict=True)}
         if not ok or len(seen_fp) != len(frames):
             continue
@@ -299,57 +297,72 @@ def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
     return [b for i, b in enumerate(blocks) if i not in drop]
 
 
+def _data_file(path: Path, cams: list[CamSpec],
+               files: dict[Path, tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]]
+               ) -> tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]:
+    """An ir_data file (read and its entries' structure checked once per job, however many blocks
+    name it) and its entries by camera name: (frame, position in the frame, entry), file order."""
+    if path in files:
+        return files[path]
+    data = io.read_json(path)
+    if not isinstance(data, list):
+        raise InvalidInput(f"{path}: expected a JSON array, one entry per frame")
+    by_cam: dict[str, list[tuple[int, int, dict[str, Any]]]] = {}
+    for f, entry in enumerate(data):
+        if not isinstance(entry, list):
+            raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
+        for j, ob in enumerate(entry):
+            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
+                raise InvalidInput(f"{path}: [{f}][{j}]: expected {{camera, points: [[u, v] | null, ...]}}")
+            c = ob["camera"]
+            if isinstance(c, bool) or not isinstance(c, str | int):
+                raise InvalidInput(f"{path}: [{f}][{j}].camera: expected a camera name or index")
+            if isinstance(c, int):
+                if not 0 <= c < len(cams):
+                    raise InvalidInput(f"{path}: [{f}][{j}].camera: camera index {c} out of range")
+                c = cams[c].name
+            by_cam.setdefault(c, []).append((f, j, ob))
+    files[path] = (data, by_cam)
+    return files[path]
+
+
 def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict[str, int],
-              job_dir: Path, where: str) -> BlockSpec:
+              job_dir: Path, where: str,
+              files: dict[Path, tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]]
+              | None = None) -> BlockSpec:
     pts = board_points(blk.object, where)
     path = resolve_path(blk.data_file, job_dir)
     if path is None:
         raise InvalidInput(f"{where}.data_file: {blk.data_file}: no such file (looked in {job_dir} "
                            "and the working directory)")
-    data = io.read_json(path)
-    if not isinstance(data, list):
-        raise InvalidInput(f"{path}: expected a JSON array, one entry per frame")
+    data, by_cam = _data_file(path, cams, {} if files is None else files)
     cam = cam_index[blk.camera]
     fr, pt, uv, sg = [], [], [], []
-    for f, entry in enumerate(data):
-        if not isinstance(entry, list):
-            raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
-        for j, ob in enumerate(entry):
-            loc = f"{path}: [{f}][{j}]"
-            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
-                raise InvalidInput(f"{loc}: expected {{camera, points: [[u, v] | null, ...]}}")
-            c = ob["camera"]
-            if isinstance(c, bool) or not isinstance(c, str | int):
-                raise InvalidInput(f"{loc}.camera: expected a camera name or index")
-            if isinstance(c, int):
-                if not 0 <= c < len(cams):
-                    raise InvalidInput(f"{loc}.camera: camera index {c} out of range")
-                c = cams[c].name
-            if c != blk.camera:
+    for f, j, ob in by_cam.get(blk.camera, []):
+        loc = f"{path}: [{f}][{j}]"
+        points, stderr = ob["points"], ob.get("stderr")
+        if not isinstance(points, list) or len(points) != len(pts):
+            raise InvalidInput(f"{loc}.points: expected {len(pts)} points, got "
+                               f"{len(points) if isinstance(points, list) else type(points).__name__}")
+        if stderr is not None and (not isinstance(stderr, list) or len(stderr) != len(pts)):
+            raise InvalidInput(f"{loc}.stderr: expected {len(pts)} entries")
+        for k, p in enumerate(points):
+            if p is None:
                 continue
-            points, stderr = ob["points"], ob.get("stderr")
-            if not isinstance(points, list) or len(points) != len(pts):
-                raise InvalidInput(f"{loc}.points: expected {len(pts)} points, got "
-                                   f"{len(points) if isinstance(points, list) else type(points).__name__}")
-            if stderr is not None and (not isinstance(stderr, list) or len(stderr) != len(pts)):
-                raise InvalidInput(f"{loc}.stderr: expected {len(pts)} entries")
-            for k, p in enumerate(points):
-                if p is None:
-                    continue
-                if (not isinstance(p, list) or len(p) != 2
-                        or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
-                    raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
-                if not all(abs(x) <= MAX_PIXEL for x in p):   # also NaN, inf and 1e308
-                    raise InvalidInput(f"{loc}.points[{k}]: pixel {p} is not a finite image position "
-                                       f"(|u|, |v| <= {MAX_PIXEL:.0e} px)")
-                s = stderr[k] if stderr is not None else None
-                if s is not None and not (isinstance(s, int | float) and 0 <= s <= MAX_PIXEL):
-                    raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
-                s = s or None   # 0: unknown (jobs written for visgeom have no null)
-                fr.append(f)
-                pt.append(k)
-                uv.append(p)
-                sg.append(float(s) if s is not None else np.nan)
+            if (not isinstance(p, list) or len(p) != 2
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
+                raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
+            if not all(abs(x) <= MAX_PIXEL for x in p):   # also NaN, inf and 1e308
+                raise InvalidInput(f"{loc}.points[{k}]: pixel {p} is not a finite image position "
+                                   f"(|u|, |v| <= {MAX_PIXEL:.0e} px)")
+            s = stderr[k] if stderr is not None else None
+            if s is not None and not (isinstance(s, int | float) and 0 <= s <= MAX_PIXEL):
+                raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
+            s = s or None   # 0: unknown (jobs written for visgeom have no null)
+            fr.append(f)
+            pt.append(k)
+            uv.append(p)
+            sg.append(float(s) if s is not None else np.nan)
     if not fr:
         log.warning("%s: camera %s has no points in %s", where, blk.camera, path)
     sga = np.asarray(sg, dtype=float)
