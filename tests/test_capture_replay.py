@@ -664,3 +664,22 @@ def test_replay_waiting_on_a_quiet_pipe_stops_at_the_signal(tmp_path: Path, sig:
     assert tr is not None and tr.stop_reason == "signal" and 0 < tr.frames <= 150_000
     got = _frames(out)
     assert [sequence_index(a, b) for a, b in zip(got["xa"], got["xb"], strict=True)] == list(range(tr.frames))
+
+
+def test_blf_of_a_logger_that_never_closed_it_is_reported(tmp_path: Path) -> None:
+    """A can.BLFWriter killed before stop(): its whole containers are on disk, but the header
+    still has the size of the header alone and the messages still buffered are lost. The replay
+    keeps what is there and ends 'truncated', saying the logger did not close the file."""
+    writer = can.BLFWriter(str(tmp_path / "live.blf"))
+    for m in _messages(12_000):
+        writer.on_message_received(m)
+    writer.file.flush()
+    part = tmp_path / "killed.blf"
+    shutil.copy(tmp_path / "live.blf", part)   # the file as a killed logger leaves it
+    writer.stop()
+    n = _blf_prefix_count(part)
+    assert 0 < n < 12_000
+    res = run_cli(["capture", "--from-log", part, "-o", tmp_path / "o.json"])
+    assert "did not close the file" in res.output
+    tr = read_capture(tmp_path / "o.json")[0].trailer
+    assert tr is not None and tr.stop_reason == "truncated" and tr.frames == n

@@ -299,8 +299,9 @@ def blf_truncation(path: str) -> str | None:
     python-can's reader stops quietly at a file's end, whatever it had still to read. The walk
     here goes over the file's objects (the top level holds log containers, each a LOBJ header
     with its size): a last object that ends past the file's end, or a file shorter than the size
-    its header states (written when the logger closed the file), is a cut file. A header size of
-    0 (a logger that never closed the file) is not compared."""
+    its header states (written when the logger closed the file), is a cut file; so is a file
+    whose header still has the size of the header alone (python-can's writer killed before
+    stop(): the messages it still buffered are missing). A size of 0 is not compared."""
     from can.io.blf import FILE_HEADER_STRUCT, OBJ_HEADER_BASE_STRUCT
 
     with (gzip.open(path, "rb") if _is_gzip(path) else open(path, "rb")) as fh:  # seekable
@@ -323,12 +324,15 @@ def blf_truncation(path: str) -> str | None:
             fh.seek(pos + size - 1)
             if not fh.read(1):
                 return (f"log container {count + 1} (at byte {pos}, {size} bytes) is cut short"
-                        + (f"; the file's header says {stated} bytes" if stated else ""))
+                        + (f"; the file's header says {stated} bytes" if stated > header_size else ""))
             count += 1
             pos += size + size % 4
         size = _stream_size(fh)
         if stated and size < stated:
             return f"the file ends at byte {size}, its header says {stated} bytes ({objects} objects)"
+        if 0 < stated <= header_size < size:
+            return (f"the logger did not close the file (its header still says {stated} bytes, "
+                    f"{objects} objects): the logging may have gone on past its end")
     return None
 
 
