@@ -197,3 +197,67 @@ def test_report_reads_a_sidecar_beside_the_result(tmp_path: Path) -> None:
     (tmp_path / "side.json").unlink()
     out = run_cli(["report", path, "-o", tmp_path / "r.html"])
     assert "not found" in out.output
+
+
+# --- capture --from-log: every python-can format, mutated -------------------------------------
+
+FORMAT_WRITERS = {"asc": "ASCWriter", "trc": "TRCWriter", "csv": "CSVWriter", "log": "CanutilsLogWriter",
+                  "blf": "BLFWriter"}
+N_FUZZ = int(os.environ.get("PIXART_FUZZ_EXAMPLES", "15"))
+
+
+@pytest.mark.parametrize("suffix", sorted(FORMAT_WRITERS))
+def test_capture_reads_mutated_python_can_logs(tmp_path: Path, suffix: str) -> None:
+    """A log written by python-can's own writer for each format it reads, mutated by hypothesis (a
+    byte replaced, the file cut, a junk line inserted; canutils also through python-can's reader):
+    exit 0 or 3 only, one error line at most, never an internal error; a file written is a valid
+    capture whose frames are at most the messages written, and a cut BLF is never called
+    complete ('end')."""
+    import can
+    from click.testing import CliRunner
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from pixart_cli.cli import cli
+    from pixart_cli.formats.capture import read_capture
+    from pixart_cli.testing.fake_slcan import sequence_frame
+
+    src = tmp_path / f"src.{suffix}"
+    writer = getattr(can, FORMAT_WRITERS[suffix])(str(src))
+    for k in range(600):
+        cid, data = sequence_frame(k)
+        writer.on_message_received(can.Message(timestamp=1_700_000_000 + k * 1e-3, arbitration_id=cid,
+                                               is_extended_id=False, data=data, channel=0))
+    writer.stop()
+    raw = src.read_bytes()
+    case = tmp_path / f"case.{suffix}"
+    out = tmp_path / "raw.json"
+    opts = [["--format", "canutils"], []] if suffix == "log" else [[]]
+
+    @settings(max_examples=N_FUZZ, deadline=None, derandomize="PIXART_FUZZ_EXAMPLES" not in os.environ,
+              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    @given(st.integers(0, len(raw) - 1), st.sampled_from(["truncate", "flip", "line"]),
+           st.binary(min_size=1, max_size=40), st.sampled_from(range(len(opts))))
+    def check(at: int, how: str, junk: bytes, opt: int) -> None:
+        if how == "truncate":
+            data = raw[:at]
+        elif how == "flip":
+            data = raw[:at] + junk[:1] + raw[at + 1:]
+        else:
+            data = raw[:at] + b"\n" + junk.replace(b"\n", b" ") + b"\n" + raw[at:]
+        case.write_bytes(data)
+        if out.exists():
+            out.unlink()
+        res = CliRunner().invoke(cli, ["capture", *opts[opt], "--from-log", str(case), "-o", str(out)],
+                                 catch_exceptions=False)
+        assert res.exit_code in (0, 3), res.output
+        assert "internal error" not in res.output and "Traceback" not in res.output, res.output
+        assert len(_errors(res.output)) == (res.exit_code != 0), res.output
+        if res.exit_code == 0:
+            status, _ = read_capture(out)
+            assert status.complete and status.trailer is not None
+            assert status.trailer.frames <= 600
+            if suffix == "blf" and how == "truncate":
+                assert status.trailer.stop_reason == "truncated", status.trailer
+
+    check()
