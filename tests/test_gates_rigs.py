@@ -164,6 +164,8 @@ def test_crossval_gate_uses_measured_over_predicted() -> None:
     (g,) = gates.crossval_gate({"position_ratio": 1.3, "projection_ratio": 0.4, "cameras": []}, {})
     assert g.passed
     assert gates.crossval_gate(cv, {"max_crossval_ratio": None}) == []
+    (g,) = gates.crossval_gate({**cv, "converged": [True, False]}, {})   # say which half failed
+    assert not g.passed and "half B did not converge" in (g.detail or "")
 
 
 def _knocked_night(d: Path, shift_m: float, tilt_deg: float) -> Path:

@@ -195,6 +195,9 @@ def crossval_gate(cv: dict[str, Any], gates: dict[str, Any]) -> list[Gate]:
     worst = max(cv.get("cameras", []), key=lambda c: c.get("position_difference_mm") or 0, default=None)
     where = (f"; largest: {worst['camera']} {worst['position_difference_mm']:.1f} mm apart"
              if worst else "")
+    stuck = [h for h, ok in zip("AB", cv.get("converged") or [], strict=False) if ok is False]
+    if stuck:   # a half that did not converge: its disagreement is not noise either
+        where += f"; half {' and '.join(stuck)} did not converge"
     return [Gate(name="max_crossval_ratio", value=v, threshold=lim, passed=v <= lim,
                  detail=f"halves disagree {v:.2f} x what their sigmas predict{where}" + (
                      "" if v <= lim else ": the sigmas are not real (something changed during the "
