@@ -162,6 +162,26 @@ def _args(kind: Kind, path: str, out: Path) -> list[str]:
     return [*PIXART, *(a.replace("{out}", str(out)) if a != "{}" else path for a in kind.args)]
 
 
+def run_job_data(work: Path, variant: str) -> Run:
+    """``solve`` of a job whose ``data_file`` (a path inside a file) is a device (through a symlink
+    in the job's folder), the sparse file or a FIFO: refused, exit 3 (a referenced file must be a
+    regular file in the folder, at most 512 MiB: ``io.referenced_file``); no process substitution
+    (the name is inside a file)."""
+    jd = work / f"jd-{variant}"
+    shutil.rmtree(jd, ignore_errors=True)
+    jd.mkdir()
+    for p in work.glob("job*.json"):
+        shutil.copy(p, jd / p.name)
+    (jd / "job_data.json").unlink()
+    if variant in ("zero", "urandom"):
+        (jd / "job_data.json").symlink_to(f"/dev/{variant}")
+    elif variant == "sparse":
+        os.link(work / "sparse", jd / "job_data.json")
+    else:
+        os.mkfifo(jd / "job_data.json")
+    return run_measured([*PIXART, "solve", "job.json", "-o", "result.json"], jd)
+
+
 def run_case(work: Path, kind: Kind, variant: str) -> Run:
     out = work / f"out-{variant}"
     shutil.rmtree(out, ignore_errors=True)
@@ -251,6 +271,12 @@ def test_fifo_and_process_substitution_read_like_the_file(work: Path, name: str,
     _same_as_regular(work, _kind(name), variant)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["zero", "urandom", "sparse", "fifo"])
+def test_a_job_data_file_that_is_no_regular_file_is_refused(work: Path, variant: str) -> None:
+    _check_refused(run_job_data(work, variant), f"job_data {variant}")
+
+
 def test_stdin_zeros_refused_and_a_piped_capture_sniffed_once(work: Path) -> None:
     """``- < /dev/zero`` is refused at the first bytes; localize reads a capture piped to stdin
     (its first line is sniffed to tell a capture from blinks, then the same stream is read)."""
@@ -320,6 +346,15 @@ def main() -> None:
                 if r.code not in (0, 3) or r.code == 3 and variant in ("fifo", "procsub"):
                     print(f"  {kind.name} {variant}: {r.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
             print(f"| {kind.name} | " + " | ".join(cells) + " |", flush=True)
+        if not only or any(o in "job_data" for o in only):
+            cells = []
+            for variant in VARIANTS:
+                if variant == "procsub":
+                    cells.append("n/a (a path inside job.json)")
+                    continue
+                r = run_job_data(work, variant)
+                cells.append(f"{r.code} / {r.peak_mb:.0f} MB / {r.seconds:.1f} s")
+            print("| job_data (data_file of job.json) | " + " | ".join(cells) + " |", flush=True)
 
 
 if __name__ == "__main__":

@@ -39,9 +39,10 @@ def command(blinks: tuple[str, ...], rig_path: str, output: str, tolerance_s: fl
 
     rig = load_rig(rig_path)
     io.check_writable(output)
-    stage.check_files(blinks, [io.sha256_file(path) for path in blinks])  # a pipe is not opened here
+    stage.check_files(blinks, [None] * len(blinks))   # stdin twice, one file twice: before reading
     inputs = [io.read_model(path, Blinks) for path in blinks]
-    sources = [InputFile(**io.input_file(path)) for path in blinks]  # a pipe's digest: taken while read
+    sources = [InputFile(**io.input_file(path)) for path in blinks]  # digests taken while read (a pipe too)
+    stage.check_files(blinks, [src.sha256 for src in sources])       # two copies of one file
     sets = stage.run(inputs, rig, tol_s=tolerance_s,
                      names=[io.display_name(path) for path in blinks])
     sets.sources = sources

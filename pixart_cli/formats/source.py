@@ -109,8 +109,8 @@ class _Source(_stdio.RawIOBase):
         if self.eof:
             return 0
         n = self._fh.readinto(view)
-        if n is None:       # a non-blocking handle with nothing ready
-            n = 0
+        if n is None:       # a non-blocking handle with nothing ready: not the end
+            return None     # type: ignore[return-value]
         if n == 0:
             self.eof = True
             _DIGESTS[self.key] = _Digest(self.ident, self._hash.hexdigest())
