@@ -90,8 +90,7 @@ def table(pj: ParsedJob, sol: Solution, poses: dict[int, tuple[np.ndarray, str |
         hs = heights
     rows = []
     for h in hs:
-        cal = ls.height_map(cams, Cr, h, step_m, 0.0, align=not marked)
-        tot = ls.height_map(cams, Cr, h, step_m, s, pairs=False, align=not marked)
+        cal, tot = ls.height_map_pair(cams, Cr, h, step_m, s, align=not marked)   # one set of rays
         rows.append({
             "height_m": h,
             "calib_single": ls.stats(cal.single.ravel()), "calib_pair": ls.stats(cal.pair),

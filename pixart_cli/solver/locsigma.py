@@ -348,6 +348,23 @@ def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
     (the same central differences), computed without the joint (points, 2, n) Jacobians: each
     camera's rays are unprojected once (:func:`_ray_bank`) and the variances use only each
     camera's block of ``C`` plus the alignment's (:func:`_variance`)."""
+    return _maps(cams, C, h, step_m, (noise_px,), pairs, align)[0]
+
+
+def height_map_pair(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
+                    noise_px: float = 0.0, align: bool = True) -> tuple[HeightMap, HeightMap]:
+    """``(height_map(..., 0.0), height_map(..., noise_px, pairs=False))`` (the calibration's part
+    with the pairs, and with the pixel noise added, singles only) from one set of rays and
+    Jacobians."""
+    cal, tot = _maps(cams, C, h, step_m, (0.0, noise_px), True, align)
+    tot.pair = np.full(len(tot.grid), np.nan)
+    return cal, tot
+
+
+def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tuple[float, ...],
+          pairs: bool, align: bool) -> list[HeightMap]:
+    """One :class:`HeightMap` per pixel noise in ``noises``, sharing rays, Jacobians and
+    calibration variances; the pairs (when asked) with the first noise."""
     grid = floor_grid(cams, h, step_m)
     off = offsets(cams)
     cols = [np.arange(off[i], off[i] + c.n) for i, c in enumerate(cams)]
@@ -371,11 +388,13 @@ def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
             M = np.linalg.lstsq(B.T @ B, BtJ, rcond=None)[0]
         CM = C @ M.T
         al = _Align(M, centre, CM, M @ CM)
-    single = np.full((len(cams), len(grid)), np.nan)
+    singles = [np.full((len(cams), len(grid)), np.nan) for _ in noises]
     for i, (r, (J, Ju)) in enumerate(zip(banks, planes, strict=True)):
         if r.ok.any():
             B = _rigid2(grid[r.ok, :2], al.centre) if al is not None else None
-            single[i, r.ok] = _sigma(_variance(J, cols[i], C, B, al), Ju, noise_px)
+            v = _variance(J, cols[i], C, B, al)
+            for single, noise in zip(singles, noises, strict=True):
+                single[i, r.ok] = _sigma(v, Ju, noise)
     pair = np.full(len(grid), np.nan)
     if pairs:
         for i in range(len(cams)):
@@ -385,10 +404,11 @@ def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
                     continue
                 Jp, Ju = _pair_from(banks[i].sub(ok[banks[i].ok]), banks[j].sub(ok[banks[j].ok]))
                 B = _rigid2(grid[ok, :2], al.centre) if al is not None else None
-                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, B, al), Ju, noise_px)
+                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, B, al), Ju, noises[0])
                 cur = pair[ok]
                 pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
-    return HeightMap(h, grid, single, pair)
+    return [HeightMap(h, grid, single, pair if k == 0 else pair.copy())
+            for k, single in enumerate(singles)]
 
 
 def stats(values: Array) -> dict[str, float | int | None]:
