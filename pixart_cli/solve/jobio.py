@@ -277,8 +277,8 @@ def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
         bs = [blocks[i] for i in members]
         frames = np.concatenate([b.frame for b in bs])
         pts_all, X_all = np.concatenate([b.point for b in bs]), np.concatenate([b.X for b in bs])
-        _, first, inv = np.unique(pts_all, return_index=True, return_inverse=True)
-        ref = X_all[first][inv.ravel()]   # each index's first position; np.allclose(ref, X) per row
+        _, at, inv = np.unique(pts_all, return_index=True, return_inverse=True)
+        ref = X_all[at][inv.ravel()]   # each index's first position; np.allclose(ref, X) per row
         ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
         seen_fp = {(int(f), int(p)) for b in bs for f, p in zip(b.frame, b.point, strict=True)}
         if not ok or len(seen_fp) != len(frames):

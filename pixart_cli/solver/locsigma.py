@@ -391,8 +391,8 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
     singles = [np.full((len(cams), len(grid)), np.nan) for _ in noises]
     for i, (r, (J, Ju)) in enumerate(zip(banks, planes, strict=True)):
         if r.ok.any():
-            B = _rigid2(grid[r.ok, :2], al.centre) if al is not None else None
-            v = _variance(J, cols[i], C, B, al)
+            Bi = _rigid2(grid[r.ok, :2], al.centre) if al is not None else None
+            v = _variance(J, cols[i], C, Bi, al)
             for single, noise in zip(singles, noises, strict=True):
                 single[i, r.ok] = _sigma(v, Ju, noise)
     pair = np.full(len(grid), np.nan)
@@ -403,8 +403,8 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
                 if not ok.any():
                     continue
                 Jp, Ju = _pair_from(banks[i].sub(ok[banks[i].ok]), banks[j].sub(ok[banks[j].ok]))
-                B = _rigid2(grid[ok, :2], al.centre) if al is not None else None
-                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, B, al), Ju, noises[0])
+                Bp = _rigid2(grid[ok, :2], al.centre) if al is not None else None
+                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, Bp, al), Ju, noises[0])
                 cur = pair[ok]
                 pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
     return [HeightMap(h, grid, single, pair if k == 0 else pair.copy())
