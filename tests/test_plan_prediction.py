@@ -7,7 +7,7 @@ job + solve, scored by the true single-camera localisation p95 of held-out LEDs 
 presses.
 
 One lab's p95 is one draw of errors correlated over the whole floor: a Monte Carlo of the solved
-covariance puts its 5-95 % range at about 0.65-1.55x its median (docs/plan.md), so 1.5x per seed
+covariance puts its 5-95 % range at about 0.65-1.6x its median (docs/plan.md), so 1.5x per seed
 is near the edge of chance; the geometric mean over seeds and presses must be within 1.25x."""
 
 from __future__ import annotations
