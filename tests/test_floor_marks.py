@@ -141,6 +141,44 @@ def frame_error(res: Result, truth: Truth) -> np.ndarray:
     return 1000 * x
 
 
+def heldout_localisation(tmp: Path, seed: int, result: Path, n_calib: int = 120, n_more: int = 40,
+                         preset: str = "ceiling4") -> tuple[np.ndarray, np.ndarray]:
+    """(horizontal errors mm, sigma_mm) of the single-camera LEDs (averaged blinks, ``pixart
+    filter``) of ``n_more`` held-out flat presses at 0.45 m localised by ``pixart localize --calib
+    result`` (points.json, no alignment of any kind), against the simulator's truth: the same seed with more presses gives the same
+    cameras and the calibration night's presses first, then new ones."""
+    from pixart_cli.localize.sigma import add_sigmas
+    from pixart_cli.models.points import LocalizedPoint, Points
+
+    out = tmp / "heldout"
+    run_cli(["simulate", "--preset", preset, "--out", out, "--presses", str(n_calib + n_more),
+             "--tilted-fraction", "0", "--seed", str(seed)])
+    run_cli(["capture", "--rig", out / "rig.json", "--from-log", out / "capture.log", "-o", out / "raw.json"])
+    run_cli(["filter", "--rig", out / "rig.json", out / "raw.json", "--mount", "floor", "-o", out / "blinks.json"])
+    run_cli(["localize", out / "blinks.json", "--calib", result, "--height-m", "0.45", "-o", out / "points.json"])
+    truth = io.read_model(out / "truth.json", Truth)
+    board = np.asarray(io.read_model(out / "rig.json", Rig).board.points_m)
+    starts = np.array([p.t_press_s for p in truth.presses])
+    err, sig = [], []
+    pts = io.read_model(out / "points.json", Points).points
+    # an LED seen by several cameras also has each camera's plane hit (plane_xyz_m): the same
+    # single-camera localisation, given its sigma_mm as localize gives a lone camera's
+    single = [LocalizedPoint(t_s=p.t_s, xyz_m=xyz, cameras=[cam], method="plane")
+              for p in pts for cam, xyz in (p.plane_xyz_m or {}).items()]
+    add_sigmas(single, io.read_model(result, Result), 0.45)
+    for p in [q for q in pts if q.method == "plane"] + single:
+        k = int(np.searchsorted(starts, p.t_s, side="right")) - 1
+        if p.method != "plane" or k < n_calib or p.sigma_mm is None or truth.presses[k].moving_start:
+            continue
+        T = np.asarray(truth.presses[k].T_ref_board)
+        leds = board @ T[:3, :3].T + T[:3, 3]
+        d = 1000 * np.linalg.norm(leds[:, :2] - np.asarray(p.xyz_m[:2]), axis=1)
+        if d.min() < 50.0:   # the LED of that press (they are 120 mm apart); a glitch otherwise
+            err.append(float(d.min()))
+            sig.append(p.sigma_mm)
+    return np.asarray(err), np.asarray(sig)
+
+
 def floor_frame_error(res: Result, truth: Truth, h: float) -> tuple[np.ndarray, np.ndarray]:
     """(x mm, y mm, yaw mrad) of the best x, y, yaw fit of the localised floor at height h onto the
     truth (about the seen floor's centre; the motion the floor evaluation aligns away), and its
@@ -341,7 +379,8 @@ def test_marked_frame_matches_the_truth_within_its_sigma(tmp_path: Path) -> None
     focal / height trade-off, which the prediction underrates by up to 1.7x at other heights,
     docs/plan.md); localisation errors without alignment are honest against result.json's sigma
     (RMS error/sigma within 0.5-1.6 per night at the board height: one night is one correlated
-    draw of the frame)."""
+    draw of the frame); so are the held-out LEDs that ``pixart localize`` places with that
+    calibration against their ``sigma_mm`` (40 more flat presses, pooled RMS within 0.5-1.6)."""
     figs = [night_figures(tmp_path / f"s{s}", s) for s in (3, 12)]
     zf, zc = [], []
     for f in figs:
@@ -361,6 +400,16 @@ def test_marked_frame_matches_the_truth_within_its_sigma(tmp_path: Path) -> None
         assert 0.5 <= rms <= 1.6
     assert np.all(np.abs(np.concatenate(zf)) < 3.0)
     assert np.all(np.abs(np.concatenate(zc)) < 4.0)
+    # held-out LEDs through pixart filter + localize, sigma_mm from points.json, no alignment
+    ratios = []
+    for f in figs:
+        tmp = tmp_path / f"s{f['seed']}"
+        e, s = heldout_localisation(tmp, f["seed"], tmp / "marked_result.json")
+        assert len(e) > 200
+        ratios.append(e / s)
+        print(f"seed {f['seed']}: held-out LEDs, error p50 / p95 {np.median(e):.2f} / {np.percentile(e, 95):.2f} mm,"
+              f" sigma_mm p50 {np.median(s):.2f}, RMS error/sigma {np.sqrt(np.mean((e / s) ** 2)):.2f}")
+    assert 0.5 <= float(np.sqrt(np.mean(np.concatenate(ratios) ** 2))) <= 1.6
 
 
 # --- the table of docs/plan.md ----------------------------------------------------------------
@@ -387,6 +436,9 @@ def main(argv: list[str]) -> int:
                 for h in HEIGHTS:
                     print(f"| {seed} | {name} | {h:.2f} m | {_fmt(r['heights'][h]['err'], r['heights'][h]['sig'])} |",
                           flush=True)
+            e, s = heldout_localisation(Path(tmp) / f"s{seed}", seed, Path(tmp) / f"s{seed}" / "marked_result.json")
+            print(f"seed {seed} marked, held-out LEDs localised (pixart localize, sigma_mm): {len(e)} | "
+                  f"{_fmt(e, s)}", flush=True)
     return 0
 
 
