@@ -127,8 +127,8 @@ def export_names(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[str
     out = {}
     for fmt in [*FORMATS, "all"]:
         d = tmp_path_factory.mktemp(f"names-{fmt}") / "ex"
-        fmts = list(FORMATS) if fmt == "all" else [fmt]
-        export.run_formats(result, fmts, d, result_path=SAMPLES / "out" / "result.json")
+        for one in (FORMATS if fmt == "all" else [fmt]):
+            export.run(result, one, d / one if fmt == "all" else d, result_path=SAMPLES / "out" / "result.json")
         out[f"export-{fmt}"] = sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.is_file())
     return out
 
@@ -597,7 +597,7 @@ def test_nightly_file_size_limit_names_the_real_failure(night: Path, tmp_path: P
 def test_nightly_disk_filled_mid_run_names_the_real_failure(night: Path, tmp_path: Path) -> None:
     """The disk fills up right after the capture: the run's first failed write is the reason, the
     unpublishable run is removed (no .partial, the history names no folder), current untouched."""
-    with full_tmpfs(tmp_path / "disk", "24m") as filler:
+    with full_tmpfs(tmp_path / "disk", "64m") as filler:
         d = _store(night, tmp_path, into=filler.parent / "cal")
         before = snapshot(d / "cal")
         proc = subprocess.Popen(_nightly(d), stderr=subprocess.PIPE, text=True,
