@@ -291,6 +291,15 @@ def check_writable(path: str | os.PathLike[str]) -> None:
 GZIP_MAGIC = source.GZIP_MAGIC
 
 
+def is_gzip(path: str | os.PathLike[str]) -> bool:
+    """Whether an input starts with the gzip magic, sniffed through its one handle: the bytes of a
+    pipe or ``<(...)`` are kept for the next :func:`open_binary` / :func:`open_text` /
+    :func:`open_input` of the same path (which then reads it whole, decompressed). Do not reopen
+    such a path with ``open()`` or by its name in a library: the sniffed bytes would be lost."""
+    with source.open_source(path) as src:
+        return src.gzip
+
+
 def open_input(path: str | os.PathLike[str]) -> source.Source:
     """Open an input once, from one handle (:class:`pixart_cli.formats.source.Source`): ``.stream``
     (decompressed binary), ``.gzip``, ``.lines()`` (capped line length; binary refused at the first

@@ -524,3 +524,18 @@ def test_caps_refuse_before_reading_whole(tmp_path: Path) -> None:
     p.write_bytes(b'{"a": "\x00"}')
     with open_source(p) as src, pytest.raises(InvalidInput, match="byte 0x00 at offset 7"):
         src.read_all(json_text=True)
+
+
+def test_a_gzip_sniff_of_a_pipe_keeps_its_bytes_for_the_reader(tmp_path: Path) -> None:
+    """``io.is_gzip`` then ``io.open_text`` of one FIFO (what a log reader does: sniff, then read
+    through python-can with a stream) reads every line."""
+    from pixart_cli import io
+
+    text = "".join(f"line {i}\n" for i in range(100_000))
+    fifo = tmp_path / "log.asc"
+    os.mkfifo(fifo)
+    t = _writer(fifo, [text.encode()])
+    assert not io.is_gzip(fifo)
+    with io.open_text(fifo) as fh:
+        assert fh.read() == text
+    t.join(10)
