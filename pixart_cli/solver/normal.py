@@ -210,8 +210,10 @@ def _pair_products(YT: np.ndarray, W: np.ndarray, WT: np.ndarray, vw: SeqViews, 
         own[i] = YT[o:k].reshape(-1, G).T @ WT[o:k].reshape(-1, G)
     own *= 0.5
     cross = np.matmul(W[vw.pb], YT[vw.pa])                                       # (P, G, G)
-    vals = np.concatenate([own.ravel(), cross.ravel()])
-    Q = np.bincount(vw.scatter, vals, minlength=n1 * n1).reshape(n1, n1)[:F, :F]
+    n_own = own.size
+    Q = (np.bincount(vw.scatter[:n_own], own.ravel(), minlength=n1 * n1)
+         + np.bincount(vw.scatter[n_own:], cross.ravel(), minlength=n1 * n1)
+         ).reshape(n1, n1)[:F, :F]
     out: np.ndarray = Q + Q.T
     return out
 
