@@ -146,8 +146,9 @@ def true_p95(res: Result, truth: list) -> float:
     return worst
 
 
-def random_floor(rig: Rig, truth: list, n: int, rng: np.random.Generator, h: float = 0.45
-                 ) -> list[tuple[str, np.ndarray]]:
+def random_floor(rig: Rig, truth: list, n: int, rng: np.random.Generator, h: float = 0.45,
+                 min_cams: int = 1) -> list[tuple[str, np.ndarray]]:
+    """n random flat presses at height h, each fully seen by at least ``min_cams`` cameras."""
     cams = [ls.LocCamera(t.name, t.model, t.values, t.T_ref_cam, rig.image.width, rig.image.height) for t in truth]
     board = np.asarray(rig.board.points_m)
     xy = np.array([t.T_ref_cam[:2, 3] for t in truth])
@@ -155,7 +156,7 @@ def random_floor(rig: Rig, truth: list, n: int, rng: np.random.Generator, h: flo
     out: list[tuple[str, np.ndarray]] = []
     while len(out) < n:
         T = info.board_pose(np.r_[rng.uniform(lo, hi), h], rng.uniform(-np.pi, np.pi), np.zeros(2), board.mean(0))
-        if any(info.visible(c, T[None], board)[0] for c in cams):
+        if sum(bool(info.visible(c, T[None], board)[0]) for c in cams) >= min_cams:
             out.append(("floor", T))
     return out
 
@@ -198,7 +199,8 @@ def mixed(rig: Rig, truth: list, n: int, free_share: float, free_heights: list[f
 
 
 def base_presses(rig: Rig) -> int:
-    """Baseline flat presses: BASE on the 4-camera ring, 8 per camera on larger rigs."""
+    """Baseline flat presses: BASE on the 4-camera ring, 8 per camera on larger rigs (plus half as
+    many again seen by two cameras or more, so the grid's baseline is one connected calibration)."""
     return BASE if len(rig.cameras) <= 4 else 8 * len(rig.cameras)
 
 
@@ -211,6 +213,8 @@ def plan_lab(seed: int, n: int, preset: str = "ceiling4"
     rig, truth = lab(seed, preset)
     rng = np.random.default_rng(seed + 100)
     base = random_floor(rig, truth, base_presses(rig), rng)
+    if len(rig.cameras) > 4:   # a grid's baseline needs overlaps to be one connected calibration
+        base += random_floor(rig, truth, base_presses(rig) // 2, rng, min_cams=2)
     res0 = solve_sets(rig, observe(rig, truth, base, np.random.default_rng(seed + 200)), base)
     tracemalloc.start()
     t0 = time.perf_counter()
@@ -249,7 +253,9 @@ def main() -> None:
     for seed in seeds:
         rig, truth, base, res0, pl, planned, st = plan_lab(seed, max(ks), preset)
         rng = np.random.default_rng(seed + 100)
-        random_floor(rig, truth, len(base), rng)   # the baseline's draws again, so rng continues as before
+        random_floor(rig, truth, base_presses(rig), rng)   # the baseline's draws again, so rng continues as before
+        if len(rig.cameras) > 4:
+            random_floor(rig, truth, base_presses(rig) // 2, rng, min_cams=2)
         p0 = true_p95(res0, truth)
         share = sum(p.mount == "free" for p in pl.presses) / len(pl.presses)
         fh = sorted({p.height_m for p in pl.presses if p.mount == "free"}) or [0.45]
