@@ -73,6 +73,9 @@ class _Source(_stdio.RawIOBase):
     def __init__(self, fh: Any, key: str, ident: tuple[int, ...] | None, owned: bool) -> None:
         super().__init__()
         self._fh = fh
+        # one read of what is there (a pipe streams): a buffered handle's readinto would wait
+        # for the whole buffer (stdin is one); a raw file's readinto is one read already
+        self._read_into = getattr(fh, "readinto1", None) or fh.readinto
         self.key = key
         self.ident = ident
         self.owned = owned                        # close the handle at the end (not stdin)
@@ -108,7 +111,7 @@ class _Source(_stdio.RawIOBase):
     def _fh_read(self, view: Any) -> int:
         if self.eof:
             return 0
-        n = self._fh.readinto(view)
+        n = self._read_into(view)
         if n is None:       # a non-blocking handle with nothing ready: not the end
             return None     # type: ignore[return-value]
         if n == 0:
