@@ -28,6 +28,12 @@ def lab():  # type: ignore[no-untyped-def]
     return rig, truth, poses, sets
 
 
+@pytest.fixture(scope="module")
+def solved(lab):  # type: ignore[no-untyped-def]
+    rig, _, poses, sets = lab
+    return bp.solve_sets(rig, sets, poses)
+
+
 def test_board_poses_of_the_presses_made(lab) -> None:  # type: ignore[no-untyped-def]
     rig, _, poses, sets = lab
     st = stage.prepare(rig, None, HEIGHTS)
@@ -42,22 +48,21 @@ def test_board_poses_of_the_presses_made(lab) -> None:  # type: ignore[no-untype
     assert seen.sum() == len(sets.observations)
 
 
-def test_plan_before_any_solve_predicts_what_the_solve_predicts(lab) -> None:  # type: ignore[no-untyped-def]
+def test_plan_before_any_solve_predicts_what_the_solve_predicts(lab, solved) -> None:  # type: ignore[no-untyped-def]
     rig, _, poses, sets = lab
     prior_only = stage.prepare(rig, None, HEIGHTS)
     st = stage.prepare(rig, None, HEIGHTS, sets=sets)
     assert st.start == f"rig priors + {len(poses)} presses of the sets"
     mine = stage.target(st.rows, st.C0)[1]
     assert stage.target(prior_only.rows, prior_only.C0)[0] > 10 * max(mine)
-    res = bp.solve_sets(rig, sets, poses)
-    cams, C, _ = prior.from_calib(res)
+    cams, C, _ = prior.from_calib(solved)
     free = np.diag(C) > 0
     theirs = stage.target(stage.objective_rows(cams, HEIGHTS, free), C[np.ix_(free, free)])[1]
     for a, b in zip(mine, theirs, strict=True):
         assert 1 / 1.5 < a / b < 1.5, (mine, theirs)
 
 
-def test_sets_cli(tmp_path: Path, pixart, lab) -> None:  # type: ignore[no-untyped-def]
+def test_sets_cli(tmp_path: Path, pixart, lab, solved) -> None:  # type: ignore[no-untyped-def]
     rig, _, poses, sets = lab
     io.write_model(tmp_path / "rig.json", rig)
     io.write_model(tmp_path / "sets.json", sets)
@@ -66,6 +71,14 @@ def test_sets_cli(tmp_path: Path, pixart, lab) -> None:  # type: ignore[no-untyp
     got = json.loads((tmp_path / "plan.json").read_text())
     assert got["extra"]["start"].endswith(f"{len(poses)} presses of the sets")
     assert got["extra"]["presses_made"] == len(poses)
+    # with the calibration the sets only mark what was made: the prediction is the calibration's
+    io.write_model(tmp_path / "result.json", solved)
+    base = ["plan", "--rig", str(tmp_path / "rig.json"), "--calib", str(tmp_path / "result.json"), "-n", "1"]
+    pixart(base + ["-o", str(tmp_path / "a.json")])
+    pixart(base + ["--sets", str(tmp_path / "sets.json"), "-o", str(tmp_path / "b.json")])
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("a.json", "b.json"))
+    assert a["predicted"] == b["predicted"] and b["extra"]["presses_made"] == len(poses)
+    assert b["extra"]["start"] == "calibration"
     (tmp_path / "bad.json").write_text("{}")
     out = pixart(["plan", "--rig", str(tmp_path / "rig.json"), "--sets", str(tmp_path / "bad.json"),
                   "-o", str(tmp_path / "p2.json")], expect=3)
