@@ -54,7 +54,7 @@ def _key(path: str | os.PathLike[str]) -> str:
 
 @dataclass
 class _Digest:
-    ident: tuple[int, ...] | None   # regular file: (dev, ino, size, mtime_ns) when it was read
+    ident: tuple[int, ...] | None   # the node read (:func:`_ident`); None: stdin
     hexdigest: str
 
 
@@ -62,15 +62,20 @@ _DIGESTS: dict[str, _Digest] = {}
 _PARKED: dict[str, _Source] = {}
 
 
-def _ident(st: os.stat_result) -> tuple[int, ...] | None:
-    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
+def _ident(st: os.stat_result) -> tuple[int, ...]:
+    """Which node (and, for a regular file, which content) was read: (dev, ino, size, mtime_ns) of a
+    regular file, (dev, ino) of a pipe (a FIFO made again, or another ``<(...)``, is another)."""
+    if stat.S_ISREG(st.st_mode):
+        return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    return (st.st_dev, st.st_ino)
 
 
 class _Source(_stdio.RawIOBase):
     """The raw bytes of one input as stored: hashed as they are read; the first bytes of a pipe
     kept (the tape) so that the input can be parked and read again from byte 0."""
 
-    def __init__(self, fh: Any, key: str, ident: tuple[int, ...] | None, owned: bool) -> None:
+    def __init__(self, fh: Any, key: str, ident: tuple[int, ...] | None, owned: bool,
+                 regular: bool = False) -> None:
         super().__init__()
         self._fh = fh
         # one read of what is there (a pipe streams): a buffered handle's readinto would wait
@@ -82,7 +87,7 @@ class _Source(_stdio.RawIOBase):
         self._hash = hashlib.sha256()
         self.eof = False
         self.nbytes = 0
-        self._tape: bytearray | None = bytearray() if ident is None else None
+        self._tape: bytearray | None = None if regular else bytearray()
         self._replay = memoryview(b"")
         self._pending = bytearray()
 
@@ -181,7 +186,7 @@ def _open_raw(path: str | os.PathLike[str]) -> _Source:
         raise InvalidInput(f"{name}: is a directory, expected a file") from None
     except OSError as exc:
         raise InvalidInput(f"{name}: cannot read: {exc.strerror or exc}") from None
-    return _Source(fh, key, _ident(st), owned=True)
+    return _Source(fh, key, _ident(st), owned=True, regular=stat.S_ISREG(st.st_mode))
 
 
 def not_json_text_at(data: bytes | bytearray | memoryview) -> int | None:
