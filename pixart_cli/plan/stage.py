@@ -201,11 +201,16 @@ def run(rig: Rig, calib: Result | None = None, *, heights_m: list[float] | None 
 
 
 def table_lines(plan: Plan) -> list[str]:
-    """The plan as a terminal table."""
-    lines = ["  #  mount     x m    y m   yaw deg  height m  tilt deg      after mm  gain  cameras"]
+    """The plan as a terminal table (with the target's column when it is not the localisation p95)."""
+    t = plan.target
+    other = t.kind != "localisation_p95_mm"
+    name = f"{'focal ' + (t.camera or '') if t.kind == 'focal_sigma' else 'worst height'} {t.units}"
+    lines = ["  #  mount     x m    y m   yaw deg  height m  tilt deg      after mm"
+             + (f" {name:>16s}" if other else "") + "  gain  cameras"]
     for p in plan.presses:
         tilt = f"{np.degrees(p.tilt_rad[0]):+.0f},{np.degrees(p.tilt_rad[1]):+.0f}"
+        col = f" {p.target_after or 0:16.3f}" if other else ""
         lines.append(f"{p.index:3d}  {p.mount:5s} {p.x_m:7.2f} {p.y_m:6.2f} {np.degrees(p.yaw_rad):8.0f}"
-                     f" {p.height_m:9.2f} {tilt:>9s} {p.after_mm or 0:13.3f} {p.gain:5.2f}  "
+                     f" {p.height_m:9.2f} {tilt:>9s} {p.after_mm or 0:13.3f}{col} {p.gain:5.2f}  "
                      f"{','.join(p.cameras)}")
     return lines
