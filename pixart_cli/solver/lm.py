@@ -8,6 +8,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -185,13 +186,27 @@ def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     """Solve ``problem`` in place (its values/T are set to the solution) and return a Solution.
 
     BLAS runs single-threaded inside (threadpoolctl, when installed): the matrices are small and
-    multi-threaded BLAS on a loaded machine is many times slower than one thread."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:   # pragma: no cover - optional
+    multi-threaded BLAS on a loaded machine is many times slower than one thread. The controller
+    that finds the BLAS libraries is made once (finding them costs ~0.3 ms per call)."""
+    ctl = _blas_controller()
+    if ctl is None:   # pragma: no cover - optional
         return _solve(problem, options)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with ctl.limit(limits=1, user_api="blas"):
         return _solve(problem, options)
+
+
+_CONTROLLER: list[Any] = []
+
+
+def _blas_controller() -> Any:
+    """threadpoolctl's controller of the loaded BLAS libraries (None without threadpoolctl)."""
+    if not _CONTROLLER:
+        try:
+            from threadpoolctl import ThreadpoolController
+            _CONTROLLER.append(ThreadpoolController())
+        except ImportError:   # pragma: no cover - optional
+            _CONTROLLER.append(None)
+    return _CONTROLLER[0]
 
 
 def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:

@@ -279,8 +279,8 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             seq.append(SeqNormal(np.zeros((K, dof, dof)), np.zeros((K, dof))))
         else:
             seq.append(None)
-    Wv: list[np.ndarray | None] = [
-        None if vw is None else np.zeros((len(vw.frame), vw.G, layout.seq_dof[s]))
+    WvT: list[np.ndarray | None] = [    # the couplings transposed per view, (V, d, G)
+        None if vw is None else np.zeros((len(vw.frame), layout.seq_dof[s], vw.G))
         for s, vw in enumerate(layout.views)]
     for gi, g in enumerate(layout.groups):
         e = groups[gi] if groups is not None else _stack(layout, g, evals)
@@ -306,19 +306,20 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             continue
         d = e.Js.shape[2]
         N = len(ww)
-        JsT = e.Js.transpose(0, 2, 1)                                  # (N, d, 2)
-        hbb = ((JsT * ww[:, None, None]) @ e.Js).reshape(N, d * d)
+        JswT = np.ascontiguousarray((e.Js * ww[:, None, None]).transpose(0, 2, 1))   # (N, d, 2)
+        hbb = (JswT @ e.Js).reshape(N, d * d)          # contiguous operands: numpy's fast path
         sq.Hbb += (g.to_frame @ hbb).reshape(-1, d, d)
         sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
-        wv = Wv[g.seq]
-        if wv is not None and g.to_view is not None and G:
-            hgb = (Jgw.transpose(0, 2, 1) @ e.Js).reshape(N, G * d)
-            wv[:, :G] += (g.to_view @ hgb).reshape(-1, G, d)
+        wvt = WvT[g.seq]
+        if wvt is not None and g.to_view is not None and G:
+            hbg = (JswT @ e.Jg).reshape(N, d * G)                      # (Js^T W Jg) per point
+            wvt[:, :, :G] += (g.to_view @ hbg).reshape(-1, d, G)
     Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
     gg = ggp[:F].copy()
     if prior.J is not None and len(prior.r):
         Hgg += prior.J.T @ prior.J
         gg += prior.J.T @ prior.r
+    Wv = [None if t is None else np.ascontiguousarray(t.transpose(0, 2, 1)) for t in WvT]
     W: list[np.ndarray | None] = []
     for b, bi in enumerate(layout.blocks):
         s = layout.problem.blocks[b].seq
@@ -328,7 +329,9 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             continue
         o = vw.offset[b]
         W.append(wv[o:o + len(bi.kidx), :len(bi.gcols)])
-    return NormalEquations(layout, Hgg, gg, seq, W, Wv)
+    ne = NormalEquations(layout, Hgg, gg, seq, W, Wv)
+    ne.__dict__["_wvt"] = dict(enumerate(WvT))
+    return ne
 
 
 def _stack(layout: Layout, g: BlockGroup, evals: list[BlockEval]) -> BlockEval:
