@@ -277,7 +277,9 @@ def main() -> None:
         print(f"seed {seed}: {preset}, baseline {len(base)} flat presses; plan -n {max(ks)} in {st['time_s']:.1f} s, "
               f"peak {st['peak_mb']:.0f} MB traced; {100 * share:.0f} % hand-held, floor at "
               f"{', '.join(f'{h:g} m x{flh.count(h)}' for h in sorted(set(flh)))}; measured / predicted "
-              f"p95 after k planned presses {ratio}; {time.perf_counter() - t0:.0f} s", flush=True)
+              f"p95 after k planned presses {ratio}; after {max(ks)}: measured {rows['plan'][max(ks)][-1]:.2f} mm, "
+              f"one calibration's p95 predicted within {pl.extra['after_error_p95_band_mm']} mm (5/50/95 %); "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
     print(f"p95 single-camera localisation error, worst of {HEIGHTS} m, mean over seeds {seeds} "
           f"({preset}, baseline random floor presses at 0.45 m):")
     print("  added   plan (predicted)   random    grid")

@@ -100,3 +100,21 @@ def test_target_cli(tmp_path: Path, pixart, rig: Rig) -> None:  # type: ignore[n
                   "-o", str(tmp_path / "p2.json")], expect=3)
     assert "--target focal_sigma:nope" in bad.output and "Traceback" not in bad.output
     assert not (tmp_path / "p2.json").exists()
+
+
+def test_error_band_of_one_calibration(rig: Rig) -> None:
+    """The 5/50/95 % band of one calibration's measured p95 error, against a direct Monte Carlo
+    (Cholesky draws, another seed, per-height p95 of the error sizes, worst height)."""
+    plan, st = stage.run(rig, None, heights_m=[0.15, 0.9], n=3)
+    lo, mid, hi = plan.extra["after_error_p95_band_mm"]
+    assert lo < plan.predicted.after_mm < hi
+    L = np.linalg.cholesky(st.C + 1e-12 * np.eye(len(st.C)) * np.max(np.diag(st.C)))
+    rng = np.random.default_rng(7)
+    worst = []
+    for _ in range(400):
+        th = L @ rng.standard_normal(len(st.C))
+        worst.append(max(float(np.percentile(1000 * np.linalg.norm(A @ th, axis=1), 95)) for _, A in st.rows))
+    # 200 draws against 400: the median of a p95 scatters ~5 % between such ensembles
+    assert mid == pytest.approx(float(np.median(worst)), rel=0.12)
+    assert lo == pytest.approx(float(np.percentile(worst, 5)), rel=0.2)
+    assert hi == pytest.approx(float(np.percentile(worst, 95)), rel=0.2)

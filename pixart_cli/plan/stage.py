@@ -106,7 +106,7 @@ def prepare(rig: Rig, calib: Result | None, heights_m: list[float] | None = None
     board = np.asarray(rig.board.points_m, dtype=float)
     free_h = sorted({round(h, 3) for h in fh} | {0.9})
     cand = info.candidates(cams, board, fh, free_h)
-    cand = cand.take(info.seen_by(cams, cand, board).any(axis=1))   # only what some camera sees
+    cand = cand.take(np.asarray(info.seen_by(cams, cand, board).any(axis=1)))   # only what some camera sees
     rows = objective_rows(cams, hs, free)
     if goal.camera is not None and goal.camera not in [c.name for c in cams]:
         raise InvalidInput(f"--target {goal.spec}: the calibration has no camera {goal.camera}")
@@ -191,11 +191,14 @@ def run(rig: Rig, calib: Result | None = None, *, heights_m: list[float] | None 
                 presses=presses,
                 extra={"before_per_height_mm": [round(v, 4) for v in before_h],
                        "after_per_height_mm": [round(v, 4) for v in after_h],
+                       "after_error_p95_band_mm": targets.error_band(state.rows, state.C),
                        "candidates": int(len(state.cand.T)), "noise_px": state.noise_px,
                        "start": state.start,
                        "presses_made": int(len(state.made.T)) if state.made is not None else 0,
                        "definition": "before_mm/after_mm: p95 over the seen floor of the single-camera "
                        "localisation sigma (calibration part, floor frame), worst of the heights; "
+                       "after_error_p95_band_mm: 5/50/95 % of the measured p95 error one calibration "
+                       "following the plan would show (errors drawn from the predicted covariance); "
                        f"target_*: {targets.KINDS[g.kind]} (docs/plan.md)"})
     return plan, state
 

@@ -56,6 +56,23 @@ def target(rows: list[tuple[np.ndarray, np.ndarray]], C: np.ndarray) -> tuple[fl
 
 
 
+def error_band(rows: list[tuple[np.ndarray, np.ndarray]], C: np.ndarray, draws: int = 200,
+               seed: int = 0) -> list[float]:
+    """5 / 50 / 95 % points (mm) of what one calibration's measured p95 would be: errors drawn from
+    ``C`` (one draw is one calibration, its errors correlated over the whole floor), the p95 of
+    their size over each height's rows, the worst height per draw."""
+    w, V = np.linalg.eigh(0.5 * (C + C.T))
+    L = V * np.sqrt(np.clip(w, 0, None))
+    Z = L @ np.random.default_rng(seed).standard_normal((len(C), draws))
+    worst = np.zeros(draws)
+    for _, A in rows:
+        if not len(A):
+            continue
+        E = (A.reshape(-1, A.shape[-1]) @ Z).reshape(len(A), 2, draws)
+        worst = np.maximum(worst, np.percentile(1000.0 * np.linalg.norm(E, axis=1), 95, axis=0))
+    return [round(float(v), 4) for v in np.percentile(worst, [5, 50, 95])]
+
+
 @dataclass
 class Target:
     """A target: ``kind`` (plan.json), ``camera`` (focal_sigma), ``units``, and its figure and
