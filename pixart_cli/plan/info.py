@@ -21,6 +21,7 @@ from pixart_cli import geometry
 from pixart_cli.solver import locsigma as ls
 
 CUTOFF_DEG = 26.0   # seen within this of the LED axis: the simulator cuts at 30 deg, 4 deg kept in hand
+FLOOR_DOF = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 1.0])   # a flat press's own pose: x, y, yaw free
 MARGIN_PX = 20.0    # and this far inside the image, so a press near an edge of visibility is not planned on luck
 
 
@@ -181,7 +182,6 @@ def factors(cams: list[ls.LocCamera], board: np.ndarray, cand: Candidates, noise
     U = np.zeros((M, r, k))
     cols = np.zeros((M, k), dtype=np.int64)
     slot = np.cumsum(seen, axis=1) - 1               # a camera's place among the seen ones
-    sel = np.zeros(6, dtype=bool)
     for a in range(0, M, chunk):
         b = min(M, a + chunk)
         T = cand.T[a:b]
@@ -205,8 +205,7 @@ def factors(cams: list[ls.LocCamera], board: np.ndarray, cand: Candidates, noise
                 cols[a + g, w * j:w * j + c.n] = np.where(free[jcols], fidx[jcols], 0)
                 colfree[g, w * j:w * j + c.n] = free[jcols]
         floor = cand.mount[a:b] == "floor"
-        sel[:] = [True, True, False, False, False, True]
-        Jb[floor] = Jb[floor] * sel[None, None, :]
+        Jb[floor] = Jb[floor] * FLOOR_DOF[None, None, :]
         # U = (I - Jb Jb^+) Jth / s: the press's own board pose marginalised
         G = np.einsum("mrk,mrl->mkl", Jb, Jb) + 1e-12 * np.eye(6)[None]
         coef = np.linalg.solve(G, np.einsum("mrk,mrn->mkn", Jb, Jth))
