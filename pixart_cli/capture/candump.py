@@ -272,10 +272,13 @@ def iter_blocks(fh: IO[bytes], block_bytes: int = BLOCK_BYTES) -> Iterator[tuple
 
     Reads with ``readinto1`` (pipes stream: whatever is available, at most a block) into one
     buffer reused for every block, so the log's bytes are copied once and no fresh memory is
-    touched per block; the incomplete last line of a block moves to the buffer's front."""
+    touched per block; the incomplete last line of a block moves to the buffer's front. A NUL
+    byte in the first ``block_bytes`` of the input (a sparse or binary file, ``/dev/zero`` piped
+    in) is refused there (ValueError), before the buffer grows looking for a line break."""
     buf = bytearray(block_bytes)
     keep = 0  # bytes of an incomplete line at the buffer's front
     lineno = 1
+    seen = 0  # bytes read so far (the first block's are checked for NUL)
     reader = getattr(fh, "readinto1", None) or fh.readinto  # type: ignore[attr-defined]
     while True:
         if keep == len(buf):  # a line longer than the buffer
@@ -287,6 +290,11 @@ def iter_blocks(fh: IO[bytes], block_bytes: int = BLOCK_BYTES) -> Iterator[tuple
         if not got:
             break
         end = keep + got
+        if seen < block_bytes:
+            at = buf.find(b"\0", keep, min(end, keep + block_bytes - seen))
+            if at >= 0:
+                raise ValueError(f"byte 0x00 at offset {seen + at - keep} (binary data, not a text log)")
+        seen += got
         cut = buf.rfind(b"\n", 0, end)
         if cut < 0:
             keep = end

@@ -8,8 +8,12 @@ vectorised parser of :mod:`pixart_cli.capture.candump`; every other format pytho
 
 from __future__ import annotations
 
-import gzip
+import contextlib
 import logging
+import os
+import shutil
+import stat
+import tempfile
 from collections import deque
 from collections.abc import Generator, Iterator, Sequence
 from pathlib import Path
@@ -18,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from pixart_cli import io
+from pixart_cli.capture.blfwalk import BlfWalk, walk_stream
 from pixart_cli.capture.candump import iter_blocks, looks_like_candump
 from pixart_cli.capture.sink import Block, Event
 from pixart_cli.errors import InvalidInput, UnsupportedInput
@@ -28,6 +33,8 @@ FAST_FORMATS = ("candump",)
 """Formats read by our own parser."""
 
 MESSAGES_PER_BLOCK = 50_000
+SNIFF_BYTES = 4096
+"""Bytes of a log's first line looked at to recognise candump -L in a file without a known suffix."""
 
 BlockIter = Generator[tuple[Block, list[Event], int], None, None]
 
@@ -45,16 +52,6 @@ def python_can_formats() -> dict[str, Any]:
 def format_names() -> list[str]:
     """Every value ``--format`` accepts."""
     return sorted({*FAST_FORMATS, *python_can_formats()})
-
-
-def _is_gzip(path: str) -> bool:
-    if path == io.STDIO:
-        return False
-    try:
-        with open(path, "rb") as fh:
-            return fh.read(2) == b"\x1f\x8b"
-    except OSError:
-        return False
 
 
 def detect_format(path: str, fmt: str | None) -> str:
@@ -84,11 +81,9 @@ def detect_format(path: str, fmt: str | None) -> str:
 
 def _sniff_candump(path: str) -> bool:
     try:
-        with io.open_binary(path) as fh:
-            for line in fh:
-                if line.strip():
-                    return looks_like_candump(line)
-                break
+        with io.open_binary(path) as fh:   # the first line only, and not much of it
+            line = fh.readline(SNIFF_BYTES)
+            return bool(line.strip()) and looks_like_candump(line)
     except (OSError, EOFError, InvalidInput):
         return False
     return False
@@ -153,7 +148,7 @@ class _LineFeed:
             self.head = None
 
     def close(self) -> None:
-        self.fh.close()
+        """The handle belongs to whoever opened it (python-can's reader calls this at its end)."""
 
 
 class _ReaderWarnings(logging.Handler):
@@ -170,8 +165,21 @@ class _ReaderWarnings(logging.Handler):
         self.events.append(Event(where, "malformed", f"python-can's {self.fmt} reader: {record.getMessage()[:80]}"))
 
 
-def _open_reader(path: str, fmt: str) -> tuple[Any, Any, _LineFeed | None]:
-    """(a function making a reader on a file, the first reader, the line feed of a text format)."""
+def _is_regular(path: str) -> bool:
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _open_reader(path: str, fmt: str, stack: contextlib.ExitStack
+                 ) -> tuple[Any, Any, _LineFeed | None, BlfWalk | None]:
+    """(a function making a reader on a file, the first reader, the line feed of a text format,
+    the BLF walk of a blf log). The log is read from one handle (:func:`pixart_cli.io.open_text` /
+    :func:`pixart_cli.io.open_binary`, entered on ``stack``), which takes its SHA-256 as it is read,
+    so a FIFO or ``<(...)`` gives what the file gives. Only sqlite (``db``), which needs a path,
+    is given the path of a regular file; a piped or gzip ``db`` (and a piped mf4, which must seek)
+    is first copied from that one handle into a temporary file."""
     from can.io.generic import TextIOMessageReader
 
     name = io.display_name(path)
@@ -184,13 +192,30 @@ def _open_reader(path: str, fmt: str) -> tuple[Any, Any, _LineFeed | None]:
 
     try:
         if text:
-            fh = (gzip.open(path, "rt", encoding="utf-8", errors="replace") if _is_gzip(path)
-                  else open(path, encoding="utf-8", errors="replace"))  # noqa: SIM115 (closed by the reader)
-            feed = _LineFeed(fh)
-            return make, make(feed), feed
-        return make, make(gzip.open(path, "rb") if _is_gzip(path) else path), None
+            feed = _LineFeed(stack.enter_context(io.open_text(path)))
+            return make, make(feed), feed, None
+        if fmt == "db":
+            if _is_regular(path) and not io.is_gzip(path):
+                return make, make(path), None, None
+            spool = stack.enter_context(tempfile.NamedTemporaryFile(prefix="pixart-log-", suffix=".db"))
+            with io.open_binary(path) as fh:
+                shutil.copyfileobj(fh, spool, 1 << 20)
+            spool.flush()
+            return make, make(spool.name), None, None
+        if fmt != "blf" and _is_regular(path) and not io.is_gzip(path):   # a reader that may seek (mf4)
+            return make, make(path), None, None
+        fh = stack.enter_context(io.open_binary(path))
+        if fmt == "blf":
+            walk = BlfWalk(fh)
+            return make, make(walk), None, walk
+        spool = stack.enter_context(tempfile.TemporaryFile(prefix="pixart-log-"))
+        shutil.copyfileobj(fh, spool, 1 << 20)
+        spool.seek(0)
+        return make, make(spool), None, None
     except (ImportError, NotImplementedError) as exc:
         raise UnsupportedInput(f"{name}: format {fmt} needs a package that is not installed: {exc}") from None
+    except InvalidInput:
+        raise
     except Exception as exc:  # python-can raises many kinds for a bad file
         raise InvalidInput(f"{name}: cannot read as a {fmt} log: {type(exc).__name__}: {exc}") from None
 
@@ -238,7 +263,12 @@ def _iter_python_can(path: str, fmt: str) -> BlockIter:
         raise UnsupportedInput(f"{name}: format {fmt} cannot be read from stdin; pass a file")
     if not Path(path).exists():
         raise InvalidInput(f"{name}: no such file")
-    make, reader, feed = _open_reader(path, fmt)
+    stack = contextlib.ExitStack()
+    try:
+        make, reader, feed, walk = _open_reader(path, fmt, stack)
+    except BaseException:
+        stack.close()
+        raise
     warnings = _ReaderWarnings(feed, fmt)
     can_log = logging.getLogger("can.io")
     can_log.addHandler(warnings)
@@ -273,6 +303,12 @@ def _iter_python_can(path: str, fmt: str) -> BlockIter:
                     batch, where, events = [], [], []
             if batch or events or warnings.events:
                 yield cut(batch, where, events)
+        # what the reader left unread is read too: the log's digest (and the BLF walk) need its end
+        if walk is not None:
+            walk.drain()
+        elif feed is not None:
+            while feed.fh.read(1 << 20):
+                pass
     except (InvalidInput, GeneratorExit):
         raise
     except Exception as exc:
@@ -281,69 +317,24 @@ def _iter_python_can(path: str, fmt: str) -> BlockIter:
     finally:
         can_log.removeHandler(warnings)
         can_log.propagate = propagate
-        if feed is not None:
-            feed.close()
-    if messages == 0 and Path(path).stat().st_size > 0:
+        stack.close()
+    read_any = (feed.lineno > 0 if feed is not None else walk.total > 0 if walk is not None
+                else _is_regular(path) and Path(path).stat().st_size > 0)
+    if messages == 0 and read_any:
         raise InvalidInput(f"{name}: python-can's {fmt} reader found no CAN message in it "
                            f"(not a {fmt} log?)")
     if fmt == "blf":
-        cut_at = blf_truncation(path)
+        cut_at = walk.verdict() if walk is not None else None
         if cut_at is not None:
             yield Block.empty(), [Event(messages + 1, "truncated", f"truncated: {cut_at}; the capture holds the "
                                                                   f"{messages} messages before the cut")], 0
 
 
 def blf_truncation(path: str) -> str | None:
-    """Why the BLF ``path`` (``.gz`` too) is truncated, or None when it is whole.
-
-    python-can's reader stops quietly at a file's end, whatever it had still to read. The walk
-    here goes over the file's objects (the top level holds log containers, each a LOBJ header
-    with its size): a last object that ends past the file's end, or a file shorter than the size
-    its header states (written when the logger closed the file), is a cut file; so is a file
-    whose header still has the size of the header alone (python-can's writer killed before
-    stop(): the messages it still buffered are missing). A size of 0 is not compared."""
-    from can.io.blf import FILE_HEADER_STRUCT, OBJ_HEADER_BASE_STRUCT
-
-    with (gzip.open(path, "rb") if _is_gzip(path) else open(path, "rb")) as fh:  # seekable
-        head = fh.read(FILE_HEADER_STRUCT.size)
-        if len(head) < FILE_HEADER_STRUCT.size:
-            return f"file header cut at byte {len(head)}"
-        fields = FILE_HEADER_STRUCT.unpack(head)
-        header_size, stated, objects = int(fields[1]), int(fields[10]), int(fields[12])
-        pos, count = header_size, 0
-        while True:
-            fh.seek(pos)
-            obj = fh.read(OBJ_HEADER_BASE_STRUCT.size)
-            if not obj:
-                break
-            if len(obj) < OBJ_HEADER_BASE_STRUCT.size:
-                return f"object {count + 1}'s header cut at byte {pos + len(obj)}"
-            signature, _, _, size, _ = OBJ_HEADER_BASE_STRUCT.unpack(obj)
-            if signature != b"LOBJ" or size < OBJ_HEADER_BASE_STRUCT.size:
-                return None   # not ours to judge: python-can's reader has read it as it could
-            fh.seek(pos + size - 1)
-            if not fh.read(1):
-                return (f"log container {count + 1} (at byte {pos}, {size} bytes) is cut short"
-                        + (f"; the file's header says {stated} bytes" if stated > header_size else ""))
-            count += 1
-            pos += size + size % 4
-        size = _stream_size(fh)
-        if stated and size < stated:
-            return f"the file ends at byte {size}, its header says {stated} bytes ({objects} objects)"
-        if 0 < stated <= header_size < size:
-            return (f"the logger did not close the file (its header still says {stated} bytes, "
-                    f"{objects} objects): the logging may have gone on past its end")
-    return None
-
-
-def _stream_size(fh: Any) -> int:
-    """Bytes in a binary stream (a gzip stream is read to its end: it cannot seek from the end)."""
-    try:
-        return int(fh.seek(0, 2))
-    except (OSError, ValueError):
-        while fh.read(1 << 20):
-            pass
-        return int(fh.tell())
+    """Why the BLF ``path`` (``.gz`` too) is truncated, or None when it is whole
+    (:mod:`pixart_cli.capture.blfwalk`; a replay walks the bytes its reader reads instead)."""
+    with io.open_binary(path) as fh:
+        return walk_stream(fh)
 
 
 def messages_to_block(msgs: list[Any], first: int, t_now: float | None = None,

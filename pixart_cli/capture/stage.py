@@ -25,6 +25,7 @@ from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
 from pixart_cli.errors import Interrupted, PixartError, RuntimeFailure
 from pixart_cli.formats.capture import CaptureWriter
+from pixart_cli.formats.source import is_regular
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
 from pixart_cli.models.rig import Rig
 
@@ -35,6 +36,9 @@ __all__ = ["replay", "StopRequest", "StopNow", "live", "id_mismatch", "make_head
 
 CHUNK_FRAMES = 65_536
 """Frames per chunk line when replaying a log."""
+
+SHA256_ROOM = len('"' + "0" * 64 + '"') - len("null")
+"""Spaces kept in a piped log's header line for its SHA-256 (a 64-digit string instead of null)."""
 
 MAX_WAIT_CHUNKS = 2
 """Chunks a replay may buffer while the log's hash (needed for the header) is still computed."""
@@ -97,8 +101,11 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     fmt = detect_format(source, fmt)
     # the log's SHA-256 (for the header) is computed in a thread while the first blocks are parsed
     # and decoded (hashlib releases the GIL, so on two cores it costs little wall time); the file is
-    # opened, header first, when the first chunk is due
+    # opened, header first, when the first chunk is due. A pipe (FIFO, <(...)) cannot be read twice:
+    # its digest is the one taken while the log is read (formats/source.py), known at its end, so
+    # the header is written with room for it and rewritten in place before the file is committed
     digest: list[str | None] = [None]
+    piped = source != io.STDIO and not is_regular(source)
 
     def hash_log() -> None:
         digest[0] = io.sha256_file(source)
@@ -108,8 +115,7 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     blocks = iter_log(source, fmt)
     try:
         first = next(blocks, None)  # an unreadable log fails here, before any file is written
-    except BaseException:
-        hasher.join()
+    except BaseException:   # the hash thread (a daemon) is not waited for: the log is refused
         raise
     start = float(first[0].t_s[0]) if first is not None and len(first[0]) else None
     tally = Tally(name=name, unit=log_unit(fmt), strict=strict)
@@ -120,8 +126,20 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
             hasher.join()
             src = {"kind": "log", "path": name, "format": fmt, "sha256": digest[0]}
             sink.writer = CaptureWriter(output, make_header(src, rig, start, argv), fsync=False,
-                                        background_sync=True, atomic=True)
+                                        background_sync=True, atomic=True,
+                                        header_room=SHA256_ROOM if piped and digest[0] is None else 0)
         return sink.writer
+
+    def fill_digest() -> None:
+        """The header of a piped log gets the digest taken while it was read (read to its end)."""
+        if not piped or digest[0] is not None or sink.writer is None:
+            return
+        digest[0] = io.sha256_file(source)
+        if digest[0] is not None:
+            src = {"kind": "log", "path": name, "format": fmt, "sha256": digest[0]}
+            if not sink.writer.rewrite_header(make_header(src, rig, start, argv)):
+                log.info("%s: the header of %s cannot be rewritten: its source.sha256 stays null",
+                         name, io.output_name(output))
 
     lines = 0
     t0 = time.monotonic()
@@ -143,6 +161,7 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
                 raise _interrupted(stop.signum, sink.frames, lines, tally.unit, name, output)
         open_writer()
         sink.flush(chunk_frames)
+        fill_digest()
         trailer = sink.trailer("end", lines=lines)
         keep = True
     except Interrupted as exc:   # a stop asked for: what was read is the capture, marked as such

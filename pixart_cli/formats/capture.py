@@ -226,14 +226,18 @@ class CaptureWriter:
     """Appends a capture file line by line. Use as a context manager or call close()."""
 
     def __init__(self, path: str | os.PathLike[str], header: CaptureHeader, fsync: bool = True,
-                 background_sync: bool = False, atomic: bool = False) -> None:
+                 background_sync: bool = False, atomic: bool = False, header_room: int = 0) -> None:
         """``fsync``: fsync every line (live captures); otherwise once, in close(). With
         ``background_sync`` (and not ``fsync``) a thread fsyncs after each chunk while the caller
         goes on, so that the disk writes overlap the work and close() waits for little.
         ``atomic`` (replays): the lines go to a temporary file beside the output, which
         ``close(commit=True)`` renames over it and ``close(commit=False)`` removes, so a failed
-        capture never replaces the previous file (outputs: :mod:`pixart_cli.formats.output`)."""
+        capture never replaces the previous file (outputs: :mod:`pixart_cli.formats.output`).
+        ``header_room``: spaces kept at the end of the header line (valid JSON whitespace), so
+        that :meth:`rewrite_header` can fill in what is known only at the end (a piped log's
+        SHA-256)."""
         self.path = str(path)
+        self._header_len = 0
         self._tmp: str | None = None
         self._final = Path(self.path)
         self._fsync = fsync
@@ -260,7 +264,9 @@ class CaptureWriter:
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
         try:
-            self._line(header.model_dump(mode="json"))
+            line = orjson.dumps(header.model_dump(mode="json"), option=orjson.OPT_SERIALIZE_NUMPY)
+            self._header_len = len(line) + max(0, header_room)
+            self._raw_line([line.ljust(self._header_len), b"\n"])
         except BaseException:
             self.close(commit=False)
             raise
@@ -329,6 +335,20 @@ class CaptureWriter:
                 self._bg_wanted.set()
         except OSError as exc:
             raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+
+    def rewrite_header(self, header: CaptureHeader) -> bool:
+        """Replace the header line in place (an ``atomic`` writer, before close): True when done;
+        False when the output cannot be rewritten (stdout, a pipe) or ``header`` does not fit in
+        the line written (its length plus ``header_room``)."""
+        line = orjson.dumps(header.model_dump(mode="json"), option=orjson.OPT_SERIALIZE_NUMPY)
+        if self._tmp is None or len(line) > self._header_len or self._fh.closed:
+            return False
+        try:
+            self._fh.flush()
+            os.pwrite(self._fh.fileno(), line.ljust(self._header_len), 0)
+        except OSError as exc:
+            raise RuntimeFailure(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        return True
 
     def write_trailer(self, trailer: CaptureTrailer) -> None:
         self._line(trailer.model_dump(mode="json"))
