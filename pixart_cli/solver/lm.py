@@ -33,6 +33,7 @@ LAMBDA_SHRINK = 0.1
 # Marquardt damping of 1e-3 there takes ~10 extra iterations to shrink away; robust losses are
 # not convex and keep the cautious ``SolveOptions.initial_damping``
 LINEAR_INITIAL_DAMPING = 1e-6
+LINE_SEARCH = True
 # a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
 # |g_i| / sqrt(H_ii 2 cost) is below this
 STALL_GTOL = 1e-4
@@ -115,8 +116,10 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
     ev = ev0 if ev0 is not None else _evaluate(layout, st, active)
     initial = ev.cost
     lam = float(options.initial_damping)
+    line_search = False
     if p.loss == "linear":
         lam = min(lam, LINEAR_INITIAL_DAMPING)
+        line_search = LINE_SEARCH
     nu = 2.0
     status, message, success = "max_iterations", "maximum number of iterations reached", False
     it = 0
@@ -140,11 +143,23 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
             status, message, success = "converged_gtol", "gradient below gtol", True
             break
         accepted = False
+        searched = False
         while not accepted:
             hg, hbs, pred = ne.solve(lam, frozen)
             new_st = layout.retract(ev.st, hg, hbs)
             new = _evaluate(layout, new_st, active)
             ok = np.isfinite(new.cost) and new.n_valid >= ev.n_valid and new.cost < ev.cost
+            if not ok and not searched and line_search:
+                # the first rejected step of an iteration: try half of it before raising the
+                # damping (a weak direction the quadratic model overshoots along leaves the step
+                # unchanged until lambda is ~1e8 larger: 7 rejections on the 16-camera lab)
+                searched = True
+                gh, dh = ne.last_step_terms
+                hg, hbs = 0.5 * hg, [None if h is None else 0.5 * h for h in hbs]
+                pred = -0.5 * gh + 0.125 * (gh + dh)
+                new_st = layout.retract(ev.st, hg, hbs)
+                new = _evaluate(layout, new_st, active)
+                ok = np.isfinite(new.cost) and new.n_valid >= ev.n_valid and new.cost < ev.cost
             if ok:
                 accepted = True
                 rho = (ev.cost - new.cost) / pred if pred > 0 else 0.0

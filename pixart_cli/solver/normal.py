@@ -139,7 +139,8 @@ class NormalEquations:
             rb -= vw.to_frame @ per_view
         dg = np.diag(self.Hgg)
         Dg = np.maximum(dg, _floor(dg))
-        pred = 0.5 * float(lam * hg @ (Dg * hg) - self.gg @ hg)
+        gh = float(self.gg @ hg)                     # g . h and lam h D h, for scaled steps
+        dh = float(lam * hg @ (Dg * hg))
         hbs: list[np.ndarray | None] = []
         for sq, Binv, rb in zip(self.seq, invs, rbs, strict=True):
             if sq is None or Binv is None or rb is None:
@@ -148,9 +149,11 @@ class NormalEquations:
             hb = np.einsum("kij,kj->ki", Binv, rb)
             db = np.einsum("kii->ki", sq.Hbb)
             Db = np.maximum(db, _floor(db))
-            pred += 0.5 * float(lam * np.sum(hb * Db * hb) - np.sum(sq.gb * hb))
+            gh += float(np.sum(sq.gb * hb))
+            dh += float(lam * np.sum(hb * Db * hb))
             hbs.append(hb)
-        return hg, hbs, pred
+        self.last_step_terms = (gh, dh)
+        return hg, hbs, 0.5 * (dh - gh)
 
     def to_dense(self) -> tuple[np.ndarray, np.ndarray]:
         """The full (F+B, F+B) matrix and (F+B,) gradient, board frames in order (for tests)."""
