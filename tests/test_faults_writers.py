@@ -320,7 +320,7 @@ MOMENTS = {"file": "data", "set": "set", "dir": "dir"}   # everything written, b
 
 
 def _kill_cases() -> list[object]:
-    cases = []
+    cases: list[object] = []
     for n, w in WRITERS.items():
         if n == "capture":
             continue
