@@ -139,6 +139,10 @@ class BlockGroup:
     run_gcols: np.ndarray | None = None            # (n_runs, G) each run's global columns (F: pad)
     to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
     to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
+    view_rows: np.ndarray | None = None            # (V_g, P) the group's views' observations
+    view_seq: np.ndarray | None = None             # (V_g,) their indices among the seq's views
+    view_to_frame: sp.csr_matrix | None = None     # (K, V_g) views into free frames
+    rest_to_frame: sp.csr_matrix | None = None     # (K, N) observations in no view, or None
     run_model: str | None = None                   # the one camera model of all runs, or None
     run_cam_cols: np.ndarray | None = None         # the free intrinsics shared by all runs (None:
     #                                                they differ between runs)
@@ -188,6 +192,35 @@ def group_indices(layout: Layout, g: BlockGroup) -> None:
     r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
     g.to_view = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(vw.frame), N))
+    _view_rows(g, vw, bidx, K)
+
+
+def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
+    """The group's views as padded rows of its observations (``view_rows`` (V_g, P), ``N`` = a
+    zero row), their indices among the sequence's views (``view_seq``), the sum of views into
+    frames (``view_to_frame`` (K, V_g)) and the observations in no view (``rest_to_frame``, None
+    when there are none), for the per-view products of :func:`normal.assemble`."""
+    assert g.to_view is not None
+    N = len(g.frame)
+    tv = g.to_view.tocsr()
+    tv.sort_indices()
+    counts = np.diff(tv.indptr)
+    gv = np.flatnonzero(counts > 0)
+    if not len(gv):
+        return
+    P = int(counts.max())
+    c = counts[gv]
+    pos = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+    rows = np.full((len(gv), P), N, dtype=np.int64)
+    rows[np.repeat(np.arange(len(gv)), c), pos] = tv.indices[np.repeat(tv.indptr[gv], c) + pos]
+    g.view_rows, g.view_seq = rows, gv
+    g.view_to_frame = sp.csr_matrix((np.ones(len(gv)), (vw.frame[gv], np.arange(len(gv)))),
+                                    shape=(K, len(gv)))
+    in_view = np.zeros(N, dtype=bool)
+    in_view[tv.indices] = True
+    rest = np.flatnonzero((bidx >= 0) & ~in_view)
+    if len(rest):
+        g.rest_to_frame = sp.csr_matrix((np.ones(len(rest)), (bidx[rest], rest)), shape=(K, N))
 
 
 def _run_shapes(layout: Layout, g: BlockGroup) -> None:

@@ -308,15 +308,14 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
         if sq is None or e.Js is None or g.to_frame is None:
             continue
         d = e.Js.shape[2]
-        N = len(ww)
-        JswT = np.ascontiguousarray((e.Js * ww[:, None, None]).transpose(0, 2, 1))   # (N, d, 2)
-        hbb = (JswT @ e.Js).reshape(N, d * d)          # contiguous operands: numpy's fast path
-        sq.Hbb += (g.to_frame @ hbb).reshape(-1, d, d)
         sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
         wvt = WvT[g.seq]
-        if wvt is not None and g.to_view is not None and G:
-            hbg = (JswT @ e.Jg).reshape(N, d * G)                      # (Js^T W Jg) per point
-            wvt[:, :, :G] += (g.to_view @ hbg).reshape(-1, d, G)
+        if wvt is not None and g.view_rows is not None and g.view_to_frame is not None and G:
+            _view_products(e, ww, g, sq, wvt)
+            if g.rest_to_frame is not None:       # observations of blocks without views
+                sq.Hbb += (g.rest_to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
+        else:
+            sq.Hbb += (g.to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
     Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
     gg = ggp[:F].copy()
     if prior.J is not None and len(prior.r):
@@ -335,6 +334,40 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
     ne = NormalEquations(layout, Hgg, gg, seq, W, Wv)
     ne.__dict__["_wvt"] = dict(enumerate(WvT))
     return ne
+
+
+def _point_hbb(Js: np.ndarray, ww: np.ndarray) -> np.ndarray:
+    """``Js^T W Js`` of every observation, (N, d * d)."""
+    N, _, d = Js.shape
+    JswT = np.ascontiguousarray((Js * ww[:, None, None]).transpose(0, 2, 1))   # (N, d, 2)
+    out: np.ndarray = (JswT @ Js).reshape(N, d * d)    # contiguous operands: numpy's fast path
+    return out
+
+
+def _view_products(e: BlockEval, ww: np.ndarray, g: BlockGroup, sq: SeqNormal,
+                   wvt: np.ndarray) -> None:
+    """``Hbb`` and the couplings (transposed, into ``wvt``) of a group's views: each view's rows
+    (its observations' 2 residuals each, padded with zero rows to the group's largest view)
+    stacked as one (2 P, d + G) matrix, and ``[Js W]^T [Js | Jg]`` formed per view in one batched
+    product (a fourth of the items of a per-observation product with 4-point boards, and no
+    sparse sum into the views)."""
+    assert e.Js is not None and e.Jg is not None
+    assert g.view_rows is not None and g.view_seq is not None and g.view_to_frame is not None
+    N, _, d = e.Js.shape
+    G = e.Jg.shape[2]
+    V, P = g.view_rows.shape
+    Jc = np.empty((N + 1, 2, d + G))                 # [Js | Jg], and a zero row for the padding
+    Jc[:N, :, :d] = e.Js
+    Jc[:N, :, d:] = e.Jg
+    Jc[N] = 0.0
+    wp = np.append(ww, 0.0)[g.view_rows]                                          # (V, P)
+    Jv = Jc[g.view_rows]                                                          # (V, P, 2, d+G)
+    JwT = np.ascontiguousarray((Jv[:, :, :, :d] * wp[:, :, None, None]).reshape(V, 2 * P, d)
+                               .transpose(0, 2, 1))                               # (V, d, 2 P)
+    out = np.matmul(JwT, Jv.reshape(V, 2 * P, d + G))                             # (V, d, d+G)
+    sq.Hbb += (g.view_to_frame @ np.ascontiguousarray(out[:, :, :d]).reshape(V, d * d)
+               ).reshape(-1, d, d)
+    wvt[g.view_seq, :, :G] += out[:, :, d:]
 
 
 def _stack(layout: Layout, g: BlockGroup, evals: list[BlockEval]) -> BlockEval:
