@@ -210,6 +210,8 @@ def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
         return
     P = int(counts.max())
     c = counts[gv]
+    if len(gv) * P > 2 * int(c.sum()) + 64:   # views of very unequal size: padding would cost more
+        return                                # than it saves; the per-observation sums are used
     pos = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
     rows = np.full((len(gv), P), N, dtype=np.int64)
     rows[np.repeat(np.arange(len(gv)), c), pos] = tv.indices[np.repeat(tv.indptr[gv], c) + pos]
