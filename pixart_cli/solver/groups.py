@@ -143,6 +143,8 @@ class BlockGroup:
     view_seq: np.ndarray | None = None             # (V_g,) their indices among the seq's views
     view_to_frame: sp.csr_matrix | None = None     # (K, V_g) views into free frames
     rest_to_frame: sp.csr_matrix | None = None     # (K, N) observations in no view, or None
+    view_contiguous: bool = False                  # view_rows is arange(N): views are blocks of
+    #                                                P consecutive observations (no gather)
     run_model: str | None = None                   # the one camera model of all runs, or None
     run_cam_cols: np.ndarray | None = None         # the free intrinsics shared by all runs (None:
     #                                                they differ between runs)
@@ -216,6 +218,7 @@ def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
     rows = np.full((len(gv), P), N, dtype=np.int64)
     rows[np.repeat(np.arange(len(gv)), c), pos] = tv.indices[np.repeat(tv.indptr[gv], c) + pos]
     g.view_rows, g.view_seq = rows, gv
+    g.view_contiguous = rows.size == N and bool(np.array_equal(rows.ravel(), np.arange(N)))
     g.view_to_frame = sp.csr_matrix((np.ones(len(gv)), (vw.frame[gv], np.arange(len(gv)))),
                                     shape=(K, len(gv)))
     in_view = np.zeros(N, dtype=bool)

@@ -360,8 +360,12 @@ def _view_products(e: BlockEval, ww: np.ndarray, g: BlockGroup, sq: SeqNormal,
     Jc[:N, :, :d] = e.Js
     Jc[:N, :, d:] = e.Jg
     Jc[N] = 0.0
-    wp = np.append(ww, 0.0)[g.view_rows]                                          # (V, P)
-    Jv = Jc[g.view_rows]                                                          # (V, P, 2, d+G)
+    if g.view_contiguous:                            # every view P consecutive observations
+        wp = ww.reshape(V, P)
+        Jv = Jc[:N].reshape(V, P, 2, d + G)
+    else:
+        wp = np.append(ww, 0.0)[g.view_rows]                                      # (V, P)
+        Jv = Jc[g.view_rows]                                                      # (V, P, 2, d+G)
     JwT = np.ascontiguousarray((Jv[:, :, :, :d] * wp[:, :, None, None]).reshape(V, 2 * P, d)
                                .transpose(0, 2, 1))                               # (V, d, 2 P)
     out = np.matmul(JwT, Jv.reshape(V, 2 * P, d + G))                             # (V, d, d+G)
