@@ -1,5 +1,7 @@
-"""A capture whose frames arrive but map to no camera of the rig: the ids seen, grouped as
-base + 2 k, and the ``base_id`` / ``camera_id`` values that would fit (capture exits 3)."""
+"""A capture whose frames arrive but map to no camera of the rig, or to only some of them while
+camera ids outside the rig speak: the ids seen, grouped as base + 2 k, and the ``base_id`` /
+``camera_id`` values that would fit (capture exits 3). Also a rig whose image size does not fit the
+points (most points of most cameras off the image)."""
 
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ def id_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
     if rig is None or trailer.frames <= 0:
         return None
     if any(c.seen and c.in_rig and c.frames for c in trailer.cameras):
-        return None
+        return partial_mismatch(trailer, rig)
     seen = _ids_seen(trailer, rig.can.base_id)
     if not seen:
         return None
@@ -64,3 +66,67 @@ def id_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
             f"to a camera of the rig (base_id {rig.can.base_id:#x}, camera_ids {rig_ids}): ids seen "
             f"{', '.join(f'{i:#x}' for i in ids[:12])}{' ...' if len(ids) > 12 else ''} "
             f"(as base + 2 k: {shown}); fix: {'; '.join(fits) or 'check the bus wiring and rig.json'}")
+
+
+def partial_mismatch(trailer: CaptureTrailer, rig: Rig) -> str | None:
+    """One line with the fix when some rig cameras sent no frame while camera ids that no rig
+    camera has did (a camera_id written wrong, or numbered from 1); else None. A rig camera that is
+    silent while no foreign camera speaks is a dead camera: capture only warns (filter names it)."""
+    heard = {c.camera_id for c in trailer.cameras if c.seen and c.in_rig and c.frames}
+    missing = [c for c in rig.cameras if c.camera_id not in heard]
+    foreign: dict[int, int] = {}
+    for c in trailer.cameras:
+        if c.seen and not c.in_rig and c.frames:
+            foreign[c.camera_id] = foreign.get(c.camera_id, 0) + c.frames
+    base = rig.can.base_id
+    for key, n in trailer.unknown_ids.items():   # standard ids above the base: ids of a camera
+        i = int(key, 16)
+        if len(key) <= 3 and i >= base:
+            foreign[(i - base) // 2] = foreign.get((i - base) // 2, 0) + n
+    if not missing or not foreign:
+        return None
+    # a camera speaks much: ignore stray ids (a few frames) beside the rig's own rates
+    typical = max(c.frames for c in trailer.cameras if c.seen and c.in_rig and c.frames)
+    loud = sorted(k for k, n in foreign.items() if n >= 0.1 * typical)
+    if not loud:
+        return None
+    names = ", ".join(f"{c.name} (camera_id {c.camera_id})" for c in missing)
+    ids = ", ".join(f"{k} (CAN ids {base + 2 * k:#x}, {base + 2 * k + 1:#x}: {foreign[k]} frames)"
+                    for k in loud[:8])
+    bus = sorted(heard | set(loud))
+    rig_ids = sorted(c.camera_id for c in rig.cameras)
+    shift = [d for d in range(-len(bus), len(bus) + 1)
+             if d and len(bus) == len(rig_ids) and [i + d for i in rig_ids] == bus]
+    if shift:   # every camera_id off by the same amount (numbered from 1 instead of 0)
+        verb = f"subtract {-shift[0]} from" if shift[0] < 0 else f"add {shift[0]} to"
+        fix = f"the bus has camera_ids {bus}: {verb} every camera_id (numbered from 1 instead of 0?)"
+    elif len(missing) == len(loud):
+        fix = "set " + ", ".join(f"{c.name} camera_id {k}" for c, k in zip(missing, loud, strict=True))
+        fix += " (in this order if the wiring follows it)" if len(loud) > 1 else ""
+    else:
+        fix = f"give the rig's cameras the camera_ids on the bus ({bus})"
+    return (f"{len(missing)} camera(s) of the rig sent no frame: {names}, while camera_id(s) that "
+            f"no rig camera has did: {ids}; camera_id in rig.json wrong? fix: {fix}")
+
+
+#: a rig's image size is wrong when more than this fraction of the points of most cameras is off it
+MAX_OFF_IMAGE_FRACTION = 0.5
+
+
+def image_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
+    """One line with the fix when most points of most rig cameras fall off the rig's image (an
+    image size written wrong, e.g. 128 x 96 for a 1024 x 768 sensor); else None. One camera off
+    its image is a fault of that camera: counted in the trailer, not an error."""
+    if rig is None:
+        return None
+    cams = [c for c in trailer.cameras if c.in_rig and c.seen and c.points + c.out_of_image > 0]
+    off = [c for c in cams if c.out_of_image > MAX_OFF_IMAGE_FRACTION * (c.points + c.out_of_image)]
+    if not cams or 2 * len(off) <= len(cams):
+        return None
+    n_off = sum(c.out_of_image for c in off)
+    n_all = sum(c.points + c.out_of_image for c in off)
+    w, h = rig.image.width, rig.image.height
+    return (f"{len(off)} of {len(cams)} cameras have most points off the rig's {w} x {h} image "
+            f"({n_off} of {n_all} points; {', '.join(c.name or str(c.camera_id) for c in off[:6])}"
+            f"{' ...' if len(off) > 6 else ''}): rig.json image.width / image.height wrong? fix: "
+            "write the sensor's resolution (1024 x 768 by default)")

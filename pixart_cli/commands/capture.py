@@ -66,11 +66,13 @@ def command(rig_path: str | None, output: str, log_path: str | None, fmt: str | 
 
 
 def _check_ids(trailer: Any, rig: Any) -> None:
-    """Exit 3 when frames arrived but none maps to a rig camera (the file is kept for inspection)."""
+    """Exit 3 when frames arrived but none (or only some, while foreign camera ids speak) maps to a
+    rig camera, or most points are off the rig's image (the file is kept for inspection)."""
+    from pixart_cli.capture.ids import image_mismatch
     from pixart_cli.capture.stage import id_mismatch
     from pixart_cli.errors import InvalidInput
 
-    msg = id_mismatch(trailer, rig)
+    msg = id_mismatch(trailer, rig) or image_mismatch(trailer, rig)
     if msg:
         raise InvalidInput(msg)
 

@@ -23,6 +23,7 @@ AbsentRule = Literal["y1023", "xy1023", "none"]
 MAX_POSITION_M = 100.0          # a pose guess further away is in millimetres (pixart validate, job)
 MIN_CAMERA_DISTANCE_M = 0.01    # two pose guesses closer than this are a copy
 MAX_AXIS_FROM_DOWN_DEG = 60.0   # a camera looking further from -z does not see the floor
+MAX_BOARD_SPAN_M = 5.0          # a board whose LEDs span more than this is in millimetres
 
 
 class CanConfig(Strict):
@@ -98,6 +99,17 @@ class Board(Strict):
     heights_m: list[Annotated[float, Field(gt=0)]] | None = Field(
         None, min_length=1, description="board plane heights the robot can carry the board at, m "
         "(e.g. [0.45, 0.9] with a spacer; default [height_m]); `pixart plan` chooses among them")
+
+    @model_validator(mode="after")
+    def _metres(self) -> Board:
+        """LED positions in millimetres (a 262 m board) are refused with the fix."""
+        import math
+
+        span = max(math.dist(p, q) for p in self.points_m for q in self.points_m)
+        if span > MAX_BOARD_SPAN_M:
+            raise ValueError(f"the LEDs span {span:g} m, more than {MAX_BOARD_SPAN_M:g} m: millimetres? "
+                             "write metres (mm / 1000)")
+        return self
 
 
 MARK_TIME_TOLERANCE_S = 5.0     # a floor mark given by time names the press starting nearest, this close
@@ -339,7 +351,7 @@ class Rig(Strict):
 
         errors: list[str] = []
         warnings: list[str] = []
-        pos: list[tuple[str, list[float]]] = []
+        pos: list[tuple[str, list[float], list[float]]] = []
         for i, cam in enumerate(self.cameras):
             g = cam.pose_guess
             if g is None:
@@ -357,11 +369,17 @@ class Rig(Strict):
                 errors.append(f"{where}: position {t} m is more than {MAX_POSITION_M:g} m away: "
                               "millimetres? write metres")
                 continue
-            for other, p in pos:
+            rot = [float(x) for x in T[:3, :3].ravel()]
+            for other, p, orot in pos:
                 if math.dist(p, t) < MIN_CAMERA_DISTANCE_M:
-                    errors.append(f"{where}: same position as {other} ({t} m): a copied pose guess? "
-                                  "give each camera its own position")
-            pos.append((cam.name, t))
+                    copy = "a copied pose guess? give each camera its own position"
+                    if any(abs(a - b) > 1e-3 for a, b in zip(rot, orot, strict=True)):
+                        # the same position with another rotation: the inverses of cameras placed
+                        # symmetrically about the origin coincide (-R^T t)
+                        copy = ("T_cam_ref written instead of T_ref_cam (invert every pose guess)? "
+                                "or " + copy)
+                    errors.append(f"{where}: same position as {other} ({[round(x, 3) for x in t]} m): {copy}")
+            pos.append((cam.name, t, [float(x) for x in T[:3, :3].ravel()]))
             axis = [float(x) for x in T[:3, 2]]   # the optical axis (camera z) in the reference
             ang = math.degrees(math.acos(max(-1.0, min(1.0, -axis[2]))))
             if ang > MAX_AXIS_FROM_DOWN_DEG:

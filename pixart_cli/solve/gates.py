@@ -151,6 +151,13 @@ def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarr
             zd = min(zd, lim)
         tries.append((zd, f"its rotation vector {[round(x, 3) for x in rv]} looks like degrees "
                           "(norm > 2 pi or fits when read as degrees): write radians"))
+    for k in (1, 2, 3):   # the camera turned about its optical axis by a quarter turn or two
+        Py = P.copy()
+        Py[:3, :3] = P[:3, :3] @ geometry.rotvec_to_matrix([0.0, 0.0, k * math.pi / 2])
+        zy, _, _ = _prior_distance(T, Py, sm, sr)
+        tries.append((zy, f"it fits the guess turned by {(90, 180, -90)[k - 1]} deg about the optical axis ({zy:.1f} "
+                          "sigma): the guess's yaw (or the camera's mounting) is off by a quarter turn; "
+                          "fix the pose guess rotation"))
     for other, spec in priors.items():
         if other == name:
             continue
