@@ -454,3 +454,26 @@ def test_progress_callback_old_and_new_forms() -> None:
     steps = np.array([n[2] for n in new])
     assert np.all(steps > 0) and steps[-1] < 1e-3 * steps[0]
     assert all(n[3] > 0 for n in new)
+
+
+def test_per_view_and_per_observation_assembly_agree() -> None:
+    """The normal equations formed per view (padded view rows, one batched product) equal those
+    summed per observation by sparse matrices (the path used when views are too unequal to pad),
+    to rounding: the same dense matrix, gradient and damped step."""
+    prob, _ = lab_problem(60, seed=3)
+    lay = Layout(prob)
+    st = lay.initial_state()
+    used = [b.used.copy() for b in lay.blocks]
+    ev = _evaluate(lay, st, used)
+    w = point_weights(prob, ev, used)
+    assert all(g.view_rows is not None for g in lay.groups)
+    a = assemble(lay, ev.blocks, w, ev.prior, ev.groups)
+    for g in lay.groups:
+        g.view_rows = None
+    b = assemble(lay, ev.blocks, w, ev.prior, ev.groups)
+    Ha, ga = a.to_dense()
+    Hb, gb = b.to_dense()
+    assert np.abs(Ha - Hb).max() <= 1e-12 * np.abs(Ha).max()
+    assert np.abs(ga - gb).max() <= 1e-12 * np.abs(ga).max()
+    ha, hb = a.solve(1e-3, None)[0], b.solve(1e-3, None)[0]
+    assert np.abs(ha - hb).max() <= 1e-9 * np.abs(ha).max()

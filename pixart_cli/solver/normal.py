@@ -314,8 +314,13 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             _view_products(e, ww, g, sq, wvt)
             if g.rest_to_frame is not None:       # observations of blocks without views
                 sq.Hbb += (g.rest_to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
-        else:
-            sq.Hbb += (g.to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
+        else:                                     # per observation, summed by sparse matrices
+            N = len(ww)
+            JswT = np.ascontiguousarray((e.Js * ww[:, None, None]).transpose(0, 2, 1))  # (N, d, 2)
+            sq.Hbb += (g.to_frame @ (JswT @ e.Js).reshape(N, d * d)).reshape(-1, d, d)
+            if wvt is not None and g.to_view is not None and G:
+                hbg = (JswT @ e.Jg).reshape(N, d * G)                  # (Js^T W Jg) per point
+                wvt[:, :, :G] += (g.to_view @ hbg).reshape(-1, d, G)
     Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
     gg = ggp[:F].copy()
     if prior.J is not None and len(prior.r):
