@@ -14,6 +14,17 @@ if TYPE_CHECKING:
     from pixart_cli.solver.layout import Layout
 
 
+def _ones_csr(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
+    """The 0/1 matrix with ones at (rows, cols) (no pair twice), built directly in CSR form
+    (scipy's COO route costs ~0.5 ms a matrix, a noticeable part of a small solve)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    order = np.lexsort((cols, rows))
+    indptr = np.zeros(shape[0] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=shape[0]), out=indptr[1:])
+    return sp.csr_matrix((np.ones(len(rows)), cols[order], indptr), shape=shape)
+
+
 @dataclass
 class SeqViews:
     """The views of one non-constant sequence: every (block, free frame) pair of a block with
@@ -107,7 +118,7 @@ def seq_views(layout: Layout, s: int) -> SeqViews:
     scatter = np.concatenate([(gb[:, :, None] * n1 + gb[:, None, :]).ravel(),
                               (gpad[pb][:, :, None] * n1 + gpad[pa][:, None, :]).ravel()])
     K = layout.seq_nfree[s]
-    to_frame = sp.csr_matrix((np.ones(n), (frame, np.arange(n))), shape=(K, n))
+    to_frame = _ones_csr(frame, np.arange(n), (K, n))
     return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, runs, scatter, to_frame)
 
 
@@ -180,7 +191,7 @@ def group_indices(layout: Layout, g: BlockGroup) -> None:
     bidx = np.concatenate([layout.blocks[b].bidx for b in g.blocks])
     m = np.flatnonzero(bidx >= 0)
     K = layout.seq_nfree[g.seq]
-    g.to_frame = sp.csr_matrix((np.ones(len(m)), (bidx[m], m)), shape=(K, N))
+    g.to_frame = _ones_csr(bidx[m], m, (K, N))
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
     for i, b in enumerate(g.blocks):
@@ -193,7 +204,7 @@ def group_indices(layout: Layout, g: BlockGroup) -> None:
         cols.append(int(g.start[i]) + mb)
     r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
-    g.to_view = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(vw.frame), N))
+    g.to_view = _ones_csr(r, c, (len(vw.frame), N))
     _view_rows(g, vw, bidx, K)
 
 
@@ -219,13 +230,12 @@ def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
     rows[np.repeat(np.arange(len(gv)), c), pos] = tv.indices[np.repeat(tv.indptr[gv], c) + pos]
     g.view_rows, g.view_seq = rows, gv
     g.view_contiguous = rows.size == N and bool(np.array_equal(rows.ravel(), np.arange(N)))
-    g.view_to_frame = sp.csr_matrix((np.ones(len(gv)), (vw.frame[gv], np.arange(len(gv)))),
-                                    shape=(K, len(gv)))
+    g.view_to_frame = _ones_csr(vw.frame[gv], np.arange(len(gv)), (K, len(gv)))
     in_view = np.zeros(N, dtype=bool)
     in_view[tv.indices] = True
     rest = np.flatnonzero((bidx >= 0) & ~in_view)
     if len(rest):
-        g.rest_to_frame = sp.csr_matrix((np.ones(len(rest)), (bidx[rest], rest)), shape=(K, N))
+        g.rest_to_frame = _ones_csr(bidx[rest], rest, (K, N))
 
 
 def _run_shapes(layout: Layout, g: BlockGroup) -> None:
