@@ -49,6 +49,13 @@ def pixart():
     return run_cli
 
 
+# A skip whose reason starts with this is allowed under CI: the test needs something of the machine
+# (root to mount a tmpfs or make a device node, a CPU slow enough to be interrupted mid-write) that a
+# fresh CI machine may not give; every such test has a sibling that always runs (RLIMIT_FSIZE for a
+# full disk, /dev/full, a private FIFO).
+ENVIRONMENT_SKIP = "not possible on this machine: "
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  # type: ignore[no-untyped-def]
     """Under CI (PIXART_NO_SKIP=1, set by .ci/run) a skipped test fails: the consumer parsers, the
@@ -57,5 +64,7 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  
     report = outcome.get_result()
     if report.skipped and os.environ.get("PIXART_NO_SKIP") == "1" and not hasattr(report, "wasxfail"):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        if ENVIRONMENT_SKIP in reason:   # what the machine cannot give (mount, mknod, a slow enough
+            return                       # CPU to interrupt), not a missing package: stays a skip
         report.outcome = "failed"
         report.longrepr = f"skipped under PIXART_NO_SKIP=1 (CI must run every test): {reason}"

@@ -35,6 +35,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import ENVIRONMENT_SKIP
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "samples"
 PIXART = str(Path(sys.executable).parent / "pixart")
@@ -260,7 +262,7 @@ def test_full_device_is_a_one_line_failure(name: str, inp: Path, tmp_path: Path)
     except (PermissionError, OSError):
         dev = Path("/dev/full")
         if not dev.exists():
-            pytest.skip("no /dev/full")
+            pytest.skip(ENVIRONMENT_SKIP + "no /dev/full")
     w = WRITERS[name]
     res = run(w.argv(inp, dev))
     assert res.returncode == 1, res.stderr
@@ -274,11 +276,11 @@ def full_tmpfs(folder: Path, size: str = "2m") -> Iterator[Path]:
     call fill() to take all the space left."""
     folder.mkdir(exist_ok=True)
     if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
+        pytest.skip(ENVIRONMENT_SKIP + "mounting a tmpfs needs root")
     res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
                          capture_output=True)
     if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {res.stderr.decode().strip()}")
+        pytest.skip(ENVIRONMENT_SKIP + f"cannot mount a tmpfs: {res.stderr.decode().strip()}")
     try:
         yield folder / ".filler"
     finally:
@@ -387,7 +389,7 @@ def test_capture_replay_killed_mid_write(sig: signal.Signals, size: int, inp: Pa
 
     rc, err = run_killed(w.argv(inp, folder / w.out), sig, grown)
     if rc == 0:
-        pytest.skip("the replay finished before the signal landed")   # a very fast machine
+        pytest.skip(ENVIRONMENT_SKIP + "the replay finished before the signal landed")   # a very fast machine
     if sig == signal.SIGINT:
         # a stop asked for: the frames read so far are the capture, whole, with a trailer saying
         # so (README exit codes: 130, "a replay keeps what it read"); never a torn file
@@ -466,7 +468,7 @@ def test_null_device_output_is_not_replaced(name: str, inp: Path, tmp_path: Path
     try:
         os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))
     except (PermissionError, OSError):
-        pytest.skip("cannot make a device node here")
+        pytest.skip(ENVIRONMENT_SKIP + "cannot make a device node here")
     res = run(WRITERS[name].argv(inp, dev))
     assert res.returncode == 0, res.stderr
     assert stat.S_ISCHR(dev.lstat().st_mode)
@@ -490,7 +492,7 @@ def test_writers_of_several_files_refuse_a_stream(name: str, inp: Path, tmp_path
     try:
         os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))
     except (PermissionError, OSError):
-        pytest.skip("cannot make a device node here")
+        pytest.skip(ENVIRONMENT_SKIP + "cannot make a device node here")
     res = run(w.argv(inp, dev))
     assert res.returncode in (1, 2), res.stderr
     one_line_error(res.stderr)
@@ -696,7 +698,7 @@ def test_track_output_follows_the_rule(case: str, drive: Path, tmp_path: Path) -
         try:
             os.mknod(out, stat.S_IFCHR | 0o666, os.makedev(1, 3))
         except (PermissionError, OSError):
-            pytest.skip("cannot make a device node here")
+            pytest.skip(ENVIRONMENT_SKIP + "cannot make a device node here")
         res = run(_track(drive, out))
         assert res.returncode == 0, res.stderr
         assert stat.S_ISCHR(out.lstat().st_mode)
