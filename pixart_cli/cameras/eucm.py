@@ -27,6 +27,7 @@ from pixart_cli.cameras.base import (
     as_points,
     bounds_of,
     normalize_rays,
+    per_point,
 )
 
 log = logging.getLogger(__name__)
@@ -44,16 +45,28 @@ class EUCM(CameraModel):
 
     def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
               ) -> tuple[Array, Mask, Array | None, Array | None]:
-        alpha, beta, fu, fv, u0, v0 = self.values_of(values)
-        P = as_points(X)
+        return self._formulas(self.values_of(values), as_points(X), jac)
+
+    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
+                   ) -> tuple[Array, Mask, Array, Array]:
+        uv, valid, JX, Jp = self._formulas(per_point(values, lengths), as_points(X), True)
+        assert JX is not None and Jp is not None
+        return uv, valid, JX, Jp
+
+    @staticmethod
+    def _formulas(v: Array, P: Array, jac: bool
+                  ) -> tuple[Array, Mask, Array | None, Array | None]:
+        """The projection with parameters ``v`` (6,) or per point (6, N)."""
+        alpha, beta, fu, fv, u0, v0 = v
         x, y, z = P.T
         r2 = x * x + y * y
         rho = np.sqrt(beta * r2 + z * z)
         d = alpha * rho + (1.0 - alpha) * z
         valid = d > 0
-        if alpha > 0.5:
+        wide = alpha > 0.5
+        if np.any(wide):
             # z/d >= (alpha-1)/(2 alpha-1), multiplied out by d (> 0) and 2 alpha - 1 (> 0)
-            valid &= z * (2.0 * alpha - 1.0) >= (alpha - 1.0) * d
+            valid &= ~wide | (z * (2.0 * alpha - 1.0) >= (alpha - 1.0) * d)
         ds = np.where(valid, d, 1.0)
         id_ = 1.0 / ds
         mx, my = x * id_, y * id_
