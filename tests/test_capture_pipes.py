@@ -14,7 +14,6 @@ import sys
 import threading
 from pathlib import Path
 
-import can
 import orjson
 import pytest
 

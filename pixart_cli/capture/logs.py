@@ -208,10 +208,10 @@ def _open_reader(path: str, fmt: str, stack: contextlib.ExitStack
         if fmt == "blf":
             walk = BlfWalk(fh)
             return make, make(walk), None, walk
-        spool = stack.enter_context(tempfile.TemporaryFile(prefix="pixart-log-"))
-        shutil.copyfileobj(fh, spool, 1 << 20)
-        spool.seek(0)
-        return make, make(spool), None, None
+        scratch = stack.enter_context(tempfile.TemporaryFile(prefix="pixart-log-"))
+        shutil.copyfileobj(fh, scratch, 1 << 20)
+        scratch.seek(0)
+        return make, make(scratch), None, None
     except (ImportError, NotImplementedError) as exc:
         raise UnsupportedInput(f"{name}: format {fmt} needs a package that is not installed: {exc}") from None
     except InvalidInput:
