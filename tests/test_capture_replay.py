@@ -227,7 +227,10 @@ def test_health_silence_stuck_axis_and_rig_mismatch(tmp_path: Path, sample_rig_p
     log = tmp_path / "h.log"
     log.write_text("".join(lines))
     out = tmp_path / "raw.json"
-    run_cli(["capture", "--rig", sample_rig_path, "--from-log", log, "-o", out])
+    # rig cameras 2 and 3 are silent while camera_id 5 (no rig camera) speaks: exit 3 naming the
+    # fix, the file kept for inspection (capture/ids.partial_mismatch)
+    res = run_cli(["capture", "--rig", sample_rig_path, "--from-log", log, "-o", out], expect=3)
+    assert "cam02 (camera_id 2), cam03 (camera_id 3)" in res.output and "did: 5 (CAN ids 0x6e" in res.output
     tr = read_capture(out)[0].trailer
     assert tr is not None
     cams = {c.camera_id: c for c in tr.cameras}
