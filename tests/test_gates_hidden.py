@@ -369,3 +369,35 @@ def test_ucm_with_beta_as_xi_is_not_accepted_wrongly(night: dict[str, Any], tmp_
         dpos, drot = truth_errors(res, night["truth"])
         sig, sig_deg = sigmas(res)   # measured: accepted, 15 mm and 0.46 deg off the truth
         assert dpos < 3 * sig + 1e-3 and drot < 3 * sig_deg, (dpos, drot)
+
+
+@pytest.mark.slow
+def test_camera_knocked_midway_is_rejected_by_the_crossvalidation(tmp_path: Path) -> None:
+    """Mistake (6): mid_front knocked by 5 mm and 0.2 deg halfway through the hand rig's night
+    (50 presses with the simulated truth, then 50 with mid_front moved, ``--exact``); ``solve
+    --cross-validate`` must not accept it (the halves, even / odd presses, disagree beyond their
+    prediction; the outlier gate may reject it too)."""
+    (tmp_path / "hand_rig.json").write_text(HAND_RIG)
+    code, text = pixart("simulate", "--rig", tmp_path / "hand_rig.json", "--out", tmp_path / "a",
+                        "--presses", PRESSES // 2, "--seed", SEED, "-q")
+    assert code == 0, text
+    truth = json.loads((tmp_path / "a" / "truth.json").read_text())
+    rig = json.loads(HAND_RIG)
+    for cam, true in zip(rig["cameras"], truth["cameras"], strict=True):
+        T = np.asarray(json.loads(true["T_ref_cam"]) if isinstance(true["T_ref_cam"], str)
+                       else true["T_ref_cam"], dtype=float)
+        if cam["name"] == "mid_front":
+            T[:3, :3] = T[:3, :3] @ geometry.rotvec_to_matrix(np.radians([0.2, 0.0, 0.0]))
+            T[:3, 3] += [0.005, 0.0, 0.0]
+        cam["values"] = true["values"]
+        cam["pose_guess"]["value"] = geometry.format_transform(T, 6)
+    (tmp_path / "b_rig.json").write_text(json.dumps(rig))
+    code, text = pixart("simulate", "--rig", tmp_path / "b_rig.json", "--exact", "--out", tmp_path / "b",
+                        "--presses", PRESSES // 2, "--seed", SEED + 1, "--start-time", truth["t_end_s"] + 5.0,
+                        "-q")
+    assert code == 0, text
+    log = tmp_path / "night.log"
+    log.write_bytes((tmp_path / "a" / "capture.log").read_bytes() + (tmp_path / "b" / "capture.log").read_bytes())
+    stage, code, text = run_pipeline(tmp_path / "p", json.loads(HAND_RIG), log, solve_args=("--cross-validate",))
+    bad = _rejected(tmp_path / "p", text, code, stage)
+    assert "max_crossval_ratio" in bad or "max_outlier_fraction" in bad, bad.keys()

@@ -137,6 +137,11 @@ def prior_gates(pj: ParsedJob, sol: Solution, mp: Mapping,
     return out
 
 
+#: a quarter turn of the guess about the optical axis is named only when it fits this well (a right
+#: guess is within ~2 sigma of the solved pose on the simulated nights)
+QUARTER_TURN_FIT_SIGMA = 2.0
+
+
 def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarray, lim: float,
            raw: list[float] | None, priors: dict[str, Any], pj: ParsedJob, cams: dict[str, int]) -> str:
     tries: list[tuple[float, str]] = []
@@ -151,13 +156,6 @@ def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarr
             zd = min(zd, lim)
         tries.append((zd, f"its rotation vector {[round(x, 3) for x in rv]} looks like degrees "
                           "(norm > 2 pi or fits when read as degrees): write radians"))
-    for k in (1, 2, 3):   # the camera turned about its optical axis by a quarter turn or two
-        Py = P.copy()
-        Py[:3, :3] = P[:3, :3] @ geometry.rotvec_to_matrix([0.0, 0.0, k * math.pi / 2])
-        zy, _, _ = _prior_distance(T, Py, sm, sr)
-        tries.append((zy, f"it fits the guess turned by {(90, 180, -90)[k - 1]} deg about the optical axis ({zy:.1f} "
-                          "sigma): the guess's yaw (or the camera's mounting) is off by a quarter turn; "
-                          "fix the pose guess rotation"))
     for other, spec in priors.items():
         if other == name:
             continue
@@ -165,6 +163,18 @@ def _cause(name: str, T: np.ndarray, P: np.ndarray, sm: np.ndarray, sr: np.ndarr
         tries.append((zo, f"it sits where the guess of {pj.cams[cams[other]].name} is "
                           f"({zo:.1f} sigma): camera_id swapped or wrong in rig.json?"))
     best = min(tries, key=lambda t: t[0]) if tries else None
+    if best is None or best[0] > lim:   # only then a quarter turn (rarer than the mistakes above)
+        tries = []
+        for k in (1, 2, 3):   # the camera turned about its optical axis by a quarter turn or two
+            Py = P.copy()
+            Py[:3, :3] = P[:3, :3] @ geometry.rotvec_to_matrix([0.0, 0.0, k * math.pi / 2])
+            zy, _, _ = _prior_distance(T, Py, sm, sr)
+            tries.append((zy, f"it fits the guess turned by {(90, 180, -90)[k - 1]} deg about the "
+                              f"optical axis ({zy:.1f} sigma): the guess's yaw (or the camera's "
+                              "mounting) is off by a quarter turn; fix the pose guess rotation"))
+        best = min(tries, key=lambda t: t[0])
+        if best[0] > QUARTER_TURN_FIT_SIGMA:   # a loose fit is no explanation of a turn
+            best = None
     if best is not None and best[0] <= lim:   # a mistake that explains the solved pose
         return "likely cause: " + best[1]
     return ("check the pose guess (T_ref_cam, metres, radians) and the camera_id; or the data of "

@@ -383,7 +383,7 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
             row = 0
             for i, (J, _) in enumerate(planes):
                 m = 2 * len(J)
-                BtJ[:, cols[i]] = B[row:row + m].T @ J.reshape(m, -1)
+                BtJ[:, cols[i]] = B[row:row + m].T @ J.reshape(m, len(cols[i]))   # m may be 0
                 row += m
             M = np.linalg.lstsq(B.T @ B, BtJ, rcond=None)[0]
         CM = C @ M.T
