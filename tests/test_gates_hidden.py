@@ -400,4 +400,22 @@ def test_camera_knocked_midway_is_rejected_by_the_crossvalidation(tmp_path: Path
     log.write_bytes((tmp_path / "a" / "capture.log").read_bytes() + (tmp_path / "b" / "capture.log").read_bytes())
     stage, code, text = run_pipeline(tmp_path / "p", json.loads(HAND_RIG), log, solve_args=("--cross-validate",))
     bad = _rejected(tmp_path / "p", text, code, stage)
-    assert "max_crossval_ratio" in bad or "max_outlier_fraction" in bad, bad.keys()
+    # measured: outliers 15 % (mid_front 35 %); halves 2.07 x their prediction, half B stuck at
+    # max_iterations: the cross-validation gate fails on the stuck half, not on the ratio
+    assert any(g["camera"] == "mid_front" for g in bad["max_outlier_fraction"])
+    [g] = bad["max_crossval_ratio"]
+    assert "did not converge" in g["detail"]
+    assert "cross-validation measured/predicted" in text
+
+
+def test_crossval_gate_fails_on_a_half_that_did_not_converge() -> None:
+    """Whatever its ratio: a stuck half confirms no sigma (the knocked night above: 2.07 < 3)."""
+    from pixart_cli.solve import gates
+    from pixart_cli.solve.result import gate_text
+
+    cv = {"position_ratio": 2.07, "projection_ratio": 0.61, "cameras": [], "converged": [True, False]}
+    (g,) = gates.crossval_gate(cv, {})
+    assert not g.passed and g.value < g.threshold
+    assert gate_text(g) == "cross-validation measured/predicted 2.07, half B did not converge"
+    (g,) = gates.crossval_gate({**cv, "converged": [True, True]}, {})
+    assert g.passed

@@ -215,9 +215,12 @@ def crossval_gate(cv: dict[str, Any], gates: dict[str, Any]) -> list[Gate]:
     stuck = [h for h, ok in zip("AB", cv.get("converged") or [], strict=False) if ok is False]
     if stuck:   # a half that did not converge: its disagreement is not noise either
         where += f"; half {' and '.join(stuck)} did not converge"
-    return [Gate(name="max_crossval_ratio", value=v, threshold=lim, passed=v <= lim,
+    # a half that did not converge cannot confirm the sigmas, whatever its ratio (a camera knocked
+    # midway on the 6-camera hand rig: ratio 2.07 below the limit, half B at max_iterations)
+    ok = v <= lim and not stuck
+    return [Gate(name="max_crossval_ratio", value=v, threshold=lim, passed=ok,
                  detail=f"halves disagree {v:.2f} x what their sigmas predict{where}" + (
-                     "" if v <= lim else ": the sigmas are not real (something changed during the "
+                     "" if ok else ": the sigmas are not real (something changed during the "
                      "night, or the model does not fit)"))]
 
 

@@ -349,7 +349,11 @@ def gate_text(g: Gate) -> str:
     v = "n/a" if g.value is None else f"{g.value:.3g}"
     unit = " sigma" if g.name in ("max_prior_sigma", "max_frame_sigma") else ""
     text = f"{label}{cam} {v}{unit} > {g.threshold:g}{unit}"
-    if g.name == "max_prior_rotation_rad":
+    if g.name == "max_crossval_ratio" and g.detail and "did not converge" in g.detail:
+        stuck = "half" + g.detail.split("; half", 1)[1].split(":", 1)[0]
+        text = (f"{text} ({stuck})" if g.value is None or g.value > g.threshold
+                else f"{label} {v}, {stuck}")
+    elif g.name == "max_prior_rotation_rad":
         text += " (degrees?)"
     elif g.name == "max_prior_sigma" and g.detail and "likely cause: " in g.detail:
         text += " (" + g.detail.split("likely cause: ", 1)[1].split(":", 1)[0] + ")"
