@@ -128,6 +128,28 @@ class CameraModel(ABC):
         return f"{self.name} [{', '.join(self.params)}]"
 
 
+class BroadcastModel(CameraModel):
+    """A model whose closed-form ``_formulas(v, P, jac)`` broadcast over parameters given per point
+    (``v`` (P,) or (P, N)): the single-camera :meth:`_eval` and the stacked :meth:`_eval_rows` of
+    several cameras in one pass both come from them."""
+
+    @staticmethod
+    @abstractmethod
+    def _formulas(v: Array, P: Array, jac: bool
+                  ) -> tuple[Array, Mask, Array | None, Array | None]:
+        """The projection with parameters ``v`` (P,) or per point (P, N), as :meth:`_eval`."""
+
+    def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
+              ) -> tuple[Array, Mask, Array | None, Array | None]:
+        return self._formulas(self.values_of(values), as_points(X), jac)
+
+    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
+                   ) -> tuple[Array, Mask, Array, Array]:
+        uv, valid, JX, Jp = self._formulas(per_point(values, lengths), as_points(X), True)
+        assert JX is not None and Jp is not None
+        return uv, valid, JX, Jp
+
+
 def per_point(values: list[Array], lengths: list[int]) -> Array:
     """The parameter vectors of consecutive runs repeated per point, as columns (P, N)."""
     V = np.asarray(values, dtype=float)

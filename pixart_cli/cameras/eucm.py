@@ -21,19 +21,17 @@ from pixart_cli.cameras.base import (
     CENTRE_BOUNDS,
     FOCAL_BOUNDS,
     Array,
-    CameraModel,
+    BroadcastModel,
     Mask,
     as_pixels,
-    as_points,
     bounds_of,
     normalize_rays,
-    per_point,
 )
 
 log = logging.getLogger(__name__)
 
 
-class EUCM(CameraModel):
+class EUCM(BroadcastModel):
     """EUCM with visgeom's parameter order and bounds (alpha in [0, 1], beta in [0.1, 10])."""
 
     name = "eucm"
@@ -42,16 +40,6 @@ class EUCM(CameraModel):
     def bounds(self) -> tuple[Array, Array]:
         return bounds_of((0.0, 1.0), (0.1, 10.0), FOCAL_BOUNDS, FOCAL_BOUNDS,
                          CENTRE_BOUNDS, CENTRE_BOUNDS)
-
-    def _eval(self, values: ArrayLike, X: ArrayLike, jac: bool
-              ) -> tuple[Array, Mask, Array | None, Array | None]:
-        return self._formulas(self.values_of(values), as_points(X), jac)
-
-    def _eval_rows(self, values: list[Array], lengths: list[int], X: Array
-                   ) -> tuple[Array, Mask, Array, Array]:
-        uv, valid, JX, Jp = self._formulas(per_point(values, lengths), as_points(X), True)
-        assert JX is not None and Jp is not None
-        return uv, valid, JX, Jp
 
     @staticmethod
     def _formulas(v: Array, P: Array, jac: bool
