@@ -419,3 +419,22 @@ def test_crossval_gate_fails_on_a_half_that_did_not_converge() -> None:
     assert gate_text(g) == "cross-validation measured/predicted 2.07, half B did not converge"
     (g,) = gates.crossval_gate({**cv, "converged": [True, True]}, {})
     assert g.passed
+
+
+def test_localisation_map_with_a_camera_that_sees_no_floor() -> None:
+    """The solve's localisation table when a solved camera sees no floor cell (its pose turned to
+    the ceiling, as the LED-order case solved it): the map is made, that camera has no cell
+    (before: ValueError from an empty Jacobian block, ``internal error``, exit 1)."""
+    from pixart_cli.solver import locsigma as ls
+    from tests.test_locsigma import _cams
+
+    cams = _cams()
+    up = cams[1]
+    T = up.T.copy()
+    T[:3, :3] = T[:3, :3] @ geometry.rotvec_to_matrix([math.pi, 0.0, 0.0])   # looks at the ceiling
+    cams[1] = ls.LocCamera(up.name, up.model, up.values, T, up.width, up.height)
+    off = ls.offsets(cams)
+    n = off[-1] + cams[-1].n
+    cal, tot = ls.height_map_pair(cams, 1e-6 * np.eye(n), 0.45, 0.1, 0.2, align=True)
+    assert np.isnan(tot.single[1]).all() and np.isnan(cal.single[1]).all()   # sees no cell
+    assert np.isfinite(tot.single[0]).any() and np.isfinite(cal.pair).any()
