@@ -88,6 +88,7 @@ def test_solve_on_a_terminal_shows_iterations_and_cost(tmp_path: Path) -> None:
     assert lines, out
     assert all(b"cost " in s for s in lines)
     assert any(b"decrease" in s for s in lines)
+    assert any(b"step " in s and b"damping " in s for s in lines)   # the LM's own state too
     its = [int(s.split()[1]) for s in lines]
     assert its == sorted(its) and its[-1] >= 5
     assert b"solve: " in out              # the summary line follows on its own line

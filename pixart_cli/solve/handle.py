@@ -88,20 +88,24 @@ def _solve_handled(problem: Problem, opts: SolveOptions
 
 
 class _Reporter:
-    """The solver's ``progress(iteration, cost)`` on the solve's progress line: iterations over all
-    the solves (probe, holds, final), the cost and its last relative decrease."""
+    """The solver's ``progress(iteration, cost, step=, damping=)`` on the solve's progress line:
+    iterations over all the solves (probe, holds, final), the cost, its last relative decrease,
+    the step norm and the LM damping."""
 
     def __init__(self, bar: progress.Task) -> None:
         self.bar, self.base, self.last_it = bar, 0, 0
         self.cost: float | None = None
 
-    def __call__(self, iteration: int, cost: float) -> None:
+    def __call__(self, iteration: int, cost: float, step: float | None = None,
+                 damping: float | None = None) -> None:
         if iteration < self.last_it:      # the next solve starts
             self.base += self.last_it
         self.last_it = iteration
         drop = "" if not self.cost or self.cost <= 0 else f", decrease {(self.cost - cost) / self.cost:.1e}"
+        more = "".join(f", {name} {v:.1e}" for name, v in (("step", step), ("damping", damping))
+                       if v is not None and np.isfinite(v))
         self.cost = cost
-        self.bar.update(self.base + iteration, status=f"cost {cost:.6g}{drop}")
+        self.bar.update(self.base + iteration, status=f"cost {cost:.6g}{drop}{more}")
 
 
 def default_options() -> SolveOptions:
