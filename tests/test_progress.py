@@ -64,6 +64,18 @@ def _filter_args(raw: Path) -> list[str]:
     return ["filter", str(raw), "--rig", str(SAMPLES / "rig.json"), "-o", str(raw.parent / "blinks.json")]
 
 
+def test_localize_on_a_terminal_shows_frames(raw: Path) -> None:
+    args = ["localize", str(raw), "--calib", str(SAMPLES / "out" / "result.json"),
+            "-o", str(raw.parent / "points.json")]
+    code, out = _pty_run(args, _main_cwd())
+    assert code == 0, out
+    lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25llocalize")]
+    assert lines, out
+    counts = [int(s.split()[1]) for s in lines]
+    assert counts == sorted(counts) and counts[-1] > 100_000   # the sample's 190 k frames
+    assert b"s of capture" in out
+
+
 def _solve_args(tmp: Path) -> list[str]:
     return ["solve", str(SAMPLES / "out" / "job.json"), "-o", str(tmp / "result.json")]
 
