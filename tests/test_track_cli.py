@@ -175,3 +175,19 @@ def test_udp_output_sends_every_line(drive: Path, tmp_path: Path) -> None:
     res = run_cli(["track", "--rig", drive / "sim" / "rig.json", "--calib", drive / "calib.json", "--from-log",
                    drive / "sim" / "capture.log", "-o", tmp_path / "u.jsonl", "--udp", "nohost"], expect=EXIT_USAGE)
     assert "--udp" in res.output
+
+
+def test_replay_on_a_terminal_shows_frames_and_poses(drive: Path) -> None:
+    """A replay (an hour of 16 cameras takes minutes) counts its frames on stderr when it is a
+    terminal; the pose lines still go to -o."""
+    from tests.test_progress import _main_cwd, _pty_run
+    out = drive / "tty.jsonl"
+    code, text = _pty_run(["track", "--rig", str(drive / "sim" / "rig.json"), "--calib", str(drive / "calib.json"),
+                           "--from-log", str(drive / "sim" / "capture.log"), "-o", str(out)], _main_cwd())
+    assert code == 0, text
+    lines = [s for s in text.split(b"\r") if s.startswith(b"\x1b[?25ltrack")]
+    assert lines, text
+    counts = [int(s.split()[1]) for s in lines]
+    assert counts == sorted(counts) and counts[-1] > 0
+    assert b" poses" in lines[-1] and b"s of log" in lines[-1]
+    assert out.read_text().count("\n") > 0 and b"\"robot\"" not in text   # poses in the file only

@@ -31,7 +31,7 @@ from typing import IO, Any
 import numpy as np
 import orjson
 
-from pixart_cli import cameras, io, protocol
+from pixart_cli import cameras, io, progress, protocol
 from pixart_cli.capture.stage import Block, BusGone, log_blocks, open_bus
 from pixart_cli.errors import InvalidInput, RuntimeFailure, UsageError
 from pixart_cli.formats import output as output_rule
@@ -274,7 +274,16 @@ def replay(log_path: str, rig: Rig, calib: Result, output: str, *, fmt: str | No
     writer = PoseWriter(output)
     ok = False
     try:
-        for block in log_blocks(log_path, fmt):
+        t_first: list[float] = []
+
+        def when(block: Block) -> str:   # the progress line's status: log time reached, poses
+            if len(block) and not t_first:
+                t_first.append(float(block.t_s[0]))
+            reached = f"{float(block.t_s[-1]) - t_first[0]:.0f} s of log, " if len(block) else ""
+            return f"{reached}{run.poses} poses"
+
+        for block in progress.iterate("track", log_blocks(log_path, fmt), size=len, unit="frames",
+                                      status=when):
             run.frames += len(block)
             poses = pipe.blocks(block)
             _count(run, poses)
