@@ -8,7 +8,10 @@ make. None may end ``accepted`` with exit 0; the good rig still is, and matches 
 Each case asserts the first stage that stops, its exit code and its one-line message. Mistakes in
 the pose guesses or the camera model do not change capture, filter or merge (they do not read
 them), so those cases run validate, then job and solve on the good night's sets.json; mistakes in
-the CAN mapping, the image size or the board run the whole pipeline on the night's capture.log."""
+the CAN mapping, the image size or the board run the whole pipeline on the night's capture.log.
+One simulated night is shared (module fixture). Fast subset (``-m "not slow"``): the good rig and
+every case stopped before the solve, ~15 s; the solved cases are slow (~2.5 min, 88 s of it the
+board with its LEDs in the wrong order)."""
 
 from __future__ import annotations
 
@@ -200,13 +203,11 @@ def test_degrees_stop_validate(night: dict[str, Any], tmp_path: Path) -> None:
     assert "degrees" in line and "radians" in line and "(and 5 more)" in line
 
 
-@pytest.mark.slow
 def test_millimetre_positions_stop_validate(night: dict[str, Any], tmp_path: Path) -> None:
     line = _validate_case(night, tmp_path, _pose(night["rig"], lambda v: [1000 * x for x in v[:3]] + v[3:]))
     assert "millimetres" in line
 
 
-@pytest.mark.slow
 def test_guess_copied_from_the_neighbour_stops_validate(night: dict[str, Any], tmp_path: Path) -> None:
     rig = copy.deepcopy(night["rig"])
     rig["cameras"][4]["pose_guess"]["value"] = list(rig["cameras"][3]["pose_guess"]["value"])
@@ -214,7 +215,6 @@ def test_guess_copied_from_the_neighbour_stops_validate(night: dict[str, Any], t
     assert "mid_back" in line and "left_back" in line and "copied" in line and "T_cam_ref" not in line
 
 
-@pytest.mark.slow
 def test_board_in_millimetres_stops_validate(night: dict[str, Any], tmp_path: Path) -> None:
     rig = copy.deepcopy(night["rig"])
     rig["board"]["points_m"] = [[1000 * x for x in p] for p in rig["board"]["points_m"]]
@@ -222,7 +222,6 @@ def test_board_in_millimetres_stops_validate(night: dict[str, Any], tmp_path: Pa
     assert "board" in line and "millimetres" in line
 
 
-@pytest.mark.slow
 def test_wrong_camera_model_for_the_values_stops_validate(night: dict[str, Any], tmp_path: Path) -> None:
     """The eucm values [alpha, beta, fu, fv, u0, v0] under model ds (also 6 numbers)."""
     rig = copy.deepcopy(night["rig"])
@@ -271,7 +270,6 @@ def test_wrong_camera_ids_stop_capture(night: dict[str, Any], tmp_path: Path, id
     assert fix in _capture_case(night, tmp_path, rig)
 
 
-@pytest.mark.slow
 def test_wrong_image_size_stops_capture(night: dict[str, Any], tmp_path: Path) -> None:
     """128 x 96 written for the 1024 x 768 sensor: nearly every point is off the image."""
     rig = copy.deepcopy(night["rig"])
