@@ -6,10 +6,13 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
+import signal
 import traceback
 import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import click
@@ -56,13 +59,15 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), _terminate_as_interrupt():
                 warnings.showwarning = _log_warning
                 return super().invoke(ctx)
         except PixartError as exc:
             _fail(ctx, str(exc), exc.exit_code)
         except (click.ClickException, click.exceptions.Exit, click.Abort, SystemExit):
             raise
+        except Terminated:
+            _fail(ctx, "terminated (SIGTERM)", 128 + signal.SIGTERM)
         except KeyboardInterrupt:
             _fail(ctx, "interrupted", 130)
         except Exception as exc:  # a bug, not a user error: one line, traceback with -vv
@@ -70,6 +75,32 @@ class LazyGroup(click.Group):
                 traceback.print_exc()
             _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
                   EXIT_RUNTIME)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a cron timeout, ``kill``) raised like Ctrl-C, so the same clean-up runs: temporary
+    files removed, nothing on disk replaced, nightly's run undone; exit 143."""
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises :class:`Terminated` while a command runs, unless the command installs its own
+    handler (live capture and track stop cleanly on it) or SIGTERM was ignored by the caller."""
+    def raise_terminated(signum: int, frame: Any) -> None:
+        raise Terminated
+    try:
+        old = signal.getsignal(signal.SIGTERM)
+        if old is not signal.SIG_DFL:
+            yield
+            return
+        signal.signal(signal.SIGTERM, raise_terminated)
+    except ValueError:      # not the main thread (a command invoked from a test's thread)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _log_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,

@@ -329,6 +329,7 @@ def _kill_cases() -> list[object]:
         for moment in ("tmp", MOMENTS[w.kind]):
             for sig in (signal.SIGKILL, signal.SIGINT, signal.SIGTERM):
                 fast = (n, moment, sig) in {("job", "set", signal.SIGINT), ("job", "set", signal.SIGKILL),
+                                            ("solve", "set", signal.SIGTERM),
                                             ("export-json", "dir", signal.SIGINT),
                                             ("dbc", "data", signal.SIGKILL)}
                 cases.append(pytest.param(n, moment, sig, marks=() if fast else slow,
@@ -341,7 +342,8 @@ def test_killed_mid_write_keeps_the_previous_output(name: str, moment: str, sig:
                                                     inp: Path, tmp_path: Path,
                                                     export_names: dict[str, list[str]]) -> None:
     """Killed while its temporary file is empty (``tmp``) or once everything is written and not
-    yet switched: the previous output stays; SIGINT leaves no temporary name and exits 130."""
+    yet switched: the previous output stays; SIGINT / SIGTERM leave no temporary name and exit
+    130 / 143."""
     w = WRITERS[name]
     folder = tmp_path / "o"
     folder.mkdir()
@@ -350,13 +352,13 @@ def test_killed_mid_write_keeps_the_previous_output(name: str, moment: str, sig:
     mark = tmp_path / "mark"
     rc, err = run_killed(w.argv(inp, folder / w.out), sig, mark.exists,
                          env={HOOK: f"{moment}:120", MARK: str(mark)})
-    assert temps(folder) or sig == signal.SIGINT   # the moment is one with a temporary name
-    if sig == signal.SIGINT:
-        assert rc == 130, err
-        one_line_error(err, "interrupted")
+    assert temps(folder) or sig != signal.SIGKILL   # the moment is one with a temporary name
+    if sig != signal.SIGKILL:   # SIGINT and SIGTERM: the same clean stop, 128 + the signal
+        assert rc == 128 + sig, err
+        one_line_error(err, "interrupted" if sig == signal.SIGINT else "terminated")
         assert snapshot(folder) == before, temps(folder)
-    else:   # SIGKILL; SIGTERM, which only capture and track catch, ends a writer as abruptly
-        assert rc in (-sig, 128 + sig), err
+    else:
+        assert rc == -sig, err
         assert without_temps(snapshot(folder)) == before
     # the next run is not misled by what a killed one left
     res = run(w.argv(inp, folder / w.out))
