@@ -68,6 +68,11 @@ def id_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
             f"(as base + 2 k: {shown}); fix: {'; '.join(fits) or 'check the bus wiring and rig.json'}")
 
 
+#: a camera_id no rig camera has counts as a camera on the bus (not a stray or corrupted id) from
+#: this many frames: half a second of one PixArt (100 Hz, 2 frames per sample)
+MIN_FOREIGN_FRAMES = 100
+
+
 def partial_mismatch(trailer: CaptureTrailer, rig: Rig) -> str | None:
     """One line with the fix when some rig cameras sent no frame while camera ids that no rig
     camera has did (a camera_id written wrong, or numbered from 1); else None. A rig camera that is
@@ -87,7 +92,7 @@ def partial_mismatch(trailer: CaptureTrailer, rig: Rig) -> str | None:
         return None
     # a camera speaks much: ignore stray ids (a few frames) beside the rig's own rates
     typical = max(c.frames for c in trailer.cameras if c.seen and c.in_rig and c.frames)
-    loud = sorted(k for k, n in foreign.items() if n >= 0.1 * typical)
+    loud = sorted(k for k, n in foreign.items() if n >= max(0.1 * typical, MIN_FOREIGN_FRAMES))
     if not loud:
         return None
     names = ", ".join(f"{c.name} (camera_id {c.camera_id})" for c in missing)
