@@ -17,7 +17,15 @@ from pixart_cli import cameras, geometry, io
 from pixart_cli.errors import InvalidInput, UnsupportedInput
 from pixart_cli.models.job import ImagesBlock, IrDataBlock, Job, TransformationPriorBlock
 from pixart_cli.solve.images import images_block
-from pixart_cli.solve.specs import BlockSpec, CamSpec, MarkSpec, ParsedJob, PoseSpec, SeqSpec, resolve_path
+from pixart_cli.solve.specs import (
+    BlockSpec,
+    CamSpec,
+    MarkSpec,
+    ParsedJob,
+    PoseSpec,
+    SeqSpec,
+    resolve_path,
+)
 
 log = logging.getLogger(__name__)
 
