@@ -68,7 +68,9 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
                  name=io.display_name(job_path), loss=loss, min_observations=min_obs,
                  outlier_sigma=outlier_sigma, **gates)
     files: list[tuple[Path, bytes]] = []   # a residuals sidecar switches together with its result
-    if result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS and output != "-":
+    # a streamed output (-, a FIFO, /dev/stdout) has no folder to put a sidecar in: residuals stay inline
+    if (result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS
+            and not io.is_stream_output(output)):
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
         files.append((side, io.dump_json([r.model_dump(mode="json") for r in result.residuals])))
         result.residuals, result.residuals_file = None, side.name

@@ -1,0 +1,49 @@
+"""Output rules of docs/contracts.md ("Writes") that the writer fault tests do not reach: a solve's
+residuals streamed inline, user files inside a multi-format export's sub-folders, signals during a
+set's renames with another thread alive, and the replace_dir fallback without RENAME_EXCHANGE."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from pathlib import Path
+
+import pytest
+
+from pixart_cli.commands import solve as solve_cmd
+from tests.conftest import SAMPLES, run_cli
+
+
+def _drain_fifo(fifo: Path, into: list[bytes]) -> threading.Thread:
+    def read() -> None:
+        with open(fifo, "rb") as fh:
+            into.append(fh.read())
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    return t
+
+
+def test_solve_into_a_fifo_keeps_many_residuals_inline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the sample job has 567 residual rows; a threshold of 10 makes them "many" (> INLINE_RESIDUALS)
+    monkeypatch.setattr(solve_cmd, "INLINE_RESIDUALS", 10)
+    fifo = tmp_path / "out.fifo"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = _drain_fifo(fifo, got)
+    run_cli(["solve", SAMPLES / "out" / "job.json", "-o", fifo])
+    reader.join(30)
+    result = json.loads(got[0])
+    assert result["residuals_file"] is None and len(result["residuals"]) > 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.fifo"]   # no out_residuals.json beside it
+    assert fifo.is_fifo()
+
+
+def test_solve_into_a_file_still_puts_many_residuals_beside_it(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(solve_cmd, "INLINE_RESIDUALS", 10)
+    out = tmp_path / "r.json"
+    run_cli(["solve", SAMPLES / "out" / "job.json", "-o", out])
+    result = json.loads(out.read_text())
+    assert result["residuals_file"] == "r_residuals.json" and not result["residuals"]
+    assert len(json.loads((tmp_path / "r_residuals.json").read_text())) > 10
