@@ -686,3 +686,26 @@ def test_blf_of_a_logger_that_never_closed_it_is_reported(tmp_path: Path) -> Non
     assert "did not close the file" in res.output
     tr = read_capture(tmp_path / "o.json")[0].trailer
     assert tr is not None and tr.stop_reason == "truncated" and tr.frames == n
+
+
+@pytest.mark.parametrize("failing", ["chmod", "fdopen"])
+def test_atomic_writer_open_failure_leaks_no_handle_nor_temp_file(tmp_path: Path, failing: str,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """EPERM from chmod (a vfat target) or a failing fdopen after mkstemp: RuntimeFailure, and
+    neither the temporary file nor its descriptor stays behind (the file system refuses, not the writer)."""
+    import errno
+    import os
+
+    import pixart_cli.formats.capture as fcap
+    from pixart_cli.errors import RuntimeFailure
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(fcap.os, failing, refuse)
+    fds = set(os.listdir("/proc/self/fd"))
+    with pytest.raises(RuntimeFailure, match="cannot write"):
+        CaptureWriter(tmp_path / "o.json", make_header({"kind": "log"}, None, None), atomic=True)
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert set(os.listdir("/proc/self/fd")) <= fds

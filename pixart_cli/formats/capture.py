@@ -256,8 +256,15 @@ class CaptureWriter:
                 self._final.parent.mkdir(parents=True, exist_ok=True)
                 fd, self._tmp = tempfile.mkstemp(prefix=f".{self._final.name}.", suffix=".tmp",
                                                  dir=self._final.parent)
-                os.chmod(self._tmp, output.target_mode(self._final))
-                self._fh = os.fdopen(fd, "wb")
+                try:
+                    os.chmod(self._tmp, output.target_mode(self._final))
+                    self._fh = os.fdopen(fd, "wb")
+                except BaseException:   # (EPERM on vfat): neither the handle nor the temp file stays
+                    os.close(fd)
+                    with contextlib.suppress(OSError):
+                        os.unlink(self._tmp)
+                    self._tmp = None
+                    raise
             else:
                 Path(self.path).parent.mkdir(parents=True, exist_ok=True)
                 self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
