@@ -266,23 +266,48 @@ def test_job_writes_marks_and_names_bad_presses(tmp_path: Path, pixart) -> None:
     sets = SAMPLES / "out" / "sets.json"
     rig = SAMPLES / "rig.json"
     s = io.read_model(sets, Sets)
-    k0, k1 = s.presses[0].press, s.presses[-1].press
-    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "job.json"),
+    k0, k1 = s.presses[1].press, s.presses[-1].press
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "job.json"), "--floor",
             "--mark", f"{k0}:0,0", "--mark", f"t={s.presses[-1].t_start_s + 0.3}:1,0"])
     job = json.loads((tmp_path / "job.json").read_text())
     fm = job["floor_marks"]
     assert [m["index"] for m in fm] == [k0, k1] and fm[1]["x_m"] == 1.0
     assert fm[0]["point_m"] == pytest.approx(np.mean(io.read_model(rig, Rig).board.points_m, axis=0).tolist())
     assert "marked floor points" in job["reference_frame"]
-    r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j2.json"),
+    r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j2.json"), "--floor",
                 "--mark", f"{k0}:0,0", "--mark", "99999:1,0"], expect=3)
     assert "press 99999 is not in the sets" in r.stderr and "Traceback" not in r.stderr
-    r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j3.json"),
+    r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j3.json"), "--floor",
                 "--mark", f"{k0}:0,0", "--mark", "t=1.0:1,0"], expect=3)
     assert "no press starts within" in r.stderr
     r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j4.json"), "--mark", "1:0,0"],
                expect=2)
     assert "at least two" in r.stderr
+    assert not (tmp_path / "j2.json").exists() and not (tmp_path / "j3.json").exists()
+
+
+def test_job_refuses_marks_without_a_floor_plane(tmp_path: Path, pixart) -> None:  # type: ignore[no-untyped-def]
+    """Marks fix x, y and yaw of a floor frame: on a job whose board poses are all free (no --floor,
+    no floor session) the solve's frame gate would reject every result, so job stops first, with
+    one line naming the fix; the rig's floor_marks likewise."""
+    sets = SAMPLES / "out" / "sets.json"
+    s = io.read_model(sets, Sets)
+    k0, k1 = s.presses[1].press, s.presses[-1].press
+    r = pixart(["job", "--rig", str(SAMPLES / "rig.json"), str(sets), "-o", str(tmp_path / "j.json"),
+                "--mark", f"{k0}:0,0", "--mark", f"{k1}:1,0"], expect=3)
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "--mark" in err[0] and "--floor" in err[0] and "--mount floor" in err[0]
+    assert not (tmp_path / "j.json").exists()
+    rig = tmp_path / "rig.json"
+    rig.write_text(json.dumps(_rig_with_marks([{"press": k0, "x_m": 0.0, "y_m": 0.0},
+                                               {"press": k1, "x_m": 1.0, "y_m": 0.0}])))
+    r = pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j.json")], expect=3)
+    assert "rig: floor_marks" in r.stderr and "--floor" in r.stderr and "Traceback" not in r.stderr
+    # with the floor plane the same marks make a job the solve's frame gate accepts the frame of
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j.json"), "--floor"])
+    job = json.loads((tmp_path / "j.json").read_text())
+    assert "floor" in job["reference_frame"] and len(job["floor_marks"]) == 2
 
 
 def test_marks_move_the_frame_onto_them_and_keep_the_rig(tmp_path: Path) -> None:
@@ -353,10 +378,10 @@ def test_rig_marks_go_into_the_job_and_mark_replaces_them(tmp_path: Path, pixart
     rig = tmp_path / "rig.json"
     rig.write_text(json.dumps(_rig_with_marks([{"press": k0, "x_m": 0.0, "y_m": 0.0},
                                                {"press": k1, "x_m": 1.0, "y_m": 0.5, "sigma_m": 0.004}])))
-    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "job.json")])
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "job.json"), "--floor"])
     fm = json.loads((tmp_path / "job.json").read_text())["floor_marks"]
     assert [(m["index"], m["x_m"], m["y_m"], m["sigma_m"]) for m in fm] == [(k0, 0.0, 0.0, 0.002), (k1, 1.0, 0.5, 0.004)]
-    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j2.json"), "--mark", f"{k1}:2,0",
+    pixart(["job", "--rig", str(rig), str(sets), "-o", str(tmp_path / "j2.json"), "--floor", "--mark", f"{k1}:2,0",
             "--mark", f"{k0}:0,2"])
     fm = json.loads((tmp_path / "j2.json").read_text())["floor_marks"]
     assert [(m["index"], m["x_m"], m["y_m"]) for m in fm] == [(k1, 2.0, 0.0), (k0, 0.0, 2.0)]
@@ -444,3 +469,17 @@ def main(argv: list[str]) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main(sys.argv[1:]))
+
+
+def test_frame_gate_names_a_missing_floor_plane_in_words() -> None:
+    """A job whose reference_frame asks for a floor plane it does not have (a hand-written job,
+    or one from before job refused marks without a floor): the verdict's reason says what is
+    missing, not 'reference frame n/a sigma > 5 sigma'."""
+    from pixart_cli.solve.gates import frame_gate
+    from pixart_cli.solve.result import reason
+    asked = "rig frame, anchored by the camera pose priors, x, y and yaw from 2 presses on marked floor points"
+    gates = frame_gate(None, None, None, asked, "rig frame, anchored by the camera pose priors",  # type: ignore[arg-type]
+                       {"max_frame_sigma": 5.0})
+    assert [g.passed for g in gates] == [False]
+    text = reason(gates)
+    assert "n/a" not in text and "no floor plane" in text and text.startswith("reference frame: ")

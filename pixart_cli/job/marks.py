@@ -63,13 +63,19 @@ def press_of(mark: FloorMark, sets: Sets, where: str) -> int:
 
 
 def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict[int, str],
-              seen: set[int]) -> list[dict[str, Any]]:
+              seen: set[int], floored: bool = True
+              ) -> list[dict[str, Any]]:
     """The job's ``floor_marks`` for ``marks`` (None: the rig's). ``seq_for``: press -> board
-    sequence; ``seen``: presses with at least one observation."""
+    sequence; ``seen``: presses with at least one observation; ``floored``: some board sequence has a floor height (the marks fix x, y and yaw
+    of a floor frame: without its floor plane the solve's frame gate rejects the result)."""
     where = "--mark" if marks is not None else "rig: floor_marks"
     chosen = rig.floor_marks if marks is None else marks
     if not chosen:
         return []
+    if not floored:
+        raise InvalidInput(f"{where}: marked floor points fix x, y and yaw of a floor frame, but no board "
+                           "pose of the job is on the floor: add --floor (every press flat at the rig's "
+                           "board.height_m) or a floor session (pixart filter --mount floor)")
     pts = rig.board.points_m
     centre = [sum(p[a] for p in pts) / len(pts) for a in range(3)]
     out: list[dict[str, Any]] = []

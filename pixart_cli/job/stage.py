@@ -105,7 +105,8 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
            "data": _data_blocks(rig, used, heights, seen_in, data_names)}
     default = BOARD if BOARD in heights else next(iter(heights))
     seq_for = {p.press: seq_of.get(p.press, default) for p in sets.presses}
-    fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations})
+    fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations},
+                   floored=any(h is not None for h in heights.values()))
     if fm:
         job["floor_marks"] = fm
         job["reference_frame"] = _marked_frame(str(job["reference_frame"]), len(fm))

@@ -240,7 +240,8 @@ def frame_gate(pj: ParsedJob, sol: Solution, mp: Mapping, requested: str | None,
         missing.append("pose priors (no transformation has a prior)")
     if missing:
         return [Gate(name="max_frame_sigma", value=None, threshold=lim, passed=False,
-                     detail=f"asked for '{requested}' but the job has no {', '.join(missing)}")]
+                     detail=f"the job asks for '{requested}' but has no {', '.join(missing)}, "
+                            "so the solved frame is not the one asked for")]
     names = [n for n, s in pj.poses.items() if s.prior_T is not None and n in mp.pose and not s.constant]
     if len(names) < 2:
         return [Gate(name="max_frame_sigma", value=0.0, threshold=lim, passed=True,

@@ -339,6 +339,8 @@ def gate_text(g: Gate) -> str:
     if g.name == "convergence":
         return f"convergence: {g.detail}"
     cam = f" {g.camera}" if g.camera else ""
+    if g.name == "max_frame_sigma" and g.value is None and g.detail:   # an anchor is missing: no sigma
+        return f"reference frame: {g.detail}"
     if g.name == "max_outlier_fraction":
         v = "n/a" if g.value is None else f"{100 * g.value:.0f} %"
         return f"outliers{cam} {v} > {100 * g.threshold:.0f} %"
