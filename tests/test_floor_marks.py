@@ -310,6 +310,26 @@ def test_job_refuses_marks_without_a_floor_plane(tmp_path: Path, pixart) -> None
     assert "floor" in job["reference_frame"] and len(job["floor_marks"]) == 2
 
 
+def test_job_refuses_a_marked_press_without_a_complete_view(tmp_path: Path, pixart) -> None:  # type: ignore[no-untyped-def]
+    """A press seen only partly (3 of the 4 LEDs in every camera) is one the solve cannot place:
+    job names it and why (exit 3), instead of a job whose solve drops the mark with a warning."""
+    sets = SAMPLES / "out" / "sets.json"
+    s = io.read_model(sets, Sets)
+    n = len(io.read_model(SAMPLES / "rig.json", Rig).board.points_m)
+    views: dict[int, list[int]] = {}
+    for o in s.observations:
+        views.setdefault(o.press, []).append(sum(p is not None for p in o.points))
+    partial = [k for k, v in views.items() if max(v) < n]
+    whole = [k for k, v in views.items() if max(v) == n]
+    assert partial and len(whole) >= 2
+    r = pixart(["job", "--rig", str(SAMPLES / "rig.json"), str(sets), "-o", str(tmp_path / "j.json"),
+                "--floor", "--mark", f"{whole[0]}:0,0", "--mark", f"{partial[0]}:1,0"], expect=3)
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"--mark[1]: press {partial[0]} has no complete view" in err[0]
+    assert not (tmp_path / "j.json").exists()
+
+
 def test_marks_move_the_frame_onto_them_and_keep_the_rig(tmp_path: Path) -> None:
     """The sample job (a pose-priors frame) with two marks at the solved board centres of two
     presses moved by a known x, y, yaw H: the solve moves every pose by exactly H (the marks are

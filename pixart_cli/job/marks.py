@@ -63,10 +63,12 @@ def press_of(mark: FloorMark, sets: Sets, where: str) -> int:
 
 
 def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict[int, str],
-              seen: set[int], floored: bool = True
+              seen: set[int], complete: set[int] | None = None, floored: bool = True
               ) -> list[dict[str, Any]]:
     """The job's ``floor_marks`` for ``marks`` (None: the rig's). ``seq_for``: press -> board
-    sequence; ``seen``: presses with at least one observation; ``floored``: some board sequence has a floor height (the marks fix x, y and yaw
+    sequence; ``seen``: presses with at least one observation; ``complete``: presses with a
+    complete (every LED) view in some camera (None: as ``seen``), the views the solve needs to
+    solve a press; ``floored``: some board sequence has a floor height (the marks fix x, y and yaw
     of a floor frame: without its floor plane the solve's frame gate rejects the result)."""
     where = "--mark" if marks is not None else "rig: floor_marks"
     chosen = rig.floor_marks if marks is None else marks
@@ -76,6 +78,7 @@ def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict
         raise InvalidInput(f"{where}: marked floor points fix x, y and yaw of a floor frame, but no board "
                            "pose of the job is on the floor: add --floor (every press flat at the rig's "
                            "board.height_m) or a floor session (pixart filter --mount floor)")
+    full = seen if complete is None else complete
     pts = rig.board.points_m
     centre = [sum(p[a] for p in pts) / len(pts) for a in range(3)]
     out: list[dict[str, Any]] = []
@@ -88,6 +91,9 @@ def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict
         used[k] = i
         if k not in seen:
             raise InvalidInput(f"{where}[{i}]: press {k} has no board observation, so it cannot mark the floor")
+        if k not in full:
+            raise InvalidInput(f"{where}[{i}]: press {k} has no complete view (all {len(pts)} LEDs) in any "
+                               "camera, so the solve cannot place it on its mark: mark a press a camera saw whole")
         out.append({"sequence": seq_for[k], "index": k, "point_m": centre, "x_m": m.x_m, "y_m": m.y_m,
                     "sigma_m": m.sigma_m})
     return out

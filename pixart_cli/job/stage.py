@@ -105,7 +105,8 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
            "data": _data_blocks(rig, used, heights, seen_in, data_names)}
     default = BOARD if BOARD in heights else next(iter(heights))
     seq_for = {p.press: seq_of.get(p.press, default) for p in sets.presses}
-    fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations},
+    complete = {o.press for o in sets.observations if o.points and all(q is not None for q in o.points)}
+    fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations}, complete,
                    floored=any(h is not None for h in heights.values()))
     if fm:
         job["floor_marks"] = fm
