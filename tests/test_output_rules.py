@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import threading
+import time
 from pathlib import Path
 
 import pytest
 
 from pixart_cli.commands import solve as solve_cmd
+from pixart_cli.formats import output
 from tests.conftest import SAMPLES, run_cli
 
 
@@ -47,3 +50,45 @@ def test_solve_into_a_file_still_puts_many_residuals_beside_it(tmp_path: Path,
     result = json.loads(out.read_text())
     assert result["residuals_file"] == "r_residuals.json" and not result["residuals"]
     assert len(json.loads((tmp_path / "r_residuals.json").read_text())) > 10
+
+
+class Stopped(Exception):
+    """What the test's SIGTERM handler raises (as the CLI's Terminated does)."""
+
+
+def _raise_stopped(signum: int, frame: object) -> None:
+    raise Stopped(signum)
+
+
+def test_sigterm_during_a_sets_renames_with_another_thread_alive(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    a, b, mark = tmp_path / "a_data.json", tmp_path / "a.json", tmp_path / "mark"
+    a.write_bytes(b"old-a")
+    b.write_bytes(b"old-b")
+    # sleep after the first rename, before the second; the killer thread signals in that window
+    monkeypatch.setenv(output.HOOK_ENV, "rename:1")
+    monkeypatch.setenv(output.HOOK_ENV + "_MARK", str(mark))
+    idle = threading.Event()
+    idler = threading.Thread(target=idle.wait, daemon=True)   # a live thread the kernel may pick
+    idler.start()
+
+    def kill_at_mark() -> None:
+        for _ in range(1000):
+            if mark.exists():
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            time.sleep(0.01)
+    killer = threading.Thread(target=kill_at_mark, daemon=True)
+    old = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:
+        killer.start()
+        with pytest.raises(Stopped):   # the command still stops ...
+            output.write_set([(a, b"new-a"), (b, b"new-b")])
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        idle.set()
+    assert mark.read_text() == "rename"
+    # ... with the whole new set in place: no mix of new data files and the old job
+    assert (a.read_bytes(), b.read_bytes()) == (b"new-a", b"new-b")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "a_data.json", "mark"]
+    assert signal.getsignal(signal.SIGTERM) is old

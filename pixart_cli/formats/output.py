@@ -19,7 +19,8 @@ beside the old one and swaps the two in one rename.
 ``PIXART_WRITE_HOOK=moment:seconds[,...]`` sleeps at a named moment (creating the file
 ``PIXART_WRITE_HOOK_MARK`` names first) (``tmp``: temporary file
 created, nothing in it; ``data``: data written, before the rename; ``set``: every file of a set
-written, before the renames; ``dir``: a folder built, before the swap): the window the
+written, before the renames; ``rename``: the first file of a set renamed, before the next one,
+signals held; ``dir``: a folder built, before the swap): the window the
 fault-injection tests (tests/test_faults_writers.py) kill a writer in.
 """
 
@@ -35,6 +36,7 @@ import signal
 import stat
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -159,17 +161,34 @@ def prepare(target: Path, data: bytes) -> Path:
 
 @contextlib.contextmanager
 def _signals_held() -> Iterator[None]:
-    """SIGINT / SIGTERM held back (delivered at the end) while a set's renames run."""
-    sigs = {signal.SIGINT, signal.SIGTERM}
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
-    except (AttributeError, OSError, ValueError):   # no pthread_sigmask on this platform
+    """SIGINT / SIGTERM held back while a set's renames run, then delivered once they are done.
+
+    The main thread's Python handlers are swapped for ones that only note the signal (a mask
+    would not do: with another thread alive, the kernel hands the signal to that thread and Python
+    still runs the handler in the main thread, between two renames). On leaving, the old handlers
+    come back and the first signal noted is raised again, so the command still stops (130 / 143),
+    with every rename done. Off the main thread no handler runs here, so nothing is needed."""
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
+    held: list[int] = []
+
+    def note(signum: int, frame: object) -> None:
+        held.append(signum)
+
+    old: dict[int, object] = {}
     try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(sig)
+            if handler is not None:   # None: installed outside Python, left alone
+                old[sig] = handler
+                signal.signal(sig, note)
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)   # type: ignore[arg-type]
+        if held:
+            signal.raise_signal(held[0])
 
 
 def write_file(path: str | os.PathLike[str], data: bytes) -> None:
@@ -181,8 +200,10 @@ def write_set(files: Sequence[tuple[str | os.PathLike[str], bytes]]) -> None:
     """Write files that belong together (a job and its data files, a result and its residuals):
     every one is complete in a temporary file before the first is renamed over its target; the
     renames then run in order (put the file that names the others last) with SIGINT and SIGTERM
-    held, so an interrupt or a failure while writing leaves the old set as it was. Streams (FIFO,
-    character device) are written directly, in order, after the files' renames."""
+    held, so an interrupt or a failure while writing leaves the old set as it was. A signal that
+    comes during the renames is raised once they are all done: the whole new set is in place and
+    the command stops (streams of the set are then not written). Streams (FIFO, character device)
+    are written directly, in order, after the files' renames."""
     plans = [(*target_of(p), data) for p, data in files]
     temps: list[tuple[Path, Path]] = []
     try:
@@ -191,11 +212,13 @@ def write_set(files: Sequence[tuple[str | os.PathLike[str], bytes]]) -> None:
                 temps.append((prepare(target, data), target))
         hook("data" if len(files) == 1 else "set")
         with _signals_held():
-            for tmp, target in temps:
+            for i, (tmp, target) in enumerate(temps):
                 try:
                     os.replace(tmp, target)
                 except OSError as exc:
                     raise failure(target, exc) from None
+                if i + 1 < len(temps):
+                    hook("rename")
     finally:
         for tmp, _ in temps:
             with contextlib.suppress(OSError):
