@@ -166,3 +166,31 @@ def test_principal_point_off_the_sensor_is_gated() -> None:
     assert not g.passed and abs(g.value - 563.9) < 1e-6 and "off its 1024 x 768 sensor" in g.detail
     (g,) = gates.principal_point_gates([cam(520.0)], {})
     assert g.passed and g.value == 0
+
+
+def test_silent_camera_beside_a_heartbeat_is_a_dead_camera_not_a_wrong_id(sim: Path, tmp_path: Path) -> None:
+    """cam03 (ids 0x6a, 0x6b) silent while a node's heartbeat (0x700, far above the camera ids)
+    speaks as often as a tenth of a camera: capture exits 0 (a dead camera, named in the summary),
+    not 3 with 'set cam03 camera_id 846'. A camera numbered just past the rig's (both ids of a
+    pair, 0x6c and 0x6d) is still the wrong-camera_id fix."""
+    from pixart_cli.capture.ids import partial_mismatch
+    from pixart_cli.formats.capture import read_capture
+
+    lines = [ln for ln in (sim / "capture.log").read_text().splitlines(keepends=True)
+             if " 06A#" not in ln and " 06B#" not in ln]
+    beat = [f"{ln.split()[0]} {ln.split()[1]} 700#05\n" for ln in lines[::20]]
+    log = tmp_path / "hb.log"
+    log.write_text("".join(ln + (beat[k // 20] if k % 20 == 0 else "") for k, ln in enumerate(lines)))
+    out = run_cli(["capture", "--rig", sim / "rig.json", "--from-log", log, "-o", tmp_path / "c.json"])
+    assert "never seen: cam03" in out.output and "846" not in out.output
+    tr = read_capture(tmp_path / "c.json")[0].trailer
+    assert tr is not None and tr.unknown_ids == {"700": len(beat)}
+    rig = Rig.model_validate_json((sim / "rig.json").read_text())
+    n = len(beat)
+    assert n >= 0.1 * max(c.frames for c in tr.cameras)   # loud enough to count, were it a camera
+    for ids in ({"700": n, "701": n}, {"6C": 2 * n}, {"6D": 2 * n}):
+        # far above the rig's ids, or one id without its pair: no camera
+        msg = partial_mismatch(tr.model_copy(update={"unknown_ids": ids}), rig)
+        assert msg is None, (ids, msg)
+    msg = partial_mismatch(tr.model_copy(update={"unknown_ids": {"6C": n, "6D": n}}), rig)
+    assert msg is not None and "fix: set cam03 camera_id 4" in msg and "0x6c, 0x6d" in msg

@@ -73,6 +73,25 @@ def id_mismatch(trailer: CaptureTrailer, rig: Rig | None) -> str | None:
 MIN_FOREIGN_FRAMES = 100
 
 
+#: an undecoded standard id counts as a camera's only below base_id + 2 * (the rig's highest
+#: camera_id + this): a camera numbered a little past the rig's; a heartbeat (0x700 + node) or
+#: any other device far above the camera ids is not one
+FOREIGN_ID_WINDOW = 16
+
+
+def foreign_pairs(unknown_ids: dict[str, int], base: int, max_camera_id: int) -> dict[int, int]:
+    """camera_id -> frames of the undecoded standard ids that look like a camera no rig camera has:
+    within the window above the rig's ids (:data:`FOREIGN_ID_WINDOW`), and both ids of the pair
+    (a PixArt sends its x/y slots in two frames, base + 2 k and base + 2 k + 1)."""
+    top = base + 2 * (max_camera_id + 1 + FOREIGN_ID_WINDOW)
+    std = {int(key, 16): n for key, n in unknown_ids.items() if len(key) <= 3}
+    out: dict[int, int] = {}
+    for i, n in std.items():
+        if base <= i < top and (i - base) % 2 == 0 and i + 1 in std:
+            out[(i - base) // 2] = n + std[i + 1]
+    return out
+
+
 def partial_mismatch(trailer: CaptureTrailer, rig: Rig) -> str | None:
     """One line with the fix when some rig cameras sent no frame while camera ids that no rig
     camera has did (a camera_id written wrong, or numbered from 1); else None. A rig camera that is
@@ -84,10 +103,8 @@ def partial_mismatch(trailer: CaptureTrailer, rig: Rig) -> str | None:
         if c.seen and not c.in_rig and c.frames:
             foreign[c.camera_id] = foreign.get(c.camera_id, 0) + c.frames
     base = rig.can.base_id
-    for key, n in trailer.unknown_ids.items():   # standard ids above the base: ids of a camera
-        i = int(key, 16)
-        if len(key) <= 3 and i >= base:
-            foreign[(i - base) // 2] = foreign.get((i - base) // 2, 0) + n
+    for k, n in foreign_pairs(trailer.unknown_ids, base, max(c.camera_id for c in rig.cameras)).items():
+        foreign[k] = foreign.get(k, 0) + n
     if not missing or not foreign:
         return None
     # a camera speaks much: ignore stray ids (a few frames) beside the rig's own rates
