@@ -92,3 +92,23 @@ def test_sigterm_during_a_sets_renames_with_another_thread_alive(tmp_path: Path,
     assert (a.read_bytes(), b.read_bytes()) == (b"new-a", b"new-b")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "a_data.json", "mark"]
     assert signal.getsignal(signal.SIGTERM) is old
+
+
+def test_multi_format_export_keeps_user_files_in_the_format_folders(tmp_path: Path) -> None:
+    out = tmp_path / "calib"
+    args = ["export", SAMPLES / "out" / "result.json", "-f", "ros", "-f", "opencv", "-o", out]
+    run_cli(args)
+    written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert any(w.startswith("ros/") for w in written) and any(w.startswith("opencv/") for w in written)
+    (out / "ros" / "user.txt").write_text("mine\n")
+    (out / "opencv" / "notes").mkdir()
+    (out / "opencv" / "notes" / "n.txt").write_text("deep\n")
+    (out / "top.txt").write_text("top\n")
+    run_cli(args)
+    assert (out / "ros" / "user.txt").read_text() == "mine\n"
+    assert (out / "opencv" / "notes" / "n.txt").read_text() == "deep\n"
+    assert (out / "top.txt").read_text() == "top\n"
+    # the export's own files are written again, and nothing else is left beside the folder
+    assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == {
+        *written, "ros/user.txt", "opencv/notes/n.txt", "top.txt"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["calib"]

@@ -263,10 +263,20 @@ def _in_place_reason(real: Path, subfolders: Sequence[str]) -> str | None:
 
 def _link_foreign(old: Path, new: Path) -> None:
     """Carry over the files of ``old`` that the new folder did not write (hard links; no copy),
-    leaving out temporary names of killed writers."""
+    also inside its sub-folders (a multi-format export's ``<format>/``, a folder of the user's
+    in one), leaving out temporary names of killed writers."""
     for entry in os.scandir(old):
         dest = new / entry.name
-        if dest.exists() or dest.is_symlink() or (entry.name.startswith(".") and entry.name.endswith(".tmp")):
+        if entry.name.startswith(".") and entry.name.endswith(".tmp"):
+            continue
+        if entry.is_dir(follow_symlinks=False):
+            if not dest.exists() and not dest.is_symlink():
+                dest.mkdir()
+                shutil.copystat(entry.path, dest)
+            if dest.is_dir() and not dest.is_symlink():
+                _link_foreign(Path(entry.path), dest)
+            continue
+        if dest.exists() or dest.is_symlink():
             continue
         if entry.is_symlink():
             os.symlink(os.readlink(entry.path), dest)
