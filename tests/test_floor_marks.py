@@ -311,15 +311,16 @@ def test_job_refuses_marks_without_a_floor_plane(tmp_path: Path, pixart) -> None
 
 
 def test_job_refuses_a_marked_press_without_a_complete_view(tmp_path: Path, pixart) -> None:  # type: ignore[no-untyped-def]
-    """A press seen only partly (3 of the 4 LEDs in every camera) is one the solve cannot place:
-    job names it and why (exit 3), instead of a job whose solve drops the mark with a warning."""
+    """A press seen only partly (3 of the 4 LEDs) by one camera is one the solve cannot place
+    (PnP needs a whole view, P3P partial views in two cameras): job names it and why (exit 3),
+    instead of a job whose solve drops the mark with a warning."""
     sets = SAMPLES / "out" / "sets.json"
     s = io.read_model(sets, Sets)
     n = len(io.read_model(SAMPLES / "rig.json", Rig).board.points_m)
     views: dict[int, list[int]] = {}
     for o in s.observations:
         views.setdefault(o.press, []).append(sum(p is not None for p in o.points))
-    partial = [k for k, v in views.items() if max(v) < n]
+    partial = [k for k, v in views.items() if max(v) < n and len(v) == 1]
     whole = [k for k, v in views.items() if max(v) == n]
     assert partial and len(whole) >= 2
     r = pixart(["job", "--rig", str(SAMPLES / "rig.json"), str(sets), "-o", str(tmp_path / "j.json"),

@@ -66,9 +66,9 @@ def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict
               seen: set[int], complete: set[int] | None = None, floored: bool = True
               ) -> list[dict[str, Any]]:
     """The job's ``floor_marks`` for ``marks`` (None: the rig's). ``seq_for``: press -> board
-    sequence; ``seen``: presses with at least one observation; ``complete``: presses with a
-    complete (every LED) view in some camera (None: as ``seen``), the views the solve needs to
-    solve a press; ``floored``: some board sequence has a floor height (the marks fix x, y and yaw
+    sequence; ``seen``: presses with at least one observation; ``complete``: presses the solve
+    can place (a complete view in some camera, or partial views in two or more; None: as
+    ``seen``); ``floored``: some board sequence has a floor height (the marks fix x, y and yaw
     of a floor frame: without its floor plane the solve's frame gate rejects the result)."""
     where = "--mark" if marks is not None else "rig: floor_marks"
     chosen = rig.floor_marks if marks is None else marks
@@ -93,7 +93,8 @@ def job_marks(rig: Rig, sets: Sets, marks: list[FloorMark] | None, seq_for: dict
             raise InvalidInput(f"{where}[{i}]: press {k} has no board observation, so it cannot mark the floor")
         if k not in full:
             raise InvalidInput(f"{where}[{i}]: press {k} has no complete view (all {len(pts)} LEDs) in any "
-                               "camera, so the solve cannot place it on its mark: mark a press a camera saw whole")
+                               "camera nor partial views in two, so the solve cannot place it on its mark: "
+                               "mark a press a camera saw whole")
         out.append({"sequence": seq_for[k], "index": k, "point_m": centre, "x_m": m.x_m, "y_m": m.y_m,
                     "sigma_m": m.sigma_m})
     return out

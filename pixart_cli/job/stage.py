@@ -105,7 +105,7 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
            "data": _data_blocks(rig, used, heights, seen_in, data_names)}
     default = BOARD if BOARD in heights else next(iter(heights))
     seq_for = {p.press: seq_of.get(p.press, default) for p in sets.presses}
-    complete = {o.press for o in sets.observations if o.points and all(q is not None for q in o.points)}
+    complete = _solvable_presses(sets)
     fm = job_marks(rig, sets, marks, seq_for, {o.press for o in sets.observations}, complete,
                    floored=any(h is not None for h in heights.values()))
     if fm:
@@ -113,6 +113,20 @@ def build(rig: Rig, sets: Sets, init_from: Result | None = None,
         job["reference_frame"] = _marked_frame(str(job["reference_frame"]), len(fm))
     files = {data_names[seq]: frames_of[seq] for seq in heights}
     return for_visgeom(job, files.__getitem__)   # what the real visgeom loads (docs/visgeom.md)
+
+
+def _solvable_presses(sets: Sets) -> set[int]:
+    """Presses the solve can place (solve/init.py): a complete (every LED) view in some camera
+    (PnP), or partial views of 3 or more LEDs in two or more cameras (P3P refined over them)."""
+    out: set[int] = set()
+    partial: dict[int, set[int]] = {}
+    for o in sets.observations:
+        n = sum(q is not None for q in o.points)
+        if o.points and n == len(o.points):
+            out.add(o.press)
+        elif n >= 3:
+            partial.setdefault(o.press, set()).add(o.camera_id)
+    return out | {k for k, cams in partial.items() if len(cams) >= 2}
 
 
 def _press_frames(rig: Rig, sets: Sets, seq_of: dict[int, str], heights: dict[str, float | None]
