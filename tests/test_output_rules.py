@@ -4,6 +4,7 @@ set's renames with another thread alive, and the replace_dir fallback without RE
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from pixart_cli.commands import solve as solve_cmd
+from pixart_cli.errors import RuntimeFailure
 from pixart_cli.formats import output
 from tests.conftest import SAMPLES, run_cli
 
@@ -112,3 +114,61 @@ def test_multi_format_export_keeps_user_files_in_the_format_folders(tmp_path: Pa
     assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == {
         *written, "ros/user.txt", "opencv/notes/n.txt", "top.txt"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calib"]
+
+
+def _old_folder(tmp_path: Path) -> Path:
+    real = tmp_path / "out"
+    real.mkdir()
+    (real / "a.txt").write_text("old\n")
+    (real / "user.txt").write_text("user\n")
+    return real
+
+
+def _fill(folder: Path) -> str:
+    (folder / "a.txt").write_text("new\n")
+    return "filled"
+
+
+def test_replace_dir_without_exchange_puts_the_old_folder_back_when_the_second_rename_fails(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real = _old_folder(tmp_path)
+    # the platform capability (renameat2 RENAME_EXCHANGE, absent on NFS) is what is patched out
+    monkeypatch.setattr(output, "_exchange", lambda a, b: False)
+    rename = os.rename
+
+    def failing_rename(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> None:
+        if Path(dst) == real and str(src).endswith(".tmp"):   # the new folder taking the name
+            raise OSError(errno.EIO, "Input/output error", str(dst))
+        rename(src, dst)
+    monkeypatch.setattr(os, "rename", failing_rename)
+    with pytest.raises(RuntimeFailure, match=r"out: cannot write: Input/output error"):
+        output.replace_dir(real, _fill)
+    assert (real / "a.txt").read_text() == "old\n" and (real / "user.txt").read_text() == "user\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]   # no .out.*.tmp(.old) left
+
+
+def test_replace_dir_without_exchange_holds_sigterm_between_the_renames(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real, mark = _old_folder(tmp_path), tmp_path / "mark"
+    monkeypatch.setattr(output, "_exchange", lambda a, b: False)
+    monkeypatch.setenv(output.HOOK_ENV, "swap:1")
+    monkeypatch.setenv(output.HOOK_ENV + "_MARK", str(mark))
+
+    def kill_at_mark() -> None:
+        for _ in range(1000):
+            if mark.exists():
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            time.sleep(0.01)
+    killer = threading.Thread(target=kill_at_mark, daemon=True)
+    old = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:
+        killer.start()
+        with pytest.raises(Stopped):
+            output.replace_dir(real, _fill)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert mark.read_text() == "swap"
+    # the target is there, the new folder with the user's file carried over
+    assert (real / "a.txt").read_text() == "new\n" and (real / "user.txt").read_text() == "user\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mark", "out"]

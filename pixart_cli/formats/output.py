@@ -20,7 +20,8 @@ beside the old one and swaps the two in one rename.
 ``PIXART_WRITE_HOOK_MARK`` names first) (``tmp``: temporary file
 created, nothing in it; ``data``: data written, before the rename; ``set``: every file of a set
 written, before the renames; ``rename``: the first file of a set renamed, before the next one,
-signals held; ``dir``: a folder built, before the swap): the window the
+signals held; ``dir``: a folder built, before the swap; ``swap``: without RENAME_EXCHANGE, the
+old folder renamed aside, before the new one takes its name, signals held): the window the
 fault-injection tests (tests/test_faults_writers.py) kill a writer in.
 """
 
@@ -40,6 +41,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import TypeVar
 
 from pixart_cli.errors import RuntimeFailure
@@ -173,10 +175,10 @@ def _signals_held() -> Iterator[None]:
         return
     held: list[int] = []
 
-    def note(signum: int, frame: object) -> None:
+    def note(signum: int, frame: FrameType | None) -> None:
         held.append(signum)
 
-    old: dict[int, object] = {}
+    old: dict[signal.Signals, Callable[[int, FrameType | None], object] | int] = {}
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             handler = signal.getsignal(sig)
@@ -185,8 +187,8 @@ def _signals_held() -> Iterator[None]:
                 signal.signal(sig, note)
         yield
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)   # type: ignore[arg-type]
+        for sig, was in old.items():
+            signal.signal(sig, was)
         if held:
             signal.raise_signal(held[0])
 
@@ -328,15 +330,28 @@ def replace_dir(path: str | os.PathLike[str], fill: Callable[[Path], T],
         if not real.exists():
             os.rename(tmp, real)
         elif not _exchange(tmp, real):
+            # no RENAME_EXCHANGE (NFS): two renames, signals held between them, and the old
+            # folder put back when the second fails, so the target is never missing
             old = Path(f"{tmp}.old")
-            os.rename(real, old)
-            os.rename(tmp, real)
-            tmp = old
+            with _signals_held():
+                os.rename(real, old)
+                hook("swap")
+                try:
+                    os.rename(tmp, real)
+                except OSError as exc:
+                    try:
+                        os.rename(old, real)
+                    except OSError:
+                        tmp = None   # keep both: the old folder is all the user has
+                        raise RuntimeFailure(f"{target}: cannot write: {exc.strerror or exc}; "
+                                             f"the old folder is at {old}") from None
+                    raise
+                tmp = old
         fsync_dir(real.parent)
     except OSError as exc:
         raise failure(target, exc) from None
     finally:
-        if tmp.exists():
+        if tmp is not None and tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)   # the old folder after a swap, else the new one
     return value, built
 
