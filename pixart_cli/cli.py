@@ -19,7 +19,7 @@ import click
 
 from pixart_cli import __version__
 from pixart_cli.commands.common import global_options, setup_logging
-from pixart_cli.errors import EXIT_RUNTIME, PixartError
+from pixart_cli.errors import EXIT_RUNTIME, PixartError, Terminated
 
 # name -> module under pixart_cli.commands; the order is the pipeline's.
 COMMANDS: dict[str, str] = {
@@ -75,11 +75,6 @@ class LazyGroup(click.Group):
                 traceback.print_exc()
             _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
                   EXIT_RUNTIME)
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (a cron timeout, ``kill``) raised like Ctrl-C, so the same clean-up runs: temporary
-    files removed, nothing on disk replaced, nightly's run undone; exit 143."""
 
 
 @contextlib.contextmanager

@@ -79,3 +79,16 @@ class Interrupted(PixartError):
     def __init__(self, message: str, signum: int = 2) -> None:
         super().__init__(message)
         self.exit_code = 128 + int(signum)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a cron timeout, ``kill``) raised like Ctrl-C, so the same clean-up runs: temporary
+    files removed, nothing on disk replaced, nightly's run undone; exit 143 (raised by the CLI's
+    SIGTERM handler, pixart_cli/cli.py)."""
+
+    signum = 15
+
+
+def signal_name(exc: BaseException) -> str:
+    """The signal a KeyboardInterrupt stands for: ``SIGTERM`` for :class:`Terminated`, else ``SIGINT``."""
+    return "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"

@@ -27,7 +27,15 @@ from pathlib import Path
 from typing import Any
 
 from pixart_cli import io, progress
-from pixart_cli.errors import GateFailed, InvalidInput, PixartError, RuntimeFailure, SolveFailed
+from pixart_cli.errors import (
+    GateFailed,
+    InvalidInput,
+    PixartError,
+    RuntimeFailure,
+    SolveFailed,
+    Terminated,
+    signal_name,
+)
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
 from pixart_cli.nightly import notify, retention
 from pixart_cli.nightly.drift import compare, offsets
@@ -234,48 +242,97 @@ def run(config: NightlyConfig, config_dir: Path, *, now: dt.datetime | None = No
             log.debug("nightly run failed", exc_info=True)
             line.reason = f"internal error: {type(exc).__name__}: {exc}"
             error = RuntimeFailure(line.reason)
-        except KeyboardInterrupt:   # Ctrl-C: no half run left behind, a history line, current alone
-            _interrupted(partial, output, line, started)
+        except KeyboardInterrupt as exc:   # Ctrl-C, SIGTERM: no half run left, a history line, current alone
+            _interrupted(partial, output, line, started, signal_name(exc))
             raise
-        line.seconds = round(time.monotonic() - started, 3)
-        line.run_dir = os.path.relpath(final, output)
-        if line.verdict == "accepted" and not lock.owned():
-            line.verdict, line.exit_code = "failed", 1
-            line.reason = "the lock was taken over by another run; current not switched"
-            error = RuntimeFailure(f"{output / LOCK}: {line.reason}")
-        try:
-            _finish(partial, final, output, line)
-        except (OSError, RuntimeFailure) as exc:   # e.g. `current` is a directory, a full disk
-            why = f"cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
-            # the run's own failure (a full disk while it ran) stays the reason; publishing second
-            line.reason = f"{line.reason}; {why}" if error is not None else f"{output}: {why}"
-            line.verdict, line.exit_code = "failed", 1
-            error = RuntimeFailure(line.reason)
-            if final.exists():
-                with contextlib.suppress(OSError, RuntimeFailure):
-                    io.write_model(final / RUN_LINE, line)
-            else:   # never point the history at a folder that is not there; free its space
-                shutil.rmtree(partial, ignore_errors=True)
-                line.run_dir = None
-        if line.run_dir is None:
-            outcome.run_dir = None
-        _after(config, config_dir, output, final, line)
-        try:
-            append_history(output / HISTORY, line)
-        except RuntimeFailure as exc:
-            if error is None:
-                raise
-            # the run's failure is what the user must see; the history failure is said after it
-            raise RuntimeFailure(f"{error}; and {exc}") from None
-        if error is not None:
-            raise error
-        return outcome
+        # publishing, retention, notify and the history line run to their end with SIGINT / SIGTERM
+        # held (a signal there would publish a run without its history line, or half switch current);
+        # a held signal stops the command afterwards, the line saying the run was finished first
+        with _signals_held() as held:
+            result = _publish(config, config_dir, output, final, partial, line, outcome, lock, error,
+                              started, held)
+        if held:
+            raise Terminated() if held[0] == signal.SIGTERM else KeyboardInterrupt()
+        return result
 
 
-def _interrupted(partial: Path, output: Path, line: HistoryLine, started: float) -> None:
-    """An interrupted run: its folder removed, a failed history line (best effort)."""
+@contextlib.contextmanager
+def _signals_held() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM only recorded (in the yielded list) inside the block; handlers restored
+    after it. Signals the caller ignores stay ignored; off the main thread nothing is changed."""
+    got: list[int] = []
+
+    def note(signum: int, frame: Any) -> None:
+        got.append(signum)
+    old: dict[int, Any] = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            h = signal.getsignal(s)
+            if h is signal.SIG_IGN or h is None:
+                continue
+            old[s] = h
+            signal.signal(s, note)
+    except ValueError:   # not the main thread
+        pass
+    try:
+        yield got
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _publish(config: NightlyConfig, config_dir: Path, output: Path, final: Path, partial: Path,
+             line: HistoryLine, outcome: NightlyOutcome, lock: NightlyLock, error: PixartError | None,
+             started: float, held: list[int]) -> NightlyOutcome:
+    """The run's folder published (current switched on accept), retention, notify, its history line."""
+    line.seconds = round(time.monotonic() - started, 3)
+    line.run_dir = os.path.relpath(final, output)
+    if line.verdict == "accepted" and not lock.owned():
+        line.verdict, line.exit_code = "failed", 1
+        line.reason = "the lock was taken over by another run; current not switched"
+        error = RuntimeFailure(f"{output / LOCK}: {line.reason}")
+    try:
+        _finish(partial, final, output, line)
+    except (OSError, RuntimeFailure) as exc:   # e.g. `current` is a directory, a full disk
+        why = f"cannot publish the run: {getattr(exc, 'strerror', None) or exc}"
+        # the run's own failure (a full disk while it ran) stays the reason; publishing second
+        line.reason = f"{line.reason}; {why}" if error is not None else f"{output}: {why}"
+        line.verdict, line.exit_code = "failed", 1
+        error = RuntimeFailure(line.reason)
+        if final.exists():
+            with contextlib.suppress(OSError, RuntimeFailure):
+                io.write_model(final / RUN_LINE, line)
+        else:   # never point the history at a folder that is not there; free its space
+            shutil.rmtree(partial, ignore_errors=True)
+            line.run_dir = None
+    if line.run_dir is None:
+        outcome.run_dir = None
+    _after(config, config_dir, output, final, line)
+    if held:
+        what = "terminated (SIGTERM)" if held[0] == signal.SIGTERM else "interrupted (SIGINT)"
+        note = f"{what} while publishing: the run was finished first"
+        line.reason = f"{line.reason}; {note}" if line.reason else note
+        if line.run_dir is not None and (final / RUN_LINE).is_file():
+            with contextlib.suppress(OSError, RuntimeFailure):
+                io.write_model(final / RUN_LINE, line)
+    try:
+        append_history(output / HISTORY, line)
+    except RuntimeFailure as exc:
+        if error is None:
+            raise
+        # the run's failure is what the user must see; the history failure is said after it
+        raise RuntimeFailure(f"{error}; and {exc}") from None
+    if error is not None:
+        raise error
+    return outcome
+
+
+def _interrupted(partial: Path, output: Path, line: HistoryLine, started: float,
+                 signame: str = "SIGINT") -> None:
+    """An interrupted run (``signame``: the signal): its folder removed, a failed history line (best effort)."""
     shutil.rmtree(partial, ignore_errors=True)
-    line.reason, line.run_dir = "interrupted (SIGINT); current left alone", None
+    what = "terminated" if signame == "SIGTERM" else "interrupted"
+    line.reason, line.run_dir = f"{what} ({signame}); current left alone", None
     line.seconds = round(time.monotonic() - started, 3)
     with contextlib.suppress(RuntimeFailure):
         append_history(output / HISTORY, line)
