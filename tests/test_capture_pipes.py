@@ -9,6 +9,7 @@ import gzip
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -193,3 +194,128 @@ def test_zero_filled_pipe_without_suffix_is_refused_quickly(tmp_path: Path) -> N
                            PIXART, str(tmp_path / "o.json")], capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == EXIT_INVALID_INPUT
     assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+
+
+def _wait_blocked_on_pipe(pid: int, timeout_s: float = 60.0) -> None:
+    """Until the process's main thread sleeps in the kernel on the FIFO (its open waiting for a
+    writer, or a read waiting for data), so that a signal then finds it blocked there."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            wchan = Path(f"/proc/{pid}/wchan").read_text()
+        except OSError:
+            wchan = ""
+        if "pipe_read" in wchan or wchan.startswith(("wait_for_partner", "pipe_wait", "fifo_open")):
+            time.sleep(0.2)   # settled (not a read between two lines)
+            if Path(f"/proc/{pid}/wchan").read_text() == wchan:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"pixart capture (pid {pid}) never blocked on the FIFO")
+
+
+def _signal_blocked_replay(tmp_path: Path, args: list[str], head: bytes | None,
+                           sigs: tuple[signal.Signals, ...]) -> tuple[int, str]:
+    """`pixart capture --from-log <FIFO> ...` in a subprocess, the FIFO held open by this process
+    with ``head`` written into it (None: no writer at all, the open blocks); the signals ``sigs``
+    sent once it blocks on the FIFO (several: while it is stopped, so that all are pending at once)."""
+    import time
+
+    fifo = Path(args[args.index("--from-log") + 1])
+    os.mkfifo(fifo)
+    proc = subprocess.Popen([PIXART, "capture", *args], stderr=subprocess.PIPE)
+    fd = None
+    try:
+        if head is not None:
+            fd = os.open(fifo, os.O_RDWR)   # a writer that stays: the bus gone quiet
+            os.write(fd, head)
+        _wait_blocked_on_pipe(proc.pid)
+        if len(sigs) > 1:
+            proc.send_signal(signal.SIGSTOP)
+        for sig in sigs:
+            if len(sigs) > 1:   # to its main thread: pending for the thread Python runs handlers in
+                _tgkill(proc.pid, sig)
+            else:
+                proc.send_signal(sig)
+        if len(sigs) > 1:
+            time.sleep(0.1)
+            proc.send_signal(signal.SIGCONT)
+        try:
+            rc = proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+            raise AssertionError(f"the replay did not stop on {[s.name for s in sigs]}") from None
+    finally:
+        if fd is not None:
+            os.close(fd)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.stderr is not None
+    return rc, proc.stderr.read().decode()
+
+
+def _tgkill(pid: int, sig: int) -> None:
+    """``sig`` to the main thread of ``pid`` (tgkill): a signal sent to a stopped process (kill)
+    may be taken by any of its threads on SIGCONT; one not taken by the main thread does not wake
+    its blocking read, and Python runs its handlers only there."""
+    import ctypes
+    import platform
+
+    number = {"x86_64": 234, "aarch64": 131}.get(platform.machine())
+    if number is None:
+        pytest.skip(f"tgkill's syscall number on {platform.machine()} not known here")
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(number, pid, pid, int(sig)) != 0:
+        raise OSError(ctypes.get_errno(), "tgkill")
+
+
+ASC_HEAD = b"date Mon Dec 15 12:00:00.000 am 2025\nbase hex  timestamps absolute\n"
+
+
+@pytest.mark.parametrize(("case", "suffix", "fmt", "head"), [
+    ("first candump block, a line half written", "", "candump", b"(1765000000.0"),
+    ("open() of a FIFO no one writes to", ".log", None, None),
+    ("gzip sniff of a FIFO with no byte yet", ".log", None, b""),
+    ("python-can's asc reader after the header", ".asc", None, ASC_HEAD),
+])
+def test_sigterm_while_a_quiet_fifo_is_read_stops_with_143(tmp_path: Path, case: str, suffix: str,
+                                                           fmt: str | None, head: bytes | None) -> None:
+    """A real SIGTERM to `pixart capture --from-log FIFO` blocked on the quiet FIFO before any
+    frame (the candump reader's first block; the open; the 2-byte gzip sniff; a python-can text
+    reader): one line 'interrupted by SIGTERM after 0 frames', exit 143, and the capture written
+    with its trailer (stop_reason signal, 0 frames). (Before: the first case exited 1 with
+    'internal error: StopNow', the others only set a flag and went on waiting.)"""
+    from pixart_cli.formats.capture import read_capture
+
+    out = tmp_path / "o.json"
+    args = ["--from-log", str(tmp_path / f"h{suffix}"), "-o", str(out)] + (["--format", fmt] if fmt else [])
+    rc, err = _signal_blocked_replay(tmp_path, args, head, (signal.SIGTERM,))
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 143, (case, err)
+    assert len(lines) == 1 and "interrupted by SIGTERM after 0 frames" in lines[0], (case, err)
+    status, _ = read_capture(out)
+    assert status.complete and status.trailer is not None
+    assert status.trailer.stop_reason == "signal" and status.trailer.frames == 0
+
+
+def test_sigterm_while_the_format_of_a_fifo_is_sniffed_writes_nothing(tmp_path: Path) -> None:
+    """No suffix, no --format: the format is sniffed from the FIFO's first line, which does not
+    come; SIGTERM then stops at once, exit 143, one line, and no output (the format is unknown)."""
+    out = tmp_path / "o.json"
+    rc, err = _signal_blocked_replay(tmp_path, ["--from-log", str(tmp_path / "h"), "-o", str(out)],
+                                     b"(1765000000.0", (signal.SIGTERM,))
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 143 and len(lines) == 1 and "interrupted by SIGTERM before the first line" in lines[0], err
+    assert not out.exists() and not list(tmp_path.glob(".o.json.*"))
+
+
+def test_a_second_signal_sigterm_exits_143(tmp_path: Path) -> None:
+    """SIGINT then SIGTERM, both pending when the blocked replay resumes: the first asks for the
+    stop, the second (SIGTERM) stops at once, with SIGTERM's exit code 143, not 130."""
+    args = ["--from-log", str(tmp_path / "h.log"), "-o", str(tmp_path / "o.json")]
+    rc, err = _signal_blocked_replay(tmp_path, args, b"(1765000000.0", (signal.SIGINT, signal.SIGTERM))
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 143 and len(lines) == 1 and "SIGTERM" in lines[0] and "Traceback" not in err, err

@@ -24,6 +24,7 @@ from pixart_cli.capture.logs import unit as log_unit
 from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
 from pixart_cli.errors import Interrupted, PixartError, RuntimeFailure
+from pixart_cli.formats import source as _source
 from pixart_cli.formats.capture import CaptureWriter
 from pixart_cli.formats.source import is_regular
 from pixart_cli.models.capture import CAPTURE_VERSION, CaptureHeader, CaptureTrailer
@@ -55,9 +56,17 @@ def make_header(source: dict[str, Any], rig: Rig | None, start_time_s: float | N
     )
 
 
-class StopNow(Exception):
+class StopNow(BaseException):
     """Raised by a signal handler into a replay blocked reading its log (see
-    :meth:`StopRequest.blocked_reading`); the replay ends as for a stop seen between blocks."""
+    :meth:`StopRequest.blocked_reading`); the replay ends as for a stop seen between blocks. A
+    BaseException, as KeyboardInterrupt: the readers' ``except Exception`` (python-can's, and
+    ours that turn a reader's failure into a malformed line) must not take it for a bad line."""
+
+
+#: the code that waits for the log's bytes: the candump reader (its loop, the read, the parse of a
+#: block), and every read of the input under any reader (formats/source.py: the open of a FIFO, the
+#: gzip sniff, each read of a python-can format's handle). None of them touches the capture file.
+_READING = (candump_blocks.__code__, _source._Source._fh_read.__code__, _source._open_raw.__code__)
 
 
 class StopRequest(threading.Event):
@@ -73,13 +82,13 @@ class StopRequest(threading.Event):
 
     @staticmethod
     def blocked_reading(frame: Any) -> bool:
-        """True when the signal came while the candump reader (its loop, or what it calls: the
-        read of the input, the parse of a block, neither of which touches the capture) runs in
-        ``frame`` or a frame it called: raising StopNow there leaves nothing half done."""
+        """True when the signal came while the log is being read (:data:`_READING`: the
+        candump reader, or the open / a read of the input under any format) in ``frame`` or a
+        frame it called: raising StopNow there leaves nothing half done."""
         for _ in range(64):
             if frame is None:
                 return False
-            if frame.f_code is candump_blocks.__code__:
+            if frame.f_code in _READING:
                 return True
             frame = frame.f_back
         return False
@@ -98,7 +107,12 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     one does, and Interrupted is raised (exit 128 + the signal's number). A truncated log (a BLF
     cut short) ends ``truncated``, with a warning."""
     name = io.display_name(source)
-    fmt = detect_format(source, fmt)
+    try:
+        fmt = detect_format(source, fmt)   # may sniff the first line of a FIFO (and wait for it)
+    except StopNow:
+        sig = signal.Signals(stop.signum if stop is not None and stop.signum else signal.SIGINT)
+        raise Interrupted(f"interrupted by {sig.name} before the first line of {name} was read (its "
+                          f"format unknown): {io.output_name(output)} not written", int(sig)) from None
     # the log's SHA-256 (for the header) is computed in a thread while the first blocks are parsed
     # and decoded (hashlib releases the GIL, so on two cores it costs little wall time); the file is
     # opened, header first, when the first chunk is due. A pipe (FIFO, <(...)) cannot be read twice:
@@ -113,10 +127,11 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     hasher = threading.Thread(target=hash_log, name="pixart-sha256", daemon=True)
     hasher.start()
     blocks = iter_log(source, fmt)
+    stopped_first: StopNow | None = None
     try:
         first = next(blocks, None)  # an unreadable log fails here, before any file is written
-    except BaseException:   # the hash thread (a daemon) is not waited for: the log is refused
-        raise
+    except StopNow as exc:      # stopped while waiting for the first block (a quiet FIFO): the
+        first, stopped_first = None, exc   # capture has no frame, its trailer says signal (below)
     start = float(first[0].t_s[0]) if first is not None and len(first[0]) else None
     tally = Tally(name=name, unit=log_unit(fmt), strict=strict)
     sink = Sink(None, rig, tally)
@@ -146,6 +161,8 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
     trailer: CaptureTrailer | None = None
     keep = False   # the new file replaces the output only when complete (also --strict's invalid)
     try:
+        if stopped_first is not None:
+            raise stopped_first
         for block, events, n in itertools.chain([first] if first is not None else [], blocks):
             sink.add(block, events)
             lines += n
@@ -183,7 +200,10 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
             signal.SIGINT, sink.frames, lines, tally.unit, name, output)))
         raise
     finally:
-        blocks.close()
+        try:
+            blocks.close()
+        except StopNow:   # a first signal while the reader closes its input: the stop asked for
+            pass
         try:
             writer = open_writer()
             sink.flush(chunk_frames)

@@ -79,15 +79,20 @@ def _check_ids(trailer: Any, rig: Any) -> None:
 
 def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None) -> Any:
     """The replay, SIGINT and SIGTERM asking it to stop after the block it is reading (it then
-    writes what it has with a trailer and exits 130 / 143); a second signal stops at once."""
+    writes what it has with a trailer and exits 130 / 143); a second signal stops at once, also
+    with 128 + its number (SIGTERM: 143)."""
     import signal
 
+    from pixart_cli import io
     from pixart_cli.capture import stage as capture
+    from pixart_cli.errors import Interrupted
 
     stop = capture.StopRequest()
+    again: list[int] = []
 
     def handler(signum: int, frame: Any) -> None:
         if stop.is_set():
+            again.append(int(signum))
             raise KeyboardInterrupt
         stop.request(signum)
         if stop.blocked_reading(frame):   # waiting for a quiet pipe: stop now, not at the next data
@@ -98,6 +103,12 @@ def _replay(log_path: str, rig: Any, output: str, strict: bool, fmt: str | None)
     try:
         return capture.replay(log_path, rig, output, strict=strict, fmt=fmt, argv=argv(),
                               on_progress=progress, stop=stop)
+    except KeyboardInterrupt:
+        if not again or again[-1] == signal.SIGINT:
+            raise           # the CLI's 'interrupted', exit 130
+        sig = signal.Signals(again[-1])
+        raise Interrupted(f"terminated ({sig.name}, a second signal) while the replay into "
+                          f"{io.output_name(output)} was stopping", int(sig)) from None
     finally:
         for sig, previous in old.items():
             signal.signal(sig, previous)
