@@ -19,7 +19,7 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
   ``mrcal.optimize`` through bench/mrcal_driver.py on the lab's 4-point geometry (2x2 square board,
   bench_mrcal.lab_speed) with as many board poses as the job; ``scipy.optimize.least_squares``
   (trf, finite-difference Jacobian with the sparsity pattern, bench_solve.run_scipy, capped) on the
-  job's own problem. A scipy run with an analytic Jacobian is not in bench_solve and is not run.
+  job's own problem (scipy given our analytic Jacobian is in bench_solve: ``python -m bench solve``).
 
     .venv/bin/python -m bench commands
     PIXART_BENCH_COMMANDS_SECONDS=3600 .venv/bin/python -m bench commands
