@@ -261,6 +261,11 @@ def _tgkill(pid: int, sig: int) -> None:
     """``sig`` to the main thread of ``pid`` (tgkill): a signal sent to a stopped process (kill)
     may be taken by any of its threads on SIGCONT; one not taken by the main thread does not wake
     its blocking read, and Python runs its handlers only there."""
+    _tgkill_thread(pid, pid, sig)
+
+
+def _tgkill_thread(pid: int, tid: int, sig: int) -> None:
+    """``sig`` to thread ``tid`` of process ``pid`` (the tgkill syscall)."""
     import ctypes
     import platform
 
@@ -268,7 +273,7 @@ def _tgkill(pid: int, sig: int) -> None:
     if number is None:
         pytest.skip(f"tgkill's syscall number on {platform.machine()} not known here")
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.syscall(number, pid, pid, int(sig)) != 0:
+    if libc.syscall(number, pid, tid, int(sig)) != 0:
         raise OSError(ctypes.get_errno(), "tgkill")
 
 

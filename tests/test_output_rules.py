@@ -172,3 +172,38 @@ def test_replace_dir_without_exchange_holds_sigterm_between_the_renames(
     # the target is there, the new folder with the user's file carried over
     assert (real / "a.txt").read_text() == "new\n" and (real / "user.txt").read_text() == "user\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mark", "out"]
+
+
+def test_ctrl_c_taken_by_another_thread_still_stops_a_paused_writer(tmp_path: Path) -> None:
+    """The kernel may hand a process-directed SIGINT to any thread (OpenBLAS starts workers); that
+    does not wake the main thread's sleep, and Python runs handlers only in the main thread. The
+    writers' test-hook pause must still end on it within a fraction of a second (it used to sleep
+    its whole 120 s: a rare hang of the fault tests under CI)."""
+    import subprocess
+    import sys
+
+    from tests.test_capture_pipes import _tgkill_thread
+
+    mark = tmp_path / "mark"
+    out = tmp_path / "points.json"
+    env = dict(os.environ, PIXART_WRITE_HOOK="data:120", PIXART_WRITE_HOOK_MARK=str(mark),
+               OPENBLAS_NUM_THREADS="4")
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "pixart"), "-q", "localize",
+                             str(SAMPLES / "out" / "blinks.json"), "--calib",
+                             str(SAMPLES / "out" / "result.json"), "-o", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not mark.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()  # type: ignore[union-attr]
+            time.sleep(0.01)
+        others = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task") if int(t) != proc.pid]
+        assert others, "no second thread to take the signal (OpenBLAS workers expected)"
+        _tgkill_thread(proc.pid, others[0], signal.SIGINT)
+        rc = proc.wait(20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 130, proc.stderr.read()  # type: ignore[union-attr]
+    assert not out.exists() and not list(tmp_path.glob(".*.tmp"))

@@ -65,7 +65,16 @@ def hook(moment: str) -> None:
             mark = os.environ.get(HOOK_ENV + "_MARK")
             if mark:
                 Path(mark).write_text(moment)
-            time.sleep(float(seconds or 30))
+            interruptible_sleep(float(seconds or 30))
+
+
+def interruptible_sleep(seconds: float, step: float = 0.05) -> None:
+    """``time.sleep`` in short steps: a process-directed signal the kernel hands to another thread
+    (OpenBLAS's workers) does not wake the main thread's sleep, and Python runs the handler only
+    when the main thread next runs bytecode; a test hook's long sleep would hide a Ctrl-C."""
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        time.sleep(min(step, left))
 
 
 def failure(target: str | os.PathLike[str], exc: OSError) -> RuntimeFailure:

@@ -36,6 +36,7 @@ from pixart_cli.errors import (
     Terminated,
     signal_name,
 )
+from pixart_cli.formats import output
 from pixart_cli.models.nightly import HistoryLine, NightlyConfig, NightlyGates, SourceFile
 from pixart_cli.nightly import notify, retention
 from pixart_cli.nightly.drift import compare, offsets
@@ -76,7 +77,7 @@ def _hook(point: str) -> None:
         if action == "kill":
             os.kill(os.getpid(), signal.SIGKILL)
         elif action.startswith("sleep:"):
-            time.sleep(float(action.split(":", 1)[1]))
+            output.interruptible_sleep(float(action.split(":", 1)[1]))
 
 
 # --------------------------------------------------------------------------------------------------
