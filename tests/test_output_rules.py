@@ -58,6 +58,18 @@ class Stopped(Exception):
     """What the test's SIGTERM handler raises (as the CLI's Terminated does)."""
 
 
+def _sigterm_at(mark: Path) -> threading.Thread:
+    """A thread (not started) that sends this process SIGTERM once the write hook's ``mark``
+    file appears (the hook then sleeps inside the window under test)."""
+    def kill_at_mark() -> None:
+        for _ in range(1000):
+            if mark.exists():
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            time.sleep(0.01)
+    return threading.Thread(target=kill_at_mark, daemon=True)
+
+
 def _raise_stopped(signum: int, frame: object) -> None:
     raise Stopped(signum)
 
@@ -74,13 +86,7 @@ def test_sigterm_during_a_sets_renames_with_another_thread_alive(tmp_path: Path,
     idler = threading.Thread(target=idle.wait, daemon=True)   # a live thread the kernel may pick
     idler.start()
 
-    def kill_at_mark() -> None:
-        for _ in range(1000):
-            if mark.exists():
-                os.kill(os.getpid(), signal.SIGTERM)
-                return
-            time.sleep(0.01)
-    killer = threading.Thread(target=kill_at_mark, daemon=True)
+    killer = _sigterm_at(mark)
     old = signal.signal(signal.SIGTERM, _raise_stopped)
     try:
         killer.start()
@@ -154,13 +160,7 @@ def test_replace_dir_without_exchange_holds_sigterm_between_the_renames(
     monkeypatch.setenv(output.HOOK_ENV, "swap:1")
     monkeypatch.setenv(output.HOOK_ENV + "_MARK", str(mark))
 
-    def kill_at_mark() -> None:
-        for _ in range(1000):
-            if mark.exists():
-                os.kill(os.getpid(), signal.SIGTERM)
-                return
-            time.sleep(0.01)
-    killer = threading.Thread(target=kill_at_mark, daemon=True)
+    killer = _sigterm_at(mark)
     old = signal.signal(signal.SIGTERM, _raise_stopped)
     try:
         killer.start()
