@@ -8,21 +8,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
+
+from pixart_cli.solver.scatter import Scatter
 
 if TYPE_CHECKING:
     from pixart_cli.solver.layout import Layout
-
-
-def _ones_csr(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
-    """The 0/1 matrix with ones at (rows, cols) (no pair twice), built directly in CSR form
-    (scipy's COO route costs ~0.5 ms a matrix, a noticeable part of a small solve)."""
-    rows = np.asarray(rows, dtype=np.int64)
-    cols = np.asarray(cols, dtype=np.int64)
-    order = np.lexsort((cols, rows))
-    indptr = np.zeros(shape[0] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=shape[0]), out=indptr[1:])
-    return sp.csr_matrix((np.ones(len(rows)), cols[order], indptr), shape=shape)
 
 
 @dataclass
@@ -38,7 +28,7 @@ class SeqViews:
     (first, end view) of consecutive blocks with the same columns, and ``scatter`` the flat
     indices into the padded (F+1, F+1) matrix of first each run's (G, G) self-product (its views
     with themselves), then each pair's (G, G) product transposed (rows of view ``pb``, columns of
-    view ``pa``); ``to_frame`` sparse (K, V) sums view rows into frames.
+    view ``pa``); ``to_frame`` (K, V) sums view rows into frames (:class:`scatter.Scatter`).
     Sizes are linear in the number of observations: no (frames x frames) or (cameras^2 x frames)
     array exists."""
 
@@ -52,7 +42,7 @@ class SeqViews:
     blocks: list[int]
     runs: list[tuple[int, int]]
     scatter: np.ndarray
-    to_frame: sp.csr_matrix
+    to_frame: Scatter
 
 
 def seq_views(layout: Layout, s: int) -> SeqViews:
@@ -118,7 +108,7 @@ def seq_views(layout: Layout, s: int) -> SeqViews:
     scatter = np.concatenate([(gb[:, :, None] * n1 + gb[:, None, :]).ravel(),
                               (gpad[pb][:, :, None] * n1 + gpad[pa][:, None, :]).ravel()])
     K = layout.seq_nfree[s]
-    to_frame = _ones_csr(frame, np.arange(n), (K, n))
+    to_frame = Scatter(frame, np.arange(n), (K, n))
     return SeqViews(block, frame, offset, gpad, G, pa, pb, blocks, runs, scatter, to_frame)
 
 
@@ -148,12 +138,12 @@ class BlockGroup:
     #                                                 consecutive blocks with one camera and columns
     hgg_scatter: np.ndarray | None = None          # (n_runs * G * G,) into the (F+1)^2 matrix
     run_gcols: np.ndarray | None = None            # (n_runs, G) each run's global columns (F: pad)
-    to_frame: sp.csr_matrix | None = None          # (K, N): observations into free frames
-    to_view: sp.csr_matrix | None = None           # (V, N): observations into the seq's views
+    to_frame: Scatter | None = None                # (K, N): observations into free frames
+    to_view: Scatter | None = None                 # (V, N): observations into the seq's views
     view_rows: np.ndarray | None = None            # (V_g, P) the group's views' observations
     view_seq: np.ndarray | None = None             # (V_g,) their indices among the seq's views
-    view_to_frame: sp.csr_matrix | None = None     # (K, V_g) views into free frames
-    rest_to_frame: sp.csr_matrix | None = None     # (K, N) observations in no view, or None
+    view_to_frame: Scatter | None = None           # (K, V_g) views into free frames
+    rest_to_frame: Scatter | None = None           # (K, N) observations in no view, or None
     view_contiguous: bool = False                  # view_rows is arange(N): views are blocks of
     #                                                P consecutive observations (no gather)
     run_model: str | None = None                   # the one camera model of all runs, or None
@@ -191,7 +181,7 @@ def group_indices(layout: Layout, g: BlockGroup) -> None:
     bidx = np.concatenate([layout.blocks[b].bidx for b in g.blocks])
     m = np.flatnonzero(bidx >= 0)
     K = layout.seq_nfree[g.seq]
-    g.to_frame = _ones_csr(bidx[m], m, (K, N))
+    g.to_frame = Scatter(bidx[m], m, (K, N))
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
     for i, b in enumerate(g.blocks):
@@ -204,7 +194,7 @@ def group_indices(layout: Layout, g: BlockGroup) -> None:
         cols.append(int(g.start[i]) + mb)
     r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
-    g.to_view = _ones_csr(r, c, (len(vw.frame), N))
+    g.to_view = Scatter(r, c, (len(vw.frame), N))
     _view_rows(g, vw, bidx, K)
 
 
@@ -215,9 +205,8 @@ def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
     when there are none), for the per-view products of :func:`normal.assemble`."""
     assert g.to_view is not None
     N = len(g.frame)
-    tv = g.to_view.tocsr()
-    tv.sort_indices()
-    counts = np.diff(tv.indptr)
+    tv = g.to_view                                # CSR structure, columns ascending per row
+    counts = tv.counts
     gv = np.flatnonzero(counts > 0)
     if not len(gv):
         return
@@ -230,12 +219,12 @@ def _view_rows(g: BlockGroup, vw: SeqViews, bidx: np.ndarray, K: int) -> None:
     rows[np.repeat(np.arange(len(gv)), c), pos] = tv.indices[np.repeat(tv.indptr[gv], c) + pos]
     g.view_rows, g.view_seq = rows, gv
     g.view_contiguous = rows.size == N and bool(np.array_equal(rows.ravel(), np.arange(N)))
-    g.view_to_frame = _ones_csr(vw.frame[gv], np.arange(len(gv)), (K, len(gv)))
+    g.view_to_frame = Scatter(vw.frame[gv], np.arange(len(gv)), (K, len(gv)))
     in_view = np.zeros(N, dtype=bool)
     in_view[tv.indices] = True
     rest = np.flatnonzero((bidx >= 0) & ~in_view)
     if len(rest):
-        g.rest_to_frame = _ones_csr(bidx[rest], rest, (K, N))
+        g.rest_to_frame = Scatter(bidx[rest], rest, (K, N))
 
 
 def _run_shapes(layout: Layout, g: BlockGroup) -> None:
