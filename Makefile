@@ -9,7 +9,11 @@ PYTEST_WORKERS ?= 2
 
 .PHONY: install demo test test-slow test-all bench figures lint schemas samples nightly clean
 
+# Also byte-compiles the package (py_compile writes .pyc files even where PYTHONDONTWRITEBYTECODE
+# is set, as on the lab machines; without them every command recompiles pixart_cli, ~0.15 s CPU).
+# Only sources changed since the last run are compiled again.
 install: $(VENV)/.installed
+	$(BIN)/python -m compileall -q pixart_cli
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
