@@ -280,7 +280,8 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
     """Normal equations of the weighted whitened residuals (weights (M,) per block, per point).
 
     Formed per group of blocks (``layout.groups``) on the stacked observations: the per-point
-    products are summed into frames and views by precomputed sparse matrices and into ``Hgg`` by
+    products are summed into frames and views by precomputed 0/1 scatter operators
+    (:class:`~pixart_cli.solver.scatter.Scatter`) and into ``Hgg`` by
     one ``bincount``; only the (2 M, G) x (G, 2 M) products of ``Hgg`` run per run of blocks
     with one camera and columns (``BlockGroup.runs``).
     ``groups`` are the per-group evaluations (:func:`residuals.evaluate_blocks`); without them
@@ -328,7 +329,7 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             _view_products(e, ww, g, sq, wvt)
             if g.rest_to_frame is not None:       # observations of blocks without views
                 sq.Hbb += (g.rest_to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
-        else:                                     # per observation, summed by sparse matrices
+        else:                                     # per observation, summed by Scatter operators
             N = len(ww)
             JswT = np.ascontiguousarray((e.Js * ww[:, None, None]).transpose(0, 2, 1))  # (N, d, 2)
             sq.Hbb += (g.to_frame @ (JswT @ e.Js).reshape(N, d * d)).reshape(-1, d, d)
