@@ -1,10 +1,13 @@
-"""Solving with the weak intrinsic directions handled: a probe solve, EUCM beta held where only
-alpha*beta is determined, one parameter held per entangled direction (:mod:`.weak`), re-solved.
+"""Solving with the weak intrinsic directions handled: EUCM beta held first where alpha and beta are
+free and tested after by a short free check from the held minimum (only alpha*beta is determined at
+the ceiling's field of view), else a probe solve; then one parameter held per entangled direction
+(:mod:`.weak`), re-solved (docs/job_solve.md, "Solve").
 Every hold, EUCM beta included, is kept only when the data's own noise explains what it costs
 (:func:`pixart_cli.solve.weak.costly`); ``extra.hold_tests`` of the result says which test decided."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 
@@ -17,13 +20,14 @@ from pixart_cli.solver import Problem, Solution, SolveOptions, solve
 log = logging.getLogger(__name__)
 
 PROBE_ITERATIONS = 60   # first solve: long enough to show the weak directions, then re-solve
+CHECK_ITERATIONS = 10   # EUCM beta released from the held minimum: enough to show a beta the data see
 
 
 def solve_handled(problem: Problem, options: SolveOptions | None
                   ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
-    """Solve with the weak intrinsic directions handled: a probe solve, then EUCM beta fixed where
-    alpha sits at 0 (beta has no effect) or only alpha*beta looks determined and holding beta
-    passes :func:`pixart_cli.solve.weak.costly` (``(camera, reason)`` pairs), then on every
+    """Solve with the weak intrinsic directions handled: EUCM beta fixed where alpha sits at 0 (beta
+    has no effect) or only alpha*beta looks determined and holding beta passes
+    :func:`pixart_cli.solve.weak.costly` (``(camera, reason)`` pairs; :func:`_eucm_first`), then on every
     other camera one parameter held per entangled or unobservable intrinsic direction
     (:mod:`pixart_cli.solve.weak`) unless the projections show it (then released: ``kept`` False);
     re-solved when anything was held. ``problem`` is updated in place."""
@@ -39,36 +43,13 @@ def _solve_handled(problem: Problem, opts: SolveOptions
     start = [np.asarray(c.values, dtype=float).copy() for c in problem.cameras]
     beta0 = [float(c.values[1]) if c.model == "eucm" else None for c in problem.cameras]
     probe = dataclasses.replace(opts, max_iterations=min(PROBE_ITERATIONS, opts.max_iterations))
-    sol = solve(problem, probe)
-    candidates = diagnose.alpha_beta(sol.problem, sol)
-    refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
-    for k, _ in refix:   # alpha at its bound 0: a pinhole, beta does nothing; hold both (left free,
-        cam = sol.problem.cameras[k]   # LM crawls along the bound for hundreds of steps)
-        cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
-        cam.values = np.asarray(cam.values, dtype=float).copy()
-        cam.fixed[:2] = True
-        cam.values[0] = 0.0
-        if beta0[k] is not None:
-            cam.values[1] = beta0[k]
-        log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
-    stale = bool(refix)   # sol is not the solution of the current holds (alpha_zero set after it)
-    holds: list[weak.Hold] = []
-    ab = weak.eucm_beta_holds(sol, [k for k, why in candidates if why == "alpha_beta"], beta0)
-    if ab:   # only alpha*beta looks determined: hold beta only if the data's noise explains the rise
-        weak.apply_eucm(sol.problem, ab)
-        held = solve(sol.problem, probe)
-        bad = weak.costly(sol, held, ab)
-        if bad:
-            weak.release(sol.problem, [h for h in ab if h.camera in bad])
-        refix += [(h.camera, "alpha_beta") for h in ab if h.kept]
-        sol = solve(sol.problem, probe) if bad else held   # released: back to the free minimum
-        stale = False
-        holds += ab
-        for h in ab:
-            log.info("camera %s: beta %s (%s test%s)", sol.problem.cameras[h.camera].name,
-                     "held" if h.kept else "left free", h.decided_by,
-                     "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
-    skip = {k for k, _ in candidates}
+    tentative = [k for k, c in enumerate(problem.cameras) if c.model == "eucm" and beta0[k] is not None
+                 and not np.asarray(c.fixed, dtype=bool)[:2].any()]
+    if tentative:
+        sol, refix, holds, stale = _eucm_first(problem, opts, tentative, beta0)
+    else:
+        sol, refix, holds, stale = solve(problem, probe), [], [], False
+    skip = {k for k, _ in refix} | {h.camera for h in holds}
     for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
         more = weak.plan(sol.problem, sol, start, skip=skip)
         if not more:
@@ -85,6 +66,54 @@ def _solve_handled(problem: Problem, opts: SolveOptions
     if stale or not sol.success:   # else sol converged under the same stopping rules (the probe
         sol = solve(sol.problem, opts)   # options differ only in max_iterations): no re-solve
     return sol, refix, holds
+
+
+def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta0: list[float | None]
+                ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold], bool]:
+    """EUCM beta held first, tested after: the solve with beta held at its start on every EUCM
+    camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
+    and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
+    that minimum, beta released for CHECK_ITERATIONS. Where the check shows alpha and beta
+    entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`) the hold is kept unless its chi-square
+    rise over the check says the data see beta (:func:`pixart_cli.solve.weak.costly`); elsewhere
+    beta is released and the camera solved free. Returns (solution, (camera, reason) pairs of the
+    kept holds, the EUCM holds tested, whether the solution is stale)."""
+    for k in tentative:
+        cam = problem.cameras[k]
+        cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
+        cam.fixed[1] = True
+    held = solve(problem, opts)
+    free_p = copy.deepcopy(held.problem)
+    for k in tentative:
+        free_p.cameras[k].fixed[1] = False
+    check = solve(free_p, dataclasses.replace(opts, max_iterations=min(CHECK_ITERATIONS, opts.max_iterations)))
+    candidates = diagnose.alpha_beta(check.problem, check)
+    refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
+    ab = weak.eucm_beta_holds(check, [k for k, why in candidates if why == "alpha_beta"], beta0)
+    bad = weak.costly(check, held, ab) if ab else set()
+    for h in ab:
+        h.kept = h.camera not in bad
+        log.info("camera %s: beta %s (%s test%s)", problem.cameras[h.camera].name,
+                 "held" if h.kept else "left free", h.decided_by,
+                 "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
+    kept = {h.camera for h in ab if h.kept}
+    refix += [(k, "alpha_beta") for k in sorted(kept)]
+    if not refix and check.success:   # the data see beta everywhere and the free check converged
+        return check, [], ab, False
+    if kept == set(tentative) and not [k for k, why in refix if why == "alpha_zero"]:
+        return held, refix, ab, False   # every hold kept: the held solve is the answer
+    out = check.problem                 # released cameras from the check's free values
+    weak.apply_eucm(out, [h for h in ab if h.kept])
+    for k, why in refix:
+        if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
+            cam = out.cameras[k]  # (left free, LM crawls along the bound for hundreds of steps)
+            cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
+            cam.fixed[:2] = True
+            cam.values = np.asarray(cam.values, dtype=float).copy()
+            cam.values[0] = 0.0
+            cam.values[1] = beta0[k]
+            log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
+    return solve(out, opts), refix, ab, False
 
 
 class _Reporter:

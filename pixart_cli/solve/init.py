@@ -30,7 +30,7 @@ from typing import overload
 
 import numpy as np
 
-from pixart_cli import cameras, geometry
+from pixart_cli import cameras, geometry, pnp
 from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
 from pixart_cli.solve.batch import FrameViews
@@ -47,42 +47,35 @@ log = logging.getLogger(__name__)
 def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
     """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
     rays, ok = cameras.get(model).unproject(values, uv)
-    rt, Xo = _ippe(X, rays, ok)
-    return _in_front(rt, Xo)
+    return _views_ippe([(0, X, rays, ok)]).get(0, [])
 
 
-def _ippe(X: np.ndarray, rays: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both IPPE poses ``[t, r]`` (n, 6) of the board points X seen along ``rays`` (valid where
-    ``ok``) and the points used."""
-    import cv2
-
-    ok = ok & (rays[:, 2] > 1e-6)
-    Xo = X[ok].astype(np.float64)
-    if ok.sum() < 4:
-        return np.zeros((0, 6)), Xo
-    xn = rays[ok, :2] / rays[ok, 2:3]
-    try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            Xo, xn.reshape(-1, 1, 2).astype(np.float64), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
-    except cv2.error:
-        return np.zeros((0, 6)), Xo
-    if not n:
-        return np.zeros((0, 6)), Xo
-    return np.concatenate([np.asarray(tvecs[:n]).reshape(n, 3), np.asarray(rvecs[:n]).reshape(n, 3)], axis=1), Xo
-
-
-def _in_front(rt: np.ndarray, Xo: np.ndarray, Ts: np.ndarray | None = None) -> list[np.ndarray]:
-    """The poses (from ``rt``, or ``Ts`` when given) that put every point of Xo in front."""
-    if not len(rt):
-        return []
-    Ts = geometry.rt_to_T(rt) if Ts is None else Ts
-    z = np.einsum("nj,mj->nm", Ts[:, 2, :3], Xo) + Ts[:, 2, 3:4]
-    return [Ts[k] for k in range(len(rt)) if z[k].min() > 0]
+def _views_ippe(views: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> dict[int, list[np.ndarray]]:
+    """Both IPPE poses (:func:`pixart_cli.pnp.ippe`) of each view ``(key, X, rays, ok)`` (board
+    points, their camera rays, valid rays), the poses that put every used point in front, by key;
+    a view with fewer than 4 points in front of the camera has none. Views with the same number of
+    usable points are solved as one stack."""
+    by_n: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = defaultdict(list)
+    for key, X, rays, ok in views:
+        use = ok & (rays[:, 2] > 1e-6)
+        if use.sum() >= 4:
+            by_n[int(use.sum())].append((key, X[use], rays[use, :2] / rays[use, 2:3]))
+    out: dict[int, list[np.ndarray]] = {}
+    for group in by_n.values():
+        Xs = np.stack([X for _, X, _ in group])
+        Ts, err = pnp.ippe(Xs, np.stack([x for _, _, x in group]))
+        z = np.einsum("nsj,nmj->nsm", Ts[:, :, 2, :3], Xs) + Ts[:, :, 2, 3:4]
+        good = np.isfinite(err) & (z.min(axis=2) > 0) & np.all(np.isfinite(Ts), axis=(2, 3))
+        for i, (key, _, _) in enumerate(group):
+            c = [Ts[i, k] for k in range(2) if good[i, k]]
+            if c:
+                out[key] = c
+    return out
 
 
 def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
     """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP (each block's points
-    unprojected once, its poses converted at once)."""
+    unprojected once, every view of a block posed in one stack)."""
     out: list[dict[int, list[np.ndarray]]] = []
     for b in pj.blocks:
         cand: dict[int, list[np.ndarray]] = {}
@@ -93,22 +86,10 @@ def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict
         order = np.argsort(b.frame, kind="stable")
         frames, starts = np.unique(b.frame[order], return_index=True)
         ends = list(starts[1:]) + [len(order)]
-        solved = []
-        for f, s, e in zip(frames, starts, ends, strict=True):
-            idx = order[s:e]
-            if len(idx) >= 4:
-                rt, Xo = _ippe(b.X[idx], rays_all[idx], ok_all[idx])
-                if len(rt):
-                    solved.append((int(f), rt, Xo))
-        if not solved:
-            continue
-        Ts = geometry.rt_to_T(np.concatenate([rt for _, rt, _ in solved]))
-        k = 0
-        for f, rt, Xo in solved:
-            c = _in_front(rt, Xo, Ts[k:k + len(rt)])
-            k += len(rt)
-            if c:
-                cand[f] = c
+        views = [(int(f), b.X[idx], rays_all[idx], ok_all[idx])
+                 for f, s, e in zip(frames, starts, ends, strict=True)
+                 if len(idx := order[s:e]) >= 4]
+        cand.update(sorted(_views_ippe(views).items()))
     return out
 
 

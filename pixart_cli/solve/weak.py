@@ -77,7 +77,7 @@ class Hold:
     ratio: float
     direction: list[tuple[str, float]]
     slopes: dict[str, float | None] = field(default_factory=dict)
-    free_values: np.ndarray = field(default_factory=lambda: np.zeros(0))   # the camera's probe values
+    free_values: np.ndarray = field(default_factory=lambda: np.zeros(0))   # its values in the free solve
     kept: bool = True       # False: released, the data see the direction in the projections
     bias: float | None = None    # projection_check figures of the held solve
     var_ratio: float | None = None

@@ -1,0 +1,138 @@
+"""Planar PnP for many boards at once: both poses of the infinitesimal plane-based method (IPPE,
+Collins and Bartoli, IJCV 2014) of a stack of boards, in numpy.
+
+The solve's initialisation poses every (camera, press) view of the board: thousands of 4-point
+problems on a 16-camera night. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE)`` one view at a time spends
+most of its time in the call, not the arithmetic; here every view with the same number of points is
+one stack of small matrices (tests/test_pnp.py compares the two).
+
+For board points ``X`` on the plane z = 0 (centred on their centroid ``m``) and normalised image
+points ``x`` (camera rays divided by z):
+
+1. the homography ``H`` from the board plane to the image (DLT: the null vector of the 2n x 9
+   system by SVD; exact for 4 points);
+2. ``v``, the image of the centroid, and ``J``, the 2x2 Jacobian of the homography there;
+3. with ``Rv`` a rotation taking the optical axis onto the ray through ``v`` and
+   ``B = [I | -v] Rv[:, :2]``, ``A = B^-1 J`` is the top 2x2 block of the board's rotation (in the
+   ray's frame) divided by the centroid's depth, so the depth is 1 / the largest singular value of
+   ``A``; the third row of the rotation's first two columns is the rank-one factor of
+   ``I - R22^T R22`` with either sign: the two poses, mirror images about the ray;
+4. per pose the translation by linear least squares over all points
+   (``x (r3 . X + tz) = r1 . X + tx`` and the same in y), then both sorted by their reprojection
+   error, the smaller first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pixart_cli import geometry
+
+
+def ippe(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both planar poses of each of N boards. ``X`` (N, n, 2 or 3) board points (z = 0), ``x``
+    (N, n, 2) normalised image points, n >= 4. Returns ``T`` (N, 2, 4, 4), T_cam_board, and
+    ``err`` (N, 2), the RMS reprojection error of each in normalised units; per board the pose of
+    the smaller error first. A degenerate board (collinear points, a homography that is not finite)
+    gives non-finite entries (callers drop them)."""
+    X = np.asarray(X, dtype=float)[..., :2]
+    x = np.asarray(x, dtype=float)
+    N, n = X.shape[:2]
+    if n < 4 or x.shape != (N, n, 2):
+        raise ValueError(f"ippe: expected (N, n>=4, 2) points and image points, got {X.shape} and {x.shape}")
+    m = X.mean(axis=1)                                               # (N, 2) centroid
+    Xc = X - m[:, None, :]
+    scale = np.sqrt(np.mean(np.sum(Xc * Xc, axis=2), axis=1))        # (N,) conditioning
+    scale = np.where(scale > 0, scale, 1.0)
+    P = Xc / scale[:, None, None]
+    with np.errstate(all="ignore"):
+        H = _homography(P, x)                                        # P -> x
+        v = H[:, :2, 2] / H[:, 2:3, 2]                               # image of the centroid
+        J = (H[:, :2, :2] - v[:, :, None] * H[:, None, 2, :2]) / H[:, 2, 2][:, None, None]
+        J = J / scale[:, None, None]                                 # per metre of the board
+        Rv = _ray_rotation(v)
+        B = Rv[:, :2, :2] - v[:, :, None] * Rv[:, None, 2, :2]
+        A = _solve_or_nan(B, J)
+        f2 = np.sum(A * A, axis=(1, 2))                              # largest singular value of
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]      # the 2x2 A, closed form
+        gamma = np.sqrt(0.5 * (f2 + np.sqrt(np.maximum(f2 * f2 - 4.0 * det * det, 0.0))))
+        R22 = A / gamma[:, None, None]
+        M = np.eye(2) - np.einsum("nki,nkj->nij", R22, R22)
+        b = np.stack([np.sqrt(np.maximum(M[:, 0, 0], 0.0)),
+                      np.sqrt(np.maximum(M[:, 1, 1], 0.0))], axis=1)
+        b[:, 1] *= np.where(M[:, 0, 1] < 0, -1.0, 1.0)
+        T = np.zeros((N, 2, 4, 4))
+        for k, sign in enumerate((1.0, -1.0)):
+            c1 = np.concatenate([R22[:, :, 0], sign * b[:, :1]], axis=1)   # first two columns of
+            c2 = np.concatenate([R22[:, :, 1], sign * b[:, 1:]], axis=1)   # the rotation, ray frame
+            Q = np.stack([c1, c2, np.cross(c1, c2)], axis=2)
+            R = np.einsum("nij,njk->nik", Rv, Q)
+            t = _translation(R, Xc, x)
+            T[:, k, :3, :3] = R
+            T[:, k, :3, 3] = t - np.einsum("nij,nj->ni", R[:, :, :2], m)
+            T[:, k, 3, 3] = 1.0
+        err = np.stack([_rms(T[:, k], X, x) for k in range(2)], axis=1)
+    swap = err[:, 1] < err[:, 0]
+    T[swap] = T[swap][:, ::-1]
+    err[swap] = err[swap][:, ::-1]
+    return T, err
+
+
+def _homography(P: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) homographies mapping the plane points P (N, n, 2) to x (N, n, 2): the right
+    singular vector of the DLT system with the smallest singular value."""
+    N, n = P.shape[:2]
+    one, zero = np.ones((N, n)), np.zeros((N, n))
+    px, py, u, w = P[..., 0], P[..., 1], x[..., 0], x[..., 1]
+    r1 = np.stack([px, py, one, zero, zero, zero, -u * px, -u * py, -u], axis=2)
+    r2 = np.stack([zero, zero, zero, px, py, one, -w * px, -w * py, -w], axis=2)
+    A = np.concatenate([r1, r2], axis=1)                             # (N, 2n, 9)
+    A = np.where(np.isfinite(A), A, 0.0)
+    _, _, Vt = np.linalg.svd(A, full_matrices=True)
+    return Vt[:, -1].reshape(N, 3, 3)
+
+
+def _ray_rotation(v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) the smallest rotations taking the optical axis (0, 0, 1) onto the rays (v, 1)."""
+    d = np.concatenate([v, np.ones((len(v), 1))], axis=1)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    axis = np.stack([-d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)   # z x d
+    s = np.linalg.norm(axis, axis=1)
+    ang = np.arctan2(s, d[:, 2])
+    rv = np.where(s[:, None] > 0, axis / np.where(s > 0, s, 1.0)[:, None], 0.0) * ang[:, None]
+    return geometry.rotvec_to_matrix(rv)
+
+
+def _solve_or_nan(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``solve(A, b)`` of a stack; NaN where A is not finite or singular (no exception for one bad
+    board among thousands)."""
+    ok = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(b), axis=tuple(range(1, b.ndim)))
+    Ai = np.where(ok[:, None, None], A, np.eye(A.shape[1]))
+    ok &= np.abs(np.linalg.det(Ai)) > 1e-12 * np.max(np.abs(Ai), axis=(1, 2)) ** A.shape[1]
+    Ai = np.where(ok[:, None, None], Ai, np.eye(A.shape[1]))
+    bi = np.where(ok.reshape((-1,) + (1,) * (b.ndim - 1)), b, 0.0)
+    out = np.linalg.solve(Ai, bi)
+    out[~ok] = np.nan
+    return out
+
+
+def _translation(R: np.ndarray, Xc: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N, 3) least-squares translations of the centred points Xc (N, n, 2) under rotations R."""
+    RX = np.einsum("nij,nkj->nki", R[:, :, :2], Xc)                  # (N, n, 3)
+    N, n = Xc.shape[:2]
+    one, zero = np.ones((N, n)), np.zeros((N, n))
+    Ax = np.stack([one, zero, -x[..., 0]], axis=2)
+    Ay = np.stack([zero, one, -x[..., 1]], axis=2)
+    A = np.concatenate([Ax, Ay], axis=1)                             # (N, 2n, 3)
+    y = np.concatenate([x[..., 0] * RX[..., 2] - RX[..., 0], x[..., 1] * RX[..., 2] - RX[..., 1]], axis=1)
+    AtA = np.einsum("nki,nkj->nij", A, A)
+    Aty = np.einsum("nki,nk->ni", A, y)
+    return _solve_or_nan(AtA, Aty[..., None])[..., 0]
+
+
+def _rms(T: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N,) RMS reprojection error of the poses T (N, 4, 4) in normalised image units."""
+    Y = np.einsum("nij,nkj->nki", T[:, :3, :2], X) + T[:, None, :3, 3]
+    proj = Y[..., :2] / Y[..., 2:3]
+    e = np.sqrt(np.mean(np.sum((proj - x) ** 2, axis=2), axis=1))
+    return np.where(np.isfinite(e), e, np.inf)
