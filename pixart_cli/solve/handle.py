@@ -20,7 +20,7 @@ from pixart_cli.solver import Problem, Solution, SolveOptions, solve
 log = logging.getLogger(__name__)
 
 PROBE_ITERATIONS = 60   # first solve: long enough to show the weak directions, then re-solve
-CHECK_ITERATIONS = 10   # EUCM beta released from the held minimum: enough to show a beta the data see
+CHECK_ITERATIONS = 5    # EUCM beta released from the held minimum: enough to show a beta the data see
 
 
 def solve_handled(problem: Problem, options: SolveOptions | None
@@ -73,7 +73,8 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     """EUCM beta held first, tested after: the solve with beta held at its start on every EUCM
     camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
     and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
-    that minimum, beta released for CHECK_ITERATIONS. Where the check shows alpha and beta
+    that minimum, beta released for CHECK_ITERATIONS on the held solve's inliers (no rejection
+    rounds: the hold test compares the same points). Where the check shows alpha and beta
     entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`) the hold is kept unless its chi-square
     rise over the check says the data see beta (:func:`pixart_cli.solve.weak.costly`); elsewhere
     beta is released and the camera solved free. Returns (solution, (camera, reason) pairs of the
@@ -86,7 +87,12 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     free_p = copy.deepcopy(held.problem)
     for k in tentative:
         free_p.cameras[k].fixed[1] = False
-    check = solve(free_p, dataclasses.replace(opts, max_iterations=min(CHECK_ITERATIONS, opts.max_iterations)))
+    for blk, out in zip(free_p.blocks, held.outlier, strict=True):   # the check fits the held
+        if np.any(out):                                              # solve's inliers, no rejection
+            blk.uv = np.where(np.asarray(out, dtype=bool)[:, None], np.nan, blk.uv)
+    check = solve(free_p, dataclasses.replace(opts, max_iterations=min(CHECK_ITERATIONS, opts.max_iterations),
+                                              outlier_rejection=False))
+    check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]   # not in its fit
     candidates = diagnose.alpha_beta(check.problem, check)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     ab = weak.eucm_beta_holds(check, [k for k, why in candidates if why == "alpha_beta"], beta0)
@@ -98,11 +104,11 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
                  "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
     kept = {h.camera for h in ab if h.kept}
     refix += [(k, "alpha_beta") for k in sorted(kept)]
-    if not refix and check.success:   # the data see beta everywhere and the free check converged
-        return check, [], ab, False
     if kept == set(tentative) and not [k for k, why in refix if why == "alpha_zero"]:
         return held, refix, ab, False   # every hold kept: the held solve is the answer
-    out = check.problem                 # released cameras from the check's free values
+    out = check.problem                 # released cameras from the check's free values, every
+    for blk, hb in zip(out.blocks, held.problem.blocks, strict=True):   # point back in
+        blk.uv = hb.uv
     weak.apply_eucm(out, [h for h in ab if h.kept])
     for k, why in refix:
         if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
@@ -137,8 +143,14 @@ class _Reporter:
         self.bar.update(self.base + iteration, status=f"cost {cost:.6g}{drop}{more}")
 
 
+GLOBAL_STEP_SIGMA = 1e-3   # the stage stops once the cameras' steps are this small (SolveOptions)
+
+
 def default_options() -> SolveOptions:
     """The solver options of the stage: directions count as unobservable only below an information
     ratio of 1e-12, so the reference frame anchored by loose pose priors keeps honest sigmas; up to
-    400 iterations (each costs milliseconds; degenerate data converge slowly)."""
-    return SolveOptions(null_ratio=1e-12, max_iterations=400)
+    400 iterations (each costs milliseconds; degenerate data converge slowly); converged once three
+    steps in a row move the global parameters (cameras, poses) by less than 1e-3 of their sigma
+    (``global_step_sigma``): on the 16-camera grid the last 30 of 60 iterations only let board poses
+    slide along their mirror valleys, moving no intrinsic by more than 0.006 of its sigma."""
+    return SolveOptions(null_ratio=1e-12, max_iterations=400, global_step_sigma=GLOBAL_STEP_SIGMA)

@@ -37,6 +37,7 @@ LINE_SEARCH = True
 # a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
 # |g_i| / sqrt(H_ii 2 cost) is below this
 STALL_GTOL = 1e-4
+GLOBAL_STEPS = 3      # SolveOptions.global_step_sigma: this many small global steps in a row
 # the Cauchy pre-round only removes gross outliers (at this many times the threshold): its fit is
 # not the least-squares one, and a point it flags on a frame left without redundancy stays out
 # (outliers._undetermined), so the threshold proper is applied only to least-squares fits
@@ -127,6 +128,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial)
     ne: NormalEquations | None = None
     report = progress_caller(options.progress)
+    small = 0
     while it < options.max_iterations:
         w = point_weights(p, ev, active)
         ne = assemble(layout, ev.blocks, w, ev.prior, ev.groups)
@@ -188,6 +190,13 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         if report is not None:
             report(it0 + it, ev.cost, step, lam)
         log.debug("LM iteration %d: cost %.6g lambda %.3g step %.3g", it0 + it, ev.cost, lam, step)
+        if options.global_step_sigma is not None and layout.n_global:
+            small = small + 1 if _global_step_small(layout, ne, ev, options.global_step_sigma) else 0
+            if small >= GLOBAL_STEPS:
+                status, success = "converged_global", True
+                message = (f"{GLOBAL_STEPS} steps in a row moved the global parameters by less than "
+                           f"{options.global_step_sigma:g} of their sigma")
+                break
         if dcost <= options.ftol * ev.cost:
             status, message, success = "converged_ftol", "relative cost decrease below ftol", True
             break
@@ -195,6 +204,16 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
             status, message, success = "converged_xtol", "relative step below xtol", True
             break
     return LMResult(ev, status, message, success, it, initial)
+
+
+def _global_step_small(layout: Layout, ne: NormalEquations, ev: Evaluation, tol: float) -> bool:
+    """Whether the last step moved the global parameters by less than ``tol`` of their joint sigma:
+    ``h_g S h_g`` (S the reduced matrix, the inverse of the globals' marginal covariance up to the
+    variance factor) over the variance factor ``2 cost / (residuals - unknowns)``, below ``tol^2``."""
+    dof = 2 * ev.n_valid + len(ev.prior.r) - layout.n_global - layout.n_board
+    if dof <= 0 or not ev.cost > 0:
+        return False
+    return ne.last_global_q / (2.0 * ev.cost / dof) < tol * tol
 
 
 def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:

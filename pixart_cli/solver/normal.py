@@ -53,6 +53,8 @@ class NormalEquations:
     seq: list[SeqNormal | None]
     W: list[np.ndarray | None]
     Wv: list[np.ndarray | None]     # per sequence: the couplings of its views (V, G, d), padded
+    last_step_terms: tuple[float, float] = (0.0, 0.0)   # g.h and lam h.D.h of the last :meth:`solve`
+    last_global_q: float = 0.0      # h_g S h_g of the last :meth:`solve` (S the damped reduced matrix)
 
     @property
     def n_global(self) -> int:
@@ -128,6 +130,7 @@ class NormalEquations:
         predicted cost reduction of the linear model."""
         S, rhs, invs = self.schur(lam, frozen)
         hg = _spd_solve(S, rhs)
+        self.last_global_q = float(hg @ rhs)         # h S h: the step's length in the reduced metric
         rbs: list[np.ndarray | None] = [None if sq is None else -sq.gb.copy() for sq in self.seq]
         hgp = np.append(hg, 0.0)                                            # dummy column: 0
         for s, (rb, Wv) in enumerate(zip(rbs, self.Wv, strict=True)):

@@ -141,6 +141,8 @@ class SolveOptions:
     intrinsic_ratio: float = 1e-4    # same, within one camera's intrinsics: "entangled"
     initial_damping: float = 1e-3
     compute_covariance: bool = True
+    global_step_sigma: float | None = None   # converged when 3 steps in a row move the global
+    #                                          parameters by less than this many of their joint sigma
 
 
 @dataclass
