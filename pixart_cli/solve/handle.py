@@ -46,9 +46,9 @@ def _solve_handled(problem: Problem, opts: SolveOptions
     tentative = [k for k, c in enumerate(problem.cameras) if c.model == "eucm" and beta0[k] is not None
                  and not np.asarray(c.fixed, dtype=bool)[:2].any()]
     if tentative:
-        sol, refix, holds, stale = _eucm_first(problem, opts, tentative, beta0)
+        sol, refix, holds = _eucm_first(problem, opts, tentative, beta0)
     else:
-        sol, refix, holds, stale = solve(problem, probe), [], [], False
+        sol, refix, holds = solve(problem, probe), [], []
     skip = {k for k, _ in refix} | {h.camera for h in holds}
     for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
         more = weak.plan(sol.problem, sol, start, skip=skip)
@@ -61,15 +61,15 @@ def _solve_handled(problem: Problem, opts: SolveOptions
             weak.release(sol.problem, [h for h in more if h.camera in bad])
             skip |= bad
             held = solve(sol.problem, probe)
-        sol, stale = held, False
+        sol = held
         holds += more
-    if stale or not sol.success:   # else sol converged under the same stopping rules (the probe
-        sol = solve(sol.problem, opts)   # options differ only in max_iterations): no re-solve
+    if not sol.success:   # else sol converged under the same stopping rules (the probe options
+        sol = solve(sol.problem, opts)   # differ only in max_iterations): no re-solve
     return sol, refix, holds
 
 
 def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta0: list[float | None]
-                ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold], bool]:
+                ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
     """EUCM beta held first, tested after: the solve with beta held at its start on every EUCM
     camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
     and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
@@ -78,7 +78,7 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`) the hold is kept unless its chi-square
     rise over the check says the data see beta (:func:`pixart_cli.solve.weak.costly`); elsewhere
     beta is released and the camera solved free. Returns (solution, (camera, reason) pairs of the
-    kept holds, the EUCM holds tested, whether the solution is stale)."""
+    kept holds, the EUCM holds tested), the solution converged under the final holds."""
     for k in tentative:
         cam = problem.cameras[k]
         cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
@@ -87,9 +87,9 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     free_p = copy.deepcopy(held.problem)
     for k in tentative:
         free_p.cameras[k].fixed[1] = False
-    for blk, out in zip(free_p.blocks, held.outlier, strict=True):   # the check fits the held
-        if np.any(out):                                              # solve's inliers, no rejection
-            blk.uv = np.where(np.asarray(out, dtype=bool)[:, None], np.nan, blk.uv)
+    for blk, mask in zip(free_p.blocks, held.outlier, strict=True):   # the check fits the held
+        if np.any(mask):                                              # solve's inliers, no rejection
+            blk.uv = np.where(np.asarray(mask, dtype=bool)[:, None], np.nan, blk.uv)
     check = solve(free_p, dataclasses.replace(opts, max_iterations=min(CHECK_ITERATIONS, opts.max_iterations),
                                               outlier_rejection=False))
     check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]   # not in its fit
@@ -105,21 +105,21 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     kept = {h.camera for h in ab if h.kept}
     refix += [(k, "alpha_beta") for k in sorted(kept)]
     if kept == set(tentative) and not [k for k, why in refix if why == "alpha_zero"]:
-        return held, refix, ab, False   # every hold kept: the held solve is the answer
-    out = check.problem                 # released cameras from the check's free values, every
-    for blk, hb in zip(out.blocks, held.problem.blocks, strict=True):   # point back in
+        return held, refix, ab   # every hold kept: the held solve is the answer
+    final = check.problem               # released cameras from the check's free values, every
+    for blk, hb in zip(final.blocks, held.problem.blocks, strict=True):   # point back in
         blk.uv = hb.uv
-    weak.apply_eucm(out, [h for h in ab if h.kept])
+    weak.apply_eucm(final, [h for h in ab if h.kept])
     for k, why in refix:
         if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
-            cam = out.cameras[k]  # (left free, LM crawls along the bound for hundreds of steps)
+            cam = final.cameras[k]  # (left free, LM crawls along the bound for hundreds of steps)
             cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
             cam.fixed[:2] = True
             cam.values = np.asarray(cam.values, dtype=float).copy()
             cam.values[0] = 0.0
             cam.values[1] = beta0[k]
             log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
-    return solve(out, opts), refix, ab, False
+    return solve(final, opts), refix, ab
 
 
 class _Reporter:
