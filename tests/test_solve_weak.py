@@ -218,3 +218,26 @@ def test_kb_result_reports_the_hold(tmp_path: Path) -> None:
         assert d["combination"] is None and d["held_value"] == pytest.approx(62 / 2835)
         assert {x["name"] for x in d["direction"]} >= {"k3", "k4"}
         assert any(w.code == "intrinsics_entangled" and w.cameras == [c.name] for w in res.warnings)
+
+
+def test_eucm_pinhole_lens_at_the_bound_is_held_and_right() -> None:
+    """EUCM beta is held first and tested after (solve/handle.py): on a lens that is a pinhole
+    (true alpha 0, started at 0.3) the held solve drives alpha to its bound or near it, the check
+    then holds alpha at 0 where it sits there (``alpha_zero``, re-solved) and beta elsewhere
+    (``alpha_beta``); whatever the mix, every camera ends with beta held, the solve converges at the
+    noise, and the projections over the observed pixels are within 3 of their sigmas of the truth."""
+    prob, truth = lab("eucm", [0.0, 1.0, 1210.0, 1210.0, 512.0, 384.0], {0: 0.3}, seed=5)
+    sol, refix, holds = solve_handled(prob, None)
+    reasons = dict(refix)
+    assert sorted(reasons) == list(range(len(prob.cameras))), refix
+    assert set(reasons.values()) <= {"alpha_zero", "alpha_beta"}
+    for k, cam in enumerate(sol.problem.cameras):
+        assert cam.fixed[1], cam.name                       # beta held everywhere
+        if reasons[k] == "alpha_zero":
+            assert cam.fixed[0] and cam.values[0] == 0.0
+        else:
+            assert not cam.fixed[0] and cam.values[0] < 0.05
+    assert all(h.kept for h in holds if h.camera in {k for k, why in refix if why == "alpha_beta"})
+    assert sol.success and 0.8 < sol.sigma2 < 1.2
+    z = projection_z(sol, truth)
+    assert np.mean(z < 3) >= 0.95 and z.max() < 5, np.percentile(z, [50, 90, 100])
