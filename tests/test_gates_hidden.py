@@ -398,11 +398,13 @@ def test_camera_knocked_midway_is_rejected_by_the_crossvalidation(tmp_path: Path
     log.write_bytes((tmp_path / "a" / "capture.log").read_bytes() + (tmp_path / "b" / "capture.log").read_bytes())
     stage, code, text = run_pipeline(tmp_path / "p", json.loads(HAND_RIG), log, solve_args=("--cross-validate",))
     bad = _rejected(tmp_path / "p", text, code, stage)
-    # measured: outliers 15 % (mid_front 35 %); halves 2.07 x their prediction, half B stuck at
-    # max_iterations: the cross-validation gate fails on the stuck half, not on the ratio
+    # measured: outliers 15 % (mid_front 37 %), residuals/noise 1.51; since issue 13 (EUCM beta
+    # held first) both halves converge and disagree 3.19 x their prediction (the same under
+    # OPENBLAS_CORETYPE=Prescott and Haswell); before, half B stuck at max_iterations at 2.07 x:
+    # either way the cross-validation gate fails, on the ratio or on the stuck half
     assert any(g["camera"] == "mid_front" for g in bad["max_outlier_fraction"])
     [g] = bad["max_crossval_ratio"]
-    assert "did not converge" in g["detail"]
+    assert "did not converge" in g["detail"] or g["value"] > g["threshold"], g
     assert "cross-validation measured/predicted" in text
 
 

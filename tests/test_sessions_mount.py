@@ -138,15 +138,55 @@ def _wrong_hand_poses(tmp: Path, res: Any) -> list[int]:
     return bad
 
 
+def _start_on_the_other_mirror(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every start of the solve with each hand press seen by one camera put on the other IPPE mirror
+    of that view (at the start's camera pose): what the spanning tree used to do to some of them."""
+    import numpy as np
+
+    from pixart_cli import geometry
+    from pixart_cli.solve import init
+    from pixart_cli.solve import stage as solve_stage
+
+    orig = init.starts
+
+    def flipped(pj, values):  # type: ignore[no-untyped-def]
+        out = []
+        for label, poses, seq_T in orig(pj, values)[:]:
+            seq_T = {n: dict(fr) for n, fr in seq_T.items()}
+            views: dict[int, list[Any]] = {}
+            for b in pj.blocks:
+                if b.seq == BOARD:
+                    for f in np.unique(b.frame):
+                        views.setdefault(int(f), []).append(b)
+            for f, bs in views.items():
+                if len(bs) != 1 or f not in seq_T.get(BOARD, {}):
+                    continue
+                b = bs[0]
+                rows = b.frame == f
+                T_ref_cam = poses[b.chain[0][0]]
+                S = seq_T[BOARD][f]
+                for Tcb in init.pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[rows], b.uv[rows]):
+                    T = T_ref_cam @ Tcb
+                    if np.linalg.norm(geometry.matrix_to_rotvec(T[:3, :3] @ S[:3, :3].T)) > 0.1:
+                        seq_T[BOARD][f] = T
+            out.append((label, poses, seq_T))
+        return out
+
+    monkeypatch.setattr(solve_stage, "starts", flipped)
+
+
 @pytest.mark.slow
 def test_tilted_presses_on_the_wrong_mirror_are_turned_over(tmp_path: Path,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """Simulated lab seed 13 (120 floor + 60 tilted hand presses, 41 of them seen by one camera)
-    solved with the hand sequence first: the start puts 8 single-camera tilted presses on their
-    wrong IPPE mirror (~30 deg off), LM keeps them, their 32 points (5 % of cam00) are rejected and
-    the outlier gate rejects the result. After the solve the other mirror of every board with
-    rejected points is scored at the solved cameras (solve/mirrors.py) and the solve restarted from
-    it: no outlier, every hand press within 5 deg of the truth, result accepted."""
+    solved with the hand sequence first. Before issue 13 the start put 8 single-camera tilted presses
+    on their wrong IPPE mirror (~30 deg off), LM kept them, their 32 points (5 % of cam00) were
+    rejected and the outlier gate rejected the result; since the solve holds EUCM beta first (its
+    cameras no longer wander along alpha-beta early on) it solves this night right by itself. The
+    mirror check is tested by starting every single-camera hand press on its other mirror: LM keeps
+    them, and after the solve the other mirror of every board with rejected points is scored at the
+    solved cameras (solve/mirrors.py) and the solve restarted from it: no outlier, every hand press
+    within 5 deg of the truth, result accepted. Without the check the same start is rejected."""
     from pixart_cli.solve import mirrors
     from pixart_cli.solve import stage as solve_stage
     from tests.test_floor_marks import lab_night
@@ -163,6 +203,11 @@ def test_tilted_presses_on_the_wrong_mirror_are_turned_over(tmp_path: Path,
     assert res.verdict.status == "accepted"
     assert sum(c.n_outliers for c in res.cameras) == 0
     assert _wrong_hand_poses(tmp_path, res) == []
-    monkeypatch.setattr(mirrors, "better_mirrors", lambda *a: {})   # without the check: the old failure
+    _start_on_the_other_mirror(monkeypatch)
+    res = solve_stage.run(job, tmp_path)
+    assert res.verdict.status == "accepted"
+    assert sum(c.n_outliers for c in res.cameras) == 0
+    assert _wrong_hand_poses(tmp_path, res) == []
+    monkeypatch.setattr(mirrors, "better_mirrors", lambda *a: {})   # without the check: the failure
     res = solve_stage.run(job, tmp_path)
     assert res.verdict.status == "rejected" and len(_wrong_hand_poses(tmp_path, res)) >= 4
