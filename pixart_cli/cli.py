@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import os
 import signal
 import traceback
 import warnings
@@ -20,6 +21,16 @@ import click
 from pixart_cli import __version__
 from pixart_cli.commands.common import global_options, setup_logging
 from pixart_cli.errors import EXIT_RUNTIME, PixartError, Terminated
+
+# One BLAS thread unless the user asks for more: every matrix of the pipeline is small (the
+# largest, the 64-camera reduced system, is ~700 x 700), the solver already runs single-threaded
+# (solver/lm.py), and OpenBLAS's idle workers spinning after each small call outside it cost
+# ~0.2 s of CPU of a 0.7 s sample solve on 2 cores. Set before numpy is first imported (the
+# commands import it lazily); an explicit OPENBLAS_NUM_THREADS wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# No pydantic plugins (observability hooks found through package entry points): the scan of every
+# installed distribution's metadata for them costs ~30 ms of each command's start-up.
+os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
 
 # name -> module under pixart_cli.commands; the order is the pipeline's.
 COMMANDS: dict[str, str] = {
