@@ -44,14 +44,23 @@ def _legend(ax: Any, **kwargs: Any) -> None:
         ax.legend(**kwargs)
 
 
-def new_figure(width_in: float, height_in: float) -> Figure:
-    """A figure on the Agg canvas (independent of pyplot's global state)."""
+def new_figure(width_in: float, height_in: float, margins: dict[str, float] | None = None) -> Figure:
+    """A figure on the Agg canvas (independent of pyplot's global state): laid out by matplotlib's
+    constrained layout, or with fixed ``margins`` (``subplots_adjust`` arguments) for a figure drawn
+    once per camera, where the layout engine's text measuring cost ~0.3 s a figure (more than the
+    drawing: 16 cameras, 4.5 s of an 8 s report)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout=None if margins else "constrained")
     FigureCanvasAgg(fig)
+    if margins:
+        fig.subplots_adjust(**margins)
     return fig
+
+
+#: the per-camera figure's fixed layout (12 x 3.6 in: room for the tick labels and axis titles)
+CAMERA_MARGINS = {"left": 0.065, "right": 0.99, "bottom": 0.14, "top": 0.91, "wspace": 0.3}
 
 
 def to_image(fig: Figure, alt: str) -> Image:
@@ -73,7 +82,7 @@ def camera_figure(name: str, res: dict[str, np.ndarray], size: tuple[int, int],
     ``res``: ``du``, ``dv`` (N,) px (may be empty), ``outlier`` (N,) bool, ``u``, ``v`` (M,) px of
     observed board points (from the residuals or the sets).
     """
-    fig = new_figure(12.0, 3.6)
+    fig = new_figure(12.0, 3.6, CAMERA_MARGINS)
     ax1, ax2, ax3 = fig.subplots(1, 3, width_ratios=[1, 1.1, 1.35])
     du, dv, out = res["du"], res["dv"], res["outlier"]
     if du.size:
