@@ -37,11 +37,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from pixart_cli import io, progress
 from pixart_cli.errors import InvalidInput
+from pixart_cli.filter.components import connected_components
 from pixart_cli.filter.empty import warn_empty
 from pixart_cli.filter.params import REASONS, FilterParams, params_from_options, session_mount  # noqa: F401
 from pixart_cli.formats.capture import CaptureStatus, iter_capture
@@ -292,8 +291,7 @@ def _label(rows: _Rows, src: np.ndarray, dst: np.ndarray, state: _State) -> None
     n_nodes = rows.tid.size
     if n_nodes == 0:
         return
-    graph = coo_matrix((np.ones(len(src), np.int8), (src, dst)), shape=(n_nodes, n_nodes))
-    n_comp, comp = connected_components(graph, directed=False)
+    n_comp, comp = connected_components(n_nodes, src, dst)
     flat_tid = rows.tid.reshape(-1)
     present = (np.isfinite(rows.pos[:, :, 0]) & np.isfinite(rows.pos[:, :, 1])).reshape(-1)
     comp_tid = np.full(n_comp, -1, np.int64)
