@@ -179,3 +179,43 @@ def test_run_with_fits_returns_what_the_fit_files_hold(tmp_path: Path) -> None:
         assert len(fits) == (0 if fmt == "json" else 2)  # the two eucm cameras
         assert export.run(result, fmt, tmp_path / f"{fmt}-again") == [
             tmp_path / f"{fmt}-again" / p.name for p in paths]
+
+
+FIT_SOURCES = [
+    ("eucm", [0.62, 1.1, 1190.0, 1195.0, 520.0, 380.0]),          # fisheye-like
+    ("eucm", [0.066, 1.0, 1197.0, 1197.5, 517.9, 371.7]),         # the lab's lens
+    ("kb", [612.5, 611.75, 514.25, 385.5, -0.021, 0.0034, -0.00052, 0.00011]),
+    ("ucm", [0.3, 1203.5, 1205.25, 515.125, 386.5]),
+    ("ds", [1203.5, 1205.25, 515.125, 386.5, -0.1, 0.55]),
+    ("mei", [0.1, 0.01, -0.002, 0.0005, -0.0003, 0.0, 1203.5, 1205.25, 515.125, 386.5]),
+]
+
+
+@pytest.mark.parametrize("target", ["radtan", "pinhole"])
+@pytest.mark.parametrize("source,values", FIT_SOURCES, ids=[f"{m}{i}" for i, (m, _) in enumerate(FIT_SOURCES)])
+def test_fit_reaches_minpacks_minimum(source: str, values: list[float], target: str) -> None:
+    """The export's fit (cameras/fit.py's own dense LM) against scipy's MINPACK ``lm`` (the solver it
+    replaced) on the same grid, rays, start and Jacobian, for the two targets the export formats
+    write: the same minimum, its cost within 1e-9 relative (or both below 1e-16 px^2: exact
+    representations), so the fitted parameters and the reported errors are those MINPACK gave."""
+    from scipy.optimize import least_squares as minpack
+
+    rep = fitmod.fit("c", source, values, target, 1024, 768)
+    src, tgt = cameras.get(source), cameras.get(target)
+    uv = fitmod.grid(1024, 768, fitmod.FIT_GRID)
+    rays, ok = src.unproject(np.asarray(values, dtype=float), uv)
+    rays, uv = rays[ok], uv[ok]
+    x0 = np.asarray(tgt.from_pinhole(*src.pinhole(np.asarray(values, dtype=float))), dtype=float)
+
+    def res(p: np.ndarray) -> np.ndarray:
+        return np.asarray((tgt.project(p, rays)[0] - uv).ravel())
+
+    def jac(p: np.ndarray) -> np.ndarray:
+        return np.asarray(tgt.project_jacobian(p, rays)[3].reshape(-1, len(x0)))
+
+    ref = minpack(res, x0, jac=jac, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                  max_nfev=2000)
+    r = res(np.asarray(rep.target_values))
+    ours, theirs = float(r @ r), float(ref.fun @ ref.fun)
+    assert rep.success, rep.message
+    assert ours <= theirs * (1 + 1e-9) + 1e-16, (ours, theirs)

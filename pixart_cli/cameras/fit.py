@@ -92,6 +92,62 @@ def _errors(target_model: Any, params: np.ndarray, rays: np.ndarray, uv: np.ndar
     return err, ok
 
 
+MAX_EVALUATIONS = 2000
+TOL = 1e-15   # relative cost decrease and relative step at which the fit is converged
+
+
+def least_squares(residual: Any, jacobian: Any, x0: np.ndarray) -> tuple[np.ndarray, bool, str]:
+    """Levenberg-Marquardt for the small dense fit (a few thousand residuals, <= 9 parameters):
+    columns scaled by their norms (scale invariance, as MINPACK's ``x_scale="jac"``), each damped
+    step solved by least squares on the augmented system ``[J; sqrt(lam) I] h = [-r; 0]`` (QR, no
+    squared condition number: radtan's k1-k3 are strongly correlated), the damping updated by the
+    gain ratio (Nielsen's rule: times max(1/3, 1 - (2 rho - 1)^3) after a step that lowers the cost,
+    times 2, 4, 8, ... after one that does not). Converged when the cost falls by less than TOL of
+    itself, the step is below TOL of the parameters, or the cost is 0. Returns (parameters,
+    converged, message). (Replaces scipy.optimize.least_squares: importing scipy.optimize cost
+    ~0.45 s of CPU, a third of an export; tests/test_export_misc.py compares the two.)"""
+    x = np.asarray(x0, dtype=float).copy()
+    r = residual(x)
+    cost = float(r @ r)
+    if not np.isfinite(cost):
+        return x, False, "the start's residuals are not finite"
+    lam, nu, n_eval = 1e-3, 2.0, 1
+    zeros = np.zeros(len(x))
+    eye = np.eye(len(x))
+    while n_eval < MAX_EVALUATIONS:
+        if cost == 0.0:
+            return x, True, "zero residuals"
+        J = jacobian(x)
+        scale = np.sqrt(np.sum(J * J, axis=0))
+        scale = np.where(scale > 0, scale, 1.0)
+        Js = J / scale
+        while n_eval < MAX_EVALUATIONS:
+            hs = np.linalg.lstsq(np.vstack([Js, np.sqrt(lam) * eye]), np.concatenate([-r, zeros]),
+                                 rcond=None)[0]
+            h = hs / scale
+            x_new = x + h
+            r_new = residual(x_new)
+            n_eval += 1
+            new = float(r_new @ r_new)
+            if np.isfinite(new) and new < cost:
+                lin = r + Js @ hs
+                pred = cost - float(lin @ lin)
+                rho = (cost - new) / pred if pred > 0 else 0.0
+                small_step = float(np.linalg.norm(h)) <= TOL * (float(np.linalg.norm(x)) + TOL)
+                small_drop = cost - new <= TOL * cost
+                x, r, cost = x_new, r_new, new
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-20)
+                nu = 2.0
+                if small_step or small_drop:
+                    return x, True, "converged: relative cost decrease or step below 1e-15"
+                break
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e20:   # no step lowers the cost: the minimum to rounding
+                return x, True, "converged: no step lowers the cost (the minimum to rounding)"
+    return x, False, f"not converged after {MAX_EVALUATIONS} evaluations"
+
+
 def fit(camera: str, source: str, values: list[float], target: str, width: int, height: int
         ) -> FitReport:
     """Fit model ``target`` to camera ``source`` with ``values`` over a ``width`` x ``height`` image.
@@ -99,8 +155,6 @@ def fit(camera: str, source: str, values: list[float], target: str, width: int, 
     Returns the report with the fitted parameters (``target_values``) and the RMS / worst pixel
     error on the check grid. Pixels the source cannot unproject are left out and counted.
     """
-    from scipy.optimize import least_squares
-
     src = cameras.get(source)
     tgt = cameras.get(target)
     v = np.asarray(values, dtype=float)
@@ -121,16 +175,13 @@ def fit(camera: str, source: str, values: list[float], target: str, width: int, 
         out: np.ndarray = jp.reshape(-1, n_par)
         return out
 
-    sol = least_squares(residual, x0, jac=jacobian, method="lm", x_scale="jac",
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
-    params = sol.x
+    params, converged, message = least_squares(residual, jacobian, x0)
     uv_chk = grid(width, height, CHECK_GRID)
     rays_chk, ok_chk = src.unproject(v, uv_chk)
     err, ok_t = _errors(tgt, params, rays_chk[ok_chk], uv_chk[ok_chk])
     n_invalid += int((~ok_chk).sum())
     bad_target = int((~ok_t).sum())
-    success = bool(sol.success) and bad_target == 0 and err.size > 0
-    message = str(sol.message)
+    success = converged and bad_target == 0 and err.size > 0
     if bad_target:
         message += f"; {bad_target} check rays cannot be projected by {target}"
     rms = float(np.sqrt(np.mean(err[ok_t] ** 2))) if ok_t.any() else float("inf")
