@@ -37,7 +37,10 @@ LINE_SEARCH = True
 # a stall (no decreasing step at any damping) counts as converged when the largest gradient cosine
 # |g_i| / sqrt(H_ii 2 cost) is below this
 STALL_GTOL = 1e-4
-GLOBAL_STEPS = 3      # SolveOptions.global_step_sigma: this many small global steps in a row
+GLOBAL_STEPS = 3      # SolveOptions.global_step_sigma: this many small global steps in a row,
+GLOBAL_STEP_DAMPING = 1e-6   # each taken at a damping this small (a damped step is short because
+#                              the damping shortens it, as along a valley LM crawls through, not
+#                              because the minimum is near)
 # the Cauchy pre-round only removes gross outliers (at this many times the threshold): its fit is
 # not the least-squares one, and a point it flags on a frame left without redundancy stays out
 # (outliers._undetermined), so the threshold proper is applied only to least-squares fits
@@ -148,6 +151,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         searched = False
         while not accepted:
             hg, hbs, pred = ne.solve(lam, frozen)
+            step_lam = lam
             new_st = layout.retract(ev.st, hg, hbs)
             new = _evaluate(layout, new_st, active)
             ok = np.isfinite(new.cost) and new.n_valid >= ev.n_valid and new.cost < ev.cost
@@ -191,7 +195,8 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
             report(it0 + it, ev.cost, step, lam)
         log.debug("LM iteration %d: cost %.6g lambda %.3g step %.3g", it0 + it, ev.cost, lam, step)
         if options.global_step_sigma is not None and layout.n_global:
-            small = small + 1 if _global_step_small(layout, ne, ev, options.global_step_sigma) else 0
+            small = (small + 1 if step_lam <= GLOBAL_STEP_DAMPING
+                     and _global_step_small(layout, ne, ev, options.global_step_sigma) else 0)
             if small >= GLOBAL_STEPS:
                 status, success = "converged_global", True
                 message = (f"{GLOBAL_STEPS} steps in a row moved the global parameters by less than "
