@@ -374,16 +374,19 @@ def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping
         ok = np.asarray(sol.valid[bi], dtype=bool)
         out = np.asarray(sol.outlier[bi], dtype=bool)
         a = acc.setdefault(cam, {"d2": [], "frames": set(), "out": 0})
-        for m in np.flatnonzero(ok):
-            du, dv = float(res[m, 0]), float(res[m, 1])
-            rows.append(Residual(press=int(blk.frame[m]), camera=name, point=int(blk.point[m]),
-                                 u=float(blk.uv[m, 0]), v=float(blk.uv[m, 1]), du=du, dv=dv,
-                                 outlier=bool(out[m])))
-            if out[m]:
-                a["out"] += 1
-            else:
-                a["d2"].append(du * du + dv * dv)
-                a["frames"].add(int(blk.frame[m]))
+        m = np.flatnonzero(ok)
+        # ~15,000 rows on a 16-camera night, all built here from the solver's own arrays: not
+        # validated one by one (model_construct; 0.06 s), the Result they go into is
+        rows.extend(Residual.model_construct(press=f, camera=name, point=k, u=u, v=v, du=du, dv=dv,
+                                             outlier=o)
+                    for f, k, u, v, du, dv, o in zip(
+                        np.asarray(blk.frame)[m].tolist(), np.asarray(blk.point)[m].tolist(),
+                        blk.uv[m, 0].tolist(), blk.uv[m, 1].tolist(), res[m, 0].tolist(),
+                        res[m, 1].tolist(), out[m].tolist(), strict=True))
+        inl = m[~out[m]]
+        a["out"] += int(out[m].sum())
+        a["d2"].extend((res[inl, 0] ** 2 + res[inl, 1] ** 2).tolist())
+        a["frames"].update(np.asarray(blk.frame)[inl].tolist())
     per = {k: {"rms": float(np.sqrt(np.mean(v["d2"]))) if v["d2"] else None, "obs": len(v["frames"]),
                "pts": len(v["d2"]), "out": v["out"]} for k, v in acc.items()}
     return rows, per
