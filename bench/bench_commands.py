@@ -13,7 +13,8 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
 
 * capture: python-can's ``LogReader`` merely iterating the same log (a subprocess as well);
 * solve: on the command's own job, in-process CPU: the initialisation (``solve.init.starts``), all
-  the LM solves the stage makes (probe, weak-direction holds, final) and the LM core alone (one
+  the LM solves the stage makes (EUCM: the held solve, its check, a re-solve when a hold is released;
+  other models: probe, weak-direction holds, final) and the LM core alone (one
   ``solver.solve`` from the same start on the problem the result is the minimum of, its holds
   applied up front: the work a solve of this job cannot avoid);
   ``mrcal.optimize`` through bench/mrcal_driver.py on the lab's 4-point geometry (2x2 square board,
@@ -158,11 +159,11 @@ def anchor_logreader(log: Path) -> dict[str, float]:
 
 def anchor_core(job_path: Path) -> dict[str, Any]:
     """In-process CPU seconds (medians) on the command's own job: the initialisation
-    (``solve.init.starts``, the start tried first), every LM solve the stage makes (probe,
-    weak-direction holds, final: ``solve.handle.solve_handled``) and the LM core alone: one
+    (``solve.init.starts``, the start tried first), every LM solve the stage makes (held solve
+    and check, or probe and weak-direction holds, final: ``solve.handle.solve_handled``) and the LM core alone: one
     ``solver.solve`` with the stage's options from the same start on the problem the result is the
     minimum of (the holds the stage ends with applied up front, so the core does not crawl along
-    the alpha-beta valleys the probe exists to find), to the same final cost. Also the problem of
+    the alpha-beta valleys the holds avoid), to the same final cost. Also the problem of
     the best start, for scipy."""
     import copy
 
@@ -263,7 +264,7 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
     print(f"    python-can LogReader iterating the log: {lr['cpu']:.2f} s CPU", flush=True)
     core = anchor_core(work / "job.json")
     print(f"    solve ({core['frames']} board poses): initialisation {core['init']:.2f} s CPU; "
-          f"{core['solves']} LM solves (probe, holds, final) {core['lm_all']:.2f} s, iterations "
+          f"{core['solves']} LM solves (held + check, or probe + holds; final) {core['lm_all']:.2f} s, iterations "
           f"{core['iterations']}; LM core alone (one solve from the start, final holds up front) "
           f"{core['core']:.2f} s, {core['core_iterations']} iterations, same cost to "
           f"{core['core_cost_rel']:.0e}", flush=True)
