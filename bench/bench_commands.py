@@ -18,9 +18,11 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
   ``solver.solve`` from the same start on the problem the result is the minimum of, its holds
   applied up front: the work a solve of this job cannot avoid);
   ``mrcal.optimize`` through bench/mrcal_driver.py on the lab's 4-point geometry (2x2 square board,
-  bench_mrcal.lab_speed) with as many board poses as the job; ``scipy.optimize.least_squares``
-  (trf, finite-difference Jacobian with the sparsity pattern, bench_solve.run_scipy, capped) on the
-  job's own problem (scipy given our analytic Jacobian is in bench_solve: ``python -m bench solve``).
+  bench_mrcal.lab_speed) with as many board poses as the job, and on mrcal's home ground, a 10x7
+  chessboard seen by as many cameras (bench_mrcal.chessboard_problem, 50 poses);
+  ``scipy.optimize.least_squares`` on the job's own problem, capped: trf with a finite-difference
+  Jacobian given the sparsity pattern (bench_solve.run_scipy) and trf + lsmr given pixart's analytic
+  sparse Jacobian (bench_solve.run_scipy_analytic).
 
     .venv/bin/python -m bench commands
     PIXART_BENCH_COMMANDS_SECONDS=3600 .venv/bin/python -m bench commands
@@ -234,17 +236,33 @@ def anchor_mrcal(n_side: int, n_presses: int) -> dict[str, Any] | None:
     return bench_mrcal.lab_speed(n_side, n_presses, "pinhole", rounds=ROUNDS)
 
 
+def anchor_mrcal_chessboard(n_cameras: int) -> dict[str, Any] | None:
+    """mrcal.optimize and pixart's core on mrcal's home ground: a 10 x 7 chessboard seen by as many
+    cameras side by side (bench_mrcal.chessboard_problem, 50 board poses, radtan), where the
+    per-pose work is amortised over 70 corners."""
+    from bench import bench_mrcal
+
+    if bench_mrcal.mrcal_unavailable() is not None:
+        return None
+    return bench_mrcal.speed(bench_mrcal.chessboard_problem(n_cameras, 50), rounds=ROUNDS)
+
+
 def anchor_scipy(problem: Any) -> dict[str, Any]:
-    """scipy least_squares (trf, FD Jacobian with sparsity, bench_solve.run_scipy) on the job's own
-    problem, capped at SCIPY_NFEV evaluations."""
+    """scipy least_squares on the job's own problem, capped at SCIPY_NFEV evaluations: trf with the
+    FD Jacobian and its sparsity (bench_solve.run_scipy), then with pixart's analytic Jacobian
+    (bench_solve.run_scipy_analytic, trf + lsmr)."""
     import copy
 
     from bench import bench_solve
 
     c0 = time.process_time()
     res, _ = bench_solve.run_scipy(copy.deepcopy(problem), SCIPY_NFEV)
-    return {"cpu": time.process_time() - c0, "nfev": int(res.nfev), "cost": float(res.cost),
-            "status": int(res.status)}
+    out = {"cpu": time.process_time() - c0, "nfev": int(res.nfev), "cost": float(res.cost),
+           "status": int(res.status)}
+    c0 = time.process_time()
+    res, _ = bench_solve.run_scipy_analytic(copy.deepcopy(problem), SCIPY_NFEV)
+    out.update(jac_cpu=time.process_time() - c0, jac_nfev=int(res.nfev), jac_status=int(res.status))
+    return out
 
 
 # ------------------------------------------------------------------ one data set
@@ -269,9 +287,15 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
           f"{core['core']:.2f} s, {core['core_iterations']} iterations, same cost to "
           f"{core['core_cost_rel']:.0e}", flush=True)
     mr = anchor_mrcal(n_side, core["frames"])
+    mc = anchor_mrcal_chessboard(n_side * n_side)
+    if mc is not None:
+        print(f"    mrcal on a 10x7 chessboard ({mc['cameras']} cameras, {mc['frames']} poses, "
+              f"{mc['points']} points): {mc['mrcal_cpu']:.2f} s CPU, pixart's core "
+              f"{mc['ours_cpu']:.2f} s: x{mc['ours_cpu'] / mc['mrcal_cpu']:.2f}", flush=True)
     sp = anchor_scipy(core["problem"])
     print(f"    scipy least_squares FD: {sp['cpu']:.2f} s CPU, {sp['nfev']} evaluations "
-          f"(cap {SCIPY_NFEV}, status {sp['status']})", flush=True)
+          f"(cap {SCIPY_NFEV}, status {sp['status']}); with pixart's analytic Jacobian (trf, lsmr): "
+          f"{sp['jac_cpu']:.2f} s, {sp['jac_nfev']} evaluations (status {sp['jac_status']})", flush=True)
     print(f"  {'stage':9s} {'CPU s':>7s} {'wall s':>7s} {'MB':>5s}  anchor (CPU s, ratio = pixart / anchor)")
     for name, r in t.items():
         line = f"  {name:9s} {r['cpu']:7.2f} {r['wall']:7.2f} {int(r['mb']):5d}  "
@@ -280,7 +304,9 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
         elif name == "solve":
             line += (f"LM core {core['core']:.2f} s: x{r['cpu'] / core['core']:.2f}; all {core['solves']} LM "
                      f"solves {core['lm_all']:.2f} s: x{r['cpu'] / core['lm_all']:.2f}; init {core['init']:.2f} s; "
-                     f"scipy FD ({sp['nfev']} evals) {sp['cpu']:.2f} s: x{r['cpu'] / sp['cpu']:.2f}")
+                     f"scipy FD ({sp['nfev']} evals) {sp['cpu']:.2f} s: x{r['cpu'] / sp['cpu']:.2f}; "
+                     f"scipy analytic Jacobian ({sp['jac_nfev']} evals) {sp['jac_cpu']:.2f} s: "
+                     f"x{r['cpu'] / sp['jac_cpu']:.2f}")
             if mr is not None:
                 line += (f"; mrcal ({mr['cameras']} cams, {mr['frames']} poses, 2x2 board) "
                          f"{mr['mrcal_cpu']:.2f} s: x{r['cpu'] / mr['mrcal_cpu']:.2f} "

@@ -506,7 +506,11 @@ def lab_speed(n_side: int, n_presses: int, model: str, rounds: int = 3, seed: in
     """CPU seconds of pixart's solve and of mrcal.optimize on the same lab-geometry problem from
     the same seed, ``rounds`` interleaved rounds; medians, final costs (px^2, unwhitened) and the
     ratio."""
-    cb = lab_square_problem(n_side, n_presses, seed, model)
+    return {"model": model, **speed(lab_square_problem(n_side, n_presses, seed, model), rounds)}
+
+
+def speed(cb: Chessboard, rounds: int = 3) -> dict:
+    """:func:`lab_speed` on any problem of this module (the lab's 2x2 board or a chessboard)."""
     payload = to_mrcal(cb)
     _cpu_ours(cb)                                           # warm-up (imports, caches)
     ours, theirs = [], []
@@ -519,8 +523,8 @@ def lab_speed(n_side: int, n_presses: int, model: str, rounds: int = 3, seed: in
             theirs.append(float(mr["cpu_seconds"]))
     assert sol is not None and mr is not None
     s2 = cb.noise_px ** 2
-    return {"cameras": n_side * n_side, "model": model, "frames": len(cb.T_ref_board),
-            "views": len(cb.obs), "points": 4 * len(cb.obs),
+    return {"cameras": len(cb.problem.cameras), "frames": len(cb.T_ref_board),
+            "views": len(cb.obs), "points": sum(len(b.uv) for b in cb.problem.blocks),
             "ours_cpu": statistics.median(ours), "mrcal_cpu": statistics.median(theirs),
             "ours_cost": float(sol.final_cost) * s2, "mrcal_cost": float(mr["cost"]),
             "ours_iterations": sol.iterations, "ours_status": sol.status}

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +37,17 @@ def sample_rig_dict() -> dict[str, Any]:
     return data
 
 
+def plan_rig() -> Any:
+    """The sample rig with the board at 0.45 m and planned at 0.45 and 0.9 m (the plan tests' rig)."""
+    from pixart_cli import io
+    from pixart_cli.models.rig import Rig
+
+    r = io.read_model(SAMPLES / "rig.json", Rig)
+    r.board.height_m = 0.45
+    r.board.heights_m = [0.45, 0.9]
+    return r
+
+
 def run_cli(args: list[str], expect: int = 0, input: str | bytes | None = None) -> Result:
     """Invoke ``pixart ARGS`` in-process; assert the exit code; return click's result."""
     runner = CliRunner()
@@ -53,6 +69,40 @@ def pixart():
 # (root to mount a tmpfs or make a device node, a CPU slow enough to be interrupted mid-write) that a
 # fresh CI machine may not give; every such test has a sibling that always runs (RLIMIT_FSIZE for a
 # full disk, /dev/full, a private FIFO).
+def read_in_background(path: Path, into: list[bytes]) -> threading.Thread:
+    """Open ``path`` (a FIFO the command under test writes into) in a thread and append all it
+    reads to ``into``; join the returned thread once the command ended."""
+    def read() -> None:
+        with open(path, "rb") as fh:
+            into.append(fh.read())
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    return t
+
+
+def run_killed(argv: list[str], sig: signal.Signals, when: Callable[[], bool], *,
+               env: dict[str, str] | None = None, timeout: float = 300, after: float = 60
+               ) -> tuple[int, str]:
+    """Start ``argv``, send ``sig`` as soon as ``when()`` holds (polled every 5 ms, at most
+    ``timeout`` s; the command must not end before), wait ``after`` s for it to end; (exit code,
+    stderr)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})
+    try:
+        deadline = time.monotonic() + timeout
+        while not when():
+            assert proc.poll() is None, f"ended before the moment: {proc.returncode}: {proc.stderr.read()}"  # type: ignore[union-attr]
+            assert time.monotonic() < deadline, "the moment never came"
+            time.sleep(0.005)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=after)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, err
+
+
 ENVIRONMENT_SKIP = "not possible on this machine: "
 
 

@@ -27,7 +27,6 @@ import signal
 import stat
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ENVIRONMENT_SKIP
+from tests.conftest import ENVIRONMENT_SKIP, read_in_background, run_killed
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "samples"
@@ -191,26 +190,6 @@ def run(argv: list[str], *, env: dict[str, str] | None = None, preexec: Callable
         timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run(argv, capture_output=True, text=True, env={**os.environ, **(env or {})},
                           preexec_fn=preexec, timeout=timeout)
-
-
-def run_killed(argv: list[str], sig: signal.Signals, when: Callable[[], bool], *,
-               env: dict[str, str] | None = None, timeout: float = 300) -> tuple[int, str]:
-    """Start ``argv``, send ``sig`` as soon as ``when()`` holds; (exit code, stderr)."""
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **(env or {})})
-    try:
-        deadline = time.monotonic() + timeout
-        while not when():
-            assert proc.poll() is None, f"ended before the moment: {proc.returncode}: {proc.stderr.read()}"  # type: ignore[union-attr]
-            assert time.monotonic() < deadline, "the moment never came"
-            time.sleep(0.005)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    return proc.returncode, err
 
 
 def one_line_error(err: str, *words: str) -> str:
@@ -433,15 +412,6 @@ def test_symlink_output_replaces_its_target(name: str, inp: Path, tmp_path: Path
     assert not temps(tmp_path)
 
 
-def _reader(path: Path, into: list[bytes]) -> threading.Thread:
-    def read() -> None:
-        with open(path, "rb") as fh:
-            into.append(fh.read())
-    t = threading.Thread(target=read, daemon=True)
-    t.start()
-    return t
-
-
 @pytest.mark.parametrize("name", _stream_writers())
 def test_fifo_output_is_streamed_into(name: str, inp: Path, tmp_path: Path) -> None:
     """-o a FIFO: the output goes through the pipe (the same bytes a file gets, but provenance
@@ -450,7 +420,7 @@ def test_fifo_output_is_streamed_into(name: str, inp: Path, tmp_path: Path) -> N
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
     got: list[bytes] = []
-    reader = _reader(fifo, got)
+    reader = read_in_background(fifo, got)
     res = run(w.argv(inp, fifo))
     reader.join(60)
     assert res.returncode == 0, res.stderr
@@ -691,7 +661,7 @@ def test_track_output_follows_the_rule(case: str, drive: Path, tmp_path: Path) -
     elif case == "fifo":
         os.mkfifo(out)
         got: list[bytes] = []
-        reader = _reader(out, got)
+        reader = read_in_background(out, got)
         res = run(_track(drive, out))
         reader.join(60)
         assert res.returncode == 0, res.stderr

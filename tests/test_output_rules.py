@@ -17,16 +17,7 @@ import pytest
 from pixart_cli.commands import solve as solve_cmd
 from pixart_cli.errors import RuntimeFailure
 from pixart_cli.formats import output
-from tests.conftest import SAMPLES, run_cli
-
-
-def _drain_fifo(fifo: Path, into: list[bytes]) -> threading.Thread:
-    def read() -> None:
-        with open(fifo, "rb") as fh:
-            into.append(fh.read())
-    t = threading.Thread(target=read, daemon=True)
-    t.start()
-    return t
+from tests.conftest import SAMPLES, read_in_background, run_cli
 
 
 def test_solve_into_a_fifo_keeps_many_residuals_inline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -35,7 +26,7 @@ def test_solve_into_a_fifo_keeps_many_residuals_inline(tmp_path: Path, monkeypat
     fifo = tmp_path / "out.fifo"
     os.mkfifo(fifo)
     got: list[bytes] = []
-    reader = _drain_fifo(fifo, got)
+    reader = read_in_background(fifo, got)
     run_cli(["solve", SAMPLES / "out" / "job.json", "-o", fifo])
     reader.join(30)
     result = json.loads(got[0])

@@ -13,14 +13,12 @@ from pixart_cli import io
 from pixart_cli.models.plan import Plan
 from pixart_cli.models.rig import Rig
 from pixart_cli.plan import info, stage
-from tests.conftest import SAMPLES
+from tests.conftest import plan_rig
 
 
 @pytest.fixture(scope="module")
 def rig() -> Rig:
-    r = io.read_model(SAMPLES / "rig.json", Rig)
-    r.board.height_m = 0.45
-    r.board.heights_m = [0.45, 0.9]
+    r: Rig = plan_rig()
     return r
 
 

@@ -61,20 +61,21 @@ def test_same_minimum_as_before_batching(name: str) -> None:
     confirm_equal(np.sqrt(np.diag(sol.covariance)), sd, eps=1e-6, relative=True, what=f"{name} sigmas")
 
 
-@pytest.mark.parametrize("name", ["lab_eucm", "grid16"])
-def test_global_step_stop_is_within_its_tolerance_of_the_minimum(name: str) -> None:
+@pytest.mark.parametrize("name,status", [("lab_eucm", "converged_global"), ("grid16", "converged_ftol")])
+def test_global_step_stop_is_within_its_tolerance_of_the_minimum(name: str, status: str) -> None:
     """``global_step_sigma`` (the solve stage's 1e-3) stops once three steps in a row move the global
     parameters by less than that many of their joint sigma: the solution it stops at is the full
     minimum's to a small fraction of every sigma (asserted: 0.02; the 16-camera night measures 0.006,
     docs/solver.md), its cost within a hundredth of a noise unit (chi-square 0.01, i.e. 0.005 of the
-    cost of whitened residuals times the variance factor), and it never takes more iterations."""
+    cost of whitened residuals times the variance factor), and it never takes more iterations. The
+    EUCM lab stops by it (11 iterations against 12); the grid converges by ftol first (8 and 8)."""
     kw, _ = CASES[name]
     full_p, _ = lab_problem(**kw)
     full = solve(full_p, SolveOptions(outlier_rejection=False))
     stop_p, _ = lab_problem(**kw)
     stop = solve(stop_p, SolveOptions(outlier_rejection=False, global_step_sigma=1e-3))
-    assert stop.success and stop.status in ("converged_global", full.status)
-    assert stop.iterations <= full.iterations
+    assert stop.success and stop.status == status
+    assert stop.iterations <= full.iterations and full.status == "converged_ftol"
     sd = np.sqrt(np.diag(full.covariance))
     confirm_equal(_params(stop_p), _params(full_p), eps=0.02, sigma=sd, what=f"{name} parameters")
     assert 0.0 <= stop.final_cost - full.final_cost < 0.005 * full.sigma2

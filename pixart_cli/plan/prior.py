@@ -86,27 +86,16 @@ def from_rig(rig: Rig) -> tuple[list[ls.LocCamera], np.ndarray]:
 
 
 def _ippe(cam: ls.LocCamera, board: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
-    """Both planar PnP poses T_ref_board of the board seen at pixels uv by ``cam``."""
-    import cv2
-
+    """Both planar PnP poses T_ref_board of the board seen at pixels uv by ``cam``
+    (:func:`pixart_cli.pnp.ippe`, the one the solve's initialisation uses)."""
     from pixart_cli import cameras as registry
+    from pixart_cli import pnp
 
     d, ok = registry.get(cam.model).unproject(cam.values, uv)
-    if not ok.all() or np.any(d[:, 2] <= 1e-6):
+    if len(uv) < 4 or not ok.all() or np.any(d[:, 2] <= 1e-6):
         return []
-    xn = (d[:, :2] / d[:, 2:3]).reshape(-1, 1, 2).astype(np.float64)
-    try:
-        n, rv, tv, _ = cv2.solvePnPGeneric(board.astype(np.float64), xn, np.eye(3), None,
-                                           flags=cv2.SOLVEPNP_IPPE)
-    except cv2.error:
-        return []
-    out = []
-    for k in range(n):
-        T = np.eye(4)
-        T[:3, :3] = geometry.rotvec_to_matrix(np.asarray(rv[k]).ravel())
-        T[:3, 3] = np.asarray(tv[k]).ravel()
-        out.append(cam.T @ T)
-    return out
+    T, err = pnp.ippe(board[None], (d[:, :2] / d[:, 2:3])[None])
+    return [cam.T @ T[0, k] for k in range(2) if np.isfinite(err[0, k]) and np.all(np.isfinite(T[0, k]))]
 
 
 def _floor_pose(hits: np.ndarray, board: np.ndarray, h: float) -> np.ndarray:
