@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -227,6 +228,7 @@ def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     BLAS runs single-threaded inside (threadpoolctl, when installed): the matrices are small and
     multi-threaded BLAS on a loaded machine is many times slower than one thread. The controller
     that finds the BLAS libraries is made once (finding them costs ~0.3 ms per call)."""
+    _tune_allocator()
     ctl = _blas_controller()
     if ctl is None:   # pragma: no cover - optional
         return _solve(problem, options)
@@ -235,6 +237,38 @@ def solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
 
 
 _CONTROLLER: list[Any] = []
+_ALLOCATOR: list[bool] = []
+# glibc malloc: arrays up to this size come from the heap (not a fresh mmap each), and freed heap
+# memory is given back to the system only beyond this much at the top
+MMAP_THRESHOLD = 32 << 20
+TRIM_THRESHOLD = 64 << 20
+
+
+def _tune_allocator() -> None:
+    """Keep the solver's temporaries in memory the process already has (once per process, glibc
+    only, and not when the environment sets malloc's thresholds itself).
+
+    An iteration allocates and frees tens of arrays of 0.1-2 MB. By default glibc serves the
+    larger ones with a fresh mmap and returns the heap's top to the system once 2x that is free,
+    so every iteration page-faults its temporaries in again: on a 4-camera 10x7 chessboard
+    (7,280 points) that was ~40 % of the residual evaluation and the normal-equation assembly
+    (``mallopt`` of M_MMAP_THRESHOLD and M_TRIM_THRESHOLD; the process keeps at most
+    TRIM_THRESHOLD of freed memory)."""
+    if _ALLOCATOR:
+        return
+    _ALLOCATOR.append(True)
+    if any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_",
+                                     "GLIBC_TUNABLES")):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+        libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD)
+    except (OSError, AttributeError):   # pragma: no cover - not glibc
+        pass
 
 
 def _blas_controller() -> Any:

@@ -26,7 +26,6 @@ import numpy as np
 from pixart_cli.geometry import matrix_to_rotvec, skew
 from pixart_cli.solver.groups import BlockGroup
 from pixart_cli.solver.layout import PLANAR_COLUMNS, Layout, State
-from pixart_cli.solver.stacked import bmv, btmv, cross_rows
 
 log = logging.getLogger(__name__)
 
@@ -162,28 +161,43 @@ def evaluate_blocks(layout: Layout, st: State, jac: bool = True
 
 def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
                     ) -> tuple[BlockEval, list[BlockEval]]:
+    """One group's residuals (and Jacobians) on stacked arrays. The chain and the link Jacobians
+    are formed component-wise (structure of arrays: points along the last, contiguous axis, e.g.
+    ``p`` (3, N), rotations (3, 3, N), ``d r / d X`` (2, 3, N)), so that every numpy call works on
+    contiguous rows of N numbers; the (N, 3) x (3, 3) stacks of the array-of-structures layout
+    have strides of 24-72 bytes and cost 3-5x more per element on the solver's sizes."""
     N = len(g.frame)
     Rs: list[np.ndarray] = []
     ts: list[np.ndarray] = []
-    Tposes = np.array(st.T) if st.T else np.zeros((0, 4, 4))
+    if st.T:
+        Tposes = np.array(st.T)
+        Rp = np.ascontiguousarray(Tposes[:, :3, :3].transpose(1, 2, 0))           # (3, 3, P)
+        tp = np.ascontiguousarray(Tposes[:, :3, 3].T)                              # (3, P)
     for (kind, _), pidx in zip(g.chain, g.pose_index, strict=True):
-        T = st.seqT[g.seq] if kind == "seq" else Tposes
-        idx = g.frame if kind == "seq" else pidx
-        Rs.append(np.ascontiguousarray(T[:, :3, :3])[idx])
-        ts.append(np.ascontiguousarray(T[:, :3, 3])[idx])
+        if kind == "seq":
+            Tk = st.seqT[g.seq]
+            R = np.ascontiguousarray(Tk[:, :3, :3].transpose(1, 2, 0))            # (3, 3, K)
+            t = np.ascontiguousarray(Tk[:, :3, 3].T)
+            idx = g.frame
+        else:
+            R, t, idx = Rp, tp, pidx
+        # np.take: C-contiguous rows (fancy indexing on the last axis is strided)
+        Rs.append(np.take(R.reshape(9, -1), idx, axis=1).reshape(3, 3, -1))        # (3, 3, N)
+        ts.append(np.take(t, idx, axis=1))                                         # (3, N)
     n = len(g.chain)
     # forward through the chain, keeping per link the vector its Jacobian crosses with:
     # R p (direct link) or p - t (inverse link)
-    lever: list[np.ndarray] = [g.X] * n
-    p = g.X
+    p = _points_soa(g)
+    lever: list[np.ndarray] = [p] * n
     for i in range(n - 1, -1, -1):
+        R = Rs[i]
         if g.chain[i][1]:
-            lever[i] = bmv(Rs[i], p)
+            lever[i] = R[:, 0] * p[0] + R[:, 1] * p[1] + R[:, 2] * p[2]            # R p
             p = lever[i] + ts[i]
         else:
             lever[i] = p - ts[i]
-            p = btmv(Rs[i], lever[i])
-    Xc = p
+            p = R[0] * lever[i][0] + R[1] * lever[i][1] + R[2] * lever[i][2]      # R^T (p - t)
+    Xc = p.T                                                 # (N, 3), rows of p contiguous
     assert g.runs is not None
     Jg = None
     if not jac:
@@ -200,31 +214,38 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     Js = None
     if jac:
         assert Jg is not None
-        scale = np.where(valid, -g.inv_s, 0.0)[:, None, None]   # d r = -d uv / sigma
-        Jg *= scale
-        A = JX * scale                        # d r / d (output of link i), (N, 2, 3)
+        sc = np.where(valid, -g.inv_s, 0.0)                    # d r = -d uv / sigma
+        Jg *= sc[:, None, None]
+        A = JX.transpose(1, 2, 0) * sc                         # d r / d (output of link i), (2, 3, N)
         dof = g.dof
-        Js = np.zeros((N, 2, dof)) if dof else None
         for i, (kind, direct) in enumerate(g.chain):
             cols = g.link_col[i]
             needs = bool(dof) if kind == "seq" else bool(np.any(cols >= 0))
             last = i + 1 == n
+            R = Rs[i]
             # d r / d (dt, dr) of link i: [A, (R p) x A] (direct) or [-B, B x (p - t)] with
             # B = A R^T (inverse; B is also d r / d (output of link i + 1))
             if direct:
                 J6 = _link_jac6(A, lever[i], True) if needs else None
-                if not last:
-                    A = np.matmul(A, Rs[i])
-            else:
-                A = np.matmul(A, _transposed(Rs[i]))
+                if not last:                                   # A R
+                    A = (A[:, 0, None] * R[0] + A[:, 1, None] * R[1] + A[:, 2, None] * R[2])
+            else:                                              # A R^T
+                A = (A[:, 0, None] * R[:, 0] + A[:, 1, None] * R[:, 1]
+                     + A[:, 2, None] * R[:, 2])
                 J6 = _link_jac6(A, lever[i], False) if needs else None
             if J6 is None:
                 continue
+            J6 = J6.transpose(2, 0, 1)                         # (N, 2, 6) view
             if kind == "seq":
-                assert Js is not None
-                Js += J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
+                Jl = J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
+                if Js is None:
+                    Js = np.ascontiguousarray(Jl)
+                else:
+                    Js += Jl
             else:
                 _add_link_columns(Jg, J6, g, i)
+        if dof and Js is None:
+            Js = np.zeros((N, 2, dof))
     out = []
     for i, b in enumerate(g.blocks):
         sl = slice(int(g.start[i]), int(g.start[i + 1]))
@@ -234,22 +255,33 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     return BlockEval(r, valid, Jg, Js), out
 
 
-def _transposed(R: np.ndarray) -> np.ndarray:
-    """``R^T`` of a stack, contiguous (a strided operand makes ``np.matmul`` ~5x slower)."""
-    return np.ascontiguousarray(np.swapaxes(R, -1, -2))
+def _points_soa(g: BlockGroup) -> np.ndarray:
+    """The group's board points as (3, N) rows, formed once per group."""
+    cache = g.__dict__.get("_x_soa")
+    if cache is None or cache[0] is not g.X:
+        cache = (g.X, np.ascontiguousarray(np.asarray(g.X, dtype=float).T))
+        g.__dict__["_x_soa"] = cache
+    out: np.ndarray = cache[1]
+    return out
 
 
 def _link_jac6(B: np.ndarray, v: np.ndarray, direct: bool) -> np.ndarray:
-    """(N, 2, 6) ``[B, -(B x v)]`` (direct link, ``B`` = A, ``v`` = R p) or ``[-B, B x v]``
-    (inverse link, ``B`` = A R^T, ``v`` = p - t), rows of ``B`` crossed with ``v``."""
-    J = np.empty((len(B), 2, 6))
+    """(2, 6, N) ``[B, -(B x v)]`` (direct link, ``B`` = A, ``v`` = R p) or ``[-B, B x v]``
+    (inverse link, ``B`` = A R^T, ``v`` = p - t), rows of ``B`` (2, 3, N) crossed with ``v``
+    (3, N), component-wise."""
+    J = np.empty((2, 6, B.shape[2]))
+    b0, b1, b2 = B[:, 0], B[:, 1], B[:, 2]
+    v0, v1, v2 = v
     if direct:
-        J[:, :, :3] = B
-        J[:, :, 3:] = cross_rows(B, v)
-        J[:, :, 3:] *= -1.0
+        J[:, :3] = B
+        np.subtract(b2 * v1, b1 * v2, out=J[:, 3])
+        np.subtract(b0 * v2, b2 * v0, out=J[:, 4])
+        np.subtract(b1 * v0, b0 * v1, out=J[:, 5])
     else:
-        np.negative(B, out=J[:, :, :3])
-        J[:, :, 3:] = cross_rows(B, v)
+        np.negative(B, out=J[:, :3])
+        np.subtract(b1 * v2, b2 * v1, out=J[:, 3])
+        np.subtract(b2 * v0, b0 * v2, out=J[:, 4])
+        np.subtract(b0 * v1, b1 * v0, out=J[:, 5])
     return J
 
 
