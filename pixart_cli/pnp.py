@@ -10,7 +10,7 @@ For board points ``X`` on the plane z = 0 (centred on their centroid ``m``) and 
 points ``x`` (camera rays divided by z):
 
 1. the homography ``H`` from the board plane to the image (DLT: the null vector of the 2n x 9
-   system by SVD; exact for 4 points);
+   system by SVD; for 4 points, exact, the 8 x 8 system with the last entry 1);
 2. ``v``, the image of the centroid, and ``J``, the 2x2 Jacobian of the homography there;
 3. with ``Rv`` a rotation taking the optical axis onto the ray through ``v`` and
    ``B = [I | -v] Rv[:, :2]``, ``A = B^-1 J`` is the top 2x2 block of the board's rotation (in the
@@ -88,6 +88,9 @@ def _homography(P: np.ndarray, x: np.ndarray) -> np.ndarray:
     r2 = np.stack([zero, zero, zero, px, py, one, -w * px, -w * py, -w], axis=2)
     A = np.concatenate([r1, r2], axis=1)                             # (N, 2n, 9)
     A = np.where(np.isfinite(A), A, 0.0)
+    if n == 4:   # exact: the 8x8 system with h33 = 1 (h33 is the centroid's image, never at infinity)
+        h = _solve_or_nan(A[:, :, :8], -A[:, :, 8:])[:, :, 0]
+        return np.concatenate([h, np.ones((N, 1))], axis=1).reshape(N, 3, 3)
     _, _, Vt = np.linalg.svd(A, full_matrices=True)
     return Vt[:, -1].reshape(N, 3, 3)
 

@@ -15,6 +15,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pixart_cli import cameras, geometry
+from pixart_cli.cameras.base import BroadcastModel, CameraModel
 from pixart_cli.solve.chains import compose_links, split_chain
 from pixart_cli.solve.specs import ParsedJob
 
@@ -53,6 +54,7 @@ class FrameViews:
             Y = geometry.transform(B, b.X[rows])
             parts.append((b.frame[rows].astype(np.int64), Y, b.uv[rows], A[:3, :3], A[:3, 3], b.camera, bi, b.X[rows]))
         self.values = values
+        self._groups: list[tuple[CameraModel, np.ndarray | None]] | None = None
         self._start: dict[int, int] = {}
         self._count: dict[int, int] = {}
         self.models = [c.model for c in pj.cams]
@@ -72,7 +74,7 @@ class FrameViews:
         self.cam = np.concatenate([np.full(n, p[5]) for p, n in zip(parts, n_rows, strict=True)])[order]
         self.block = np.concatenate([np.full(n, p[6]) for p, n in zip(parts, n_rows, strict=True)])[order]
         ids, start, count = np.unique(self.frame, return_index=True, return_counts=True)
-        self.ids = ids
+        self.ids, self.starts, self.counts = ids, start, count
         self._start = dict(zip(ids.tolist(), start.tolist(), strict=True))
         self._count = dict(zip(ids.tolist(), count.tolist(), strict=True))
 
@@ -85,6 +87,8 @@ class FrameViews:
         self.cam = np.zeros(0, dtype=np.int64)
         self.block = np.zeros(0, dtype=np.int64)
         self.ids = np.zeros(0, dtype=np.int64)
+        self.starts = np.zeros(0, dtype=np.int64)
+        self.counts = np.zeros(0, dtype=np.int64)
         self._start = {}
         self._count = {}
 
@@ -101,8 +105,11 @@ class FrameViews:
 
     def gather(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For candidates of the given frames (n,): (row index (M,), candidate of each row (M,))."""
-        st = np.array([self._start.get(int(f), 0) for f in frames], dtype=np.int64)
-        ct = np.array([self._count.get(int(f), 0) for f in frames], dtype=np.int64)
+        frames = np.asarray(frames, dtype=np.int64)
+        at = np.minimum(np.searchsorted(self.ids, frames), max(len(self.ids) - 1, 0))
+        found = self.ids[at] == frames if len(self.ids) else np.zeros(len(frames), dtype=bool)
+        st = np.where(found, self.starts[at] if len(self.ids) else 0, 0)
+        ct = np.where(found, self.counts[at] if len(self.ids) else 0, 0)
         kid = np.repeat(np.arange(len(frames)), ct)
         offs = np.arange(int(ct.sum())) - np.repeat(np.cumsum(ct) - ct, ct)
         return np.repeat(st, ct) + offs, kid
@@ -110,19 +117,56 @@ class FrameViews:
     def project(self, rows: np.ndarray, P: np.ndarray, jac: bool = False
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Project camera-frame points P (M, 3) of ``rows`` each with its camera."""
+        cam = self.cam[rows]
+        groups = self._model_groups()
+        if len(groups) == 1 and groups[0][1] is not None:   # one model with broadcast formulas
+            return self._project_broadcast(groups[0][0], groups[0][1], cam, P, jac)
         uv = np.zeros((len(rows), 2))
         ok = np.zeros(len(rows), dtype=bool)
         J = np.zeros((len(rows), 2, 3)) if jac else None
-        cam = self.cam[rows]
-        for c in np.unique(cam):
-            m = cam == c
-            model = cameras.get(self.models[int(c)])
-            if jac:
-                assert J is not None
-                uv[m], ok[m], J[m], _ = model.project_jacobian(self.values[int(c)], P[m])
-            else:
-                uv[m], ok[m] = model.project(self.values[int(c)], P[m])
+        for model, V in groups:
+            of_model = np.isin(cam, [c for c, n in enumerate(self.models) if n == model.name])
+            if V is not None:
+                uv[of_model], ok[of_model], Jm = self._project_broadcast(model, V, cam[of_model],
+                                                                         P[of_model], jac)
+                if J is not None:
+                    J[of_model] = Jm
+                continue
+            for c in np.unique(cam[of_model]):
+                m = cam == c
+                if J is not None:
+                    uv[m], ok[m], J[m], _ = model.project_jacobian(self.values[int(c)], P[m])
+                else:
+                    uv[m], ok[m] = model.project(self.values[int(c)], P[m])
         return uv, ok, J
+
+    def _model_groups(self) -> list[tuple[CameraModel, np.ndarray | None]]:
+        """The camera models of the rows' cameras and, for a model whose formulas broadcast over
+        per-point parameters, every camera's parameters as rows (cameras of other models: zeros)."""
+        if self._groups is None:
+            used = sorted({self.models[int(c)] for c in np.unique(self.cam)})
+            self._groups = []
+            for name in used:
+                model = cameras.get(name)
+                V = None
+                if isinstance(model, BroadcastModel):
+                    V = np.zeros((len(self.models), model.n_params))
+                    for c, n in enumerate(self.models):
+                        if n == name:
+                            V[c] = model.values_of(self.values[c])
+                self._groups.append((model, V))
+        return self._groups
+
+    @staticmethod
+    def _project_broadcast(model: CameraModel, V: np.ndarray, cam: np.ndarray, P: np.ndarray,
+                           jac: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Every point projected by its own camera's parameters in one pass (the model's
+        ``project_jacobian`` per camera, point for point: d(uv)/dX zero where not projectable)."""
+        assert isinstance(model, BroadcastModel)
+        uv, ok, JX, _ = model._formulas(V[cam].T, P, jac)
+        if JX is not None:
+            JX[~ok] = 0.0
+        return uv, ok, JX
 
     def score(self, frames: np.ndarray, S: np.ndarray) -> np.ndarray:
         """Capped reprojection score (px^2) of each candidate pose S (n, 4, 4) of ``frames`` (n,)

@@ -34,37 +34,51 @@ def mean_transform(Ts: list[np.ndarray]) -> np.ndarray:
 
 def consensus(per_frame: list[list[np.ndarray]]) -> tuple[np.ndarray, int]:
     """The transform most frames agree on (one candidate per frame may match); (T, inlier frames)."""
-    flat = [(i, M) for i, ms in enumerate(per_frame) for M in ms]
-    fid = np.array([i for i, _ in flat])
-    Ms = np.asarray([M for _, M in flat])
+    fid = np.repeat(np.arange(len(per_frame)), [len(ms) for ms in per_frame])
+    Ms = np.asarray([M for ms in per_frame for M in ms]).reshape(-1, 4, 4)
+    return consensus_stack(fid, Ms, len(per_frame))
+
+
+HYPOTHESES = 120   # candidates tried as the consensus (all of them when there are fewer)
+
+
+def consensus_stack(fid: np.ndarray, Ms: np.ndarray, n_frames: int) -> tuple[np.ndarray, int]:
+    """:func:`consensus` of candidates ``Ms`` (N, 4, 4) of frames ``fid`` (N,), sorted by frame:
+    every hypothesis scored at once (its inlier frames, then the summed capped distance of each
+    frame's nearest candidate; the first on ties), then twice the chordal mean of each frame's
+    nearest inlier."""
+    if not len(Ms):
+        raise ValueError("consensus of no candidates")
     rng = np.random.default_rng(0)
-    hyp = np.arange(len(Ms)) if len(Ms) <= 120 else rng.choice(len(Ms), 120, replace=False)
-    best: tuple[int, float, int] = (-1, np.inf, 0)
-    n_frames = len(per_frame)
-    for h in hyp:
-        d = pose_distance(Ms[h], Ms)
-        per = np.full(n_frames, np.inf)
-        np.minimum.at(per, fid, d)
-        inl = int((per < 1.0).sum())
-        score = float(np.minimum(per, 1.0).sum())
-        if inl > best[0] or (inl == best[0] and score < best[1]):
-            best = (inl, score, int(h))
-    H = Ms[best[2]]
+    hyp = np.arange(len(Ms)) if len(Ms) <= HYPOTHESES else rng.choice(len(Ms), HYPOTHESES, replace=False)
+    d = pose_distances(Ms[hyp], Ms)                                   # (H, N)
+    frames, first = np.unique(fid, return_index=True)
+    per = np.full((len(hyp), n_frames), np.inf)
+    per[:, frames] = np.minimum.reduceat(d, first, axis=1)
+    inl = (per < 1.0).sum(axis=1)
+    score = np.minimum(per, 1.0).sum(axis=1)
+    best = int(np.lexsort((np.arange(len(hyp)), score, -inl))[0])
+    H = Ms[hyp[best]]
     for _ in range(2):
-        d = pose_distance(H, Ms)
-        chosen = []
-        for i in range(n_frames):
-            sel = np.flatnonzero((fid == i) & (d < 1.0))
-            if len(sel):
-                chosen.append(Ms[sel[np.argmin(d[sel])]])
-        if chosen:
-            H = mean_transform(chosen)
-    return H, best[0]
+        dh = pose_distances(H[None], Ms)[0]
+        near = np.lexsort((dh, fid))                                   # per frame, nearest first
+        near = near[dh[near] < 1.0]
+        pick = near[np.r_[True, fid[near][1:] != fid[near][:-1]]] if len(near) else near
+        if len(pick):
+            H = mean_transform(list(Ms[pick]))
+    return H, int(inl[best])
 
 
 def pose_distance(H: np.ndarray, Ms: np.ndarray) -> np.ndarray:
     """Distance of H (4, 4) to each of Ms (N, 4, 4) in units of the consensus tolerances (< 1: agree)."""
-    rot = rot_angle(H[:3, :3], Ms[:, :3, :3]) / ROT_TOL_RAD
-    tol = TRANS_TOL_REL * np.linalg.norm(H[:3, 3]) + 0.05 * max(1e-3, _scale_hint[0])
-    tr = np.linalg.norm(Ms[:, :3, 3] - H[:3, 3], axis=1) / tol
-    return np.maximum(rot, tr)
+    return pose_distances(H[None], Ms)[0]
+
+
+def pose_distances(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
+    """(K, N) distances of each of Hs (K, 4, 4) to each of Ms (N, 4, 4), as :func:`pose_distance`."""
+    tr = Hs[:, :3, :3].reshape(len(Hs), 9) @ Ms[:, :3, :3].reshape(len(Ms), 9).T
+    rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
+    tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])
+    diff = Ms[None, :, :3, 3] - Hs[:, None, :3, 3]
+    tr_d = np.sqrt(np.einsum("knj,knj->kn", diff, diff)) / tol[:, None]
+    return np.maximum(rot, tr_d)

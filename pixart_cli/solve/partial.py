@@ -50,8 +50,6 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     (all frames' candidates at once, :meth:`FrameViews.refine`), the one with the smallest RMS
     kept when its RMS is below ``PARTIAL_MAX_RMS_PX`` (or 3x that of the full-view frames) and no
     other candidate that far from it does as well (one camera's 3 points alone are ambiguous)."""
-    import cv2
-
     spec = pj.seqs[seq]
     if spec.constant:
         return frames
@@ -69,36 +67,11 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
             A, B = compose_links(head, T), compose_links(tail, T)
             if A is not None and B is not None:
                 heads[bi] = (geometry.invert(A), geometry.invert(B))
-    cand_f: list[int] = []
-    cand_S: list[np.ndarray] = []
-    for f in todo:
-        rows = fv.rows_of(f)
-        for bi in np.unique(fv.block[rows]):
-            r = rows[fv.block[rows] == bi]
-            if len(r) < 3:
-                continue
-            b = pj.blocks[int(bi)]
-            sel = r[:3]
-            rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], fv.uv[sel])
-            if not np.all(ok) or np.any(rays[:, 2] <= 1e-6):
-                continue
-            xn = rays[:, :2] / rays[:, 2:3]
-            Ainv, Binv = heads[int(bi)]
-            Xb = fv.X[sel]
-            try:
-                n, rvecs, tvecs = cv2.solveP3P(Xb.astype(np.float64), xn.reshape(-1, 1, 2).astype(np.float64),
-                                               np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
-            except cv2.error:
-                continue
-            for rv, tv in zip(rvecs[:n], tvecs[:n], strict=False):
-                C = geometry.rt_to_T(np.concatenate([np.ravel(tv), np.ravel(rv)]))
-                S = Ainv @ C @ Binv
-                cand_S.append(flatten_pose(S, spec.height_m) if spec.height_m is not None else S)
-                cand_f.append(f)
-    if not cand_S:
+    cand_f, cand_S = _p3p_candidates(pj, fv, values, heads, np.asarray(todo, dtype=np.int64), spec.height_m)
+    if not len(cand_S):
         return frames
-    cf = np.asarray(cand_f, dtype=np.int64)
-    S_all, rms_all = fv.refine(cf, np.asarray(cand_S), flat=spec.height_m is not None)
+    cf = cand_f
+    S_all, rms_all = fv.refine(cf, cand_S, flat=spec.height_m is not None)
     out = dict(frames)
     for f in np.unique(cf):
         k = np.flatnonzero(cf == f)
@@ -117,6 +90,60 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     if n_new:
         log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, n_new)
     return out
+
+
+def _p3p_candidates(pj: ParsedJob, fv: FrameViews, values: list[np.ndarray],
+                    heads: dict[int, tuple[np.ndarray, np.ndarray]], todo: np.ndarray,
+                    height_m: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The sequence poses S (M, 4, 4) and frames (M,) of every P3P solution (up to 4) of the first
+    3 points of each (frame, block) view of the frames ``todo`` with 3 or more points, in frame
+    order, then block order (``S = A^-1 C B^-1``; flat at ``height_m`` when given): every view's
+    points unprojected in one call per camera, one ``cv2.solveP3P`` per view."""
+    import cv2
+
+    rows, kid = fv.gather(todo)
+    blk = fv.block[rows]
+    order = np.lexsort((np.arange(len(rows)), blk, kid))       # by frame, block, then row order
+    rows, kid, blk = rows[order], kid[order], blk[order]
+    new = np.r_[True, (kid[1:] != kid[:-1]) | (blk[1:] != blk[:-1])] if len(rows) else np.zeros(0, bool)
+    first = np.flatnonzero(new)
+    count = np.diff(np.r_[first, len(rows)])
+    first = first[(count >= 3) & np.isin(blk[first], list(heads))]
+    if not len(first):
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
+    sel = rows[first[:, None] + np.arange(3)]                     # (V, 3) the views' first 3 points
+    cams = fv.cam[sel[:, 0]]
+    xn = np.full((len(sel), 3, 2), np.nan)
+    for c in np.unique(cams):
+        m = cams == c
+        rays, ok = cameras.get(pj.cams[int(c)].model).unproject(values[int(c)], fv.uv[sel[m]].reshape(-1, 2))
+        rays, ok = rays.reshape(-1, 3, 3), ok.reshape(-1, 3)
+        good = np.all(ok, axis=1) & np.all(rays[:, :, 2] > 1e-6, axis=1)
+        xm = np.full((int(m.sum()), 3, 2), np.nan)
+        xm[good] = rays[good, :, :2] / rays[good, :, 2:3]
+        xn[m] = xm
+    rt: list[np.ndarray] = []
+    view: list[int] = []
+    for v in np.flatnonzero(np.all(np.isfinite(xn), axis=(1, 2))).tolist():
+        try:
+            n, rvecs, tvecs = cv2.solveP3P(fv.X[sel[v]].astype(np.float64), xn[v].reshape(-1, 1, 2),
+                                           np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
+        except cv2.error:
+            continue
+        for rv, tv in zip(rvecs[:n], tvecs[:n], strict=False):
+            rt.append(np.concatenate([np.ravel(tv), np.ravel(rv)]))
+            view.append(v)
+    if not rt:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
+    va = np.asarray(view)
+    C = geometry.rt_to_T(np.asarray(rt))
+    vb = blk[first[va]]
+    Ainv = np.asarray([heads[int(b)][0] for b in vb])
+    Binv = np.asarray([heads[int(b)][1] for b in vb])
+    S = Ainv @ C @ Binv
+    if height_m is not None:
+        S = np.asarray([flatten_pose(x, height_m) for x in S])
+    return todo[kid[first[va]]], S
 
 
 def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],

@@ -1,0 +1,132 @@
+"""The initialisation's batched steps (pixart_cli/solve/init.py, consensus.py, batch.py) against the
+one-at-a-time computations they replace and against known truth."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from pixart_cli import cameras, geometry
+from pixart_cli.solve import consensus as cons
+from pixart_cli.solve.batch import FrameViews
+from pixart_cli.solve.init import (
+    _CandStack,
+    _edge_candidates,
+    observation_candidates,
+    pnp_candidates,
+)
+from pixart_cli.solve.jobio import parse
+from tests.conftest import SAMPLES
+
+
+@pytest.fixture(scope="module")
+def sample_job():
+    path = SAMPLES / "out" / "job.json"
+    return parse(json.loads(path.read_text()), path.parent, "job")
+
+
+def test_candidates_equal_one_view_at_a_time(sample_job) -> None:
+    """Every view of the job posed in one stack per point count gives, per block and frame, the
+    same candidates in the same order as posing that view alone (pnp_candidates), to rounding."""
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    n_views = 0
+    for b, cand in zip(pj.blocks, cands, strict=True):
+        assert list(cand) == sorted(cand)
+        for f in np.unique(b.frame).tolist():
+            rows = np.flatnonzero(b.frame == f)
+            one = pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[rows], b.uv[rows]) \
+                if len(rows) >= 4 else []
+            got = cand.get(f, [])
+            assert len(got) == len(one), (b.index, f)
+            for x, y in zip(got, one, strict=True):
+                assert np.max(np.abs(x - y)) < 1e-12
+            n_views += bool(one)
+    assert n_views > 100   # the sample's 80 presses, seen by 4 cameras
+
+
+def test_edge_candidates_are_every_pair_of_each_shared_frame() -> None:
+    """Tb B_b^-1 B_a Ta^-1 for each shared frame, b's candidate then a's, as the explicit loop."""
+    rng = np.random.default_rng(1)
+
+    def rand_T(n: int) -> list[np.ndarray]:
+        return list(geometry.rt_to_T(np.c_[rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 0.5]))
+
+    a = {f: rand_T(int(rng.integers(1, 3))) for f in (1, 2, 4, 7, 9)}
+    b = {f: rand_T(int(rng.integers(1, 3))) for f in (0, 2, 4, 5, 9)}
+    Ba, Bb = rand_T(1)[0], rand_T(1)[0]
+    fid, Ms, n = _edge_candidates(_CandStack(a), _CandStack(b), geometry.invert(Bb) @ Ba)
+    want = [(k, Tb @ geometry.invert(Bb) @ Ba @ geometry.invert(Ta))
+            for k, f in enumerate(sorted(a.keys() & b.keys())) for Tb in b[f] for Ta in a[f]]
+    assert n == 3
+    assert fid.tolist() == [k for k, _ in want]
+    assert np.max(np.abs(Ms - np.asarray([M for _, M in want]))) < 1e-12
+
+
+def test_consensus_finds_the_transform_most_frames_agree_on() -> None:
+    """40 frames: 30 with one candidate near the truth (5 mrad, 5 mm) and a decoy of their own (as a
+    view's mirror pose), 10 with two wrong candidates (one of a second, smaller cluster). The consensus is the truth to the noise and
+    counts the 30 agreeing frames; the frames' order of candidates does not matter."""
+    rng = np.random.default_rng(2)
+    truth = geometry.rt_to_T([0.4, -0.2, 0.1, 0.1, -0.3, 0.2])
+    other = geometry.rt_to_T([-0.5, 0.3, 0.2, 1.2, 0.4, -0.9])
+
+    def near(T: np.ndarray, s: float) -> np.ndarray:
+        return T @ geometry.rt_to_T(np.r_[rng.normal(size=3) * s, rng.normal(size=3) * s])
+
+    per = []
+    for i in range(40):
+        if i % 4:
+            c = [near(truth, 0.005), geometry.rt_to_T(rng.normal(size=6))]   # a decoy of its own
+        else:
+            c = [near(other, 0.005), geometry.rt_to_T(rng.normal(size=6))]
+        per.append(c[::-1] if i % 3 == 0 else c)
+    cons.set_scale_hint(0.2)
+    H, n_in = cons.consensus(per)
+    assert n_in == 30
+    assert np.linalg.norm(geometry.matrix_to_rotvec(H[:3, :3].T @ truth[:3, :3])) < 0.005
+    assert np.linalg.norm(H[:3, 3] - truth[:3, 3]) < 0.005
+
+
+def test_pose_distances_equal_one_hypothesis_at_a_time() -> None:
+    rng = np.random.default_rng(3)
+    Hs = geometry.rt_to_T(rng.normal(size=(5, 6)))
+    Ms = geometry.rt_to_T(rng.normal(size=(50, 6)))
+    D = cons.pose_distances(Hs, Ms)
+    for k, H in enumerate(Hs):
+        rot = np.arccos(np.clip((np.einsum("ij,nij->n", H[:3, :3], Ms[:, :3, :3]) - 1) / 2, -1, 1))
+        tol = cons.TRANS_TOL_REL * np.linalg.norm(H[:3, 3]) + 0.05 * max(1e-3, cons._scale_hint[0])
+        tr = np.linalg.norm(Ms[:, :3, 3] - H[:3, 3], axis=1) / tol
+        assert np.allclose(D[k], np.maximum(rot / cons.ROT_TOL_RAD, tr), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("other", ["pinhole", "radtan"])
+def test_frame_views_project_each_point_with_its_own_camera(sample_job, other: str) -> None:
+    """Rows of several cameras projected in one pass (EUCM's formulas broadcast over per-point
+    parameters) equal each camera's own project_jacobian, also when one camera has another model
+    (pinhole: broadcast as well; radtan: per camera)."""
+    pj = copy.deepcopy(sample_job)
+    values = [c.values.copy() for c in pj.cams]
+    fx, fy, cx, cy = cameras.get("eucm").pinhole(values[1])
+    pj.cams[1].model = other
+    values[1] = cameras.get(other).from_pinhole(fx, fy, cx, cy)
+    T = {n: p.T for n, p in pj.poses.items()}
+    seq = pj.blocks[0].seq
+    fv = FrameViews(pj, seq, values, T, identity_missing=True)
+    assert len(set(fv.cam.tolist())) == len(pj.cams)
+    rows = np.arange(len(fv.cam))[::-1]   # not grouped by camera
+    P = fv.Y[rows] + np.array([0.0, 0.0, 2.5])
+    uv, ok, J = fv.project(rows, P, jac=True)
+    assert J is not None and ok.sum() > 0.9 * len(rows)
+    for c in range(len(pj.cams)):
+        m = fv.cam[rows] == c
+        uv_c, ok_c, J_c, _ = cameras.get(pj.cams[c].model).project_jacobian(values[c], P[m])
+        assert np.array_equal(ok[m], ok_c)
+        assert np.allclose(uv[m][ok_c], uv_c[ok_c], rtol=1e-14, atol=1e-9)
+        assert np.allclose(J[m], J_c, rtol=1e-14, atol=1e-12)
+    uv2, ok2, J2 = fv.project(rows, P)
+    assert J2 is None and np.array_equal(ok2, ok) and np.allclose(uv2[ok], uv[ok], rtol=0, atol=1e-9)
