@@ -139,3 +139,124 @@ def _rms(T: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
     proj = Y[..., :2] / Y[..., 2:3]
     e = np.sqrt(np.mean(np.sum((proj - x) ** 2, axis=2), axis=1))
     return np.where(np.isfinite(e), e, np.inf)
+
+
+def p3p(X: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every pose of each of N three-point views: Grunert's solution (as reviewed by Haralick et al.,
+    IJCV 1994), in numpy. ``X`` (N, 3, 3) the points in their own frame, ``f`` (N, 3, 3) the rays
+    to them in the camera (any length, in front). Returns ``T`` (N, 4, 4, 4), T_cam_X, and ``ok``
+    (N, 4), which of the (at most 4) solutions exist, in increasing order of the third point's
+    depth ratio; the others are NaN.
+
+    With depths s_i along the unit rays and ``u = s2 / s1``, ``v = s3 / s1``, the three distances give
+    ``u`` as a rational function of ``v`` and a quartic in ``v`` (its roots: the eigenvalues of the
+    companion matrix). Each real root is polished by Newton's method on the three distance equations
+    and the pose is the rigid motion taking the points onto ``s_i f_i`` (Kabsch)."""
+    X = np.asarray(X, dtype=float)
+    f = np.asarray(f, dtype=float)
+    N = len(X)
+    if X.shape != (N, 3, 3) or f.shape != (N, 3, 3):
+        raise ValueError(f"p3p: expected (N, 3, 3) points and rays, got {X.shape} and {f.shape}")
+    f = f / np.linalg.norm(f, axis=2, keepdims=True)
+    ca = np.einsum("nj,nj->n", f[:, 1], f[:, 2])
+    cb = np.einsum("nj,nj->n", f[:, 0], f[:, 2])
+    cg = np.einsum("nj,nj->n", f[:, 0], f[:, 1])
+    a2 = np.sum((X[:, 1] - X[:, 2]) ** 2, axis=1)
+    b2 = np.sum((X[:, 0] - X[:, 2]) ** 2, axis=1)
+    c2 = np.sum((X[:, 0] - X[:, 1]) ** 2, axis=1)
+    with np.errstate(all="ignore"):
+        k = (a2 - c2) / b2
+        num = np.stack([1.0 + k, -2.0 * k * cb, k - 1.0], axis=1)     # u = num(v) / den(v),
+        den = np.stack([2.0 * cg, -2.0 * ca], axis=1)                 # coefficients from v^0 up
+        base = np.stack([np.ones(N), -2.0 * cb, np.ones(N)], axis=1)  # 1 + v^2 - 2 v cb
+        # 1 + u^2 - 2 u cg = (c^2 / b^2)(1 + v^2 - 2 v cb), times den^2
+        dd = _pmul(den, den)
+        quart = (_pad(dd, 5) + _pmul(num, num) - 2.0 * cg[:, None] * _pad(_pmul(num, den), 5)
+                 - (c2 / b2)[:, None] * _pmul(base, dd))
+        lead = quart[:, 4]
+        good = np.all(np.isfinite(quart), axis=1) & (np.abs(lead) > 1e-12 * np.max(np.abs(quart), axis=1))
+        comp = np.zeros((N, 4, 4))
+        comp[:, 1:, :3] = np.eye(3)
+        comp[:, :, 3] = -np.where(good[:, None], quart[:, :4] / np.where(good, lead, 1.0)[:, None], 0.0)
+        roots = np.linalg.eigvals(comp)                                # (N, 4)
+        real = good[:, None] & (np.abs(roots.imag) <= 1e-6 * (1.0 + np.abs(roots.real)))
+        v = np.where(real, roots.real, np.nan)
+        v = np.sort(v, axis=1)                                        # NaN last
+        u = _peval(num, v) / _peval(den, v)
+        s1 = np.sqrt(b2[:, None] / (1.0 + v * v - 2.0 * v * cb[:, None]))
+        s = np.stack([s1, u * s1, v * s1], axis=2)                    # (N, 4, 3) depths
+        s = _polish(s, ca, cb, cg, a2, b2, c2)
+        res = _distance_residuals(s, ca, cb, cg, a2, b2, c2)
+        ok = (np.all(np.isfinite(s), axis=2) & np.all(s > 0, axis=2)
+              & (np.max(np.abs(res), axis=2) <= 1e-8 * np.maximum(np.maximum(a2, b2), c2)[:, None]))
+        Q = s[..., None] * f[:, None]                                 # (N, 4, 3, 3) camera points
+        T = _kabsch(np.broadcast_to(X[:, None], Q.shape), np.where(ok[..., None, None], Q, 0.0))
+    T[~ok] = np.nan
+    return T, ok
+
+
+def _pmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Products of batched polynomials (coefficients from the constant up, (N, k) and (N, m))."""
+    out = np.zeros((len(p), p.shape[1] + q.shape[1] - 1))
+    for i in range(p.shape[1]):
+        out[:, i:i + q.shape[1]] += p[:, i:i + 1] * q
+    return out
+
+
+def _pad(p: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([p, np.zeros((len(p), n - p.shape[1]))], axis=1)
+
+
+def _peval(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched polynomials p (N, k) at x (N, m)."""
+    out = np.zeros_like(x)
+    for i in range(p.shape[1] - 1, -1, -1):
+        out = out * x + p[:, i:i + 1]
+    return out
+
+
+def _distance_residuals(s: np.ndarray, ca: np.ndarray, cb: np.ndarray, cg: np.ndarray,
+                        a2: np.ndarray, b2: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """The law of cosines for the three sides at depths s (N, m, 3): (N, m, 3), zero at a solution."""
+    s1, s2, s3 = s[..., 0], s[..., 1], s[..., 2]
+    return np.stack([s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * ca[:, None] - a2[:, None],
+                     s1 * s1 + s3 * s3 - 2.0 * s1 * s3 * cb[:, None] - b2[:, None],
+                     s1 * s1 + s2 * s2 - 2.0 * s1 * s2 * cg[:, None] - c2[:, None]], axis=2)
+
+
+def _polish(s: np.ndarray, ca: np.ndarray, cb: np.ndarray, cg: np.ndarray,
+            a2: np.ndarray, b2: np.ndarray, c2: np.ndarray, steps: int = 3) -> np.ndarray:
+    """Newton's method on :func:`_distance_residuals` from depths s (N, m, 3) (a root of the quartic
+    carries its rounding; a near-double root more)."""
+    A, B, G = ca[:, None], cb[:, None], cg[:, None]
+    for _ in range(steps):
+        r = _distance_residuals(s, ca, cb, cg, a2, b2, c2)
+        s1, s2, s3 = s[..., 0], s[..., 1], s[..., 2]
+        zero = np.zeros_like(s1)
+        J = np.stack([np.stack([zero, 2 * s2 - 2 * s3 * A, 2 * s3 - 2 * s2 * A], axis=-1),
+                      np.stack([2 * s1 - 2 * s3 * B, zero, 2 * s3 - 2 * s1 * B], axis=-1),
+                      np.stack([2 * s1 - 2 * s2 * G, 2 * s2 - 2 * s1 * G, zero], axis=-1)], axis=-2)
+        fine = np.all(np.isfinite(J), axis=(-2, -1)) & (np.abs(np.linalg.det(np.where(
+            np.isfinite(J), J, 0.0))) > 1e-300)
+        Js = np.where(fine[..., None, None], J, np.eye(3))
+        step = np.linalg.solve(Js, np.where(fine[..., None], r, 0.0)[..., None])[..., 0]
+        s = s - step
+    return s
+
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) rigid motions T with Q = R P + t, least squares, for point sets (..., n, 3)."""
+    mp, mq = P.mean(axis=-2), Q.mean(axis=-2)
+    H = np.einsum("...ki,...kj->...ij", P - mp[..., None, :], Q - mq[..., None, :])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("...ji,...kj->...ik", Vt, U)))   # det(V U^T)
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = np.einsum("...ji,...jk,...lk->...il", Vt, D, U)                # V D U^T
+    T = np.zeros(H.shape[:-2] + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = mq - np.einsum("...ij,...j->...i", R, mp)
+    T[..., 3, 3] = 1.0
+    return T

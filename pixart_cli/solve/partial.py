@@ -8,7 +8,7 @@ import logging
 
 import numpy as np
 
-from pixart_cli import cameras, geometry
+from pixart_cli import cameras, geometry, pnp
 from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.chains import compose_links, flatten_pose, split_chain
 from pixart_cli.solve.consensus import pose_distance
@@ -98,9 +98,8 @@ def _p3p_candidates(pj: ParsedJob, fv: FrameViews, values: list[np.ndarray],
     """The sequence poses S (M, 4, 4) and frames (M,) of every P3P solution (up to 4) of the first
     3 points of each (frame, block) view of the frames ``todo`` with 3 or more points, in frame
     order, then block order (``S = A^-1 C B^-1``; flat at ``height_m`` when given): every view's
-    points unprojected in one call per camera, one ``cv2.solveP3P`` per view."""
-    import cv2
-
+    points unprojected in one call per camera, all views solved at once (:func:`pixart_cli.pnp.p3p`,
+    the solutions ``cv2.solveP3P`` gives)."""
     rows, kid = fv.gather(todo)
     blk = fv.block[rows]
     order = np.lexsort((np.arange(len(rows)), blk, kid))       # by frame, block, then row order
@@ -113,30 +112,20 @@ def _p3p_candidates(pj: ParsedJob, fv: FrameViews, values: list[np.ndarray],
         return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
     sel = rows[first[:, None] + np.arange(3)]                     # (V, 3) the views' first 3 points
     cams = fv.cam[sel[:, 0]]
-    xn = np.full((len(sel), 3, 2), np.nan)
+    rays = np.full((len(sel), 3, 3), np.nan)
     for c in np.unique(cams):
         m = cams == c
-        rays, ok = cameras.get(pj.cams[int(c)].model).unproject(values[int(c)], fv.uv[sel[m]].reshape(-1, 2))
-        rays, ok = rays.reshape(-1, 3, 3), ok.reshape(-1, 3)
-        good = np.all(ok, axis=1) & np.all(rays[:, :, 2] > 1e-6, axis=1)
-        xm = np.full((int(m.sum()), 3, 2), np.nan)
-        xm[good] = rays[good, :, :2] / rays[good, :, 2:3]
-        xn[m] = xm
-    rt: list[np.ndarray] = []
-    view: list[int] = []
-    for v in np.flatnonzero(np.all(np.isfinite(xn), axis=(1, 2))).tolist():
-        try:
-            n, rvecs, tvecs = cv2.solveP3P(fv.X[sel[v]].astype(np.float64), xn[v].reshape(-1, 1, 2),
-                                           np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
-        except cv2.error:
-            continue
-        for rv, tv in zip(rvecs[:n], tvecs[:n], strict=False):
-            rt.append(np.concatenate([np.ravel(tv), np.ravel(rv)]))
-            view.append(v)
-    if not rt:
+        r, ok = cameras.get(pj.cams[int(c)].model).unproject(values[int(c)], fv.uv[sel[m]].reshape(-1, 2))
+        r, ok = r.reshape(-1, 3, 3), ok.reshape(-1, 3)
+        r[~(np.all(ok, axis=1) & np.all(r[:, :, 2] > 1e-6, axis=1))] = np.nan
+        rays[m] = r
+    usable = np.flatnonzero(np.all(np.isfinite(rays), axis=(1, 2)))
+    Ts, found = pnp.p3p(fv.X[sel[usable]], rays[usable])
+    at, k = np.nonzero(found)
+    if not len(at):
         return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
-    va = np.asarray(view)
-    C = geometry.rt_to_T(np.asarray(rt))
+    va = usable[at]
+    C = Ts[at, k]
     vb = blk[first[va]]
     Ainv = np.asarray([heads[int(b)][0] for b in vb])
     Binv = np.asarray([heads[int(b)][1] for b in vb])
@@ -152,8 +141,6 @@ def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[s
     ones): their chain head (one free transform) from the board points of the frames already
     initialised, in the sequence's output frame (``S B X``, 3D and not coplanar across presses),
     by ``cv2.solvePnP`` (SQPnP) on the undistorted points; needs 6 points from 2 or more frames."""
-    import cv2
-
     groups: dict[tuple[str, bool, int], list[int]] = {}   # one head, one camera: its blocks together
     for bi, b in enumerate(pj.blocks):   # (a camera's views may come in several blocks, one per
         head, _ = split_chain(b.chain)   # set of absent LEDs)
@@ -184,6 +171,8 @@ def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[s
         if ok.sum() < 6:
             continue
         xn = rays[ok, :2] / rays[ok, 2:3]
+        import cv2  # here: a solve without a camera to resect does not load OpenCV (~0.07 s)
+
         try:
             good, r, t = cv2.solvePnP(Xo[ok].astype(np.float64), xn.reshape(-1, 1, 2).astype(np.float64),
                                       np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
