@@ -334,10 +334,11 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
                 sq.Hbb += (g.rest_to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
         else:                                     # per observation, summed by Scatter operators
             N = len(ww)
-            JswT = np.ascontiguousarray((e.Js * ww[:, None, None]).transpose(0, 2, 1))  # (N, d, 2)
-            sq.Hbb += (g.to_frame @ (JswT @ e.Js).reshape(N, d * d)).reshape(-1, d, d)
+            Js = np.ascontiguousarray(e.Js)       # contiguous operands: numpy's fast path
+            JswT = np.ascontiguousarray((Js * ww[:, None, None]).transpose(0, 2, 1))    # (N, d, 2)
+            sq.Hbb += (g.to_frame @ (JswT @ Js).reshape(N, d * d)).reshape(-1, d, d)
             if wvt is not None and g.to_view is not None and G:
-                hbg = (JswT @ e.Jg).reshape(N, d * G)                  # (Js^T W Jg) per point
+                hbg = (JswT @ np.ascontiguousarray(e.Jg)).reshape(N, d * G)  # Js^T W Jg per point
                 wvt[:, :, :G] += (g.to_view @ hbg).reshape(-1, d, G)
     Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
     gg = ggp[:F].copy()
@@ -362,6 +363,7 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
 def _point_hbb(Js: np.ndarray, ww: np.ndarray) -> np.ndarray:
     """``Js^T W Js`` of every observation, (N, d * d)."""
     N, _, d = Js.shape
+    Js = np.ascontiguousarray(Js)
     JswT = np.ascontiguousarray((Js * ww[:, None, None]).transpose(0, 2, 1))   # (N, d, 2)
     out: np.ndarray = (JswT @ Js).reshape(N, d * d)    # contiguous operands: numpy's fast path
     return out
@@ -379,19 +381,22 @@ def _view_products(e: BlockEval, ww: np.ndarray, g: BlockGroup, sq: SeqNormal,
     N, _, d = e.Js.shape
     G = e.Jg.shape[2]
     V, P = g.view_rows.shape
-    Jc = np.empty((N + 1, 2, d + G))                 # [Js | Jg], and a zero row for the padding
-    Jc[:N, :, :d] = e.Js
-    Jc[:N, :, d:] = e.Jg
-    Jc[N] = 0.0
+    if g.view_contiguous and e.Jc is not None:       # [Js | Jg] as evaluated, no copy
+        Jc = e.Jc
+    else:
+        Jc = np.empty((N + 1, 2, d + G))             # [Js | Jg], and a zero row for the padding
+        Jc[:N, :, :d] = e.Js
+        Jc[:N, :, d:] = e.Jg
+        Jc[N] = 0.0
     if g.view_contiguous:                            # every view P consecutive observations
         wp = ww.reshape(V, P)
         Jv = Jc[:N].reshape(V, P, 2, d + G)
     else:
         wp = np.append(ww, 0.0)[g.view_rows]                                      # (V, P)
         Jv = Jc[g.view_rows]                                                      # (V, P, 2, d+G)
-    JwT = np.ascontiguousarray((Jv[:, :, :, :d] * wp[:, :, None, None]).reshape(V, 2 * P, d)
-                               .transpose(0, 2, 1))                               # (V, d, 2 P)
-    out = np.matmul(JwT, Jv.reshape(V, 2 * P, d + G))                             # (V, d, d+G)
+    Jw = (Jv[:, :, :, :d] * wp[:, :, None, None]).reshape(V, 2 * P, d)
+    # a transposed contiguous operand is passed to BLAS as such (no copy needed)
+    out = np.matmul(Jw.transpose(0, 2, 1), Jv.reshape(V, 2 * P, d + G))           # (V, d, d+G)
     sq.Hbb += (g.view_to_frame @ np.ascontiguousarray(out[:, :, :d]).reshape(V, d * d)
                ).reshape(-1, d, d)
     wvt[g.view_seq, :, :G] += out[:, :, d:]

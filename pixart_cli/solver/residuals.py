@@ -34,12 +34,15 @@ log = logging.getLogger(__name__)
 class BlockEval:
     """Evaluation of one block: ``r`` (M,2) whitened residual (0 where invalid or unused),
     ``valid`` (M,) projectable, ``Jg`` (M,2,len(gcols)) d r / d global, ``Js`` (M,2,dof)
-    d r / d board frame (None when the sequence is constant or jac=False)."""
+    d r / d board frame (None when the sequence is constant or jac=False). A group's evaluation
+    keeps both in one array ``Jc`` (``Js = Jc[:, :, :dof]``, ``Jg = Jc[:, :, dof:]``), which the
+    per-view products of the normal equations use as it is."""
 
     r: np.ndarray
     valid: np.ndarray
     Jg: np.ndarray | None
     Js: np.ndarray | None
+    Jc: np.ndarray | None = None   # [Js | Jg] (M, 2, dof + G) when both are views of one array
 
 
 def jr_inv(phi: np.ndarray) -> np.ndarray:
@@ -207,7 +210,9 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
             cam = layout.problem.blocks[g.blocks[i]].camera
             uv[lo:hi], valid[lo:hi] = layout.models[cam].project(st.values[cam], Xc[lo:hi])
     else:
-        uv, valid, JX, Jg = _project_group(layout, st, g, Xc)
+        Jc = np.zeros((N, 2, g.dof + g.G))
+        Jg = Jc[:, :, g.dof:]
+        uv, valid, JX, fills = _project_group(layout, st, g, Xc)
     valid &= g.used
     r = (g.uv - uv) * g.inv_s[:, None]
     r[~valid] = 0.0
@@ -215,7 +220,11 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     if jac:
         assert Jg is not None
         sc = np.where(valid, -g.inv_s, 0.0)                    # d r = -d uv / sigma
-        Jg *= sc[:, None, None]
+        written: list[tuple[int, int]] = []                   # Jg columns written so far
+        for rows, Jp, cc in fills:                            # intrinsics: d uv / d values
+            Jg[rows, :, :len(cc)] = Jp[:, :, _columns(cc)] * sc[rows, None, None]
+            written.append((0, len(cc)))
+        seq_written = False
         A = JX.transpose(1, 2, 0) * sc                         # d r / d (output of link i), (2, 3, N)
         dof = g.dof
         for i, (kind, direct) in enumerate(g.chain):
@@ -237,22 +246,24 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
                 continue
             J6 = J6.transpose(2, 0, 1)                         # (N, 2, 6) view
             if kind == "seq":
+                Js = Jc[:, :, :dof]
                 Jl = J6[:, :, PLANAR_COLUMNS] if dof == 3 else J6
-                if Js is None:
-                    Js = np.ascontiguousarray(Jl)
-                else:
+                if seq_written:
                     Js += Jl
+                else:                               # still zero: assign (the same numbers)
+                    Js[...] = Jl
+                seq_written = True
             else:
-                _add_link_columns(Jg, J6, g, i)
-        if dof and Js is None:
-            Js = np.zeros((N, 2, dof))
+                _add_link_columns(Jg, J6, g, i, written)
+        if dof:
+            Js = Jc[:, :, :dof]
     out = []
     for i, b in enumerate(g.blocks):
         sl = slice(int(g.start[i]), int(g.start[i + 1]))
         nb = len(layout.blocks[b].gcols)
         out.append(BlockEval(r[sl], valid[sl], None if Jg is None else Jg[sl, :, :nb],
                              None if Js is None else Js[sl]))
-    return BlockEval(r, valid, Jg, Js), out
+    return BlockEval(r, valid, Jg, Js, Jc if jac and Js is not None else None), out
 
 
 def _points_soa(g: BlockGroup) -> np.ndarray:
@@ -285,30 +296,46 @@ def _link_jac6(B: np.ndarray, v: np.ndarray, direct: bool) -> np.ndarray:
     return J
 
 
-def _add_link_columns(Jg: np.ndarray, J6: np.ndarray, g: BlockGroup, i: int) -> None:
+def _add_link_columns(Jg: np.ndarray, J6: np.ndarray, g: BlockGroup, i: int,
+                      written: list[tuple[int, int]]) -> None:
     """Add link i's (N, 2, 6) Jacobian into the group's columns: in one operation when every
     observation with the link's pose free has it at the same offset and the others have only
-    padding there (``BlockGroup.link_fast``), else run by run."""
+    padding there (``BlockGroup.link_fast``), else run by run. Columns no earlier link wrote
+    (``written``: their ranges, extended here; still zero) are assigned rather than added to:
+    the same numbers, without numpy's slow in-place loop over a strided 6-wide slice."""
     fast = g.link_fast[i] if g.link_fast is not None else None
     if fast is not None:
-        Jg[:, :, fast:fast + 6] += J6
+        _put(Jg, np.s_[:, :, fast:fast + 6], J6, fast, written)
+        written.append((fast, fast + 6))
         return
     assert g.runs is not None
     cols = g.link_col[i]
+    new: list[tuple[int, int]] = []
     for lo, hi, _ in g.runs:
         o = int(cols[lo]) if hi > lo else -1
         if o >= 0:
-            Jg[lo:hi, :, o:o + 6] += J6[lo:hi]
+            _put(Jg, np.s_[lo:hi, :, o:o + 6], J6[lo:hi], o, written)
+            new.append((o, o + 6))
+    written.extend(new)
+
+
+def _put(Jg: np.ndarray, where: tuple, J: np.ndarray, o: int,
+         written: list[tuple[int, int]]) -> None:
+    """``Jg[where] += J``, as an assignment when columns ``o:o + 6`` are still zero."""
+    if any(a < o + 6 and o < b for a, b in written):
+        Jg[where] += J
+    else:
+        Jg[where] = J
 
 
 def _project_group(layout: Layout, st: State, g: BlockGroup, Xc: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels, validity, d uv / d X_cam (N, 2, 3) and the group's Jacobian array (N, 2, G) with
-    the cameras' intrinsic columns filled (d uv / d values): all runs of one camera model in one
-    stacked evaluation."""
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                              list[tuple[slice, np.ndarray, np.ndarray]]]:
+    """Pixels, validity, d uv / d X_cam (N, 2, 3) and the intrinsic columns to fill: (rows,
+    d uv / d values of those rows, the free intrinsics ``cam_cols`` among them) per run, or one
+    for all when the runs share them: all runs of one camera model in one stacked evaluation."""
     assert g.runs is not None
     N = len(Xc)
-    Jg = np.zeros((N, 2, g.G))
     cams = [layout.problem.blocks[g.blocks[i]].camera for _, _, i in g.runs]
     if g.run_model is not None:
         model = layout.models[cams[0]]
@@ -316,14 +343,13 @@ def _project_group(layout: Layout, st: State, g: BlockGroup, Xc: np.ndarray
             [st.values[c] for c in cams], [hi - lo for lo, hi, _ in g.runs], Xc)
         cc = g.run_cam_cols
         if cc is not None:
-            if len(cc):
-                Jg[:, :, :len(cc)] = Jp[:, :, cc]
-            return uv, valid, JX, Jg
+            return uv, valid, JX, ([(slice(0, N), Jp, cc)] if len(cc) else [])
     else:
         uv = np.empty((N, 2))
         valid = np.empty(N, dtype=bool)
         JX = np.empty((N, 2, 3))
         Jp = None
+    fills = []
     for (lo, hi, i), cam in zip(g.runs, cams, strict=True):
         b = g.blocks[i]
         cc = layout.blocks[b].cam_cols
@@ -333,8 +359,16 @@ def _project_group(layout: Layout, st: State, g: BlockGroup, Xc: np.ndarray
         else:
             Jpr = Jp[lo:hi]
         if len(cc):
-            Jg[lo:hi, :, :len(cc)] = Jpr[:, :, cc]
-    return uv, valid, JX, Jg
+            fills.append((slice(lo, hi), Jpr, cc))
+    return uv, valid, JX, fills
+
+
+def _columns(cc: np.ndarray) -> slice | np.ndarray:
+    """``cc`` (ascending column indices) as a slice when it is a range: a basic-index copy of the
+    last axis instead of a gather (10x faster on (N, 2, 9) Jacobians)."""
+    if len(cc) and int(cc[-1]) - int(cc[0]) + 1 == len(cc) and bool(np.all(np.diff(cc) == 1)):
+        return slice(int(cc[0]), int(cc[-1]) + 1)
+    return cc
 
 
 @dataclass
