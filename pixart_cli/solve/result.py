@@ -8,6 +8,7 @@ import logging
 from typing import Any
 
 import numpy as np
+from pydantic import TypeAdapter
 
 from pixart_cli import __version__, geometry
 from pixart_cli.models.base import InputFile, Provenance
@@ -26,11 +27,12 @@ from pixart_cli.solve import diagnose, locsigma, weak
 from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import relative as relmod
 from pixart_cli.solve.build import Mapping
-from pixart_cli.solve.jobio import ParsedJob
+from pixart_cli.solve.jobio import ParsedJob, gc_paused
 from pixart_cli.solve.poses import camera_poses, floor_anchored, relative
 from pixart_cli.solver import Problem, Solution
 
 log = logging.getLogger(__name__)
+_BOARD_POSES = TypeAdapter(list[BoardPose])
 
 DEFAULT_MIN_OBSERVATIONS = 3
 SIGMA2_RETRY = 1.5      # residual variance factor above which other starts are tried (stage) and noise is flagged
@@ -43,10 +45,18 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
              inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None) -> Result:
     """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
     ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
+    with gc_paused():   # ~15,000 residual rows on a 16-camera night
+        return _assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
+                         inputs=inputs, holds=holds)
+
+
+def _assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
+              max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
+              inputs: list[InputFile] | None, holds: list[weak.Hold] | None) -> Result:
     problem = sol.problem
     poses = camera_poses(pj, problem, mp)
     rel = relative(pj, sol, poses)
-    residuals, per_cam = _residual_table(pj, sol, mp)
+    residuals, per_cam, d2all, outl = _residual_table(pj, sol, mp)
     cams_out = _camera_entries(pj, sol, mp, poses, rel, per_cam)
     warnings, determined, removed = _alpha_beta_notes(pj, sol, mp, notes, holds)
     hold_w, hold_d = weak.report(holds or [], sol)
@@ -55,16 +65,15 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     min_obs = _min_observations(gates)
     warnings += _too_few_observations(cams_out, min_obs)
     warnings += _fit_warnings(pj, sol, mp, poses, notes, holds)
-    used = [r for r in residuals if not r.outlier]
-    d2 = np.array([r.du ** 2 + r.dv ** 2 for r in used])
+    d2 = d2all[~outl]   # du^2 + dv^2 of the points used
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
     derived = _reference(pj)
     verdict = _gated_verdict(pj, sol, mp, poses, rms, cams_out, max_rms_px, min_obs, gates, derived)
-    worst = sorted(residuals, key=lambda r: -(r.du ** 2 + r.dv ** 2))[:N_WORST]
+    worst = [residuals[i] for i in np.argsort(-d2all, kind="stable")[:N_WORST]]   # ties: table order
     ref = pj.job.reference_frame or derived
     board = _board_poses(problem, mp)
     result = Result(
-        schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(used),
+        schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(d2),
         verdict=verdict, warnings=warnings, cameras=cams_out, board_poses=board, residuals=residuals,
         worst_residuals=worst, correlations=diagnose.correlations(sol), convergence=_convergence(sol),
         extra={"determined_combinations": determined, "determined": removed, "sigma2": _finite(sol.sigma2),
@@ -362,45 +371,110 @@ def gate_text(g: Gate) -> str:
     return text
 
 
+_ROW_FIELDS = ("press", "camera", "point", "u", "v", "du", "dv", "outlier")
+_fast_rows: bool | None = None   # whether _residual_rows may set the rows' attributes itself
+
+
+def _rows_like_construct() -> bool:
+    """Whether a Residual built by :func:`_residual_rows`'s fast path is the one
+    ``Residual.model_construct`` builds (checked once: same attributes, fields set and dump)."""
+    global _fast_rows
+    if _fast_rows is None:
+        vals = dict(zip(_ROW_FIELDS, (1, "c", 2, 3.0, 4.0, 0.5, -0.5, True), strict=True))
+        ref = Residual.model_construct(**vals)
+        try:
+            fast = _residual_rows([1], ["c"], [2], [3.0], [4.0], [0.5], [-0.5], [True], fast=True)[0]
+            _fast_rows = (Residual.__pydantic_post_init__ is None and fast.__dict__ == ref.__dict__
+                          and list(fast.__dict__) == list(ref.__dict__)
+                          and fast.__pydantic_fields_set__ == ref.__pydantic_fields_set__
+                          and fast.__pydantic_extra__ == ref.__pydantic_extra__
+                          and fast.__pydantic_private__ == ref.__pydantic_private__
+                          and fast.model_dump(mode="json") == ref.model_dump(mode="json") == vals)
+        except (AttributeError, TypeError):
+            _fast_rows = False
+    return _fast_rows
+
+
+def _residual_rows(press: list[int], camera: list[str], point: list[int], u: list[float],
+                   v: list[float], du: list[float], dv: list[float], outlier: list[bool],
+                   fast: bool | None = None) -> list[Residual]:
+    """Residual rows from columns, not validated (the solver's own numbers; the Result they go
+    into is): what ``Residual.model_construct`` makes, without its per-call walk over the fields
+    (13,000 rows of a 16-camera night: ~0.01 s instead of ~0.05 s). Falls back to model_construct
+    if this pydantic lays a model out otherwise (:func:`_rows_like_construct`)."""
+    cols = (press, camera, point, u, v, du, dv, outlier)
+    if not (fast if fast is not None else _rows_like_construct()):
+        return [Residual.model_construct(**dict(zip(_ROW_FIELDS, row, strict=True)))
+                for row in zip(*cols, strict=True)]
+    new, setattr_ = Residual.__new__, object.__setattr__
+    fields = set(_ROW_FIELDS)   # shared: every field is set, pydantic only ever adds set names
+    out: list[Residual] = []
+    append = out.append
+    for f, c, k, x, y, dx, dy, o in zip(*cols, strict=True):
+        r = new(Residual)
+        setattr_(r, "__dict__", {"press": f, "camera": c, "point": k, "u": x, "v": y, "du": dx, "dv": dy,
+                                 "outlier": o})
+        setattr_(r, "__pydantic_fields_set__", fields)
+        setattr_(r, "__pydantic_extra__", None)
+        setattr_(r, "__pydantic_private__", None)
+        append(r)
+    return out
+
+
 def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping
-                    ) -> tuple[list[Residual], dict[int, dict[str, Any]]]:
-    rows: list[Residual] = []
+                    ) -> tuple[list[Residual], dict[int, dict[str, Any]], np.ndarray, np.ndarray]:
+    """The residual rows (valid points, block order), per job camera its rms, observations,
+    points and outliers, and per row du^2 + dv^2 and whether it is an outlier."""
+    cols: list[list[Any]] = [[] for _ in _ROW_FIELDS]
+    d2s: list[np.ndarray] = []
+    outs: list[np.ndarray] = []
     acc: dict[int, dict[str, Any]] = {}
     for bi, jb in enumerate(mp.block):
         blk = sol.problem.blocks[bi]
         cam = pj.blocks[jb].camera
-        name = pj.cams[cam].name
         res = np.asarray(sol.residuals[bi])
         ok = np.asarray(sol.valid[bi], dtype=bool)
         out = np.asarray(sol.outlier[bi], dtype=bool)
-        a = acc.setdefault(cam, {"d2": [], "frames": set(), "out": 0})
+        a = acc.setdefault(cam, {"d2": [], "frames": [], "out": 0})
         m = np.flatnonzero(ok)
-        # ~15,000 rows on a 16-camera night, all built here from the solver's own arrays: not
-        # validated one by one (model_construct; 0.06 s), the Result they go into is
-        rows.extend(Residual.model_construct(press=f, camera=name, point=k, u=u, v=v, du=du, dv=dv,
-                                             outlier=o)
-                    for f, k, u, v, du, dv, o in zip(
-                        np.asarray(blk.frame)[m].tolist(), np.asarray(blk.point)[m].tolist(),
-                        blk.uv[m, 0].tolist(), blk.uv[m, 1].tolist(), res[m, 0].tolist(),
-                        res[m, 1].tolist(), out[m].tolist(), strict=True))
-        inl = m[~out[m]]
-        a["out"] += int(out[m].sum())
-        a["d2"].extend((res[inl, 0] ** 2 + res[inl, 1] ** 2).tolist())
-        a["frames"].update(np.asarray(blk.frame)[inl].tolist())
-    per = {k: {"rms": float(np.sqrt(np.mean(v["d2"]))) if v["d2"] else None, "obs": len(v["frames"]),
-               "pts": len(v["d2"]), "out": v["out"]} for k, v in acc.items()}
-    return rows, per
+        frame, om = np.asarray(blk.frame)[m], out[m]
+        d2 = res[m, 0] ** 2 + res[m, 1] ** 2
+        for col, values in zip(cols, (frame.tolist(), [pj.cams[cam].name] * len(m),
+                                      np.asarray(blk.point)[m].tolist(), blk.uv[m, 0].tolist(),
+                                      blk.uv[m, 1].tolist(), res[m, 0].tolist(), res[m, 1].tolist(),
+                                      om.tolist()), strict=True):
+            col.extend(values)
+        d2s.append(d2)
+        outs.append(om)
+        a["out"] += int(om.sum())
+        a["d2"].append(d2[~om])
+        a["frames"].append(frame[~om])
+    per: dict[int, dict[str, Any]] = {}
+    for k, v in acc.items():
+        d2 = np.concatenate(v["d2"])
+        per[k] = {"rms": float(np.sqrt(np.mean(d2))) if len(d2) else None,
+                  "obs": len(np.unique(np.concatenate(v["frames"]))), "pts": len(d2), "out": v["out"]}
+    d2all = np.concatenate(d2s) if d2s else np.zeros(0)
+    outall = np.concatenate(outs) if outs else np.zeros(0, dtype=bool)
+    return _residual_rows(*cols), per, d2all, outall
+
+
+def _used_frames(problem: Problem, si: int) -> list[int]:
+    """The frames (presses) of sequence ``si`` some block observes, ascending."""
+    frames = [np.asarray(blk.frame, dtype=int) for blk in problem.blocks if blk.seq == si]
+    out: list[int] = np.unique(np.concatenate(frames)).tolist() if frames else []
+    return out
 
 
 def _board_poses(problem: Problem, mp: Mapping) -> list[BoardPose]:
     """Every sequence's solved poses by press (a job of several sessions has one sequence per
     mount, floor or free, indexed by the same press numbers)."""
-    out: dict[int, BoardPose] = {}
+    out: dict[int, dict[str, Any]] = {}
     for si, seq in enumerate(problem.sequences):
-        seen = {int(f) for blk in problem.blocks if blk.seq == si for f in blk.frame}
-        for f in seen:
-            out.setdefault(f, BoardPose(press=f, T_ref_board=seq.T[f].tolist()))
-    return [out[f] for f in sorted(out)]
+        seen = [f for f in _used_frames(problem, si) if f not in out]
+        for f, T in zip(seen, np.asarray(seq.T)[seen].tolist(), strict=True):
+            out[f] = {"press": f, "T_ref_board": T}
+    return _BOARD_POSES.validate_python([out[f] for f in sorted(out)])   # validated at once
 
 
 def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
@@ -428,15 +502,14 @@ def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
         elif name in mp.seq:
             si = mp.seq[name]
             seq = problem.sequences[si]
-            used = {int(f) for blk in problem.blocks if blk.seq == si for f in blk.frame}
+            used = _used_frames(problem, si)
             fmt = 3 if seq.planar_z is not None else 6
             vals: list[list[float] | None] = [None] * len(seq.T)
             if fmt == 6 and used:   # every used frame at once (format_transform's 6 numbers)
-                fs = sorted(used)
-                for f, rt in zip(fs, geometry.T_to_rt(np.asarray(seq.T)[fs]).tolist(), strict=True):
+                for f, rt in zip(used, geometry.T_to_rt(np.asarray(seq.T)[used]).tolist(), strict=True):
                     vals[f] = rt
             else:
-                for f in sorted(used):
+                for f in used:
                     try:
                         vals[f] = geometry.format_transform(seq.T[f], fmt)
                     except ValueError:

@@ -226,82 +226,121 @@ def align_point_jacobian(J: Array, xy: Array, M: Array, centre: Array) -> Array:
 
 @dataclass
 class _Rays:
-    """One camera's rays through the grid points it sees, and the same rays under every parameter
-    step of the central differences: ``ok`` (G,) the grid points seen, ``uv`` (M, 2) their pixels,
-    ``c``, ``d`` the centre (3,) and directions (M, 3) at the solution, ``theta`` per parameter
-    (intrinsics, dt, dr) (step, (c+, d+), (c-, d-)), ``pix`` per pixel axis ((c, d+), (c, d-)) at
-    +-1e-3 px. The same numbers :func:`plane_jacobians` and :func:`pair_jacobians` compute, each ray
-    unprojected once and shared by the plane hits and every pair."""
+    """One camera's rays through the grid points it sees and their central differences over every
+    parameter step: ``ok`` (G,) the grid points seen, ``uv`` (M, 2) their pixels, ``c``, ``d`` the
+    centre (3,) and directions (M, 3) at the solution, ``steps`` (K,) the parameter steps
+    (intrinsics, dt, dr); ``dc`` (3, K) and ``dd`` (M, 3, K + 2) the central differences of the
+    centre and of the directions (the parameters, then u and v at +-1e-3 px). The rays
+    :func:`plane_jacobians` and :func:`pair_jacobians` step, each unprojected once and shared by
+    the plane hits and every pair."""
 
     ok: Array
     uv: Array
     c: Array
     d: Array
-    theta: list[tuple[float, tuple[Array, Array], tuple[Array, Array]]]
-    pix: list[tuple[Array, Array, Array]]
-
-    def sub(self, m: Array) -> _Rays:
-        """The rays of the seen points ``m`` (M,) bool only."""
-        return _Rays(self.ok, self.uv[m], self.c, self.d[m],
-                     [(e, (cp, dp[m]), (cm, dm[m])) for e, (cp, dp), (cm, dm) in self.theta],
-                     [(c, dp[m], dm[m]) for c, dp, dm in self.pix])
+    steps: Array
+    dc: Array
+    dd: Array
 
 
 def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
     """:class:`_Rays` of ``cam`` over ``grid``: the camera-frame rays are unprojected once per
-    intrinsic step (a pose step only moves or turns them)."""
+    intrinsic step and pixel step (a pose step only moves or turns them)."""
     model = cameras.get(cam.model)
     uv_all, ok = project(cam, grid)
     uv = uv_all[ok]
     P = len(cam.values)
+    R = cam.T[:3, :3]
     d_cam, _ = model.unproject(cam.values, uv)
-    c0, d0 = cam.T[:3, 3], d_cam @ cam.T[:3, :3].T
-    theta = []
-    for k, e in enumerate(_steps(cam)):
-        pair = []
-        for step in (e, -e):
-            v, T = _perturbed(cam, k, step)
-            if k < P:
-                pair.append(rays(cam.model, v, T, uv))
-            else:   # a pose step: the camera-frame rays are those of the solution
-                pair.append((T[:3, 3], d_cam @ T[:3, :3].T))
-        theta.append((float(e), pair[0], pair[1]))
-    pix = []
+    c0, d0 = cam.T[:3, 3], d_cam @ R.T
+    steps = _steps(cam)
+    K = len(steps)
+    dc = np.zeros((3, K))
+    dd = np.zeros((K + 2, len(uv), 3))   # in camera axes; position steps: the same directions, 0
+    for k, e in enumerate(steps):
+        if k < P:
+            vp, vm = cam.values.copy(), cam.values.copy()
+            vp[k] += e
+            vm[k] -= e
+            dd[k] = (model.unproject(vp, uv)[0] - model.unproject(vm, uv)[0]) / (2 * e)
+        elif k < P + 3:   # the centre moves, the directions stay
+            dc[k - P, k] = ((c0[k - P] + e) - (c0[k - P] - e)) / (2 * e)
     for a in range(2):
         du = np.zeros(2)
         du[a] = 1e-3
-        pix.append((c0, rays(cam.model, cam.values, cam.T, uv + du)[1],
-                    rays(cam.model, cam.values, cam.T, uv - du)[1]))
-    return _Rays(ok, uv, c0, d0, theta, pix)
+        dd[K + a] = (model.unproject(cam.values, uv + du)[0] - model.unproject(cam.values, uv - du)[0]) / 2e-3
+    dd = dd @ R.T   # into reference axes
+    for k in range(P + 3, P + 6):   # R <- Exp(dr) R turns the solution's rays in reference axes
+        dr = np.zeros(3)
+        dr[k - P - 3] = steps[k]
+        dd[k] = d0 @ (geometry.rotvec_to_matrix(dr) - geometry.rotvec_to_matrix(-dr)).T / (2 * steps[k])
+    return _Rays(ok, uv, c0, d0, steps, dc, np.ascontiguousarray(dd.transpose(1, 2, 0)))
+
+
+def _plane_partials(c: Array, d: Array, h: float) -> tuple[Array, Array]:
+    """d(x, y)/d(d), d(c), each (N, 2, 3), of :func:`_plane` (the hit of rays (c, d[n]) on the
+    plane z = h): its exact derivative."""
+    dz = d[:, 2]
+    live = np.abs(dz) > 1e-12
+    den = np.where(live, dz, 1e-12)
+    s = (h - c[2]) / den
+    X_d = np.zeros((len(d), 2, 3))
+    X_d[:, 0, 0] = X_d[:, 1, 1] = s
+    X_d[:, :, 2] = np.where(live, -s / den, 0.0)[:, None] * d[:, :2]
+    X_c = np.zeros((len(d), 2, 3))
+    X_c[:, 0, 0] = X_c[:, 1, 1] = 1.0
+    X_c[:, :, 2] = -d[:, :2] / den[:, None]
+    return X_d, X_c
 
 
 def _plane_from(r: _Rays, h: float) -> tuple[Array, Array]:
-    """:func:`plane_jacobians` from the ray bank ``r``."""
-    N = len(r.uv)
-    J = np.zeros((N, 2, len(r.theta)))
-    for k, (e, (cp, dp), (cm, dm)) in enumerate(r.theta):
-        J[:, :, k] = (_plane(cp, dp, h) - _plane(cm, dm, h)) / (2 * e)
-    Ju = np.zeros((N, 2, 2))
-    for a, (c, dp, dm) in enumerate(r.pix):
-        Ju[:, :, a] = (_plane(c, dp, h) - _plane(c, dm, h)) / 2e-3
-    return J, Ju
+    """:func:`plane_jacobians` from the ray bank ``r``: the exact derivative of the plane hit
+    (:func:`_plane_partials`) times the central differences of the rays (the chain rule; equal to
+    the central differences of the hit to their truncation error, ~1e-9 relative)."""
+    K = len(r.steps)
+    X_d, X_c = _plane_partials(r.c, r.d, h)
+    G = X_d @ r.dd   # (M, 2, K + 2): parameters, then u, v
+    return G[:, :, :K] + X_c @ r.dc, G[:, :, K:]
 
 
-def _pair_from(ra: _Rays, rb: _Rays) -> tuple[Array, Array]:
-    """:func:`pair_jacobians` from the ray banks of both cameras (same points, same order)."""
-    N = len(ra.uv)
-    na = len(ra.theta)
-    J = np.zeros((N, 2, na + len(rb.theta)))
-    for k, (e, (cp, dp), (cm, dm)) in enumerate(ra.theta):
-        J[:, :, k] = (_closest(cp, dp, rb.c, rb.d) - _closest(cm, dm, rb.c, rb.d)) / (2 * e)
-    for k, (e, (cp, dp), (cm, dm)) in enumerate(rb.theta):
-        J[:, :, na + k] = (_closest(ra.c, ra.d, cp, dp) - _closest(ra.c, ra.d, cm, dm)) / (2 * e)
-    Ju = np.zeros((N, 2, 4))
-    for a, (c, dp, dm) in enumerate(ra.pix):
-        Ju[:, :, a] = (_closest(c, dp, rb.c, rb.d) - _closest(c, dm, rb.c, rb.d)) / 2e-3
-    for a, (c, dp, dm) in enumerate(rb.pix):
-        Ju[:, :, 2 + a] = (_closest(ra.c, ra.d, c, dp) - _closest(ra.c, ra.d, c, dm)) / 2e-3
-    return J, Ju
+def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array, Array, Array, Array]:
+    """d(x, y)/d(d1), d(c1), d(d2), d(c2), each (N, 2, 3), of :func:`_closest` (rays (c1, d1[n]),
+    (c2, d2[n])): its exact derivative, the same formula differentiated."""
+    w = c1 - c2
+    b = np.einsum("ij,ij->i", d1, d2)
+    dd, e = d1 @ w, d2 @ w
+    q = 1.0 - b * b
+    den = np.maximum(q, 1e-12)
+    s = (b * e - dd) / den
+    t = (e - b * dd) / den
+    gden = np.where(q > 1e-12, -2.0 * b, 0.0)   # d(den)/d(b); 0 where clamped
+    s_b, s_e, s_dd = (e - s * gden) / den, b / den, -1.0 / den
+    t_b, t_e, t_dd = (-dd - t * gden) / den, 1.0 / den, -b / den
+    col = (lambda a: a[:, None])
+    ds_d1, dt_d1 = col(s_b) * d2 + col(s_dd) * w, col(t_b) * d2 + col(t_dd) * w
+    ds_d2, dt_d2 = col(s_b) * d1 + col(s_e) * w, col(t_b) * d1 + col(t_e) * w
+    ds_c1, dt_c1 = col(s_dd) * d1 + col(s_e) * d2, col(t_dd) * d1 + col(t_e) * d2
+    a1, a2 = 0.5 * d1[:, :2, None], 0.5 * d2[:, :2, None]
+    eye = np.eye(3)[:2]
+    X_d1 = a1 * ds_d1[:, None] + a2 * dt_d1[:, None] + 0.5 * s[:, None, None] * eye
+    X_d2 = a1 * ds_d2[:, None] + a2 * dt_d2[:, None] + 0.5 * t[:, None, None] * eye
+    X_c1 = a1 * ds_c1[:, None] + a2 * dt_c1[:, None]
+    X_c2 = 0.5 * eye - X_c1
+    X_c1 += 0.5 * eye
+    return X_d1, X_c1, X_d2, X_c2
+
+
+def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array) -> tuple[Array, Array]:
+    """:func:`pair_jacobians` from the ray banks of both cameras at their rays ``ma``, ``mb`` (the
+    same points, same order): the exact derivative of the closest point
+    (:func:`_closest_partials`) times the central differences of each camera's rays (the chain
+    rule; equal to the central differences of the closest point to their truncation error, ~1e-9
+    relative)."""
+    X_d1, X_c1, X_d2, X_c2 = _closest_partials(ra.c, ra.d[ma], rb.c, rb.d[mb])
+    Ka, Kb = len(ra.steps), len(rb.steps)
+    Ga, Gb = X_d1 @ ra.dd[ma], X_d2 @ rb.dd[mb]   # (N, 2, K + 2): parameters, then u, v
+    J = np.concatenate([Ga[:, :, :Ka] + X_c1 @ ra.dc, Gb[:, :, :Kb] + X_c2 @ rb.dc], axis=2)
+    return J, np.concatenate([Ga[:, :, Ka:], Gb[:, :, Kb:]], axis=2)
 
 
 @dataclass
@@ -402,7 +441,7 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
                 ok = banks[i].ok & banks[j].ok
                 if not ok.any():
                     continue
-                Jp, Ju = _pair_from(banks[i].sub(ok[banks[i].ok]), banks[j].sub(ok[banks[j].ok]))
+                Jp, Ju = _pair_from(banks[i], ok[banks[i].ok], banks[j], ok[banks[j].ok])
                 Bp = _rigid2(grid[ok, :2], al.centre) if al is not None else None
                 s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, Bp, al), Ju, noises[0])
                 cur = pair[ok]
