@@ -205,22 +205,58 @@ def _pair_products(YT: np.ndarray, W: np.ndarray, WT: np.ndarray, vw: SeqViews, 
     pair of views ``a``, ``b`` of the same frame k, given ``YT = (W Hbb^-1)^T`` (V, d, G) and
     ``WT = W^T`` (V, d, G) per view, both contiguous. A view with itself is summed per run of
     blocks with the same columns (one (G, V_r d) x (V_r d, G) product each, no copies); pairs of
-    distinct views in one batched matmul, as ``W_b Y_a^T``; both are scattered into the matrix
-    by one ``bincount`` over the precomputed indices ``vw.scatter``, as ``Q + Q^T`` with the
-    self-products halved."""
+    distinct views, as ``W_b Y_a^T``, per pair of runs in the same way (the pairs sorted by the
+    runs of their views once, :func:`_pair_plan`); both are scattered into the matrix by one
+    ``bincount`` as ``Q + Q^T`` with the self-products halved."""
     G = YT.shape[2]
     n1 = F + 1
-    own = np.empty((len(vw.runs), G, G))
+    pa, pb, groups, scatter = _pair_plan(vw, F)
+    prod = np.empty((len(vw.runs) + len(groups), G, G))
     for i, (o, k) in enumerate(vw.runs):
-        own[i] = YT[o:k].reshape(-1, G).T @ WT[o:k].reshape(-1, G)
-    own *= 0.5
-    cross = np.matmul(W[vw.pb], YT[vw.pa])                                       # (P, G, G)
-    n_own = own.size
-    Q = (np.bincount(vw.scatter[:n_own], own.ravel(), minlength=n1 * n1)
-         + np.bincount(vw.scatter[n_own:], cross.ravel(), minlength=n1 * n1)
-         ).reshape(n1, n1)[:F, :F]
+        prod[i] = YT[o:k].reshape(-1, G).T @ WT[o:k].reshape(-1, G)
+    prod[:len(vw.runs)] *= 0.5
+    if groups:
+        Wp = WT[pb]                                                   # (P, d, G), sorted pairs
+        Yp = YT[pa]
+        for j, (lo, hi) in enumerate(groups, start=len(vw.runs)):
+            prod[j] = Wp[lo:hi].reshape(-1, G).T @ Yp[lo:hi].reshape(-1, G)
+    Q = np.bincount(scatter, prod.ravel(), minlength=n1 * n1).reshape(n1, n1)[:F, :F]
     out: np.ndarray = Q + Q.T
     return out
+
+
+def _pair_plan(vw: SeqViews, F: int
+               ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]], np.ndarray]:
+    """The pairs of distinct views of a sequence (``vw.pa``, ``vw.pb``) sorted by the runs their
+    views belong to, the (first, end) pair of each pair of runs, and the flat indices into the
+    padded (F+1, F+1) matrix of each run's self-product then each run pair's product (rows: the
+    columns of ``pb``'s run, columns: those of ``pa``'s). Views of one run share their columns,
+    so a run pair's products add up in one matrix product. Formed once per sequence."""
+    cache = vw.__dict__.get("_pair_plan")
+    if cache is not None and cache[0] == F:
+        return cache[1]
+    n1 = F + 1
+    V = len(vw.frame)
+    run_of = np.zeros(V, dtype=np.int64)
+    first = np.zeros(len(vw.runs), dtype=np.int64)
+    for i, (o, k) in enumerate(vw.runs):
+        run_of[o:k] = i
+        first[i] = o
+    nr = max(len(vw.runs), 1)
+    key = run_of[vw.pa] * nr + run_of[vw.pb]
+    order = np.argsort(key, kind="stable")
+    pa, pb, key = vw.pa[order], vw.pb[order], key[order]
+    cut = np.flatnonzero(np.diff(key)) + 1
+    lo = np.concatenate([[0], cut]).astype(np.int64) if len(key) else np.zeros(0, dtype=np.int64)
+    hi = np.concatenate([cut, [len(key)]]).astype(np.int64) if len(key) else lo
+    groups = [(int(a), int(b)) for a, b in zip(lo, hi, strict=True)]
+    cols = vw.gpad[first] if len(first) else np.zeros((0, vw.G), dtype=np.int64)   # per run
+    ra, rb = key[lo] // nr, key[lo] % nr
+    scatter = np.concatenate([(cols[:, :, None] * n1 + cols[:, None, :]).ravel(),
+                              (cols[rb][:, :, None] * n1 + cols[ra][:, None, :]).ravel()])
+    plan = (pa, pb, groups, scatter.astype(np.int64))
+    vw.__dict__["_pair_plan"] = (F, plan)
+    return plan
 
 
 def _floor(d: np.ndarray) -> float:
@@ -230,13 +266,45 @@ def _floor(d: np.ndarray) -> float:
 
 
 def _block_inv(B: np.ndarray) -> np.ndarray:
-    """Stack of inverses (K,d,d); falls back to guarded pseudo-inverses for singular blocks."""
+    """Stack of inverses (K,d,d) of symmetric blocks: :func:`_spd_inv` when every block is
+    numerically positive definite (the damped board blocks are), else LU inverses, and guarded
+    pseudo-inverses for singular blocks."""
     if not len(B):
         return B.copy()
+    out = _spd_inv(B)
+    if out is not None:
+        return out
     try:
         return np.linalg.inv(B)
     except np.linalg.LinAlgError:
         return _block_pinv(B)
+
+
+def _spd_inv(B: np.ndarray) -> np.ndarray | None:
+    """Inverses of a stack of symmetric positive definite blocks (K, d, d) by Gauss-Jordan
+    elimination without pivoting, run over the whole stack at once on (d, d, K) rows (d steps of
+    a few numpy calls instead of K LAPACK calls: ~2x faster than ``np.linalg.inv`` on the
+    solver's 6x6 stacks). Pivots of a positive definite matrix are positive (the elimination is
+    as stable as Cholesky's; residuals ``|X B - I|`` at or below LU's up to condition 1e13);
+    None when one is not positive or the result is not finite, for the caller's fallback."""
+    d = B.shape[1]
+    M = np.ascontiguousarray(B.transpose(1, 2, 0))                 # (d, d, K)
+    for i in range(d):
+        p = M[i, i]
+        if not bool(np.all(p > 0.0)):
+            return None
+        piv = 1.0 / p
+        row = M[i] * piv                                          # the pivot row, scaled
+        row[i] = piv
+        col = M[:, i].copy()                                      # the pivot column
+        col[i] = 0.0
+        M -= col[:, None, :] * row[None, :, :]
+        M[:, i] = -col * piv
+        M[i] = row
+    if not bool(np.isfinite(M).all()):
+        return None
+    out: np.ndarray = np.ascontiguousarray(M.transpose(2, 0, 1))
+    return out
 
 
 def _block_pinv(B: np.ndarray, rcond: float = 1e-12) -> np.ndarray:
