@@ -8,7 +8,9 @@ prior, unsupported blocks. Relative paths resolve against the job's folder first
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
+import itertools
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -101,6 +103,7 @@ def _parse(raw: Any, job_dir: Path, name: str) -> ParsedJob:
             _apply_prior_block(blk, poses, f"{name}: data[{i}]")
     blocks: list[BlockSpec] = []
     files: dict[Path, tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]] = {}
+    paths: dict[str, Path | None] = {}
     for i, blk in enumerate(job.data):
         if isinstance(blk, ImagesBlock | IrDataBlock):   # PixartIrDataBlock is an IrDataBlock
             where = f"{name}: data[{i}]"
@@ -108,7 +111,7 @@ def _parse(raw: Any, job_dir: Path, name: str) -> ParsedJob:
                 raise InvalidInput(f"{where}.camera: unknown camera {blk.camera!r}")
             chain, seq = _chain(blk.transform_chain, poses, seqs, where)
             if isinstance(blk, IrDataBlock):
-                block = _ir_block(blk, i, cams, cam_index, job_dir, where, files)
+                block = _ir_block(blk, i, cams, cam_index, job_dir, where, files, paths)
             else:
                 block = images_block(blk, i, cam_index[blk.camera], cams, job_dir, where)
             block.chain, block.seq = chain, seq
@@ -311,9 +314,9 @@ def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
         _, at, inv = np.unique(pts_all, return_index=True, return_inverse=True)
         ref = X_all[at][inv.ravel()]   # each index's first position; np.allclose(ref, X) per row
         ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
-        seen_fp = {(int(f), int(p)) for b in bs for f, p in zip(b.frame, b.point, strict=True)}
-        if not ok or len(seen_fp) != len(frames):
-            continue
+        key = frames.astype(np.int64) * (int(pts_all.max()) + 1) + pts_all if len(frames) else frames
+        if not ok or len(np.unique(key)) != len(frames):
+            continue   # a (frame, point) twice
         order = np.lexsort((np.concatenate([b.point for b in bs]), frames))
         first = bs[0]
         first.frame = frames[order]
@@ -339,7 +342,11 @@ def _data_file(path: Path, cams: list[CamSpec],
     if not isinstance(data, list):
         raise InvalidInput(f"{path}: expected a JSON array, one entry per frame")
     by_cam: dict[str, list[tuple[int, int, dict[str, Any]]]] = {}
-    for f, entry in enumerate(data):
+    # frames seen by no camera are empty lists: only the others are walked (any other entry: all)
+    frames = (itertools.compress(range(len(data)), data) if all(type(e) is list for e in data)
+              else range(len(data)))
+    for f in frames:
+        entry = data[f]
         if not isinstance(entry, list):
             raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
         for j, ob in enumerate(entry):
@@ -360,41 +367,21 @@ def _data_file(path: Path, cams: list[CamSpec],
 def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict[str, int],
               job_dir: Path, where: str,
               files: dict[Path, tuple[list[Any], dict[str, list[tuple[int, int, dict[str, Any]]]]]]
-              | None = None) -> BlockSpec:
+              | None = None, paths: dict[str, Path | None] | None = None) -> BlockSpec:
     pts = board_points(blk.object, where)
-    path = resolve_path(blk.data_file, job_dir)
+    paths = {} if paths is None else paths
+    if blk.data_file not in paths:   # each file name looked up once per job
+        paths[blk.data_file] = resolve_path(blk.data_file, job_dir)
+    path = paths[blk.data_file]
     if path is None:
         raise InvalidInput(f"{where}.data_file: {blk.data_file}: no such file (looked in {job_dir} "
                            "and the working directory)")
     data, by_cam = _data_file(path, cams, {} if files is None else files)
     cam = cam_index[blk.camera]
-    fr, pt, uv, sg = [], [], [], []
-    for f, j, ob in by_cam.get(blk.camera, []):
-        loc = f"{path}: [{f}][{j}]"
-        points, stderr = ob["points"], ob.get("stderr")
-        if not isinstance(points, list) or len(points) != len(pts):
-            raise InvalidInput(f"{loc}.points: expected {len(pts)} points, got "
-                               f"{len(points) if isinstance(points, list) else type(points).__name__}")
-        if stderr is not None and (not isinstance(stderr, list) or len(stderr) != len(pts)):
-            raise InvalidInput(f"{loc}.stderr: expected {len(pts)} entries")
-        for k, p in enumerate(points):
-            if p is None:
-                continue
-            if (not isinstance(p, list) or len(p) != 2
-                    or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
-                raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
-            if not all(abs(x) <= MAX_PIXEL for x in p):   # also NaN, inf and 1e308
-                raise InvalidInput(f"{loc}.points[{k}]: pixel {p} is not a finite image position "
-                                   f"(|u|, |v| <= {MAX_PIXEL:.0e} px)")
-            s = stderr[k] if stderr is not None else None
-            if s is not None and not (isinstance(s, int | float) and 0 <= s <= MAX_PIXEL):
-                raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
-            s = s or None   # 0: unknown (jobs written for visgeom have no null)
-            fr.append(f)
-            pt.append(k)
-            uv.append(p)
-            sg.append(float(s) if s is not None else np.nan)
-    if not fr:
+    obs = by_cam.get(blk.camera, [])
+    fast = _fast_points(obs, len(pts))
+    fr, pt, uv, sg = fast if fast is not None else _checked_points(obs, len(pts), path)
+    if not len(fr):
         log.warning("%s: camera %s has no points in %s", where, blk.camera, path)
     sga = np.asarray(sg, dtype=float)
     known = sga[np.isfinite(sga)]
@@ -415,4 +402,91 @@ def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict
         n_board = max(bidx) + 1
     return BlockSpec(index, cam, [], "", np.asarray(fr, dtype=int), pidx, X,
                      np.asarray(uv, dtype=float).reshape(-1, 2), sga, n_board,
-                     [f"press {f}" for f in range(len(data))], [str(path)])
+                     list(_press_labels(len(data))), [str(path)])
+
+
+@functools.lru_cache(maxsize=8)
+def _press_labels(n: int) -> tuple[str, ...]:
+    """``press 0`` ... ``press n-1``, the labels of an ir_data block's frames (one set per length,
+    however many blocks share a data file)."""
+    return tuple(f"press {f}" for f in range(n))
+
+
+def _fast_points(obs: list[tuple[int, int, dict[str, Any]]], n: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(frames, point indices, pixels (M, 2), stderr or NaN) of a block's observations, checked
+    with numpy: None unless every entry is well-formed (``points`` a list of n [u, v] or null, u
+    and v numbers within MAX_PIXEL, ``stderr`` null or n numbers in 0..MAX_PIXEL or null where a
+    point is given); :func:`_checked_points` then names the first bad place. The same arrays as
+    :func:`_checked_points` where both accept."""
+    P = [ob["points"] for _, _, ob in obs]
+    S = [ob.get("stderr") for _, _, ob in obs]
+    if not (all(type(p) is list and len(p) == n for p in P)
+            and all(s is None or (type(s) is list and len(s) == n) for s in S)):
+        return None
+    flat = list(itertools.chain.from_iterable(P))
+    keep = [p is not None for p in flat]
+    given = list(itertools.compress(flat, keep))
+    if not given:
+        return (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0))
+    if not set(map(type, given)) <= {list}:
+        return None
+    if not set(map(type, itertools.chain.from_iterable(given))) <= {float, int}:   # no bool
+        return None
+    try:
+        uv = np.array(given, dtype=float).reshape(len(given), -1)
+    except (ValueError, OverflowError):   # ragged
+        return None
+    if uv.shape[1] != 2 or not np.all(np.abs(uv) <= MAX_PIXEL):   # NaN fails too
+        return None
+    nulls = [None] * n
+    sel = list(itertools.compress(itertools.chain.from_iterable(s if s is not None else nulls for s in S),
+                                  keep))
+    kinds = set(map(type, sel))
+    if not kinds <= {float, int, bool, type(None)}:
+        return None
+    sg = np.array(sel, dtype=float)   # null -> NaN, bool -> 0/1 (as float(True))
+    null = np.array([s is None for s in sel], dtype=bool) if type(None) in kinds else np.zeros(len(sel), bool)
+    val = sg[~null]
+    if not np.all((val >= 0) & (val <= MAX_PIXEL)):   # NaN fails too
+        return None
+    sg[sg == 0] = np.nan   # 0: unknown (jobs written for visgeom have no null)
+    keep_a = np.array(keep, dtype=bool)
+    fr = np.repeat(np.array([f for f, _, _ in obs], dtype=int), n)[keep_a]
+    pt = np.tile(np.arange(n), len(obs))[keep_a]
+    return fr, pt, uv, sg
+
+
+def _checked_points(obs: list[tuple[int, int, dict[str, Any]]], n: int, path: Path
+                    ) -> tuple[list[int], list[int], list[Any], list[float]]:
+    """:func:`_fast_points` one point at a time, naming the first bad place (InvalidInput)."""
+    fr: list[int] = []
+    pt: list[int] = []
+    uv: list[Any] = []
+    sg: list[float] = []
+    for f, j, ob in obs:
+        loc = f"{path}: [{f}][{j}]"
+        points, stderr = ob["points"], ob.get("stderr")
+        if not isinstance(points, list) or len(points) != n:
+            raise InvalidInput(f"{loc}.points: expected {n} points, got "
+                               f"{len(points) if isinstance(points, list) else type(points).__name__}")
+        if stderr is not None and (not isinstance(stderr, list) or len(stderr) != n):
+            raise InvalidInput(f"{loc}.stderr: expected {n} entries")
+        for k, p in enumerate(points):
+            if p is None:
+                continue
+            if (not isinstance(p, list) or len(p) != 2
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
+                raise InvalidInput(f"{loc}.points[{k}]: expected [u, v] or null")
+            if not all(abs(x) <= MAX_PIXEL for x in p):   # also NaN, inf and 1e308
+                raise InvalidInput(f"{loc}.points[{k}]: pixel {p} is not a finite image position "
+                                   f"(|u|, |v| <= {MAX_PIXEL:.0e} px)")
+            s = stderr[k] if stderr is not None else None
+            if s is not None and not (isinstance(s, int | float) and 0 <= s <= MAX_PIXEL):
+                raise InvalidInput(f"{loc}.stderr[{k}]: expected a number > 0, or 0 or null (unknown)")
+            s = s or None   # 0: unknown (jobs written for visgeom have no null)
+            fr.append(f)
+            pt.append(k)
+            uv.append(p)
+            sg.append(float(s) if s is not None else np.nan)
+    return fr, pt, uv, sg
