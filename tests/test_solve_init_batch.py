@@ -130,3 +130,35 @@ def test_frame_views_project_each_point_with_its_own_camera(sample_job, other: s
         assert np.allclose(J[m], J_c, rtol=1e-14, atol=1e-12)
     uv2, ok2, J2 = fv.project(rows, P)
     assert J2 is None and np.array_equal(ok2, ok) and np.allclose(uv2[ok], uv[ok], rtol=0, atol=1e-9)
+
+
+def test_starts_defer_the_guesses_but_keep_the_order(sample_job, monkeypatch) -> None:
+    """The rig's guesses score far above the spanning tree on the sample (~160x before refinement):
+    they are refined only when the solve reaches them (Starts keeps them pending), and the starts,
+    once all finished, are the same and in the same order as with no deferral at all."""
+    from pixart_cli.solve import init
+
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    calls: list[bool] = []
+    orig = init._initialise_with
+
+    def counted(*a, **k):
+        calls.append(bool(k.get("use_data")))
+        return orig(*a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(init, "_initialise_with", counted)
+        s = init.starts(pj, values)
+        first = s[0]
+        assert calls == [True]          # only the spanning tree so far
+        everything = list(s)
+        assert calls == [True, False]   # the guesses, once reached
+    with monkeypatch.context() as m:
+        m.setattr(init, "REFINE_DEFER", float("inf"))   # never deferred: scored up front
+        eager = list(init.starts(pj, values))
+    assert first[0] == "spanning tree"
+    assert [x[0] for x in everything] == [x[0] for x in eager] == ["spanning tree", "pose values"]
+    for (_, Ta, Sa), (_, Tb, Sb) in zip(everything, eager, strict=True):
+        assert all(np.array_equal(Ta[n], Tb[n]) for n in Ta)
+        assert all(np.array_equal(Sa[q][f], Sb[q][f]) for q in Sa for f in Sa[q])

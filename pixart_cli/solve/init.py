@@ -181,7 +181,9 @@ def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
     """The initial values to try, best first: ``("spanning tree", ...)`` from the data, and, when
     every transform of the chains has a value (the rig's guesses), ``("pose values", ...)``; ordered
     by their capped reprojection score (few or noisy shared views can mislead the tree). A start
-    that cannot come first is finished only when reached (:class:`Starts`)."""
+    that cannot come first is finished only when reached (:class:`Starts`): its score without its
+    partial-view frames already exceeds every complete start's, or (the rig's guesses) before its
+    refinement rounds it scores more than REFINE_DEFER times them."""
     ext = [np.ptp(b.X, axis=0).max() for b in pj.blocks if len(b.X)]
     consensus_mod.set_scale_hint(float(np.median(ext)) if ext else 1.0)
     cands = observation_candidates(pj, values)
@@ -191,6 +193,19 @@ def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
 
     def add(label: str, use_data: bool, seq_values: bool = False) -> None:
         best = max((sc for sc, _ in ready), default=None)
+        if best is not None and not use_data and not seq_values:
+            pre = _unrefined_score(pj, values, cands)
+            if pre > REFINE_DEFER * best:
+                log.debug("initial reprojection score: %s %.4g before its refinement (above %g x "
+                          "%.4g): refined when tried", label, pre, REFINE_DEFER, best)
+
+                def later() -> tuple[float, Start]:
+                    T, seq, score, _ = _initialise_with(pj, values, cands, hard, use_data=False)
+                    log.debug("initial reprojection score: %s %.4g", label, score)
+                    return score, (label, T, seq)
+
+                pending.append(later)
+                return
         T, seq, score, finish = _initialise_with(pj, values, cands, hard, use_data=use_data,
                                                  seq_values=seq_values, defer_above=best)
         if finish is None:
@@ -218,6 +233,23 @@ def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
         # a solved job (pixart export --format visgeom): start where the earlier solve ended
         add("job values", use_data=False, seq_values=True)
     return Starts(ready, pending)
+
+
+REFINE_DEFER = 10.0   # a start scoring this many times the complete ones before refinement waits
+
+
+def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]]) -> float:
+    """The capped reprojection score of the frames the transforms' own values give (no refinement
+    rounds, no partial views): what refinement starts from. On 8 jobs (the samples, lab and hall
+    rigs, the 16-camera grid) the rig's guesses scored 27-262 times the spanning tree before
+    refinement, which changed their score by less than 1.5x."""
+    T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
+    total = 0.0
+    for seq in pj.seqs:
+        blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+        if blocks:
+            total += _init_frames(pj, seq, blocks, cands, values, T)[1]
+    return total
 
 
 def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]],
