@@ -371,36 +371,46 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
     WvT: list[np.ndarray | None] = [    # the couplings transposed per view, (V, d, G)
         None if vw is None else np.zeros((len(vw.frame), layout.seq_dof[s], vw.G))
         for s, vw in enumerate(layout.views)]
+    fresh = [True] * len(WvT)            # WvT[s] still all zero (the first group assigns)
     for gi, g in enumerate(layout.groups):
         e = groups[gi] if groups is not None else _stack(layout, g, evals)
         assert e.Jg is not None and g.hgg_scatter is not None
         ww = np.concatenate([weights[b] for b in g.blocks])
         ww = np.where(e.valid, ww, 0.0)
-        wr = e.r * ww[:, None]                                         # (N, 2)
-        Jgw = e.Jg * ww[:, None, None]                                 # (N, 2, G)
+        unit = bool(np.all(ww == 1.0))   # least squares, all points in: no weighting products
         G = g.G
+        d = 0 if e.Js is None else e.Js.shape[2]
+        # [Js | Jg | r] as evaluated (residuals.BlockEval.Jc): Hgg and gg of a run in one product
+        Jc = e.Jc if e.Jc is not None and e.Jc.shape[2] == d + G + 1 else None
+        wr = e.r if unit else e.r * ww[:, None]                        # (N, 2)
         assert g.runs is not None
         if G:   # G = 0: every global variable of the chain is constant (nothing to add here)
-            own = np.empty((len(g.runs), G, G))
-            gr = np.empty((len(g.runs), G))
+            Jgw = e.Jg if unit else e.Jg * ww[:, None, None]           # (N, 2, G)
+            own = np.empty((len(g.runs), G, G + 1))                    # [Hgg | gg] per run
             for i, (lo, hi, _) in enumerate(g.runs):
                 JwT = Jgw[lo:hi].reshape(-1, G).T
-                own[i] = JwT @ e.Jg[lo:hi].reshape(-1, G)
-                gr[i] = JwT @ e.r[lo:hi].ravel()          # J^T W r
-            Hflat += np.bincount(g.hgg_scatter, own.ravel(), minlength=n1 * n1)
+                if Jc is not None:
+                    own[i] = JwT @ Jc[lo:hi, :, d:].reshape(-1, G + 1)
+                else:
+                    own[i, :, :G] = JwT @ e.Jg[lo:hi].reshape(-1, G)
+                    own[i, :, G] = JwT @ e.r[lo:hi].ravel()          # J^T W r
+            Hflat += np.bincount(g.hgg_scatter, own[:, :, :G].ravel(), minlength=n1 * n1)
             assert g.run_gcols is not None
-            ggp += np.bincount(g.run_gcols.ravel(), gr.ravel(), minlength=n1)
+            ggp += np.bincount(g.run_gcols.ravel(), own[:, :, G].ravel(), minlength=n1)
         sq = seq[g.seq]
         if sq is None or e.Js is None or g.to_frame is None:
             continue
-        d = e.Js.shape[2]
-        sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
         wvt = WvT[g.seq]
         if wvt is not None and g.view_rows is not None and g.view_to_frame is not None and G:
-            _view_products(e, ww, g, sq, wvt)
+            with_gb = Jc is not None and g.view_contiguous and g.rest_to_frame is None
+            if not with_gb:
+                sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
+            _view_products(e, ww, unit, g, sq, wvt, fresh[g.seq], with_gb)
+            fresh[g.seq] = False
             if g.rest_to_frame is not None:       # observations of blocks without views
                 sq.Hbb += (g.rest_to_frame @ _point_hbb(e.Js, ww)).reshape(-1, d, d)
         else:                                     # per observation, summed by Scatter operators
+            sq.gb += g.to_frame @ np.einsum("nid,ni->nd", e.Js, wr)
             N = len(ww)
             Js = np.ascontiguousarray(e.Js)       # contiguous operands: numpy's fast path
             JswT = np.ascontiguousarray((Js * ww[:, None, None]).transpose(0, 2, 1))    # (N, d, 2)
@@ -408,6 +418,7 @@ def assemble(layout: Layout, evals: list[BlockEval], weights: list[np.ndarray],
             if wvt is not None and g.to_view is not None and G:
                 hbg = (JswT @ np.ascontiguousarray(e.Jg)).reshape(N, d * G)  # Js^T W Jg per point
                 wvt[:, :, :G] += (g.to_view @ hbg).reshape(-1, d, G)
+                fresh[g.seq] = False
     Hgg = Hflat.reshape(n1, n1)[:F, :F].copy()
     gg = ggp[:F].copy()
     if prior.J is not None and len(prior.r):
@@ -437,37 +448,47 @@ def _point_hbb(Js: np.ndarray, ww: np.ndarray) -> np.ndarray:
     return out
 
 
-def _view_products(e: BlockEval, ww: np.ndarray, g: BlockGroup, sq: SeqNormal,
-                   wvt: np.ndarray) -> None:
+def _view_products(e: BlockEval, ww: np.ndarray, unit: bool, g: BlockGroup, sq: SeqNormal,
+                   wvt: np.ndarray, fresh: bool = False, with_gb: bool = False) -> None:
     """``Hbb`` and the couplings (transposed, into ``wvt``) of a group's views: each view's rows
     (its observations' 2 residuals each, padded with zero rows to the group's largest view)
     stacked as one (2 P, d + G) matrix, and ``[Js W]^T [Js | Jg]`` formed per view in one batched
     product (a fourth of the items of a per-observation product with 4-point boards, and no
-    sparse sum into the views)."""
+    sparse sum into the views). ``unit``: every weight is 1 (no weighting product); ``fresh``:
+    ``wvt`` is still zero (assigned when this group's views are all of them, in order);
+    ``with_gb``: ``e.Jc`` holds the residuals as its last column and every observation is in a
+    view, so the product's last column is ``Js^T W r`` per view, summed into ``gb`` here."""
     assert e.Js is not None and e.Jg is not None
     assert g.view_rows is not None and g.view_seq is not None and g.view_to_frame is not None
     N, _, d = e.Js.shape
     G = e.Jg.shape[2]
     V, P = g.view_rows.shape
-    if g.view_contiguous and e.Jc is not None:       # [Js | Jg] as evaluated, no copy
+    if g.view_contiguous and e.Jc is not None:       # [Js | Jg (| r)] as evaluated, no copy
         Jc = e.Jc
     else:
         Jc = np.empty((N + 1, 2, d + G))             # [Js | Jg], and a zero row for the padding
         Jc[:N, :, :d] = e.Js
         Jc[:N, :, d:] = e.Jg
         Jc[N] = 0.0
+    m = Jc.shape[2] if with_gb else d + G
     if g.view_contiguous:                            # every view P consecutive observations
+        Jv = Jc[:N].reshape(V, P, 2, -1)[:, :, :, :m]
         wp = ww.reshape(V, P)
-        Jv = Jc[:N].reshape(V, P, 2, d + G)
     else:
         wp = np.append(ww, 0.0)[g.view_rows]                                      # (V, P)
         Jv = Jc[g.view_rows]                                                      # (V, P, 2, d+G)
-    Jw = (Jv[:, :, :, :d] * wp[:, :, None, None]).reshape(V, 2 * P, d)
-    # a transposed contiguous operand is passed to BLAS as such (no copy needed)
-    out = np.matmul(Jw.transpose(0, 2, 1), Jv.reshape(V, 2 * P, d + G))           # (V, d, d+G)
+    Jw = Jv[:, :, :, :d] if unit else Jv[:, :, :, :d] * wp[:, :, None, None]
+    # transposed or row-strided operands are passed to BLAS as they are (no copies)
+    out = np.matmul(Jw.reshape(V, 2 * P, d).transpose(0, 2, 1), Jv.reshape(V, 2 * P, m))
     sq.Hbb += (g.view_to_frame @ np.ascontiguousarray(out[:, :, :d]).reshape(V, d * d)
                ).reshape(-1, d, d)
-    wvt[g.view_seq, :, :G] += out[:, :, d:]
+    if with_gb:
+        sq.gb += g.view_to_frame @ out[:, :, d + G]
+    if fresh and len(g.view_seq) == len(wvt) and G == wvt.shape[2] \
+            and bool(np.all(g.view_seq == np.arange(len(wvt)))):
+        wvt[...] = out[:, :, d:d + G]
+    else:
+        wvt[g.view_seq, :, :G] += out[:, :, d:d + G]
 
 
 def _stack(layout: Layout, g: BlockGroup, evals: list[BlockEval]) -> BlockEval:

@@ -35,14 +35,15 @@ class BlockEval:
     """Evaluation of one block: ``r`` (M,2) whitened residual (0 where invalid or unused),
     ``valid`` (M,) projectable, ``Jg`` (M,2,len(gcols)) d r / d global, ``Js`` (M,2,dof)
     d r / d board frame (None when the sequence is constant or jac=False). A group's evaluation
-    keeps both in one array ``Jc`` (``Js = Jc[:, :, :dof]``, ``Jg = Jc[:, :, dof:]``), which the
-    per-view products of the normal equations use as it is."""
+    keeps both and the residuals in one array ``Jc`` (``Js = Jc[:, :, :dof]``,
+    ``Jg = Jc[:, :, dof:dof + G]``, ``r`` copied into ``Jc[:, :, -1]``), which the normal
+    equations' products use as it is."""
 
     r: np.ndarray
     valid: np.ndarray
     Jg: np.ndarray | None
     Js: np.ndarray | None
-    Jc: np.ndarray | None = None   # [Js | Jg] (M, 2, dof + G) when both are views of one array
+    Jc: np.ndarray | None = None   # [Js | Jg | r] (M, 2, dof + G + 1): Js, Jg are views of it
 
 
 def jr_inv(phi: np.ndarray) -> np.ndarray:
@@ -210,8 +211,8 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
             cam = layout.problem.blocks[g.blocks[i]].camera
             uv[lo:hi], valid[lo:hi] = layout.models[cam].project(st.values[cam], Xc[lo:hi])
     else:
-        Jc = np.zeros((N, 2, g.dof + g.G))
-        Jg = Jc[:, :, g.dof:]
+        Jc = np.zeros((N, 2, g.dof + g.G + 1))
+        Jg = Jc[:, :, g.dof:g.dof + g.G]
         uv, valid, JX, fills = _project_group(layout, st, g, Xc)
     valid &= g.used
     r = (g.uv - uv) * g.inv_s[:, None]
@@ -219,6 +220,7 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     Js = None
     if jac:
         assert Jg is not None
+        Jc[:, :, -1] = r
         sc = np.where(valid, -g.inv_s, 0.0)                    # d r = -d uv / sigma
         written: list[tuple[int, int]] = []                   # Jg columns written so far
         for rows, Jp, cc in fills:                            # intrinsics: d uv / d values
@@ -263,7 +265,7 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         nb = len(layout.blocks[b].gcols)
         out.append(BlockEval(r[sl], valid[sl], None if Jg is None else Jg[sl, :, :nb],
                              None if Js is None else Js[sl]))
-    return BlockEval(r, valid, Jg, Js, Jc if jac and Js is not None else None), out
+    return BlockEval(r, valid, Jg, Js, Jc if jac else None), out
 
 
 def _points_soa(g: BlockGroup) -> np.ndarray:
