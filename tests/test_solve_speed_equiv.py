@@ -312,3 +312,47 @@ def test_partials_of_the_ray_geometry_are_exact() -> None:
               (ls._plane(c1 + u, d1, 0.45) - ls._plane(c1 - u, d1, 0.45)) / (2 * e)]
         for X, f in zip((X_d1, X_c1, X_d2, X_c2, P_d, P_c), fd, strict=True):
             assert np.allclose(X[:, :, j], f, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("model", sorted(cameras.MODELS))
+def test_ray_derivatives_are_those_of_the_unprojection(model: str) -> None:
+    """The ray bank's derivatives of the unit rays (implicit function of the projection) against
+    Richardson-extrapolated central differences of the model's own unprojection (error O(e^4)):
+    to 1e-6 of the largest, for every registry model, with distortion where the model has it."""
+    base = _cams()[0]
+    vals = np.asarray(cameras.get(model).from_pinhole(380.0, 375.0, 512.0, 384.0), dtype=float)
+    names = cameras.info(model).params
+    for i, name in enumerate(names):   # some distortion, so its columns are not trivial
+        if name in ("k1", "k2", "p1", "p2"):
+            vals[i] = {"k1": -0.05, "k2": 0.01, "p1": 1e-3, "p2": -1e-3}[name]
+    cam = ls.LocCamera(base.name, model, vals, base.T, base.width, base.height)
+    grid = ls.floor_grid([cam], 0.45, 0.1)
+    bank = ls._ray_bank(cam, grid)
+    assert len(bank.uv) > 100
+    m = cameras.get(model)
+    R = cam.T[:3, :3]
+
+    def ray(v: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        return m.unproject(v, uv)[0] @ R.T
+
+    P = len(vals)
+    for k in range(P + 2):
+        fd = []
+        for e in (2e-5, 1e-5):
+            if k < P:
+                e *= max(abs(vals[k]), 1.0)
+                vp, vm = vals.copy(), vals.copy()
+                vp[k] += e
+                vm[k] -= e
+                fd.append((ray(vp, bank.uv) - ray(vm, bank.uv)) / (2 * e))
+            else:
+                du = np.zeros(2)
+                du[k - P] = 1e-2 * e / 1e-5
+                fd.append((ray(vals, bank.uv + du) - ray(vals, bank.uv - du)) / (2 * du[k - P]))
+        rich = (4 * fd[1] - fd[0]) / 3
+        got = bank.dd[:, :, k] if k < P else bank.dd[:, :, cam.n + k - P]
+        scale = np.abs(rich).max()
+        if scale == 0:   # a parameter without effect here (as pinhole's none)
+            assert np.abs(got).max() < 1e-12
+            continue
+        assert np.abs(got - rich).max() <= 1e-6 * scale, (names[k] if k < P else "uv"[k - P])

@@ -10,8 +10,12 @@ floor cannot fix) and a pixel noise ``s`` px per coordinate:
     Sigma_xy = J C J^T + s^2 J_uv J_uv^T,    sigma = sqrt(trace Sigma_xy)   (RMS horizontal error)
 
 A camera pair triangulates the LED (the point closest to both rays, height free); its Jacobians are
-taken the same way over both cameras' parameters. All Jacobians are central differences of the
-exact unprojection (no linearised camera model), vectorised over the points.
+taken the same way over both cameras' parameters. :func:`plane_jacobians` and :func:`pair_jacobians`
+are central differences of the exact unprojection (no linearised camera model), vectorised over the
+points: the definition. The maps (:func:`height_map`) use exact derivatives instead, equal to those
+to the differences' own truncation error: the unit ray's from the model's projection Jacobians at the
+ray (implicit function, :func:`_ray_bank`), chained with those of the plane hit and of the closest
+point (:func:`_plane_partials`, :func:`_closest_partials`), stacked per camera and per pair.
 """
 
 from __future__ import annotations
@@ -226,26 +230,29 @@ def align_point_jacobian(J: Array, xy: Array, M: Array, centre: Array) -> Array:
 
 @dataclass
 class _Rays:
-    """One camera's rays through the grid points it sees and their central differences over every
-    parameter step: ``ok`` (G,) the grid points seen, ``uv`` (M, 2) their pixels, ``c``, ``d`` the
-    centre (3,) and directions (M, 3) at the solution, ``steps`` (K,) the parameter steps
-    (intrinsics, dt, dr); ``dc`` (3, K) and ``dd`` (M, 3, K + 2) the central differences of the
-    centre and of the directions (the parameters, then u and v at +-1e-3 px). The rays
-    :func:`plane_jacobians` and :func:`pair_jacobians` step, each unprojected once and shared by
-    the plane hits and every pair."""
+    """One camera's rays through the grid points it sees and their derivatives: ``ok`` (G,) the
+    grid points seen, ``uv`` (M, 2) their pixels, ``c``, ``d`` the centre (3,) and unit directions
+    (M, 3) at the solution, ``K`` the camera's parameter count (intrinsics, dt, dr); ``dc`` (3, K)
+    and ``dd`` (M, 3, K + 2) the derivatives of the centre and of the directions by the
+    parameters, then by u and v (px). Shared by the plane hits and every pair."""
 
     ok: Array
     uv: Array
     c: Array
     d: Array
-    steps: Array
+    K: int
     dc: Array
     dd: Array
 
 
 def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
-    """:class:`_Rays` of ``cam`` over ``grid``: the camera-frame rays are unprojected once per
-    intrinsic step and pixel step (a pose step only moves or turns them)."""
+    """:class:`_Rays` of ``cam`` over ``grid``. A unit ray ``d`` through pixel ``uv`` satisfies
+    ``project(theta, d) = uv``; differentiating, ``J_X d' = -J_theta`` (and ``J_X d' = duv`` for a
+    pixel step) with ``d' . d = 0``, and since a central projection is blind along the ray
+    (``J_X d = 0``) the solution is ``d' = pinv(J_X) (-J_theta)``: the derivatives of the exact
+    unprojection from the model's projection Jacobians at the ray, without unprojecting once per
+    parameter (equal to its central differences to their truncation error). A pose step moves the
+    centre (dt) or turns the ray in reference axes (dr: ``e_j x d``)."""
     model = cameras.get(cam.model)
     uv_all, ok = project(cam, grid)
     uv = uv_all[ok]
@@ -253,28 +260,22 @@ def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
     R = cam.T[:3, :3]
     d_cam, _ = model.unproject(cam.values, uv)
     c0, d0 = cam.T[:3, 3], d_cam @ R.T
-    steps = _steps(cam)
-    K = len(steps)
+    K = cam.n
+    _, _, JX, Jp = model.project_jacobian(cam.values, d_cam)
+    G = JX @ JX.transpose(0, 2, 1)   # (M, 2, 2)
+    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1), np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1)
+    Ginv /= np.where(det != 0, det, 1.0)[:, None, None]
+    pinv = JX.transpose(0, 2, 1) @ Ginv   # (M, 3, 2)
+    dd = np.zeros((len(uv), 3, K + 2))
+    dd[:, :, :P] = -(pinv @ Jp)
+    dd[:, :, K:] = pinv
+    dd = R @ dd   # into reference axes
+    for j in range(3):   # R <- Exp(dr) R: d <- d + dr x d
+        dd[:, :, P + 3 + j] = np.cross(np.eye(3)[j], d0)
     dc = np.zeros((3, K))
-    dd = np.zeros((K + 2, len(uv), 3))   # in camera axes; position steps: the same directions, 0
-    for k, e in enumerate(steps):
-        if k < P:
-            vp, vm = cam.values.copy(), cam.values.copy()
-            vp[k] += e
-            vm[k] -= e
-            dd[k] = (model.unproject(vp, uv)[0] - model.unproject(vm, uv)[0]) / (2 * e)
-        elif k < P + 3:   # the centre moves, the directions stay
-            dc[k - P, k] = ((c0[k - P] + e) - (c0[k - P] - e)) / (2 * e)
-    for a in range(2):
-        du = np.zeros(2)
-        du[a] = 1e-3
-        dd[K + a] = (model.unproject(cam.values, uv + du)[0] - model.unproject(cam.values, uv - du)[0]) / 2e-3
-    dd = dd @ R.T   # into reference axes
-    for k in range(P + 3, P + 6):   # R <- Exp(dr) R turns the solution's rays in reference axes
-        dr = np.zeros(3)
-        dr[k - P - 3] = steps[k]
-        dd[k] = d0 @ (geometry.rotvec_to_matrix(dr) - geometry.rotvec_to_matrix(-dr)).T / (2 * steps[k])
-    return _Rays(ok, uv, c0, d0, steps, dc, np.ascontiguousarray(dd.transpose(1, 2, 0)))
+    dc[:, P:P + 3] = np.eye(3)
+    return _Rays(ok, uv, c0, d0, K, dc, dd)
 
 
 def _plane_partials(c: Array, d: Array, h: float) -> tuple[Array, Array]:
@@ -297,7 +298,7 @@ def _plane_from(r: _Rays, h: float) -> tuple[Array, Array]:
     """:func:`plane_jacobians` from the ray bank ``r``: the exact derivative of the plane hit
     (:func:`_plane_partials`) times the central differences of the rays (the chain rule; equal to
     the central differences of the hit to their truncation error, ~1e-9 relative)."""
-    K = len(r.steps)
+    K = r.K
     X_d, X_c = _plane_partials(r.c, r.d, h)
     G = X_d @ r.dd   # (M, 2, K + 2): parameters, then u, v
     return G[:, :, :K] + X_c @ r.dc, G[:, :, K:]
@@ -337,7 +338,7 @@ def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array) -> tuple[Array, Array
     rule; equal to the central differences of the closest point to their truncation error, ~1e-9
     relative)."""
     X_d1, X_c1, X_d2, X_c2 = _closest_partials(ra.c, ra.d[ma], rb.c, rb.d[mb])
-    Ka, Kb = len(ra.steps), len(rb.steps)
+    Ka, Kb = ra.K, rb.K
     Ga, Gb = X_d1 @ ra.dd[ma], X_d2 @ rb.dd[mb]   # (N, 2, K + 2): parameters, then u, v
     J = np.concatenate([Ga[:, :, :Ka] + X_c1 @ ra.dc, Gb[:, :, :Kb] + X_c2 @ rb.dc], axis=2)
     return J, np.concatenate([Ga[:, :, Ka:], Gb[:, :, Kb:]], axis=2)
@@ -383,10 +384,12 @@ def height_map(cams: list[LocCamera], C: Array, h: float, step_m: float = 0.05,
     errors after the best x, y, yaw alignment of the single-camera hits over the seen floor (the
     motions the floor cannot fix); otherwise ``C`` must already be gauge-free.
 
-    The same figures as :func:`aligned_jacobians`, :func:`pair_jacobians` and :func:`sigma_mm`
-    (the same central differences), computed without the joint (points, 2, n) Jacobians: each
-    camera's rays are unprojected once (:func:`_ray_bank`) and the variances use only each
-    camera's block of ``C`` plus the alignment's (:func:`_variance`)."""
+    The figures of :func:`aligned_jacobians`, :func:`pair_jacobians` and :func:`sigma_mm` (to the
+    truncation error of their central differences: ~1e-8 relative, ~1e-5 at the corners of a
+    strongly distorted radtan; tests/test_solve_speed_equiv.py), computed without the joint
+    (points, 2, n) Jacobians: each camera's rays and their exact derivatives once
+    (:func:`_ray_bank`), the variances from each camera's block of ``C`` plus the alignment's
+    (:func:`_variance`)."""
     return _maps(cams, C, h, step_m, (noise_px,), pairs, align)[0]
 
 
