@@ -169,7 +169,8 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     are formed component-wise (structure of arrays: points along the last, contiguous axis, e.g.
     ``p`` (3, N), rotations (3, 3, N), ``d r / d X`` (2, 3, N)), so that every numpy call works on
     contiguous rows of N numbers; the (N, 3) x (3, 3) stacks of the array-of-structures layout
-    have strides of 24-72 bytes and cost 3-5x more per element on the solver's sizes."""
+    have strides of 24-72 bytes and cost 3-5x more per element on the solver's sizes. The 3x3
+    products over the stack are einsums (2-3x the written-out sums of broadcast rows)."""
     N = len(g.frame)
     Rs: list[np.ndarray] = []
     ts: list[np.ndarray] = []
@@ -196,11 +197,11 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
     for i in range(n - 1, -1, -1):
         R = Rs[i]
         if g.chain[i][1]:
-            lever[i] = R[:, 0] * p[0] + R[:, 1] * p[1] + R[:, 2] * p[2]            # R p
+            lever[i] = np.einsum("jkn,kn->jn", R, p)                              # R p
             p = lever[i] + ts[i]
         else:
             lever[i] = p - ts[i]
-            p = R[0] * lever[i][0] + R[1] * lever[i][1] + R[2] * lever[i][2]      # R^T (p - t)
+            p = np.einsum("kjn,kn->jn", R, lever[i])                              # R^T (p - t)
     Xc = p.T                                                 # (N, 3), rows of p contiguous
     assert g.runs is not None
     Jg = None
@@ -224,10 +225,12 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         sc = np.where(valid, -g.inv_s, 0.0)                    # d r = -d uv / sigma
         written: list[tuple[int, int]] = []                   # Jg columns written so far
         for rows, Jp, cc in fills:                            # intrinsics: d uv / d values
-            Jg[rows, :, :len(cc)] = Jp[:, :, _columns(cc)] * sc[rows, None, None]
+            Jg[rows, :, :len(cc)] = np.einsum("npk,n->npk", Jp[:, :, _columns(cc)], sc[rows])
             written.append((0, len(cc)))
         seq_written = False
-        A = JX.transpose(1, 2, 0) * sc                         # d r / d (output of link i), (2, 3, N)
+        # d r / d (output of link i), (2, 3, N); order="C": a ufunc keeps its input's (N, 2, 3)
+        # memory order otherwise, and every product below would run on strided rows
+        A = np.multiply(JX.transpose(1, 2, 0), sc, order="C")
         dof = g.dof
         for i, (kind, direct) in enumerate(g.chain):
             cols = g.link_col[i]
@@ -239,10 +242,9 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
             if direct:
                 J6 = _link_jac6(A, lever[i], True) if needs else None
                 if not last:                                   # A R
-                    A = (A[:, 0, None] * R[0] + A[:, 1, None] * R[1] + A[:, 2, None] * R[2])
+                    A = np.einsum("rkn,kjn->rjn", A, R)
             else:                                              # A R^T
-                A = (A[:, 0, None] * R[:, 0] + A[:, 1, None] * R[:, 1]
-                     + A[:, 2, None] * R[:, 2])
+                A = np.einsum("rkn,jkn->rjn", A, R)
                 J6 = _link_jac6(A, lever[i], False) if needs else None
             if J6 is None:
                 continue
