@@ -79,6 +79,6 @@ def pose_distances(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
     tr = Hs[:, :3, :3].reshape(len(Hs), 9) @ Ms[:, :3, :3].reshape(len(Ms), 9).T
     rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
     tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])
-    diff = Ms[None, :, :3, 3] - Hs[:, None, :3, 3]
-    tr_d = np.sqrt(np.einsum("knj,knj->kn", diff, diff)) / tol[:, None]
-    return np.maximum(rot, tr_d)
+    th, tm = Hs[:, :3, 3], Ms[:, :3, 3]   # |m - h|^2 expanded: one product, no (K, N, 3) stack
+    d2 = np.sum(tm * tm, axis=1)[None, :] + np.sum(th * th, axis=1)[:, None] - 2.0 * (th @ tm.T)
+    return np.maximum(rot, np.sqrt(np.maximum(d2, 0.0)) / tol[:, None])

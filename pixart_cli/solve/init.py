@@ -236,19 +236,24 @@ def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
 
 
 REFINE_DEFER = 10.0   # a start scoring this many times the complete ones before refinement waits
+PRESCORE_FRAMES = 256   # ... scored on about this many of its frames (every k-th), scaled up
 
 
 def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]]) -> float:
     """The capped reprojection score of the frames the transforms' own values give (no refinement
-    rounds, no partial views): what refinement starts from. On 8 jobs (the samples, lab and hall
+    rounds, no partial views), estimated from every k-th frame (PRESCORE_FRAMES of them): what
+    refinement starts from. On 8 jobs (the samples, lab and hall
     rigs, the 16-camera grid) the rig's guesses scored 27-262 times the spanning tree before
     refinement, which changed their score by less than 1.5x."""
     T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
     total = 0.0
     for seq in pj.seqs:
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
-        if blocks:
-            total += _init_frames(pj, seq, blocks, cands, values, T)[1]
+        if not blocks:
+            continue
+        ids = np.unique(np.concatenate([_stack_of(cands[i]).frames for i in blocks]))
+        sub = ids[::max(1, len(ids) // PRESCORE_FRAMES)]   # an estimate is enough against 10x
+        total += _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1] * len(ids) / len(sub)
     return total
 
 
@@ -527,12 +532,13 @@ def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | Non
 
 
 def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
-                 values: list[np.ndarray], T: dict[str, np.ndarray | None]
-                 ) -> tuple[dict[int, np.ndarray], float]:
+                 values: list[np.ndarray], T: dict[str, np.ndarray | None],
+                 frames: np.ndarray | None = None) -> tuple[dict[int, np.ndarray], float]:
     """Each frame's pose (the candidate of the smallest capped reprojection score over the views
-    of ``blocks``, all candidates scored at once) and the summed score of the chosen ones."""
+    of ``blocks``, all candidates scored at once) and the summed score of the chosen ones
+    (``frames``: of those frames only)."""
     spec = pj.seqs[seq]
-    fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)
+    fv = FrameViews(pj, seq, values, T, blocks=blocks, frames=frames, identity_missing=True)
     out: dict[int, np.ndarray] = {}
     opt_f: list[np.ndarray] = []
     opt_S: list[np.ndarray] = []
