@@ -281,7 +281,9 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
         return
     print(f"    python-can LogReader iterating the log: {lr['cpu']:.2f} s CPU", flush=True)
     core = anchor_core(work / "job.json")
-    print(f"    solve ({core['frames']} board poses): initialisation {core['init']:.2f} s CPU; "
+    print(f"    solve ({core['frames']} board poses): initialisation {core['init']:.2f} s CPU "
+          f"(= {core['init'] / core['core'] * core['core_iterations']:.1f} of the core's iterations at its "
+          f"mean {1000 * core['core'] / core['core_iterations']:.0f} ms); "
           f"{core['solves']} LM solves (held + check, or probe + holds; final) {core['lm_all']:.2f} s, iterations "
           f"{core['iterations']}; LM core alone (one solve from the start, final holds up front) "
           f"{core['core']:.2f} s, {core['core_iterations']} iterations, same cost to "
@@ -345,7 +347,10 @@ def solve_rows(jobs: list[str]) -> None:
             print(f"  LM core alone                {core['core']:6.2f} s CPU ({core['core_iterations']} "
                   f"iterations, same final cost to {core['core_cost_rel']:.0e}): command / core "
                   f"x{cmd['cpu'] / core['core']:.2f}", flush=True)
-            print(f"  of which in the command: initialisation {core['init']:.2f} s, {core['solves']} LM "
+            print(f"  of which in the command: initialisation {core['init']:.2f} s (= "
+                  f"{core['init'] / core['core'] * core['core_iterations']:.1f} of the core's iterations at its "
+                  f"mean {1000 * core['core'] / core['core_iterations']:.0f} ms), "
+                  f"{core['solves']} LM "
                   f"solves {core['lm_all']:.2f} s (iterations {core['iterations']})", flush=True)
 
 
