@@ -356,3 +356,28 @@ def test_ray_derivatives_are_those_of_the_unprojection(model: str) -> None:
             assert np.abs(got).max() < 1e-12
             continue
         assert np.abs(got - rich).max() <= 1e-6 * scale, (names[k] if k < P else "uv"[k - P])
+
+
+@pytest.mark.parametrize(("entry", "text"), [
+    (0, "[5]: expected a list of {camera, points}"),
+    ({}, "[5]: expected a list of {camera, points}"),
+    ([{"camera": "c"}], "[5][0]: expected {camera, points: [[u, v] | null, ...]}"),
+    ([{"camera": True, "points": []}], "[5][0].camera: expected a camera name or index"),
+    ([{"camera": 3, "points": []}], "[5][0].camera: camera index 3 out of range"),
+])
+def test_data_file_structure_errors_after_empty_frames(tmp_path: Path, entry: Any, text: str) -> None:
+    """Frames no camera saw (empty lists) are skipped by the structural pass, not the check of
+    the others: the first bad entry is still named, before any later one."""
+    data: list[Any] = [[] for _ in range(12)]
+    data[2] = [{"camera": "c", "points": [[1.0, 2.0]]}]
+    data[5] = entry
+    data[9] = 7   # a later bad entry: not the one named
+    (tmp_path / "d.json").write_text(json.dumps(data))
+    cams = [SimpleNamespace(name="c")]
+    with pytest.raises(InvalidInput) as err:
+        jobio._data_file(tmp_path / "d.json", cams, {})   # type: ignore[arg-type]
+    assert str(err.value) == f"{tmp_path / 'd.json'}: {text}"
+    data[5], data[9] = [], []
+    (tmp_path / "e.json").write_text(json.dumps(data))
+    _, by_cam = jobio._data_file(tmp_path / "e.json", cams, {})   # type: ignore[arg-type]
+    assert [(f, j) for f, j, _ in by_cam["c"]] == [(2, 0)]
