@@ -153,7 +153,7 @@ class BroadcastModel(CameraModel):
 def per_point(values: list[Array], lengths: list[int]) -> Array:
     """The parameter vectors of consecutive runs repeated per point, as columns (P, N)."""
     V = np.asarray(values, dtype=float)
-    out: Array = np.repeat(V, lengths, axis=0).T
+    out: Array = np.repeat(V.T, lengths, axis=1)         # contiguous rows: one per parameter
     return out
 
 

@@ -116,7 +116,8 @@ def distort(x: Array, y: Array, k: Array, jac: bool = True, jac_params: bool = T
 
     x, y: (N,); k: (k1, k2, k3, p1, p2), each a number or per point (5, N). Returns xd, yd (N,),
     and if ``jac`` the Jacobian with respect to (x, y) (N, 2, 2) and, if also ``jac_params``, with
-    respect to (k1, k2, k3, p1, p2) (N, 2, 5) (else None).
+    respect to (k1, k2, k3, p1, p2) (N, 2, 5) (else None). Both are views of (2, c, N) arrays
+    (``J.transpose(1, 2, 0)`` is C-contiguous): written and read a row of N numbers at a time.
     """
     k = np.asarray(k, dtype=float)
     k1, k2, k3, p1, p2 = (float(a) for a in k) if k.ndim == 1 else k
@@ -131,26 +132,27 @@ def distort(x: Array, y: Array, k: Array, jac: bool = True, jac_params: bool = T
         return xd, yd, None, None
     dR = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4  # dR/d(r^2)
     n = len(x)
-    Jn = np.empty((n, 2, 2))
+    # the Jacobians are built as (2, c, N) rows (contiguous writes) and returned as (N, 2, c) views
+    Jn = np.empty((2, 2, n))
     off = 2.0 * xy * dR + 2.0 * p1 * x + 2.0 * p2 * y
-    Jn[:, 0, 0] = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x
-    Jn[:, 0, 1] = off
-    Jn[:, 1, 0] = off
-    Jn[:, 1, 1] = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x
+    Jn[0, 0] = R + 2.0 * x * x * dR + 2.0 * p1 * y + 6.0 * p2 * x
+    Jn[0, 1] = off
+    Jn[1, 0] = off
+    Jn[1, 1] = R + 2.0 * y * y * dR + 6.0 * p1 * y + 2.0 * p2 * x
     if not jac_params:
-        return xd, yd, Jn, None
-    Jk = np.empty((n, 2, 5))
-    Jk[:, 0, 0] = x * r2
-    Jk[:, 0, 1] = x * r4
-    Jk[:, 0, 2] = x * r6
-    Jk[:, 0, 3] = 2.0 * xy
-    Jk[:, 0, 4] = r2 + 2.0 * x * x
-    Jk[:, 1, 0] = y * r2
-    Jk[:, 1, 1] = y * r4
-    Jk[:, 1, 2] = y * r6
-    Jk[:, 1, 3] = r2 + 2.0 * y * y
-    Jk[:, 1, 4] = 2.0 * xy
-    return xd, yd, Jn, Jk
+        return xd, yd, Jn.transpose(2, 0, 1), None
+    Jk = np.empty((2, 5, n))
+    Jk[0, 0] = x * r2
+    Jk[0, 1] = x * r4
+    Jk[0, 2] = x * r6
+    Jk[0, 3] = 2.0 * xy
+    Jk[0, 4] = r2 + 2.0 * x * x
+    Jk[1, 0] = y * r2
+    Jk[1, 1] = y * r4
+    Jk[1, 2] = y * r6
+    Jk[1, 3] = r2 + 2.0 * y * y
+    Jk[1, 4] = 2.0 * xy
+    return xd, yd, Jn.transpose(2, 0, 1), Jk.transpose(2, 0, 1)
 
 
 def in_domain(x: Array, y: Array, Jn: Array, k: Array, s_max: float | Array | None = None

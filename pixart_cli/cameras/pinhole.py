@@ -47,17 +47,18 @@ class Pinhole(BroadcastModel):
         if not jac:
             return uv, valid, None, None
         n = len(P)
-        JX = np.zeros((n, 2, 3))
-        JX[:, 0, 0] = fx * iz
-        JX[:, 0, 2] = -fx * mx * iz
-        JX[:, 1, 1] = fy * iz
-        JX[:, 1, 2] = -fy * my * iz
-        Jp = np.zeros((n, 2, 4))
-        Jp[:, 0, 0] = mx
-        Jp[:, 0, 2] = 1.0
-        Jp[:, 1, 1] = my
-        Jp[:, 1, 3] = 1.0
-        return uv, valid, JX, Jp
+        # built as (2, c, N) rows (contiguous writes), returned as (N, 2, c) views
+        JX = np.zeros((2, 3, n))
+        JX[0, 0] = fx * iz
+        JX[0, 2] = -fx * mx * iz
+        JX[1, 1] = fy * iz
+        JX[1, 2] = -fy * my * iz
+        Jp = np.zeros((2, 4, n))
+        Jp[0, 0] = mx
+        Jp[0, 2] = 1.0
+        Jp[1, 1] = my
+        Jp[1, 3] = 1.0
+        return uv, valid, JX.transpose(2, 0, 1), Jp.transpose(2, 0, 1)
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
         fx, fy, cx, cy = self.values_of(values)

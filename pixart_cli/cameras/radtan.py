@@ -86,27 +86,28 @@ class RadTan(CameraModel):
             return uv, valid, None, None
         assert Jk is not None
         n = len(P)
-        # chain rule through d(xn, yn)/dX = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]], written out
-        F = np.stack(np.broadcast_arrays(fx, fy), axis=-1)[..., :, None]   # (1 or N, 2, 1)
-        if F.ndim == 2:
-            F = F[None]
-        JX = np.empty((n, 2, 3))
-        JX[:, :, 0] = Jn[:, :, 0] * iz[:, None]
-        JX[:, :, 1] = Jn[:, :, 1] * iz[:, None]
-        JX[:, :, 2] = -(Jn[:, :, 0] * xn[:, None] + Jn[:, :, 1] * yn[:, None]) * iz[:, None]
+        # chain rule through d(xn, yn)/dX = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]], written out on
+        # (2, c, N) rows (contiguous writes; returned as (N, 2, c) views)
+        Jnr = Jn.transpose(1, 2, 0)                                  # (2, 2, N)
+        F = np.array([fx, fy])
+        F = F[:, None, None] if F.ndim == 1 else F[:, None, :]       # (2, 1, 1) or (2, 1, N)
+        JX = np.empty((2, 3, n))
+        JX[:, 0] = Jnr[:, 0] * iz
+        JX[:, 1] = Jnr[:, 1] * iz
+        JX[:, 2] = -(Jnr[:, 0] * xn + Jnr[:, 1] * yn) * iz
         JX *= F
-        Jp = np.zeros((n, 2, 9))
-        Jp[:, 0, 0] = xd
-        Jp[:, 1, 1] = yd
-        Jp[:, 0, 2] = 1.0
-        Jp[:, 1, 3] = 1.0
-        Jkf = F * Jk  # columns k1, k2, k3, p1, p2
-        Jp[:, :, 4] = Jkf[:, :, 0]
-        Jp[:, :, 5] = Jkf[:, :, 1]
-        Jp[:, :, 8] = Jkf[:, :, 2]
-        Jp[:, :, 6] = Jkf[:, :, 3]
-        Jp[:, :, 7] = Jkf[:, :, 4]
-        return uv, valid, JX, Jp
+        Jp = np.zeros((2, 9, n))
+        Jp[0, 0] = xd
+        Jp[1, 1] = yd
+        Jp[0, 2] = 1.0
+        Jp[1, 3] = 1.0
+        Jkf = F * Jk.transpose(1, 2, 0)  # columns k1, k2, k3, p1, p2
+        Jp[:, 4] = Jkf[:, 0]
+        Jp[:, 5] = Jkf[:, 1]
+        Jp[:, 8] = Jkf[:, 2]
+        Jp[:, 6] = Jkf[:, 3]
+        Jp[:, 7] = Jkf[:, 4]
+        return uv, valid, JX.transpose(2, 0, 1), Jp.transpose(2, 0, 1)
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
         v = self.values_of(values)

@@ -225,7 +225,8 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         sc = np.where(valid, -g.inv_s, 0.0)                    # d r = -d uv / sigma
         written: list[tuple[int, int]] = []                   # Jg columns written so far
         for rows, Jp, cc in fills:                            # intrinsics: d uv / d values
-            Jg[rows, :, :len(cc)] = np.einsum("npk,n->npk", Jp[:, :, _columns(cc)], sc[rows])
+            Jr = Jp.transpose(1, 2, 0)[:, _columns(cc)]           # (2, c, n): rows when the model
+            Jg[rows, :, :len(cc)] = np.multiply(Jr, sc[rows]).transpose(2, 0, 1)   # built them so
             written.append((0, len(cc)))
         seq_written = False
         # d r / d (output of link i), (2, 3, N); order="C": a ufunc keeps its input's (N, 2, 3)
