@@ -63,26 +63,27 @@ class EUCM(BroadcastModel):
             return uv, valid, None, None
         n = len(P)
         irho = 1.0 / np.where(rho > 0, rho, 1.0)
-        # gradient of d with respect to X
+        # gradient of d with respect to X, (3, N); the Jacobians are built as (2, c, N) rows
+        # (contiguous writes) and returned as (N, 2, c) views
         gd = np.stack([alpha * beta * x * irho, alpha * beta * y * irho,
-                       alpha * z * irho + (1.0 - alpha)], axis=1)
-        JX = np.zeros((n, 2, 3))
-        JX[:, 0, :] = -(fu * mx * id_)[:, None] * gd
-        JX[:, 1, :] = -(fv * my * id_)[:, None] * gd
-        JX[:, 0, 0] += fu * id_
-        JX[:, 1, 1] += fv * id_
+                       alpha * z * irho + (1.0 - alpha)])
+        JX = np.empty((2, 3, n))
+        JX[0] = -(fu * mx * id_) * gd
+        JX[1] = -(fv * my * id_) * gd
+        JX[0, 0] += fu * id_
+        JX[1, 1] += fv * id_
         dd_alpha = rho - z
         dd_beta = alpha * r2 * 0.5 * irho
-        Jp = np.zeros((n, 2, 6))
-        Jp[:, 0, 0] = -fu * mx * id_ * dd_alpha
-        Jp[:, 1, 0] = -fv * my * id_ * dd_alpha
-        Jp[:, 0, 1] = -fu * mx * id_ * dd_beta
-        Jp[:, 1, 1] = -fv * my * id_ * dd_beta
-        Jp[:, 0, 2] = mx
-        Jp[:, 1, 3] = my
-        Jp[:, 0, 4] = 1.0
-        Jp[:, 1, 5] = 1.0
-        return uv, valid, JX, Jp
+        Jp = np.zeros((2, 6, n))
+        Jp[0, 0] = -fu * mx * id_ * dd_alpha
+        Jp[1, 0] = -fv * my * id_ * dd_alpha
+        Jp[0, 1] = -fu * mx * id_ * dd_beta
+        Jp[1, 1] = -fv * my * id_ * dd_beta
+        Jp[0, 2] = mx
+        Jp[1, 3] = my
+        Jp[0, 4] = 1.0
+        Jp[1, 5] = 1.0
+        return uv, valid, JX.transpose(2, 0, 1), Jp.transpose(2, 0, 1)
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:
         alpha, beta, fu, fv, u0, v0 = self.values_of(values)
