@@ -65,8 +65,8 @@ def test_fused_assembly_equals_general_paths(which: str, loss: str, frac: float)
 
 def test_spd_inverse_equals_lapack_and_hands_back_bad_stacks() -> None:
     rng = np.random.default_rng(0)
-    A = rng.normal(size=(50, 6, 9))
-    D = np.exp(rng.uniform(-4, 4, (50, 6)))          # unequal units, as translations and angles
+    A = rng.normal(size=(150, 6, 9))
+    D = np.exp(rng.uniform(-4, 4, (150, 6)))          # unequal units, as translations and angles
     B = D[:, :, None] * (A @ A.transpose(0, 2, 1) + 1e-3 * np.eye(6)) * D[:, None, :]
     X = _spd_inv(B)
     assert X is not None

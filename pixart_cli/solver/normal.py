@@ -265,13 +265,17 @@ def _floor(d: np.ndarray) -> float:
     return max(1e-12 * m, 1e-300)
 
 
+_SPD_INV_MIN = 100   # blocks from which the stacked elimination beats LAPACK's per-block calls
+#                      (measured: 0.9x at 80 6x6 blocks, 1.5x at 223, 2.1x at 683)
+
+
 def _block_inv(B: np.ndarray) -> np.ndarray:
-    """Stack of inverses (K,d,d) of symmetric blocks: :func:`_spd_inv` when every block is
-    numerically positive definite (the damped board blocks are), else LU inverses, and guarded
-    pseudo-inverses for singular blocks."""
+    """Stack of inverses (K,d,d) of symmetric blocks: :func:`_spd_inv` for stacks of at least
+    ``_SPD_INV_MIN`` blocks when every block is numerically positive definite (the damped board
+    blocks are), else LU inverses, and guarded pseudo-inverses for singular blocks."""
     if not len(B):
         return B.copy()
-    out = _spd_inv(B)
+    out = _spd_inv(B) if len(B) >= _SPD_INV_MIN else None
     if out is not None:
         return out
     try:
