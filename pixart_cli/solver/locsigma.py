@@ -264,15 +264,19 @@ def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
     _, _, JX, Jp = model.project_jacobian(cam.values, d_cam)
     G = JX @ JX.transpose(0, 2, 1)   # (M, 2, 2)
     det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
-    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1), np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1)
+    Ginv = np.empty_like(G)
+    Ginv[:, 0, 0], Ginv[:, 1, 1] = G[:, 1, 1], G[:, 0, 0]
+    Ginv[:, 0, 1], Ginv[:, 1, 0] = -G[:, 0, 1], -G[:, 1, 0]
     Ginv /= np.where(det != 0, det, 1.0)[:, None, None]
     pinv = JX.transpose(0, 2, 1) @ Ginv   # (M, 3, 2)
     dd = np.zeros((len(uv), 3, K + 2))
     dd[:, :, :P] = -(pinv @ Jp)
     dd[:, :, K:] = pinv
     dd = R @ dd   # into reference axes
-    for j in range(3):   # R <- Exp(dr) R: d <- d + dr x d
-        dd[:, :, P + 3 + j] = np.cross(np.eye(3)[j], d0)
+    x, y, z = d0[:, 0], d0[:, 1], d0[:, 2]   # R <- Exp(dr) R: d <- d + dr x d
+    dd[:, 1, P + 3], dd[:, 2, P + 3] = -z, y
+    dd[:, 0, P + 4], dd[:, 2, P + 4] = z, -x
+    dd[:, 0, P + 5], dd[:, 1, P + 5] = -y, x
     dc = np.zeros((3, K))
     dc[:, P:P + 3] = np.eye(3)
     return _Rays(ok, uv, c0, d0, K, dc, dd)
