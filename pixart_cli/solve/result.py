@@ -380,7 +380,7 @@ def _rows_like_construct() -> bool:
     ``Residual.model_construct`` builds (checked once: same attributes, fields set and dump)."""
     global _fast_rows
     if _fast_rows is None:
-        vals = dict(zip(_ROW_FIELDS, (1, "c", 2, 3.0, 4.0, 0.5, -0.5, True), strict=True))
+        vals: dict[str, Any] = dict(zip(_ROW_FIELDS, (1, "c", 2, 3.0, 4.0, 0.5, -0.5, True), strict=True))
         ref = Residual.model_construct(**vals)
         try:
             fast = _residual_rows([1], ["c"], [2], [3.0], [4.0], [0.5], [-0.5], [True], fast=True)[0]
@@ -456,7 +456,8 @@ def _residual_table(pj: ParsedJob, sol: Solution, mp: Mapping
                   "obs": len(np.unique(np.concatenate(v["frames"]))), "pts": len(d2), "out": v["out"]}
     d2all = np.concatenate(d2s) if d2s else np.zeros(0)
     outall = np.concatenate(outs) if outs else np.zeros(0, dtype=bool)
-    return _residual_rows(*cols), per, d2all, outall
+    c_f, c_cam, c_k, c_u, c_v, c_du, c_dv, c_out = cols
+    return _residual_rows(c_f, c_cam, c_k, c_u, c_v, c_du, c_dv, c_out), per, d2all, outall
 
 
 def _used_frames(problem: Problem, si: int) -> list[int]:

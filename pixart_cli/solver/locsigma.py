@@ -319,12 +319,12 @@ def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array
     s = (b * e - dd) / den
     t = (e - b * dd) / den
     gden = np.where(q > 1e-12, -2.0 * b, 0.0)   # d(den)/d(b); 0 where clamped
-    s_b, s_e, s_dd = (e - s * gden) / den, b / den, -1.0 / den
-    t_b, t_e, t_dd = (-dd - t * gden) / den, 1.0 / den, -b / den
-    col = (lambda a: a[:, None])
-    ds_d1, dt_d1 = col(s_b) * d2 + col(s_dd) * w, col(t_b) * d2 + col(t_dd) * w
-    ds_d2, dt_d2 = col(s_b) * d1 + col(s_e) * w, col(t_b) * d1 + col(t_e) * w
-    ds_c1, dt_c1 = col(s_dd) * d1 + col(s_e) * d2, col(t_dd) * d1 + col(t_e) * d2
+    # partials of s and t by b, e and dd, as columns (N, 1)
+    s_b, s_e, s_dd = ((e - s * gden) / den)[:, None], (b / den)[:, None], (-1.0 / den)[:, None]
+    t_b, t_e, t_dd = ((-dd - t * gden) / den)[:, None], (1.0 / den)[:, None], (-b / den)[:, None]
+    ds_d1, dt_d1 = s_b * d2 + s_dd * w, t_b * d2 + t_dd * w
+    ds_d2, dt_d2 = s_b * d1 + s_e * w, t_b * d1 + t_e * w
+    ds_c1, dt_c1 = s_dd * d1 + s_e * d2, t_dd * d1 + t_e * d2
     a1, a2 = 0.5 * d1[:, :2, None], 0.5 * d2[:, :2, None]
     eye = np.eye(3)[:2]
     X_d1 = a1 * ds_d1[:, None] + a2 * dt_d1[:, None] + 0.5 * s[:, None, None] * eye
