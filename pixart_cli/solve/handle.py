@@ -21,6 +21,8 @@ log = logging.getLogger(__name__)
 
 PROBE_ITERATIONS = 60   # first solve: long enough to show the weak directions, then re-solve
 CHECK_ITERATIONS = 5    # EUCM beta released from the held minimum: enough to show a beta the data see
+CHECK_FIRST = 2         # ... of which the first: the check stops there when they decide clearly
+CHECK_MARGIN = 10.0     # (every kept hold's rise 10x below its limit, see _clear)
 
 
 def solve_handled(problem: Problem, options: SolveOptions | None
@@ -73,8 +75,9 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     """EUCM beta held first, tested after: the solve with beta held at its start on every EUCM
     camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
     and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
-    that minimum, beta released for CHECK_ITERATIONS on the held solve's inliers (no rejection
-    rounds: the hold test compares the same points). Where the check shows alpha and beta
+    that minimum, beta released for CHECK_FIRST LM iterations on the held solve's inliers (no
+    rejection rounds: the hold test compares the same points), continued to CHECK_ITERATIONS unless
+    those already decide clearly (:func:`_clear`). Where the check shows alpha and beta
     entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`) the hold is kept unless its chi-square
     rise over the check says the data see beta (:func:`pixart_cli.solve.weak.costly`); elsewhere
     beta is released and the camera solved free. Returns (solution, (camera, reason) pairs of the
@@ -90,13 +93,13 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     for blk, mask in zip(free_p.blocks, held.outlier, strict=True):   # the check fits the held
         if np.any(mask):                                              # solve's inliers, no rejection
             blk.uv = np.where(np.asarray(mask, dtype=bool)[:, None], np.nan, blk.uv)
-    check = solve(free_p, dataclasses.replace(opts, max_iterations=min(CHECK_ITERATIONS, opts.max_iterations),
-                                              outlier_rejection=False))
-    check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]   # not in its fit
-    candidates = diagnose.alpha_beta(check.problem, check)
+    first = min(CHECK_FIRST, CHECK_ITERATIONS, opts.max_iterations)
+    check = _check(free_p, held, opts, first)
+    candidates, ab, bad = _decide(check, held, beta0)
+    if not _clear(check.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:   # go on to CHECK_ITERATIONS
+        check = _check(check.problem, held, opts, CHECK_ITERATIONS - first)
+        candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
-    ab = weak.eucm_beta_holds(check, [k for k, why in candidates if why == "alpha_beta"], beta0)
-    bad = weak.costly(check, held, ab) if ab else set()
     for h in ab:
         h.kept = h.camera not in bad
         log.info("camera %s: beta %s (%s test%s)", problem.cameras[h.camera].name,
@@ -120,6 +123,37 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
             cam.values[1] = beta0[k]
             log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
     return solve(final, opts), refix, ab
+
+
+def _check(problem: Problem, held: Solution, opts: SolveOptions, iterations: int) -> Solution:
+    """``iterations`` LM steps of ``problem`` (beta released, the held solve's outliers masked) without
+    rejection rounds; its outliers are the held solve's (not in its fit)."""
+    check = solve(problem, dataclasses.replace(opts, max_iterations=min(iterations, opts.max_iterations),
+                                               outlier_rejection=False))
+    check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]
+    return check
+
+
+def _decide(check: Solution, held: Solution, beta0: list[float | None]
+            ) -> tuple[list[tuple[int, str]], list[weak.Hold], set[int]]:
+    """From a check: the cameras whose beta must be held (:func:`diagnose.alpha_beta`), their
+    holds with the chi-square test's figures, and the cameras whose hold the test releases."""
+    candidates = diagnose.alpha_beta(check.problem, check)
+    ab = weak.eucm_beta_holds(check, [k for k, why in candidates if why == "alpha_beta"], beta0)
+    return candidates, ab, (weak.costly(check, held, ab) if ab else set())
+
+
+def _clear(problem: Problem, tentative: list[int], ab: list[weak.Hold], released: set[int]) -> bool:
+    """Whether a short check (its ``problem``) already decides as a longer one would: every hold it keeps has a
+    chi-square rise below its limit by CHECK_MARGIN (a rise only grows along the valley: 2-4.7x from
+    2 to 5 iterations on 7 lab and fisheye jobs; a rise above the limit, ``released``, is a release
+    at any length), and no alpha is near the bound where beta is held for having no effect (within
+    10x of 1e-3)."""
+    for h in ab:
+        if h.camera not in released and not (h.chi2_rise is not None and h.chi2_limit is not None
+                                              and h.chi2_rise * CHECK_MARGIN < h.chi2_limit):
+            return False
+    return all(not 1e-3 <= float(problem.cameras[k].values[0]) < 1e-2 for k in tentative)
 
 
 class _Reporter:

@@ -1,0 +1,84 @@
+"""The EUCM beta check of the solve (solve/handle.py): 2 LM iterations from the held minimum when
+they decide clearly, 5 otherwise, with the same decisions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pixart_cli.solve import handle
+from pixart_cli.solve.build import build_problem
+from pixart_cli.solve.init import starts
+from pixart_cli.solve.jobio import parse
+from tests.conftest import SAMPLES
+
+FISHEYE = Path(__file__).parent / "data" / "visgeom" / "eucm_7poses" / "job.json"
+
+
+def _problem(path: Path):
+    pj = parse(json.loads(path.read_text()), path.parent, "job")
+    values = [c.values.copy() for c in pj.cams]
+    fixed = [c.fixed.copy() for c in pj.cams]
+    _, poses, seq_T = starts(pj, values)[0]
+    return build_problem(pj, values, fixed, poses, seq_T)[0]
+
+
+def _solve_counted(problem, monkeypatch):
+    """_solve_handled with the max_iterations of every LM solve it made."""
+    calls: list[int] = []
+    inner = handle.solve
+
+    def counted(p, o):
+        calls.append(o.max_iterations)
+        return inner(p, o)
+
+    monkeypatch.setattr(handle, "solve", counted)
+    sol, refix, holds = handle._solve_handled(problem, handle.default_options())
+    return sol, refix, holds, calls
+
+
+def test_lab_check_stops_after_two_iterations(monkeypatch) -> None:
+    """The sample's 4 lab cameras: the held solve, then a 2-iteration check whose rises (< 0.05)
+    are far below the limit of 9 (beta undetermined): every beta held, the held solve is the answer."""
+    sol, refix, holds, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
+    assert calls == [400, handle.CHECK_FIRST]
+    assert len(holds) == 4 and all(h.kept for h in holds)
+    assert all(h.chi2_rise is not None and h.chi2_limit == 9.0 and h.chi2_rise * 10 < 9 for h in holds)
+    assert sorted(k for k, why in refix if why == "alpha_beta") == [0, 1, 2, 3]
+
+
+def test_unclear_check_runs_its_five_iterations(monkeypatch) -> None:
+    """Without the margin (no check counts as clear) the check goes on to CHECK_ITERATIONS: the
+    same decisions, rises that grew, the same final cost to 1e-9 (the held solve in both)."""
+    sol, _, holds, _ = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
+    monkeypatch.setattr(handle, "CHECK_MARGIN", float("inf"))
+    sol5, _, holds5, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
+    assert calls == [400, handle.CHECK_FIRST, handle.CHECK_ITERATIONS - handle.CHECK_FIRST]
+    assert [h.kept for h in holds5] == [h.kept for h in holds]
+    assert sum(h.chi2_rise for h in holds5) > sum(h.chi2_rise for h in holds)
+    assert abs(sol5.final_cost / sol.final_cost - 1) < 1e-9
+
+
+def test_fisheye_beta_released_after_two_iterations(monkeypatch) -> None:
+    """A fisheye lens (visgeom-style job, beta determined): after 2 iterations the rise is already far
+    above its limit of 1, a release at any length; the check stops and the camera is solved free."""
+    sol, refix, holds, calls = _solve_counted(_problem(FISHEYE), monkeypatch)
+    assert calls[:2] == [400, handle.CHECK_FIRST] and len(calls) == 3   # held, check, free re-solve
+    assert len(holds) == 1 and not holds[0].kept and holds[0].decided_by == "chi2"
+    assert holds[0].chi2_rise > 10 * holds[0].chi2_limit
+    assert not np.asarray(sol.problem.cameras[0].fixed, dtype=bool)[1]
+
+
+@pytest.mark.parametrize("alpha", [0.002, 0.009])
+def test_alpha_near_its_bound_is_not_clear(alpha: float) -> None:
+    """An alpha within 10x of the 1e-3 bound (where beta is held for having no effect) could cross it
+    in more iterations: not clear."""
+    problem = _problem(SAMPLES / "out" / "job.json")
+    problem.cameras[0].values = np.asarray(problem.cameras[0].values, dtype=float).copy()
+    problem.cameras[0].values[0] = alpha
+    assert not handle._clear(problem, [0], [], set())
+    problem.cameras[0].values[0] = 0.05
+    assert handle._clear(problem, [0], [], set())
