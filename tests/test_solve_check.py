@@ -3,6 +3,7 @@ they decide clearly, 5 otherwise, with the same decisions."""
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -72,13 +73,16 @@ def test_fisheye_beta_released_after_two_iterations(monkeypatch) -> None:
     assert not np.asarray(sol.problem.cameras[0].fixed, dtype=bool)[1]
 
 
-@pytest.mark.parametrize("alpha", [0.002, 0.009])
-def test_alpha_near_its_bound_is_not_clear(alpha: float) -> None:
-    """An alpha within 10x of the 1e-3 bound (where beta is held for having no effect) could cross it
-    in more iterations: not clear."""
+@pytest.mark.parametrize("held, now, clear", [(0.0076, 0.0069, False), (0.0009, 0.00095, False),
+                                              (0.0009, 0.0015, True), (0.05, 0.0499, True),
+                                              (0.0009, 0.0008, True)])
+def test_alpha_that_could_cross_its_bound_is_not_clear(held: float, now: float, clear: bool) -> None:
+    """An alpha that, going on 10x as far as the check moved it, would cross the 1e-3 bound (where
+    beta is held for having no effect) could be decided otherwise by more iterations: not clear.
+    Moving away from the bound, or far from it, is clear."""
     problem = _problem(SAMPLES / "out" / "job.json")
+    before = copy.deepcopy(problem)
+    before.cameras[0].values = np.asarray(before.cameras[0].values, dtype=float).copy()
     problem.cameras[0].values = np.asarray(problem.cameras[0].values, dtype=float).copy()
-    problem.cameras[0].values[0] = alpha
-    assert not handle._clear(problem, [0], [], set())
-    problem.cameras[0].values[0] = 0.05
-    assert handle._clear(problem, [0], [], set())
+    before.cameras[0].values[0], problem.cameras[0].values[0] = held, now
+    assert handle._clear(problem, before, [0], [], set()) is clear

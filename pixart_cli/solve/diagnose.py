@@ -68,6 +68,9 @@ def corr(sol: Solution, idx: dict[str, int], a: str, b: str) -> float | None:
     return float(cov[i, j] / den) if den > 0 and np.isfinite(den) else None
 
 
+ALPHA_ZERO = 1e-3   # an EUCM alpha below this is a pinhole: beta has no effect
+
+
 def alpha_beta(problem: Problem, sol: Solution) -> list[tuple[int, str]]:
     """EUCM cameras whose beta must be fixed: (camera index, reason 'alpha_zero' | 'alpha_beta')."""
     idx = index_of(sol)
@@ -77,7 +80,7 @@ def alpha_beta(problem: Problem, sol: Solution) -> list[tuple[int, str]]:
         if cam.model != "eucm" or cam.fixed[1]:
             continue
         a_name, b_name = f"{cam.name}.alpha", f"{cam.name}.beta"
-        if cam.values[0] < 1e-3:
+        if cam.values[0] < ALPHA_ZERO:
             out.append((k, "alpha_zero"))
             continue
         if cam.fixed[0]:

@@ -96,7 +96,7 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     first = min(CHECK_FIRST, CHECK_ITERATIONS, opts.max_iterations)
     check = _check(free_p, held, opts, first)
     candidates, ab, bad = _decide(check, held, beta0)
-    if not _clear(check.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:   # go on to CHECK_ITERATIONS
+    if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:   # go on to CHECK_ITERATIONS
         check = _check(check.problem, held, opts, CHECK_ITERATIONS - first)
         candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
@@ -143,17 +143,24 @@ def _decide(check: Solution, held: Solution, beta0: list[float | None]
     return candidates, ab, (weak.costly(check, held, ab) if ab else set())
 
 
-def _clear(problem: Problem, tentative: list[int], ab: list[weak.Hold], released: set[int]) -> bool:
-    """Whether a short check (its ``problem``) already decides as a longer one would: every hold it keeps has a
-    chi-square rise below its limit by CHECK_MARGIN (a rise only grows along the valley: 2-4.7x from
-    2 to 5 iterations on 7 lab and fisheye jobs; a rise above the limit, ``released``, is a release
-    at any length), and no alpha is near the bound where beta is held for having no effect (within
-    10x of 1e-3)."""
+def _clear(problem: Problem, held: Problem, tentative: list[int], ab: list[weak.Hold],
+           released: set[int]) -> bool:
+    """Whether a short check (its ``problem``, from the ``held`` one) already decides as a longer
+    one would: every hold it keeps has a chi-square rise below its limit by CHECK_MARGIN (a rise
+    only grows along the valley: 2-4.7x from 2 to 5 iterations on 7 lab and fisheye jobs; a rise
+    above the limit, ``released``, is a release at any length), and no alpha could cross the bound
+    where beta is held for having no effect going on CHECK_MARGIN times as far as it moved (it
+    moved 3.3-5.4x as far in 5 iterations as in 2 on the samples and the 16-camera grid)."""
     for h in ab:
         if h.camera not in released and not (h.chi2_rise is not None and h.chi2_limit is not None
                                               and h.chi2_rise * CHECK_MARGIN < h.chi2_limit):
             return False
-    return all(not 1e-3 <= float(problem.cameras[k].values[0]) < 1e-2 for k in tentative)
+    for k in tentative:
+        a, a0 = float(problem.cameras[k].values[0]), float(held.cameras[k].values[0])
+        ahead = a + CHECK_MARGIN * (a - a0)
+        if min(a, ahead) < diagnose.ALPHA_ZERO <= max(a, ahead):
+            return False
+    return True
 
 
 class _Reporter:
