@@ -101,12 +101,10 @@ class RadTan(CameraModel):
         Jp[1, 1] = yd
         Jp[0, 2] = 1.0
         Jp[1, 3] = 1.0
-        Jkf = F * Jk.transpose(1, 2, 0)  # columns k1, k2, k3, p1, p2
-        Jp[:, 4] = Jkf[:, 0]
-        Jp[:, 5] = Jkf[:, 1]
-        Jp[:, 8] = Jkf[:, 2]
-        Jp[:, 6] = Jkf[:, 3]
-        Jp[:, 7] = Jkf[:, 4]
+        Jkr = Jk.transpose(1, 2, 0)      # (2, 5, N) rows: k1, k2, k3, p1, p2
+        np.multiply(F, Jkr[:, 0:2], out=Jp[:, 4:6])
+        np.multiply(F[:, 0], Jkr[:, 2], out=Jp[:, 8])
+        np.multiply(F, Jkr[:, 3:5], out=Jp[:, 6:8])
         return uv, valid, JX.transpose(2, 0, 1), Jp.transpose(2, 0, 1)
 
     def unproject(self, values: ArrayLike, uv: ArrayLike) -> tuple[Array, Mask]:

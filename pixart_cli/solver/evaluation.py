@@ -52,6 +52,8 @@ def evaluate(layout: Layout, st: State, active: list[np.ndarray], jac: bool = Tr
 def point_weights(problem: Problem, ev: Evaluation, active: list[np.ndarray]) -> list[np.ndarray]:
     """IRLS weight per point (M,) per block, 0 for inactive (outlier/unused) or invalid points."""
     out = []
+    if problem.loss == "linear":               # rho'(z) = 1: no need for the squared residuals
+        return [(e.valid & a).astype(float) for e, a in zip(ev.blocks, active, strict=True)]
     for e, a in zip(ev.blocks, active, strict=True):
         z = np.einsum("mi,mi->m", e.r, e.r)
         w = robust.weight(problem.loss, z, problem.loss_scale)

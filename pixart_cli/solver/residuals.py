@@ -234,8 +234,7 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         A = np.multiply(JX.transpose(1, 2, 0), sc, order="C")
         dof = g.dof
         for i, (kind, direct) in enumerate(g.chain):
-            cols = g.link_col[i]
-            needs = bool(dof) if kind == "seq" else bool(np.any(cols >= 0))
+            needs = _link_needed(g, i)
             last = i + 1 == n
             R = Rs[i]
             # d r / d (dt, dr) of link i: [A, (R p) x A] (direct) or [-B, B x (p - t)] with
@@ -269,6 +268,18 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
         out.append(BlockEval(r[sl], valid[sl], None if Jg is None else Jg[sl, :, :nb],
                              None if Js is None else Js[sl]))
     return BlockEval(r, valid, Jg, Js, Jc if jac else None), out
+
+
+def _link_needed(g: BlockGroup, i: int) -> bool:
+    """Whether chain link i of the group has free parameters (a free sequence, or a pose free for
+    some observation), formed once per group."""
+    needs = g.__dict__.get("_needs")
+    if needs is None:
+        needs = [bool(g.dof) if kind == "seq" else bool(np.any(cols >= 0))
+                 for (kind, _), cols in zip(g.chain, g.link_col, strict=True)]
+        g.__dict__["_needs"] = needs
+    out: bool = needs[i]
+    return out
 
 
 def _points_soa(g: BlockGroup) -> np.ndarray:
