@@ -185,6 +185,7 @@ def _evaluate_group(layout: Layout, st: State, g: BlockGroup, jac: bool
             t = np.ascontiguousarray(Tk[:, :3, 3].T)
             idx = g.frame
         else:
+            assert pidx is not None
             R, t, idx = Rp, tp, pidx
         # np.take: C-contiguous rows (fancy indexing on the last axis is strided)
         Rs.append(np.take(R.reshape(9, -1), idx, axis=1).reshape(3, 3, -1))        # (3, 3, N)
