@@ -162,3 +162,15 @@ def test_starts_defer_the_guesses_but_keep_the_order(sample_job, monkeypatch) ->
     for (_, Ta, Sa), (_, Tb, Sb) in zip(everything, eager, strict=True):
         assert all(np.array_equal(Ta[n], Tb[n]) for n in Ta)
         assert all(np.array_equal(Sa[q][f], Sb[q][f]) for q in Sa for f in Sa[q])
+
+
+def test_spread_is_distinct_and_covers_the_range() -> None:
+    """The consensus's hypotheses: distinct, within range, in every tenth of it, and not all of one
+    residue for the candidates' periods (2 or 4 mirror combinations per frame)."""
+    for n in (121, 500, 8000):
+        idx = cons.spread(n, cons.HYPOTHESES)
+        assert len(idx) == len(set(idx.tolist())) == cons.HYPOTHESES
+        assert idx.min() >= 0 and idx.max() < n
+        assert len(np.unique(idx * 10 // n)) == 10
+        for period in (2, 4):
+            assert len(np.unique(idx % period)) == period

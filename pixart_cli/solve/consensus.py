@@ -49,8 +49,7 @@ def consensus_stack(fid: np.ndarray, Ms: np.ndarray, n_frames: int) -> tuple[np.
     nearest inlier."""
     if not len(Ms):
         raise ValueError("consensus of no candidates")
-    rng = np.random.default_rng(0)
-    hyp = np.arange(len(Ms)) if len(Ms) <= HYPOTHESES else rng.choice(len(Ms), HYPOTHESES, replace=False)
+    hyp = np.arange(len(Ms)) if len(Ms) <= HYPOTHESES else spread(len(Ms), HYPOTHESES)
     d = pose_distances(Ms[hyp], Ms)                                   # (H, N)
     frames, first = np.unique(fid, return_index=True)
     per = np.full((len(hyp), n_frames), np.inf)
@@ -67,6 +66,19 @@ def consensus_stack(fid: np.ndarray, Ms: np.ndarray, n_frames: int) -> tuple[np.
         if len(pick):
             H = mean_transform(list(Ms[pick]))
     return H, int(inl[best])
+
+
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def spread(n: int, k: int) -> np.ndarray:
+    """``k`` distinct indices of ``0..n-1`` spread over the range by the golden-ratio sequence
+    (deterministic like a seeded sample, without numpy.random's import, and without the aliasing of
+    a fixed stride with the candidates' period: 2 or 4 mirror combinations per frame)."""
+    idx = np.unique(np.floor(((np.arange(k) * GOLDEN) % 1.0) * n).astype(np.int64))
+    if len(idx) < k:   # collisions (k close to n): the first unused indices make up the count
+        idx = np.union1d(idx, np.setdiff1d(np.arange(n), idx)[:k - len(idx)])
+    return idx
 
 
 def pose_distance(H: np.ndarray, Ms: np.ndarray) -> np.ndarray:
