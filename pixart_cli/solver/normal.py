@@ -137,7 +137,9 @@ class NormalEquations:
             vw = self.layout.views[s]
             if rb is None or Wv is None or vw is None or not len(vw.frame):
                 continue
-            per_view = np.einsum("vgd,vg->vd", Wv, hgp[vw.gpad])              # (V, d)
+            WvT = self.WvT(s)                     # (V, d, G): the sum over g runs along rows
+            assert WvT is not None
+            per_view = np.einsum("vdg,vg->vd", WvT, hgp[vw.gpad])             # (V, d)
             rb -= vw.to_frame @ per_view
         dg = np.diag(self.Hgg)
         Dg = np.maximum(dg, _floor(dg))
