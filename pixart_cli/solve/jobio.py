@@ -7,12 +7,9 @@ prior, unsupported blocks. Relative paths resolve against the job's folder first
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import gc
 import itertools
 import logging
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -57,28 +54,8 @@ def _transform(values: Any, where: str, z: float = 0.0) -> np.ndarray:
         raise InvalidInput(f"{where}: {exc}") from None
 
 
-@contextlib.contextmanager
-def gc_paused() -> Iterator[None]:
-    """The cyclic garbage collector held off while a block builds many small containers (the
-    data files' points, result.json's residual rows): the passes over the whole heap that their
-    allocations alone trigger cost more than the block itself (nothing there makes reference
-    cycles; reference counting frees as usual). Nests; restores the collector's state."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
 def parse(raw: Any, job_dir: Path, name: str = "job") -> ParsedJob:
     """Validate a job dict and load its data (images are detected here)."""
-    with gc_paused():
-        return _parse(raw, job_dir, name)
-
-
-def _parse(raw: Any, job_dir: Path, name: str) -> ParsedJob:
     if not isinstance(raw, dict):
         raise InvalidInput(f"{name}: expected a JSON object with transformations, cameras, data")
     blocks_raw = raw.get("data")

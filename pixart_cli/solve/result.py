@@ -27,7 +27,7 @@ from pixart_cli.solve import diagnose, locsigma, weak
 from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import relative as relmod
 from pixart_cli.solve.build import Mapping
-from pixart_cli.solve.jobio import ParsedJob, gc_paused
+from pixart_cli.solve.jobio import ParsedJob
 from pixart_cli.solve.poses import camera_poses, floor_anchored, relative
 from pixart_cli.solver import Problem, Solution
 
@@ -45,14 +45,6 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
              inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None) -> Result:
     """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
     ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
-    with gc_paused():   # ~15,000 residual rows on a 16-camera night
-        return _assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
-                         inputs=inputs, holds=holds)
-
-
-def _assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
-              max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
-              inputs: list[InputFile] | None, holds: list[weak.Hold] | None) -> Result:
     problem = sol.problem
     poses = camera_poses(pj, problem, mp)
     rel = relative(pj, sol, poses)
