@@ -7,7 +7,6 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 from __future__ import annotations
 
 import contextlib
-import gc
 import importlib
 import logging
 import os
@@ -32,11 +31,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # No pydantic plugins (observability hooks found through package entry points): the scan of every
 # installed distribution's metadata for them costs ~30 ms of each command's start-up.
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
-# The cyclic garbage collector after every 100,000 net container allocations instead of 700: the
-# commands build few reference cycles (plain refcounting frees their arrays and lists), but parsing a
-# job or a capture allocates ~10^5 small lists whose young-generation collections cost ~4 % of a
-# sample solve (0.38 -> 0.365 s CPU). Cycles are still collected, just in larger batches.
-gc.set_threshold(100_000, 50, 100)
 
 # name -> module under pixart_cli.commands; the order is the pipeline's.
 COMMANDS: dict[str, str] = {
