@@ -37,12 +37,16 @@ def test_solve_into_a_fifo_keeps_many_residuals_inline(tmp_path: Path, monkeypat
 
 def test_solve_into_a_file_still_puts_many_residuals_beside_it(tmp_path: Path,
                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    inline = tmp_path / "inline.json"
+    run_cli(["solve", SAMPLES / "out" / "job.json", "-o", inline])
     monkeypatch.setattr(solve_cmd, "INLINE_RESIDUALS", 10)
     out = tmp_path / "r.json"
     run_cli(["solve", SAMPLES / "out" / "job.json", "-o", out])
     result = json.loads(out.read_text())
     assert result["residuals_file"] == "r_residuals.json" and not result["residuals"]
-    assert len(json.loads((tmp_path / "r_residuals.json").read_text())) > 10
+    side = json.loads((tmp_path / "r_residuals.json").read_text())
+    assert len(side) > 10
+    assert side == json.loads(inline.read_text())["residuals"]   # the same rows as inline
 
 
 class Stopped(Exception):

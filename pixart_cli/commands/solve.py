@@ -72,7 +72,12 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     if (result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS
             and not io.is_stream_output(output)):
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
-        files.append((side, io.dump_json([r.model_dump(mode="json") for r in result.residuals])))
+        from pydantic import TypeAdapter
+
+        from pixart_cli.models.result import Residual
+
+        rows = TypeAdapter(list[Residual]).dump_python(result.residuals, mode="json")   # one call
+        files.append((side, io.dump_json(rows)))
         result.residuals, result.residuals_file = None, side.name
     io.write_files_atomic([*files, (Path(output) if output != "-" else output, io.dump_json(result))])
     if verbosity() >= 1:
