@@ -52,12 +52,13 @@ def test_lab_check_stops_after_two_iterations(monkeypatch) -> None:
 
 
 def test_unclear_check_runs_its_five_iterations(monkeypatch) -> None:
-    """Without the margin (no check counts as clear) the check goes on to CHECK_ITERATIONS: the
-    same decisions, rises that grew, the same final cost to 1e-9 (the held solve in both)."""
+    """Without the margin (no check counts as clear) the whole check of CHECK_ITERATIONS runs
+    from the held minimum: the same decisions, rises that grew, the same final cost to 1e-9 (the
+    held solve in both)."""
     sol, _, holds, _ = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
     monkeypatch.setattr(handle, "CHECK_MARGIN", float("inf"))
     sol5, _, holds5, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
-    assert calls == [400, handle.CHECK_FIRST, handle.CHECK_ITERATIONS - handle.CHECK_FIRST]
+    assert calls == [400, handle.CHECK_FIRST, handle.CHECK_ITERATIONS]
     assert [h.kept for h in holds5] == [h.kept for h in holds]
     assert sum(h.chi2_rise for h in holds5) > sum(h.chi2_rise for h in holds)
     assert abs(sol5.final_cost / sol.final_cost - 1) < 1e-9

@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 
 PROBE_ITERATIONS = 60   # first solve: long enough to show the weak directions, then re-solve
 CHECK_ITERATIONS = 5    # EUCM beta released from the held minimum: enough to show a beta the data see
-CHECK_FIRST = 2         # ... of which the first: the check stops there when they decide clearly
+CHECK_FIRST = 2         # a short check first: it decides when it decides clearly
 CHECK_MARGIN = 10.0     # (every kept hold's rise 10x below its limit, see _clear)
 
 
@@ -76,8 +76,8 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
     and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
     that minimum, beta released for CHECK_FIRST LM iterations on the held solve's inliers (no
-    rejection rounds: the hold test compares the same points), continued to CHECK_ITERATIONS unless
-    those already decide clearly (:func:`_clear`). Where the check shows alpha and beta
+    rejection rounds: the hold test compares the same points); unless those already decide clearly
+    (:func:`_clear`), the check of CHECK_ITERATIONS from the held minimum decides. Where the check shows alpha and beta
     entangled (:func:`pixart_cli.solve.diagnose.alpha_beta`) the hold is kept unless its chi-square
     rise over the check says the data see beta (:func:`pixart_cli.solve.weak.costly`); elsewhere
     beta is released and the camera solved free. Returns (solution, (camera, reason) pairs of the
@@ -94,10 +94,12 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         if np.any(mask):                                              # solve's inliers, no rejection
             blk.uv = np.where(np.asarray(mask, dtype=bool)[:, None], np.nan, blk.uv)
     first = min(CHECK_FIRST, CHECK_ITERATIONS, opts.max_iterations)
-    check = _check(free_p, held, opts, first)
+    check = _check(copy.deepcopy(free_p), held, opts, first)
     candidates, ab, bad = _decide(check, held, beta0)
-    if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:   # go on to CHECK_ITERATIONS
-        check = _check(check.problem, held, opts, CHECK_ITERATIONS - first)
+    if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:
+        # not clear: the whole check again from the held minimum (going on from the short one
+        # would restart LM's damping and end elsewhere: a decision at a bound could differ)
+        check = _check(free_p, held, opts, CHECK_ITERATIONS)
         candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     for h in ab:
