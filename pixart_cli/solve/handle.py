@@ -87,19 +87,13 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
         cam.fixed[1] = True
     held = solve(problem, opts)
-    free_p = copy.deepcopy(held.problem)
-    for k in tentative:
-        free_p.cameras[k].fixed[1] = False
-    for blk, mask in zip(free_p.blocks, held.outlier, strict=True):   # the check fits the held
-        if np.any(mask):                                              # solve's inliers, no rejection
-            blk.uv = np.where(np.asarray(mask, dtype=bool)[:, None], np.nan, blk.uv)
     first = min(CHECK_FIRST, CHECK_ITERATIONS, opts.max_iterations)
-    check = _check(copy.deepcopy(free_p), held, opts, first)
+    check = _check(_released(held, tentative), held, opts, first)
     candidates, ab, bad = _decide(check, held, beta0)
     if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:
         # not clear: the whole check again from the held minimum (going on from the short one
         # would restart LM's damping and end elsewhere: a decision at a bound could differ)
-        check = _check(free_p, held, opts, CHECK_ITERATIONS)
+        check = _check(_released(held, tentative), held, opts, CHECK_ITERATIONS)
         candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     for h in ab:
@@ -125,6 +119,18 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
             cam.values[1] = beta0[k]
             log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
     return solve(final, opts), refix, ab
+
+
+def _released(held: Solution, tentative: list[int]) -> Problem:
+    """A copy of the held solve's problem at its minimum with beta released on the ``tentative``
+    cameras and the held solve's outliers masked (the check fits its inliers, no rejection)."""
+    free_p = copy.deepcopy(held.problem)
+    for k in tentative:
+        free_p.cameras[k].fixed[1] = False
+    for blk, mask in zip(free_p.blocks, held.outlier, strict=True):
+        if np.any(mask):
+            blk.uv = np.where(np.asarray(mask, dtype=bool)[:, None], np.nan, blk.uv)
+    return free_p
 
 
 def _check(problem: Problem, held: Solution, opts: SolveOptions, iterations: int) -> Solution:
