@@ -144,7 +144,7 @@ def _start_on_the_other_mirror(monkeypatch: pytest.MonkeyPatch) -> None:
     import numpy as np
 
     from pixart_cli import geometry
-    from pixart_cli.solve import init
+    from pixart_cli.solve import candidates, init
     from pixart_cli.solve import stage as solve_stage
 
     orig = init.starts
@@ -165,7 +165,7 @@ def _start_on_the_other_mirror(monkeypatch: pytest.MonkeyPatch) -> None:
                 rows = b.frame == f
                 T_ref_cam = poses[b.chain[0][0]]
                 S = seq_T[BOARD][f]
-                for Tcb in init.pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[rows], b.uv[rows]):
+                for Tcb in candidates.pnp_candidates(pj.cams[b.camera].model, values[b.camera], b.X[rows], b.uv[rows]):
                     T = T_ref_cam @ Tcb
                     if np.linalg.norm(geometry.matrix_to_rotvec(T[:3, :3] @ S[:3, :3].T)) > 0.1:
                         seq_T[BOARD][f] = T

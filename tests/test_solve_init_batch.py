@@ -1,4 +1,4 @@
-"""The initialisation's batched steps (pixart_cli/solve/init.py, consensus.py, batch.py) against the
+"""The initialisation's batched steps (pixart_cli/solve/init.py, candidates.py, consensus.py, batch.py) against the
 one-at-a-time computations they replace and against known truth."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import pytest
 from pixart_cli import cameras, geometry
 from pixart_cli.solve import consensus as cons
 from pixart_cli.solve.batch import FrameViews
-from pixart_cli.solve.init import (
-    _CandStack,
-    _edge_candidates,
+from pixart_cli.solve.candidates import (
+    CandStack,
+    edge_candidates,
     observation_candidates,
     pnp_candidates,
 )
@@ -59,7 +59,7 @@ def test_edge_candidates_are_every_pair_of_each_shared_frame() -> None:
     a = {f: rand_T(int(rng.integers(1, 3))) for f in (1, 2, 4, 7, 9)}
     b = {f: rand_T(int(rng.integers(1, 3))) for f in (0, 2, 4, 5, 9)}
     Ba, Bb = rand_T(1)[0], rand_T(1)[0]
-    fid, Ms, n = _edge_candidates(_CandStack(a), _CandStack(b), geometry.invert(Bb) @ Ba)
+    fid, Ms, n = edge_candidates(CandStack(a), CandStack(b), geometry.invert(Bb) @ Ba)
     want = [(k, Tb @ geometry.invert(Bb) @ Ba @ geometry.invert(Ta))
             for k, f in enumerate(sorted(a.keys() & b.keys())) for Tb in b[f] for Ta in a[f]]
     assert n == 3

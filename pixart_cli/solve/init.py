@@ -4,7 +4,7 @@
    the camera model's ``unproject`` (normalised coordinates, identity K): IPPE
    (:func:`pixart_cli.pnp.ippe`, equal to ``cv2.solvePnPGeneric`` with ``SOLVEPNP_IPPE``) gives the
    two mirror solutions of a small planar board; both are kept. Every view of the job with the
-   same number of points is one stack.
+   same number of points is one stack (:mod:`.candidates`).
 2. Per sequence, the overlap graph of the blocks (an edge = frames seen by both) is split into
    components; more than one component that is not held by constant transforms is an error naming
    the cameras of each component. A maximum spanning tree (weights = shared frames) gives each block's
@@ -32,10 +32,16 @@ from typing import overload
 
 import numpy as np
 
-from pixart_cli import cameras, geometry, pnp
+from pixart_cli import geometry
 from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
 from pixart_cli.solve.batch import FrameViews
+from pixart_cli.solve.candidates import (
+    CandStack,
+    edge_candidates,
+    observation_candidates,
+    stack_of,
+)
 from pixart_cli.solve.chains import Link, compose_links, flatten_pose, split_chain
 from pixart_cli.solve.consensus import consensus_stack, mean_transform, rot_angle
 from pixart_cli.solve.jobio import ParsedJob
@@ -44,76 +50,6 @@ from pixart_cli.solve.partial import partial_frames, resect_unplaced, score_fram
 log = logging.getLogger(__name__)
 
 
-
-
-def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
-    """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
-    rays, ok = cameras.get(model).unproject(values, uv)
-    return _views_ippe([(0, X, rays, ok)]).get(0, [])
-
-
-def _views_ippe(views: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> dict[int, list[np.ndarray]]:
-    """Both IPPE poses (:func:`pixart_cli.pnp.ippe`) of each view ``(key, X, rays, ok)`` (board
-    points, their camera rays, valid rays), the poses that put every used point in front, by key;
-    a view with fewer than 4 points in front of the camera has none. Views with the same number of
-    usable points are solved as one stack."""
-    by_n: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = defaultdict(list)
-    for key, X, rays, ok in views:
-        use = ok & (rays[:, 2] > 1e-6)
-        if use.sum() >= 4:
-            by_n[int(use.sum())].append((key, X[use], rays[use, :2] / rays[use, 2:3]))
-    out: dict[int, list[np.ndarray]] = {}
-    for group in by_n.values():
-        Ts, good = _ippe_front(np.stack([X for _, X, _ in group]), np.stack([x for _, _, x in group]))
-        for i, (key, _, _) in enumerate(group):
-            c = [Ts[i, k] for k in range(2) if good[i, k]]
-            if c:
-                out[key] = c
-    return out
-
-
-def _ippe_front(Xs: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both IPPE poses (N, 2, 4, 4) of boards Xs (N, n, 3) seen at normalised points xs (N, n, 2),
-    and which of them (N, 2) are finite and put every point in front of the camera."""
-    Ts, err = pnp.ippe(Xs, xs)
-    z = np.einsum("nsj,nmj->nsm", Ts[:, :, 2, :3], Xs) + Ts[:, :, 2, 3:4]
-    return Ts, np.isfinite(err) & (z.min(axis=2) > 0) & np.all(np.isfinite(Ts), axis=(2, 3))
-
-
-def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
-    """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP (each block's points
-    unprojected once; every view of the job with the same number of usable points posed in one
-    stack, :func:`_views_ippe`'s rules)."""
-    groups: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
-    for bi, b in enumerate(pj.blocks):
-        if not len(b.frame):
-            continue
-        rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv)
-        use = ok & (rays[:, 2] > 1e-6)
-        order = np.argsort(b.frame, kind="stable")
-        frames, first, count = np.unique(b.frame[order], return_index=True, return_counts=True)
-        used = np.add.reduceat(use[order].astype(np.int64), first)
-        view = np.repeat(np.arange(len(frames)), count)            # of each sorted row
-        posable = (count >= 4) & (used >= 4)
-        for n in np.unique(used[posable]).tolist():
-            sel = posable & (used == n)
-            rows = order[use[order] & sel[view]]                     # by frame, in row order
-            r = rays[rows]
-            groups[n].append((bi, frames[sel], b.X[rows].reshape(-1, n, 3),
-                              (r[:, :2] / r[:, 2:3]).reshape(-1, n, 2)))
-    found: list[list[tuple[int, list[np.ndarray]]]] = [[] for _ in pj.blocks]
-    for parts in groups.values():
-        Ts, good = _ippe_front(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
-        at = 0
-        for bi, fr, _, _ in parts:
-            for f, T2, g in zip(fr.tolist(), Ts[at:at + len(fr)], good[at:at + len(fr)], strict=True):
-                if g[0] or g[1]:
-                    found[bi].append((f, [T2[k] for k in range(2) if g[k]]))
-            at += len(fr)
-    out: list[dict[int, list[np.ndarray]]] = []
-    for views in found:
-        out.append(BlockCands(sorted(views, key=lambda v: v[0])))
-    return out
 
 
 def _components(nodes: list[int], weight: dict[tuple[int, int], int]) -> list[list[int]]:
@@ -251,7 +187,7 @@ def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
         if not blocks:
             continue
-        ids = np.unique(np.concatenate([_stack_of(cands[i]).frames for i in blocks]))
+        ids = np.unique(np.concatenate([stack_of(cands[i]).frames for i in blocks]))
         sub = ids[::max(1, len(ids) // PRESCORE_FRAMES)]   # an estimate is enough against 10x
         total += _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1] * len(ids) / len(sub)
     return total
@@ -428,8 +364,8 @@ def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list
     A: dict[int, np.ndarray] = {}
     root_A = compose_links(heads[root][0], T)
     A[root] = root_A if root_A is not None and hard_blocks else np.eye(4)
-    def stack(i: int) -> _CandStack:
-        return _stack_of(cands[i])
+    def stack(i: int) -> CandStack:
+        return stack_of(cands[i])
 
     # Prim's maximum spanning tree over shared frames
     heap: list[tuple[int, int, int]] = []
@@ -447,7 +383,7 @@ def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list
         if _is_hard(heads[b][0], hard) and hard_blocks:
             A[b] = compose_links(heads[b][0], T)  # type: ignore[assignment]
         else:
-            fid, Ms, n_shared = _edge_candidates(stack(a), stack(b), geometry.invert(B[b]) @ B[a])
+            fid, Ms, n_shared = edge_candidates(stack(a), stack(b), geometry.invert(B[b]) @ B[a])
             M, n_in = consensus_stack(fid, Ms, n_shared)
             log.debug("edge %s -> %s: %d of %d shared frames agree", pj.cams[pj.blocks[a].camera].name,
                       pj.cams[pj.blocks[b].camera].name, n_in, n_shared)
@@ -465,50 +401,6 @@ def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list
     order = [root] + [i for i in A if i != root]
     for i in order:
         _assign_head(heads[i][0], A[i], T, assigned)
-
-
-class _CandStack:
-    """A block's candidates as arrays: frame ids (sorted), every candidate and its inverse, and
-    each frame's first candidate and count."""
-
-    def __init__(self, cand: dict[int, list[np.ndarray]]) -> None:
-        self.frames = np.asarray(sorted(cand), dtype=np.int64)
-        counts = [len(cand[int(f)]) for f in self.frames]
-        self.count = np.asarray(counts, dtype=np.int64)
-        self.start = np.cumsum(self.count) - self.count
-        self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
-        self.C_inv = geometry.invert(self.C)
-
-
-class BlockCands(dict[int, list[np.ndarray]]):
-    """A block's candidates, frame -> poses (frames in increasing order), with their arrays built
-    once (:class:`_CandStack`) for the scorings and the spanning tree."""
-
-    _stack: _CandStack | None = None
-
-    @property
-    def stack(self) -> _CandStack:
-        if self._stack is None:
-            self._stack = _CandStack(self)
-        return self._stack
-
-
-def _stack_of(cand: dict[int, list[np.ndarray]]) -> _CandStack:
-    return cand.stack if isinstance(cand, BlockCands) else _CandStack(cand)
-
-
-def _edge_candidates(sa: _CandStack, sb: _CandStack, BbBa: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """The head of block b relative to block a's, ``Tb B_b^-1 B_a Ta^-1``, for every pair of their
-    candidates of each shared frame (frame order, b's candidate then a's): (shared frame index of
-    each, the transforms (N, 4, 4), number of shared frames)."""
-    shared, ia, ib = np.intersect1d(sa.frames, sb.frames, assume_unique=True, return_indices=True)
-    na, nb = sa.count[ia], sb.count[ib]
-    per = na * nb
-    fid = np.repeat(np.arange(len(shared)), per)
-    local = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-    ka = sa.start[ia][fid] + local % na[fid]
-    kb = sb.start[ib][fid] + local // na[fid]
-    return fid, sb.C[kb] @ BbBa @ sa.C_inv[ka], len(shared)
 
 
 def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | None],
@@ -548,7 +440,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
         ta, tb = compose_links(head, T), compose_links(tail, T)
         Ainv = geometry.invert(ta) if ta is not None else np.eye(4)
         Binv = geometry.invert(tb) if tb is not None else np.eye(4)
-        st = _stack_of(cands[i])
+        st = stack_of(cands[i])
         if not len(st.C):
             continue
         fs = np.repeat(st.frames, st.count)

@@ -19,7 +19,7 @@ import numpy as np
 
 from pixart_cli import cameras, geometry
 from pixart_cli.solve.build import Mapping
-from pixart_cli.solve.init import pnp_candidates
+from pixart_cli.solve.candidates import pnp_candidates
 from pixart_cli.solve.jobio import ParsedJob
 from pixart_cli.solver import Solution
 

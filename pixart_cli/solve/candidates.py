@@ -1,0 +1,128 @@
+"""Step 1 of the initialisation (:mod:`.init`): per observation (block, frame) with 4 or more
+points, both planar poses of the board in the camera (IPPE, :func:`pixart_cli.pnp.ippe`, on the
+points undistorted by the camera model's ``unproject``), every view of the job with the same number
+of points posed in one stack; and the candidates of a block as arrays (:class:`BlockCands`) for
+the spanning tree's edges and the frame scorings."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from pixart_cli import cameras, geometry, pnp
+from pixart_cli.solve.jobio import ParsedJob
+
+
+def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
+    """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
+    rays, ok = cameras.get(model).unproject(values, uv)
+    return _views_ippe([(0, X, rays, ok)]).get(0, [])
+
+
+def _views_ippe(views: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> dict[int, list[np.ndarray]]:
+    """Both IPPE poses (:func:`pixart_cli.pnp.ippe`) of each view ``(key, X, rays, ok)`` (board
+    points, their camera rays, valid rays), the poses that put every used point in front, by key;
+    a view with fewer than 4 points in front of the camera has none. Views with the same number of
+    usable points are solved as one stack."""
+    by_n: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = defaultdict(list)
+    for key, X, rays, ok in views:
+        use = ok & (rays[:, 2] > 1e-6)
+        if use.sum() >= 4:
+            by_n[int(use.sum())].append((key, X[use], rays[use, :2] / rays[use, 2:3]))
+    out: dict[int, list[np.ndarray]] = {}
+    for group in by_n.values():
+        Ts, good = _ippe_front(np.stack([X for _, X, _ in group]), np.stack([x for _, _, x in group]))
+        for i, (key, _, _) in enumerate(group):
+            c = [Ts[i, k] for k in range(2) if good[i, k]]
+            if c:
+                out[key] = c
+    return out
+
+
+def _ippe_front(Xs: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both IPPE poses (N, 2, 4, 4) of boards Xs (N, n, 3) seen at normalised points xs (N, n, 2),
+    and which of them (N, 2) are finite and put every point in front of the camera."""
+    Ts, err = pnp.ippe(Xs, xs)
+    z = np.einsum("nsj,nmj->nsm", Ts[:, :, 2, :3], Xs) + Ts[:, :, 2, 3:4]
+    return Ts, np.isfinite(err) & (z.min(axis=2) > 0) & np.all(np.isfinite(Ts), axis=(2, 3))
+
+
+def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
+    """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP (each block's points
+    unprojected once; every view of the job with the same number of usable points posed in one
+    stack, :func:`_views_ippe`'s rules)."""
+    groups: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
+    for bi, b in enumerate(pj.blocks):
+        if not len(b.frame):
+            continue
+        rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv)
+        use = ok & (rays[:, 2] > 1e-6)
+        order = np.argsort(b.frame, kind="stable")
+        frames, first, count = np.unique(b.frame[order], return_index=True, return_counts=True)
+        used = np.add.reduceat(use[order].astype(np.int64), first)
+        view = np.repeat(np.arange(len(frames)), count)            # of each sorted row
+        posable = (count >= 4) & (used >= 4)
+        for n in np.unique(used[posable]).tolist():
+            sel = posable & (used == n)
+            rows = order[use[order] & sel[view]]                     # by frame, in row order
+            r = rays[rows]
+            groups[n].append((bi, frames[sel], b.X[rows].reshape(-1, n, 3),
+                              (r[:, :2] / r[:, 2:3]).reshape(-1, n, 2)))
+    found: list[list[tuple[int, list[np.ndarray]]]] = [[] for _ in pj.blocks]
+    for parts in groups.values():
+        Ts, good = _ippe_front(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
+        at = 0
+        for bi, fr, _, _ in parts:
+            for f, T2, g in zip(fr.tolist(), Ts[at:at + len(fr)], good[at:at + len(fr)], strict=True):
+                if g[0] or g[1]:
+                    found[bi].append((f, [T2[k] for k in range(2) if g[k]]))
+            at += len(fr)
+    out: list[dict[int, list[np.ndarray]]] = []
+    for views in found:
+        out.append(BlockCands(sorted(views, key=lambda v: v[0])))
+    return out
+
+
+class CandStack:
+    """A block's candidates as arrays: frame ids (sorted), every candidate and its inverse, and
+    each frame's first candidate and count."""
+
+    def __init__(self, cand: dict[int, list[np.ndarray]]) -> None:
+        self.frames = np.asarray(sorted(cand), dtype=np.int64)
+        counts = [len(cand[int(f)]) for f in self.frames]
+        self.count = np.asarray(counts, dtype=np.int64)
+        self.start = np.cumsum(self.count) - self.count
+        self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
+        self.C_inv = geometry.invert(self.C)
+
+
+class BlockCands(dict[int, list[np.ndarray]]):
+    """A block's candidates, frame -> poses (frames in increasing order), with their arrays built
+    once (:class:`CandStack`) for the scorings and the spanning tree."""
+
+    _stack: CandStack | None = None
+
+    @property
+    def stack(self) -> CandStack:
+        if self._stack is None:
+            self._stack = CandStack(self)
+        return self._stack
+
+
+def stack_of(cand: dict[int, list[np.ndarray]]) -> CandStack:
+    return cand.stack if isinstance(cand, BlockCands) else CandStack(cand)
+
+
+def edge_candidates(sa: CandStack, sb: CandStack, BbBa: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The head of block b relative to block a's, ``Tb B_b^-1 B_a Ta^-1``, for every pair of their
+    candidates of each shared frame (frame order, b's candidate then a's): (shared frame index of
+    each, the transforms (N, 4, 4), number of shared frames)."""
+    shared, ia, ib = np.intersect1d(sa.frames, sb.frames, assume_unique=True, return_indices=True)
+    na, nb = sa.count[ia], sb.count[ib]
+    per = na * nb
+    fid = np.repeat(np.arange(len(shared)), per)
+    local = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
+    ka = sa.start[ia][fid] + local % na[fid]
+    kb = sb.start[ib][fid] + local // na[fid]
+    return fid, sb.C[kb] @ BbBa @ sa.C_inv[ka], len(shared)
