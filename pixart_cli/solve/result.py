@@ -399,14 +399,14 @@ def _residual_rows(press: list[int], camera: list[str], point: list[int], u: lis
         return [Residual.model_construct(**dict(zip(_ROW_FIELDS, row, strict=True)))
                 for row in zip(*cols, strict=True)]
     new, setattr_ = Residual.__new__, object.__setattr__
-    fields = set(_ROW_FIELDS)   # shared: every field is set, pydantic only ever adds set names
+    fields = frozenset(_ROW_FIELDS)   # every field is set; each row gets its own set, as in model_construct
     out: list[Residual] = []
     append = out.append
     for f, c, k, x, y, dx, dy, o in zip(*cols, strict=True):
         r = new(Residual)
         setattr_(r, "__dict__", {"press": f, "camera": c, "point": k, "u": x, "v": y, "du": dx, "dv": dy,
                                  "outlier": o})
-        setattr_(r, "__pydantic_fields_set__", fields)
+        setattr_(r, "__pydantic_fields_set__", set(fields))
         setattr_(r, "__pydantic_extra__", None)
         setattr_(r, "__pydantic_private__", None)
         append(r)
