@@ -86,7 +86,8 @@ def test_consensus_finds_the_transform_most_frames_agree_on() -> None:
             c = [near(other, 0.005), geometry.rt_to_T(rng.normal(size=6))]
         per.append(c[::-1] if i % 3 == 0 else c)
     cons.set_scale_hint(0.2)
-    H, n_in = cons.consensus(per)
+    fid = np.repeat(np.arange(len(per)), [len(c) for c in per])
+    H, n_in = cons.consensus_stack(fid, np.asarray([M for c in per for M in c]), len(per))
     assert n_in == 30
     assert np.linalg.norm(geometry.matrix_to_rotvec(H[:3, :3].T @ truth[:3, :3])) < 0.005
     assert np.linalg.norm(H[:3, 3] - truth[:3, 3]) < 0.005
@@ -174,3 +175,13 @@ def test_spread_is_distinct_and_covers_the_range() -> None:
         assert len(np.unique(idx * 10 // n)) == 10
         for period in (2, 4):
             assert len(np.unique(idx % period)) == period
+
+
+def test_frame_views_count_the_cameras_of_each_frame(sample_job) -> None:
+    """n_cameras per frame equals the distinct cameras of its rows, counted one frame at a time."""
+    pj = sample_job
+    T = {n: p.T for n, p in pj.poses.items()}
+    fv = FrameViews(pj, pj.blocks[0].seq, [c.values for c in pj.cams], T, identity_missing=True)
+    want = [len(set(fv.cam[fv.frame == f].tolist())) for f in fv.ids]
+    assert fv.n_cameras().tolist() == want
+    assert max(want) >= 3 and min(want) == 1   # the sample has presses seen by 1 to 4 cameras

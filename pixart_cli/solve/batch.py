@@ -55,8 +55,6 @@ class FrameViews:
             parts.append((b.frame[rows].astype(np.int64), Y, b.uv[rows], A[:3, :3], A[:3, 3], b.camera, bi, b.X[rows]))
         self.values = values
         self._groups: list[tuple[CameraModel, np.ndarray | None]] | None = None
-        self._start: dict[int, int] = {}
-        self._count: dict[int, int] = {}
         self.models = [c.model for c in pj.cams]
         if not parts:
             self.frame = np.zeros(0, dtype=np.int64)
@@ -75,8 +73,6 @@ class FrameViews:
         self.block = np.concatenate([np.full(n, p[6]) for p, n in zip(parts, n_rows, strict=True)])[order]
         ids, start, count = np.unique(self.frame, return_index=True, return_counts=True)
         self.ids, self.starts, self.counts = ids, start, count
-        self._start = dict(zip(ids.tolist(), start.tolist(), strict=True))
-        self._count = dict(zip(ids.tolist(), count.tolist(), strict=True))
 
     def _empty(self) -> None:
         self.Y = np.zeros((0, 3))
@@ -89,19 +85,13 @@ class FrameViews:
         self.ids = np.zeros(0, dtype=np.int64)
         self.starts = np.zeros(0, dtype=np.int64)
         self.counts = np.zeros(0, dtype=np.int64)
-        self._start = {}
-        self._count = {}
 
-    def has(self, f: int) -> bool:
-        return f in self._start
-
-    def cameras_of(self, f: int) -> set[int]:
-        s = self._start.get(f)
-        return set() if s is None else set(self.cam[s:s + self._count[f]].tolist())
-
-    def rows_of(self, f: int) -> np.ndarray:
-        s = self._start.get(f)
-        return np.zeros(0, dtype=np.int64) if s is None else np.arange(s, s + self._count[f])
+    def n_cameras(self) -> np.ndarray:
+        """Per frame of ``ids``: how many cameras saw it."""
+        if not len(self.ids):
+            return np.zeros(0, dtype=np.int64)
+        pairs = np.unique(np.stack([self.frame, self.cam], axis=1), axis=0)   # sorted by frame
+        return np.bincount(np.searchsorted(self.ids, pairs[:, 0]), minlength=len(self.ids))
 
     def gather(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For candidates of the given frames (n,): (row index (M,), candidate of each row (M,))."""

@@ -15,29 +15,23 @@ from pixart_cli.solve.jobio import ParsedJob
 
 
 def pnp_candidates(model: str, values: np.ndarray, X: np.ndarray, uv: np.ndarray) -> list[np.ndarray]:
-    """Board poses T_cam_X (4,4) from >= 4 coplanar points (z = 0 in X), both IPPE solutions."""
+    """Board poses T_cam_X (4,4) of one view, >= 4 coplanar points (z = 0 in X): both IPPE
+    solutions that put every usable point in front (:func:`observation_candidates`' rules)."""
     rays, ok = cameras.get(model).unproject(values, uv)
-    return _views_ippe([(0, X, rays, ok)]).get(0, [])
+    use = _usable(rays, ok)
+    if use.sum() < 4:
+        return []
+    Ts, good = _ippe_front(X[use][None], _normalised(rays[use])[None])
+    return [Ts[0, k] for k in range(2) if good[0, k]]
 
 
-def _views_ippe(views: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> dict[int, list[np.ndarray]]:
-    """Both IPPE poses (:func:`pixart_cli.pnp.ippe`) of each view ``(key, X, rays, ok)`` (board
-    points, their camera rays, valid rays), the poses that put every used point in front, by key;
-    a view with fewer than 4 points in front of the camera has none. Views with the same number of
-    usable points are solved as one stack."""
-    by_n: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = defaultdict(list)
-    for key, X, rays, ok in views:
-        use = ok & (rays[:, 2] > 1e-6)
-        if use.sum() >= 4:
-            by_n[int(use.sum())].append((key, X[use], rays[use, :2] / rays[use, 2:3]))
-    out: dict[int, list[np.ndarray]] = {}
-    for group in by_n.values():
-        Ts, good = _ippe_front(np.stack([X for _, X, _ in group]), np.stack([x for _, _, x in group]))
-        for i, (key, _, _) in enumerate(group):
-            c = [Ts[i, k] for k in range(2) if good[i, k]]
-            if c:
-                out[key] = c
-    return out
+def _usable(rays: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Points whose ray exists and points forward (a view needs 4 of them)."""
+    return ok & (rays[:, 2] > 1e-6)
+
+
+def _normalised(rays: np.ndarray) -> np.ndarray:
+    return rays[..., :2] / rays[..., 2:3]
 
 
 def _ippe_front(Xs: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,13 +45,13 @@ def _ippe_front(Xs: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict[int, list[np.ndarray]]]:
     """Per block: frame -> candidate T_cam_X (chain value A S B) from PnP (each block's points
     unprojected once; every view of the job with the same number of usable points posed in one
-    stack, :func:`_views_ippe`'s rules)."""
+    stack; a view needs 4 points whose ray exists and points forward, a pose all of them in front)."""
     groups: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
     for bi, b in enumerate(pj.blocks):
         if not len(b.frame):
             continue
         rays, ok = cameras.get(pj.cams[b.camera].model).unproject(values[b.camera], b.uv)
-        use = ok & (rays[:, 2] > 1e-6)
+        use = _usable(rays, ok)
         order = np.argsort(b.frame, kind="stable")
         frames, first, count = np.unique(b.frame[order], return_index=True, return_counts=True)
         used = np.add.reduceat(use[order].astype(np.int64), first)
@@ -66,9 +60,8 @@ def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict
         for n in np.unique(used[posable]).tolist():
             sel = posable & (used == n)
             rows = order[use[order] & sel[view]]                     # by frame, in row order
-            r = rays[rows]
             groups[n].append((bi, frames[sel], b.X[rows].reshape(-1, n, 3),
-                              (r[:, :2] / r[:, 2:3]).reshape(-1, n, 2)))
+                              _normalised(rays[rows]).reshape(-1, n, 2)))
     found: list[list[tuple[int, list[np.ndarray]]]] = [[] for _ in pj.blocks]
     for parts in groups.values():
         Ts, good = _ippe_front(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))

@@ -32,19 +32,13 @@ def mean_transform(Ts: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def consensus(per_frame: list[list[np.ndarray]]) -> tuple[np.ndarray, int]:
-    """The transform most frames agree on (one candidate per frame may match); (T, inlier frames)."""
-    fid = np.repeat(np.arange(len(per_frame)), [len(ms) for ms in per_frame])
-    Ms = np.asarray([M for ms in per_frame for M in ms]).reshape(-1, 4, 4)
-    return consensus_stack(fid, Ms, len(per_frame))
-
-
 HYPOTHESES = 120   # candidates tried as the consensus (all of them when there are fewer)
 
 
 def consensus_stack(fid: np.ndarray, Ms: np.ndarray, n_frames: int) -> tuple[np.ndarray, int]:
-    """:func:`consensus` of candidates ``Ms`` (N, 4, 4) of frames ``fid`` (N,), sorted by frame:
-    every hypothesis scored at once (its inlier frames, then the summed capped distance of each
+    """The transform most frames agree on (one candidate per frame may match) and its number of
+    inlier frames, from candidates ``Ms`` (N, 4, 4) of frames ``fid`` (N,), sorted by frame, of
+    ``n_frames`` frames: every hypothesis scored at once (its inlier frames, then the summed capped distance of each
     frame's nearest candidate; the first on ties), then twice the chordal mean of each frame's
     nearest inlier."""
     if not len(Ms):

@@ -37,7 +37,6 @@ from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
 from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.candidates import (
-    CandStack,
     edge_candidates,
     observation_candidates,
     stack_of,
@@ -175,13 +174,18 @@ REFINE_DEFER = 10.0   # a start scoring this many times the complete ones before
 PRESCORE_FRAMES = 256   # ... scored on about this many of its frames (every k-th), scaled up
 
 
+def _pose_values(pj: ParsedJob) -> dict[str, np.ndarray | None]:
+    """A copy of every transform's value in the job (None where it has none)."""
+    return {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
+
+
 def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]]) -> float:
     """The capped reprojection score of the frames the transforms' own values give (no refinement
     rounds, no partial views), estimated from every k-th frame (PRESCORE_FRAMES of them): what
     refinement starts from. On 8 jobs (the samples, lab and hall
     rigs, the 16-camera grid) the rig's guesses scored 27-262 times the spanning tree before
     refinement, which changed their score by less than 1.5x."""
-    T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
+    T = _pose_values(pj)
     total = 0.0
     for seq in pj.seqs:
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
@@ -204,7 +208,7 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
     Returns (poses, sequence frames, capped reprojection score over every initialised frame, None);
     with ``defer_above``, when the score of the frames before the partial views already exceeds it:
     (poses, those frames, that score, a function giving the finished frames and score later)."""
-    T: dict[str, np.ndarray | None] = {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
+    T = _pose_values(pj)
     assigned: set[str] = set(hard) if use_data else set(T)
     full: list[tuple[str, dict[str, np.ndarray | None], dict[int, np.ndarray]]] = []
     for seq in pj.seqs:
@@ -364,9 +368,6 @@ def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list
     A: dict[int, np.ndarray] = {}
     root_A = compose_links(heads[root][0], T)
     A[root] = root_A if root_A is not None and hard_blocks else np.eye(4)
-    def stack(i: int) -> CandStack:
-        return stack_of(cands[i])
-
     # Prim's maximum spanning tree over shared frames
     heap: list[tuple[int, int, int]] = []
     def push(a: int) -> None:
@@ -383,7 +384,8 @@ def _place_component(pj: ParsedJob, comp: list[int], heads: dict[int, tuple[list
         if _is_hard(heads[b][0], hard) and hard_blocks:
             A[b] = compose_links(heads[b][0], T)  # type: ignore[assignment]
         else:
-            fid, Ms, n_shared = edge_candidates(stack(a), stack(b), geometry.invert(B[b]) @ B[a])
+            fid, Ms, n_shared = edge_candidates(stack_of(cands[a]), stack_of(cands[b]),
+                                                geometry.invert(B[b]) @ B[a])
             M, n_in = consensus_stack(fid, Ms, n_shared)
             log.debug("edge %s -> %s: %d of %d shared frames agree", pj.cams[pj.blocks[a].camera].name,
                       pj.cams[pj.blocks[b].camera].name, n_in, n_shared)

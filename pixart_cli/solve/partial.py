@@ -36,7 +36,7 @@ def score_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str,
     if not frames:
         return 0.0
     fv = views if views is not None else FrameViews(pj, seq, values, T, frames=frames)
-    ids = np.array([f for f in frames if fv.has(f)], dtype=np.int64)
+    ids = fv.ids[np.isin(fv.ids, np.fromiter(frames, dtype=np.int64, count=len(frames)))]
     if not len(ids):
         return 0.0
     return float(fv.score(ids, np.asarray([frames[int(f)] for f in ids])).sum())
@@ -54,10 +54,11 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     if spec.constant:
         return frames
     fv = FrameViews(pj, seq, values, T)
-    todo = [int(f) for f in fv.ids if int(f) not in frames and len(fv.cameras_of(int(f))) >= 2]
-    if not todo:
+    done = np.fromiter(frames, dtype=np.int64, count=len(frames))
+    todo = fv.ids[~np.isin(fv.ids, done) & (fv.n_cameras() >= 2)]
+    if not len(todo):
         return frames
-    n_full = sum(int(np.isin(b.frame, list(frames)).sum()) for b in pj.blocks if b.seq == seq)
+    n_full = sum(int(np.isin(b.frame, done).sum()) for b in pj.blocks if b.seq == seq)
     rms_full = np.sqrt(score_frames(pj, seq, values, T, frames, fv) / max(n_full, 1))
     limit = max(PARTIAL_MAX_RMS_PX, 3.0 * float(rms_full))   # the initial values' own misfit
     heads = {}
@@ -67,10 +68,9 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
             A, B = compose_links(head, T), compose_links(tail, T)
             if A is not None and B is not None:
                 heads[bi] = (geometry.invert(A), geometry.invert(B))
-    cand_f, cand_S = _p3p_candidates(pj, fv, values, heads, np.asarray(todo, dtype=np.int64), spec.height_m)
+    cf, cand_S = _p3p_candidates(pj, fv, values, heads, todo, spec.height_m)
     if not len(cand_S):
         return frames
-    cf = cand_f
     S_all, rms_all = fv.refine(cf, cand_S, flat=spec.height_m is not None)
     out = dict(frames)
     for f in np.unique(cf):
