@@ -170,8 +170,8 @@ def starts(pj: ParsedJob, values: list[np.ndarray]) -> Starts:
     return Starts(ready, pending)
 
 
-REFINE_DEFER = 10.0   # a start scoring this many times the complete ones before refinement waits
-PRESCORE_FRAMES = 256   # ... scored on about this many of its frames (every k-th), scaled up
+REFINE_DEFER = 100.0   # a start scoring this many times the complete ones before refinement waits
+PRESCORE_FRAMES = 256    # ... scored on about this many of its frames (every k-th), scaled up
 
 
 def _pose_values(pj: ParsedJob) -> dict[str, np.ndarray | None]:
@@ -182,9 +182,10 @@ def _pose_values(pj: ParsedJob) -> dict[str, np.ndarray | None]:
 def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]]) -> float:
     """The capped reprojection score of the frames the transforms' own values give (no refinement
     rounds, no partial views), estimated from every k-th frame (PRESCORE_FRAMES of them): what
-    refinement starts from. On 8 jobs (the samples, lab and hall
-    rigs, the 16-camera grid) the rig's guesses scored 27-262 times the spanning tree before
-    refinement, which changed their score by less than 1.5x."""
+    refinement starts from. On 10 jobs (the samples, lab and hall
+    rigs, the 16-camera grid) the rig's guesses scored 27-253 times the spanning tree before
+    refinement, and refinement lowered that by up to 17x (a lab night: 42x to 2.4x), hence
+    REFINE_DEFER's margin."""
     T = _pose_values(pj)
     total = 0.0
     for seq in pj.seqs:
