@@ -158,7 +158,7 @@ def _clear(problem: Problem, held: Problem, tentative: list[int], ab: list[weak.
     only grows along the valley: 2-4.7x from 2 to 5 iterations on 7 lab and fisheye jobs; a rise
     above the limit, ``released``, is a release at any length), and no alpha could cross the bound
     where beta is held for having no effect going on CHECK_MARGIN times as far as it moved (it
-    moved 3.3-5.4x as far in 5 iterations as in 2 on the samples and the 16-camera grid)."""
+    moved 1.6-5.4x as far in 5 iterations as in 2 on the samples, the 16-camera grid and a simulated 16-camera night)."""
     for h in ab:
         if h.camera not in released and not (h.chi2_rise is not None and h.chi2_limit is not None
                                               and h.chi2_rise * CHECK_MARGIN < h.chi2_limit):
