@@ -247,9 +247,8 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
         seq_T: dict[str, dict[int, np.ndarray]] = {}
         total = 0.0
         for seq, Ts, frames in full:
-            frames = partial_frames(pj, seq, vals, Ts, frames)
-            seq_T[seq] = frames
-            total += score_frames(pj, seq, vals, Ts, frames)
+            seq_T[seq], score = partial_frames(pj, seq, vals, Ts, frames)
+            total += score
         return seq_T, total
 
     if defer_above is not None:

@@ -43,23 +43,26 @@ def score_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str,
 
 
 def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                    frames: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+                    frames: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
     """``frames`` plus the frames no camera saw with 4 or more points but at least two cameras saw
     (with 3 points in one of them): the board pose from P3P (up to 4 solutions) in each camera with
     3 points, mapped through its chain, every candidate refined over all cameras that saw the frame
     (all frames' candidates at once, :meth:`FrameViews.refine`), the one with the smallest RMS
     kept when its RMS is below ``PARTIAL_MAX_RMS_PX`` (or 3x that of the full-view frames) and no
-    other candidate that far from it does as well (one camera's 3 points alone are ambiguous)."""
+    other candidate that far from it does as well (one camera's 3 points alone are ambiguous).
+    Returns those frames and their capped score (:func:`score_frames`: each frame scored once, the
+    full-view ones before the partial ones are added)."""
     spec = pj.seqs[seq]
-    if spec.constant:
-        return frames
     fv = FrameViews(pj, seq, values, T)
+    full_score = score_frames(pj, seq, values, T, frames, fv)
+    if spec.constant:
+        return frames, full_score
     done = np.fromiter(frames, dtype=np.int64, count=len(frames))
     todo = fv.ids[~np.isin(fv.ids, done) & (fv.n_cameras() >= 2)]
     if not len(todo):
-        return frames
+        return frames, full_score
     n_full = sum(int(np.isin(b.frame, done).sum()) for b in pj.blocks if b.seq == seq)
-    rms_full = np.sqrt(score_frames(pj, seq, values, T, frames, fv) / max(n_full, 1))
+    rms_full = np.sqrt(full_score / max(n_full, 1))
     limit = max(PARTIAL_MAX_RMS_PX, 3.0 * float(rms_full))   # the initial values' own misfit
     heads = {}
     for bi, b in enumerate(pj.blocks):
@@ -70,7 +73,7 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
                 heads[bi] = (geometry.invert(A), geometry.invert(B))
     cf, cand_S = _p3p_candidates(pj, fv, values, heads, todo, spec.height_m)
     if not len(cand_S):
-        return frames
+        return frames, full_score
     S_all, rms_all = fv.refine(cf, cand_S, flat=spec.height_m is not None)
     out = dict(frames)
     for f in np.unique(cf):
@@ -86,10 +89,11 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
             continue
         out[int(f)] = S_all[k[best]]
         log.debug("frame %d: initialised from partial views (%.2f px)", f, rms[best])
-    n_new = len(out) - len(frames)
-    if n_new:
-        log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, n_new)
-    return out
+    new = np.asarray([f for f in out if f not in frames], dtype=np.int64)
+    if len(new):
+        log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, len(new))
+        full_score += float(fv.score(new, np.asarray([out[int(f)] for f in new])).sum())
+    return out, full_score
 
 
 def _p3p_candidates(pj: ParsedJob, fv: FrameViews, values: list[np.ndarray],
