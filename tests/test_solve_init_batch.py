@@ -185,3 +185,51 @@ def test_frame_views_count_the_cameras_of_each_frame(sample_job) -> None:
     want = [len(set(fv.cam[fv.frame == f].tolist())) for f in fv.ids]
     assert fv.n_cameras().tolist() == want
     assert max(want) >= 3 and min(want) == 1   # the sample has presses seen by 1 to 4 cameras
+
+
+@pytest.mark.parametrize("tree", [True, False], ids=["spanning tree", "pose values"])
+def test_refinement_rounds_are_scored_on_a_sample_first(sample_job, monkeypatch, tree) -> None:
+    """With more than 2 PRESCORE_FRAMES frames (set to 8 here; the sample has 67) a refinement
+    round is scored on every k-th frame first and on all frames only when that sample improves:
+    every full scoring after the first follows a sample score below the previous sample's, the
+    frames returned are those of the best full scoring, and below the size limit every round is
+    scored in full only (the rounds of before)."""
+    from pixart_cli.solve import init
+
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    hard = {n for n, p in pj.poses.items() if p.constant}
+    seq = pj.blocks[0].seq
+    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+    T0 = init._pose_values(pj)
+    if tree:
+        init._init_sequence(pj, seq, blocks, cands, T0, hard, set(hard), place=True)
+    log: list[tuple[bool, float]] = []
+    orig = init._init_frames
+
+    def logged(*a, **k):
+        out = orig(*a, **k)
+        log.append((k.get("frames") is not None, out[1]))
+        return out
+
+    def refine(prescore: int) -> tuple[list[tuple[bool, float]], float]:
+        log.clear()
+        T = {n: (None if t is None else t.copy()) for n, t in T0.items()}
+        with monkeypatch.context() as m:
+            m.setattr(init, "_init_frames", logged)
+            m.setattr(init, "PRESCORE_FRAMES", prescore)
+            _, score = init._refine(pj, seq, blocks, cands, values, T, hard)
+        return list(log), score
+
+    full, full_score = refine(1000)
+    assert not any(sub for sub, _ in full) and full_score == min(s for _, s in full)
+    sampled, score = refine(8)
+    assert [sub for sub, _ in sampled[:2]] == [False, True]   # the unrefined frames, then their sample
+    last_sub = sampled[1][1]
+    for k in range(2, len(sampled)):
+        sub, value = sampled[k]
+        if not sub:   # a full scoring only right after a better sample
+            assert sampled[k - 1][0] and sampled[k - 1][1] < last_sub
+            last_sub = sampled[k - 1][1]
+    assert score == min(s for sub, s in sampled if not sub) <= sampled[0][1]

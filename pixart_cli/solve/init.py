@@ -266,8 +266,15 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
             values: list[np.ndarray], T: dict[str, np.ndarray | None], hard: set[str]
             ) -> tuple[dict[int, np.ndarray], float]:
     """Alternate: frames from the cameras, then each camera (a chain head of one free transform)
-    from the frames it saw (its mirror candidate nearest the current frame pose, chordal mean)."""
+    from the frames it saw (its mirror candidate nearest the current frame pose, chordal mean); a
+    round is kept when it lowers the score. On a job of more than 2 PRESCORE_FRAMES frames a round
+    is first scored on every k-th frame (PRESCORE_FRAMES of them) and all frames are scored only
+    when those improve (the spanning tree's first round made 5 of 11 jobs worse: on the 2,000-press
+    grid the full scoring it skips is ~20 ms)."""
     frames, score = _init_frames(pj, seq, blocks, cands, values, T)
+    ids = np.asarray(sorted(frames), dtype=np.int64)
+    sub = ids[::len(ids) // PRESCORE_FRAMES] if len(ids) > 2 * PRESCORE_FRAMES else None
+    sub_score = None if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
         moved = False
@@ -288,6 +295,12 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
                 moved = True
         if not moved:
             break
+        if sub is not None:
+            new_sub = _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
+            if new_sub >= sub_score:
+                T.update(saved)   # no better on the sample: keep the previous cameras
+                break
+            sub_score = new_sub
         new_frames, new_score = _init_frames(pj, seq, blocks, cands, values, T)
         if new_score >= score:
             T.update(saved)   # no better: keep the previous cameras
