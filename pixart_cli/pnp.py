@@ -57,7 +57,7 @@ def ippe(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]      # the 2x2 A, closed form
         gamma = np.sqrt(0.5 * (f2 + np.sqrt(np.maximum(f2 * f2 - 4.0 * det * det, 0.0))))
         R22 = A / gamma[:, None, None]
-        M = np.eye(2) - np.einsum("nki,nkj->nij", R22, R22)
+        M = np.eye(2) - R22.transpose(0, 2, 1) @ R22
         b = np.stack([np.sqrt(np.maximum(M[:, 0, 0], 0.0)),
                       np.sqrt(np.maximum(M[:, 1, 1], 0.0))], axis=1)
         b[:, 1] *= np.where(M[:, 0, 1] < 0, -1.0, 1.0)
@@ -66,7 +66,7 @@ def ippe(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             c1 = np.concatenate([R22[:, :, 0], sign * b[:, :1]], axis=1)   # first two columns of
             c2 = np.concatenate([R22[:, :, 1], sign * b[:, 1:]], axis=1)   # the rotation, ray frame
             Q = np.stack([c1, c2, np.cross(c1, c2)], axis=2)
-            R = np.einsum("nij,njk->nik", Rv, Q)
+            R = Rv @ Q
             t = _translation(R, Xc, x)
             T[:, k, :3, :3] = R
             T[:, k, :3, 3] = t - np.einsum("nij,nj->ni", R[:, :, :2], m)
@@ -121,21 +121,21 @@ def _solve_or_nan(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _translation(R: np.ndarray, Xc: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(N, 3) least-squares translations of the centred points Xc (N, n, 2) under rotations R."""
-    RX = np.einsum("nij,nkj->nki", R[:, :, :2], Xc)                  # (N, n, 3)
+    RX = Xc @ R[:, :, :2].transpose(0, 2, 1)                         # (N, n, 3)
     N, n = Xc.shape[:2]
     one, zero = np.ones((N, n)), np.zeros((N, n))
     Ax = np.stack([one, zero, -x[..., 0]], axis=2)
     Ay = np.stack([zero, one, -x[..., 1]], axis=2)
     A = np.concatenate([Ax, Ay], axis=1)                             # (N, 2n, 3)
     y = np.concatenate([x[..., 0] * RX[..., 2] - RX[..., 0], x[..., 1] * RX[..., 2] - RX[..., 1]], axis=1)
-    AtA = np.einsum("nki,nkj->nij", A, A)
+    AtA = A.transpose(0, 2, 1) @ A
     Aty = np.einsum("nki,nk->ni", A, y)
     return _solve_or_nan(AtA, Aty[..., None])[..., 0]
 
 
 def _rms(T: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(N,) RMS reprojection error of the poses T (N, 4, 4) in normalised image units."""
-    Y = np.einsum("nij,nkj->nki", T[:, :3, :2], X) + T[:, None, :3, 3]
+    Y = X @ T[:, :3, :2].transpose(0, 2, 1) + T[:, None, :3, 3]
     proj = Y[..., :2] / Y[..., 2:3]
     e = np.sqrt(np.mean(np.sum((proj - x) ** 2, axis=2), axis=1))
     return np.where(np.isfinite(e), e, np.inf)

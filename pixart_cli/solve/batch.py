@@ -221,7 +221,7 @@ class FrameViews:
         for _ in range(iterations):
             if not len(c):
                 break
-            H = np.add.reduceat(np.einsum("mki,mkj->mij", J, J), sg, axis=0)   # rows sorted by candidate
+            H = np.add.reduceat(J.transpose(0, 2, 1) @ J, sg, axis=0)   # rows sorted by candidate
             g = np.add.reduceat(np.einsum("mki,mk->mi", J, d), sg, axis=0)
             diag = np.einsum("nii->ni", H)
             Hd = H + (lam[c, None] * np.maximum(diag, 1e-9) + (1.0 - free))[:, :, None] * np.eye(6)

@@ -38,7 +38,7 @@ def _ippe_front(Xs: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """Both IPPE poses (N, 2, 4, 4) of boards Xs (N, n, 3) seen at normalised points xs (N, n, 2),
     and which of them (N, 2) are finite and put every point in front of the camera."""
     Ts, err = pnp.ippe(Xs, xs)
-    z = np.einsum("nsj,nmj->nsm", Ts[:, :, 2, :3], Xs) + Ts[:, :, 2, 3:4]
+    z = Ts[:, :, 2, :3] @ Xs.transpose(0, 2, 1) + Ts[:, :, 2, 3:4]
     return Ts, np.isfinite(err) & (z.min(axis=2) > 0) & np.all(np.isfinite(Ts), axis=(2, 3))
 
 
