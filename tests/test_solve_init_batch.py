@@ -233,3 +233,24 @@ def test_refinement_rounds_are_scored_on_a_sample_first(sample_job, monkeypatch,
             assert sampled[k - 1][0] and sampled[k - 1][1] < last_sub
             last_sub = sampled[k - 1][1]
     assert score == min(s for sub, s in sampled if not sub) <= sampled[0][1]
+
+
+def test_flatten_pose_of_a_stack_is_the_nearest_flat_pose_of_each() -> None:
+    """A floor sequence's candidates flattened all at once: each output is a rotation about z
+    (upside down when the board faced down: z axis -z), at the given height, with the input's x, y
+    and the yaw of its x axis; a single pose gives the stack's row."""
+    from pixart_cli.solve.chains import flatten_pose
+
+    rng = np.random.default_rng(3)
+    S = geometry.rt_to_T(np.c_[rng.normal(size=(200, 3)), rng.normal(size=(200, 3))])
+    F = flatten_pose(S, 0.45)
+    R = F[:, :3, :3]
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    down = S[:, 2, 2] < 0
+    assert 20 < down.sum() < 180
+    assert np.allclose(R[:, 2, 2], np.where(down, -1.0, 1.0)) and np.allclose(R[:, 2, :2], 0.0)
+    assert np.allclose(F[:, :2, 3], S[:, :2, 3]) and np.allclose(F[:, 2, 3], 0.45)
+    yaw_in = np.arctan2(S[:, 1, 0], S[:, 0, 0])
+    assert np.allclose(np.arctan2(F[:, 1, 0], F[:, 0, 0]), yaw_in)
+    assert np.array_equal(flatten_pose(S[7], 0.45), F[7])

@@ -28,12 +28,15 @@ def compose_links(links: list[Link], T: dict[str, np.ndarray | None]) -> np.ndar
 
 
 def flatten_pose(S: np.ndarray, z: float) -> np.ndarray:
-    """The nearest pose flat at height z: board z along +/- output z, rotated about z."""
-    R = S[:3, :3]
-    flip = R[2, 2] < 0
-    Rf = R @ np.diag([1.0, -1.0, -1.0]) if flip else R
-    theta = float(np.arctan2(Rf[1, 0], Rf[0, 0]))
-    out = np.eye(4)
-    out[:3, :3] = geometry.rot_z(theta) @ (np.diag([1.0, -1.0, -1.0]) if flip else np.eye(3))
-    out[:3, 3] = [S[0, 3], S[1, 3], z]
+    """The nearest pose flat at height z: board z along +/- output z, rotated about z (the yaw
+    of the board's x axis). ``S`` (4, 4) or a stack (..., 4, 4), all at once."""
+    S = np.asarray(S, dtype=float)
+    theta = np.arctan2(S[..., 1, 0], S[..., 0, 0])   # column 0 is the same whether flipped or not
+    c, s = np.cos(theta), np.sin(theta)
+    sign = np.where(S[..., 2, 2] < 0, -1.0, 1.0)     # upside down: Rz(theta) diag(1, -1, -1)
+    out = np.zeros(S.shape)
+    out[..., 0, 0], out[..., 0, 1] = c, -s * sign
+    out[..., 1, 0], out[..., 1, 1] = s, c * sign
+    out[..., 2, 2] = sign
+    out[..., 0, 3], out[..., 1, 3], out[..., 2, 3], out[..., 3, 3] = S[..., 0, 3], S[..., 1, 3], z, 1.0
     return out

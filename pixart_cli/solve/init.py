@@ -462,7 +462,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
         k = np.arange(len(fs)) - np.repeat(st.start, st.count)   # the candidate's place in its frame
         S = Ainv @ st.C @ Binv
         if spec.height_m is not None:
-            S = np.asarray([flatten_pose(x, spec.height_m) for x in S])
+            S = flatten_pose(S, spec.height_m)
         opt_f.append(fs)
         opt_S.append(S)
         opt_rank.append(pos * 1000 + k)

@@ -135,7 +135,7 @@ def _p3p_candidates(pj: ParsedJob, fv: FrameViews, values: list[np.ndarray],
     Binv = np.asarray([heads[int(b)][1] for b in vb])
     S = Ainv @ C @ Binv
     if height_m is not None:
-        S = np.asarray([flatten_pose(x, height_m) for x in S])
+        S = flatten_pose(S, height_m)
     return todo[kid[first[va]]], S
 
 
