@@ -460,7 +460,11 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
             continue
         fs = np.repeat(st.frames, st.count)
         k = np.arange(len(fs)) - np.repeat(st.start, st.count)   # the candidate's place in its frame
-        S = Ainv @ st.C @ Binv
+        C = st.C
+        if frames is not None:   # the candidates of those frames only
+            of = np.isin(fs, fv.ids)
+            fs, k, C = fs[of], k[of], C[of]
+        S = Ainv @ C @ Binv
         if spec.height_m is not None:
             S = flatten_pose(S, spec.height_m)
         opt_f.append(fs)
