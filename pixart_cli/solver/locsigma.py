@@ -305,7 +305,17 @@ def _plane_from(r: _Rays, h: float) -> tuple[Array, Array]:
     K = r.K
     X_d, X_c = _plane_partials(r.c, r.d, h)
     G = X_d @ r.dd   # (M, 2, K + 2): parameters, then u, v
-    return G[:, :, :K] + X_c @ r.dc, G[:, :, K:]
+    J = np.empty((len(G), 2, K))
+    _add_centre(J, G, X_c, K)
+    return J, G[:, :, K:]
+
+
+def _add_centre(J: Array, G: Array, X_c: Array, K: int, at: int = 0) -> None:
+    """``J[:, :, at:at + K] = G[:, :, :K] + X_c @ dc`` for a ray bank's ``dc`` (the centre moves
+    by the pose's dt alone: the identity in the columns K - 6 .. K - 3, zero elsewhere), without
+    the product: X_c added into those three columns (the same sums, bit for bit)."""
+    J[:, :, at:at + K] = G[:, :, :K]
+    J[:, :, at + K - 6:at + K - 3] += X_c
 
 
 def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array, Array, Array, Array]:
@@ -344,7 +354,9 @@ def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array) -> tuple[Array, Array
     X_d1, X_c1, X_d2, X_c2 = _closest_partials(ra.c, ra.d[ma], rb.c, rb.d[mb])
     Ka, Kb = ra.K, rb.K
     Ga, Gb = X_d1 @ ra.dd[ma], X_d2 @ rb.dd[mb]   # (N, 2, K + 2): parameters, then u, v
-    J = np.concatenate([Ga[:, :, :Ka] + X_c1 @ ra.dc, Gb[:, :, :Kb] + X_c2 @ rb.dc], axis=2)
+    J = np.empty((len(Ga), 2, Ka + Kb))
+    _add_centre(J, Ga, X_c1, Ka)
+    _add_centre(J, Gb, X_c2, Kb, Ka)
     return J, np.concatenate([Ga[:, :, Ka:], Gb[:, :, Kb:]], axis=2)
 
 
