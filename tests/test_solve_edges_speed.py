@@ -1,0 +1,144 @@
+"""The result assembly's fast paths (issue 13) write the result.json their reference paths write:
+the solved job copied by an orjson round trip instead of ``copy.deepcopy``, and the ray centre's
+columns of the localisation Jacobians added in place instead of a product with the bank's ``dc``.
+Byte for byte on whole jobs (the sample: partial views and camera pose priors; a simulated lab
+rig; a one-camera chain of constant transforms), and on the pieces themselves."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pixart_cli import io
+from pixart_cli.solve import result as rs
+from pixart_cli.solve import stage
+from pixart_cli.solve.jobio import parse
+from pixart_cli.solver import locsigma as ls
+from tests.conftest import run_cli
+from tests.test_job_format import _good_job
+from tests.test_solve_synthetic import lab_rig, make_sets, true_poses
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _reference_add_centre(J: np.ndarray, G: np.ndarray, X_c: np.ndarray, K: int, at: int = 0) -> None:
+    """The product the fast path replaces: ``G[:, :, :K] + X_c @ dc`` with the bank's ``dc``."""
+    dc = np.zeros((3, K))
+    dc[:, K - 6:K - 3] = np.eye(3)
+    J[:, :, at:at + K] = G[:, :, :K] + X_c @ dc
+
+
+def _assembled(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[bytes, bytes, dict[str, int]]:
+    """result.json bytes of one solve assembled by the fast paths and by the reference paths (the
+    same solution), and how often each reference ran."""
+    seen: dict[str, Any] = {}
+    real = stage.assemble
+
+    def keep(*a: Any, **k: Any) -> Any:
+        seen["args"] = copy.deepcopy((a, k))
+        return real(*a, **k)
+
+    monkeypatch.setattr(stage, "assemble", keep)
+    stage.run(io.read_json(job_path), job_path.parent)
+    a, k = copy.deepcopy(seen["args"])
+    fast = io.dump_json(rs.assemble(*a, **k))
+    calls = {"copy": 0, "centre": 0}
+
+    def slow_copy(raw: Any) -> Any:
+        calls["copy"] += 1
+        return copy.deepcopy(raw)
+
+    def slow_centre(*args: Any) -> None:
+        calls["centre"] += 1
+        _reference_add_centre(*args)
+
+    monkeypatch.setattr(rs, "_json_copy", slow_copy)
+    monkeypatch.setattr(ls, "_add_centre", slow_centre)
+    a, k = copy.deepcopy(seen["args"])
+    slow = io.dump_json(rs.assemble(*a, **k))
+    return fast, slow, calls
+
+
+def _lab_job(tmp: Path) -> Path:
+    rig = lab_rig()
+    sets, _ = make_sets(rig, true_poses(rig, 5), presses=40, seed=5)
+    io.write_model(tmp / "rig.json", rig)
+    io.write_model(tmp / "sets.json", sets)
+    run_cli(["job", "--rig", tmp / "rig.json", tmp / "sets.json", "-o", tmp / "job.json"])
+    return tmp / "job.json"
+
+
+def _chain_job(tmp: Path) -> Path:
+    (tmp / "job.json").write_text(json.dumps(_good_job(tmp)))
+    return tmp / "job.json"
+
+
+@pytest.mark.parametrize("which", ["sample", "lab", "chain"])
+def test_result_of_the_fast_paths_is_the_reference_one_byte_for_byte(
+        which: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = {"sample": lambda: ROOT / "samples" / "out" / "job.json", "lab": lambda: _lab_job(tmp_path),
+            "chain": lambda: _chain_job(tmp_path)}[which]()
+    pj = parse(io.read_json(path), path.parent)
+    if which == "sample":   # what the sample stands for here: partial views and pose priors
+        assert any(np.any(np.unique(b.frame, return_counts=True)[1] < b.n_board_points) for b in pj.blocks)
+        assert any(p.prior_T is not None for p in pj.poses.values())
+    fast, slow, calls = _assembled(path, monkeypatch)
+    assert calls["copy"] == 1
+    res = json.loads(fast)
+    if res["extra"].get("localisation") is not None:   # the map was built, through the reference
+        loc = res["extra"]["localisation"]
+        pairs = any(h["calib_pair"]["n"] for h in loc["heights"])
+        assert calls["centre"] >= len(loc["cameras"]) + 2 * pairs   # one per camera, two per pair
+        assert pairs or which == "chain"
+    assert fast == slow
+    assert res["job"] != io.read_json(path)   # the solved values went into the copy, not the parse's job
+    assert json.dumps(pj.raw) == json.dumps(io.read_json(path))
+
+
+@pytest.mark.parametrize("K", [10, 12, 15])
+@pytest.mark.parametrize("at", [0, 7])
+def test_centre_columns_added_in_place_equal_the_product(K: int, at: int) -> None:
+    rng = np.random.default_rng(K + at)
+    N = 57
+    G = rng.normal(size=(N, 2, K + 2)) * 10.0 ** rng.integers(-8, 8, (N, 2, K + 2))
+    X_c = rng.normal(size=(N, 2, 3))
+    X_c[3] = 0.0
+    got, want = np.full((N, 2, at + K + 3), 7.0), np.full((N, 2, at + K + 3), 7.0)
+    ls._add_centre(got, G, X_c, K, at)
+    _reference_add_centre(want, G, X_c, K, at)
+    assert np.array_equal(got, want)
+    assert np.all(got[:, :, :at] == 7.0) and np.all(got[:, :, at + K:] == 7.0)   # nothing else written
+
+
+def test_centre_columns_are_those_of_a_ray_bank() -> None:
+    """The fast path's column rule (dt at K-6..K-3) is the bank's dc, for every registry model."""
+    from pixart_cli import cameras
+    from tests.test_locsigma import _cams
+
+    base = _cams()[0]
+    for model in sorted(cameras.MODELS):
+        vals = np.asarray(cameras.get(model).from_pinhole(380.0, 375.0, 512.0, 384.0), dtype=float)
+        cam = ls.LocCamera(base.name, model, vals, base.T, base.width, base.height)
+        bank = ls._ray_bank(cam, ls.floor_grid([cam], 0.45, 0.2))
+        want = np.zeros((3, bank.K))
+        want[:, bank.K - 6:bank.K - 3] = np.eye(3)
+        assert np.array_equal(bank.dc, want), model
+
+
+def test_json_copy_is_a_deep_copy_or_falls_back() -> None:
+    raw = {"a": [1, 2.5, -0.0, 1e308, None, True, "s", {"b": [[1.0, 2], []]}], "c": {}}
+    out = rs._json_copy(raw)
+    assert out == raw and json.dumps(out) == json.dumps(raw)
+    out["a"][7]["b"][0].append(3.0)
+    out["c"]["x"] = 1
+    assert raw["a"][7]["b"][0] == [1.0, 2] and raw["c"] == {}
+    for odd in ({"t": (1, 2)}, {"n": math.nan}, {1: "k"}, {"big": 2 ** 70}, {"s": {1, 2}},
+                {"f": np.float32(0.1)}):
+        got = rs._json_copy(odd)
+        assert repr(got) == repr(copy.deepcopy(odd)) and got is not odd
