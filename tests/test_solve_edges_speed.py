@@ -142,3 +142,35 @@ def test_json_copy_is_a_deep_copy_or_falls_back() -> None:
                 {"f": np.float32(0.1)}):
         got = rs._json_copy(odd)
         assert repr(got) == repr(copy.deepcopy(odd)) and got is not odd
+
+
+@pytest.mark.parametrize("aligned", [True, False])
+def test_variance_as_one_quadratic_form_equals_its_three_terms(aligned: bool) -> None:
+    """The localisation variance as one quadratic form of [J, B] against the three terms of its
+    definition summed apart (J C J^T - 2 J C M^T B^T + B M C M^T B^T): a reordering of sums, to
+    1e-12 relative, also where the alignment removes most of the variance."""
+    rng = np.random.default_rng(3 + aligned)
+    n, k, N = 40, 12, 300
+    A = rng.normal(size=(n, n)) * 1e-3
+    C = A @ A.T + 1e-9 * np.eye(n)
+    idx = np.r_[4:10, 20:26]
+    Jc = rng.normal(size=(N, 2, k))
+    xy = rng.uniform(-2.0, 2.0, (N, 2))
+    al = None
+    if aligned:   # J is mostly the rigid motion the alignment removes: the terms cancel ~100x
+        centre = np.array([0.1, -0.2])
+        M = np.zeros((3, n))
+        M[:, idx] = rng.normal(size=(3, k))
+        Jc = (ls._rigid2(xy, centre) @ M[:, idx]) + 0.1 * Jc
+        al = ls._Align(M, centre, C @ M.T, M @ C @ M.T)
+    got = ls._variance(Jc, idx, C, xy if aligned else None, al)
+    want = ls._variance_terms(Jc, idx, C, xy if aligned else None, al)
+    assert np.all(want > 0)
+    if aligned:
+        assert np.median(want / ls._variance(Jc, idx, C)) < 0.05
+    assert np.allclose(got, want, rtol=1e-12, atol=0.0)
+    J = np.zeros((N, 2, n))   # and both are the definition, J formed in the joint layout
+    J[:, :, idx] = Jc
+    if al is not None:
+        J = ls.align_point_jacobian(J, xy, al.M, al.centre)
+    assert np.allclose(got, np.einsum("nak,kl,nal->n", J, C, J), rtol=1e-9, atol=0.0)

@@ -371,16 +371,44 @@ class _Align:
     MCM: Array
 
 
-def _variance(Jc: Array, idx: Array, C: Array, B: Array | None = None, al: _Align | None = None
+def _variance(Jc: Array, idx: Array, C: Array, xy: Array | None = None, al: _Align | None = None
               ) -> Array:
     """trace(J C J^T) per point (N,) for J (N, 2, n) that is ``Jc`` (N, 2, k) in the columns
-    ``idx`` of the joint layout, minus ``B`` (N, 2, 3) M when aligned; without forming J:
-    Jc C_ii Jc^T - 2 Jc (C M^T)_i B^T + B (M C M^T) B^T."""
+    ``idx`` of the joint layout, minus B M when aligned (B = :func:`_rigid2` of the points ``xy``
+    (N, 2) about ``al.centre``); without forming J: Jc C_ii Jc^T - 2 Jc (C M^T)_i B^T +
+    B (M C M^T) B^T, as one quadratic form of the rows z = [Jc, B] with Q = [[C_ii, -(C M^T)_i],
+    [-(C M^T)_i^T, M C M^T]] (the same terms summed in another order: equal to the three apart,
+    :func:`_variance_terms`, to ~1e-15 relative; tests/test_solve_edges_speed.py)."""
+    N, _, k = Jc.shape
+    Cii = C[np.ix_(idx, idx)]
+    if xy is None or al is None:
+        J2 = Jc.reshape(-1, k)
+        v = np.einsum("ij,ij->i", J2 @ Cii, J2)
+    else:
+        Q = np.empty((k + 3, k + 3))
+        Q[:k, :k] = Cii
+        Q[:k, k:] = -al.CM[idx]
+        Q[k:, :k] = Q[:k, k:].T
+        Q[k:, k:] = al.MCM
+        z = np.zeros((N, 2, k + 3))
+        z[:, :, :k] = Jc
+        z[:, 0, k] = z[:, 1, k + 1] = 1.0   # B of _rigid2, written in place
+        z[:, 0, k + 2] = al.centre[1] - xy[:, 1]
+        z[:, 1, k + 2] = xy[:, 0] - al.centre[0]
+        z2 = z.reshape(-1, k + 3)
+        v = np.einsum("ij,ij->i", z2 @ Q, z2)
+    out: Array = v.reshape(N, 2).sum(axis=1)
+    return out
+
+
+def _variance_terms(Jc: Array, idx: Array, C: Array, xy: Array | None = None, al: _Align | None = None
+                    ) -> Array:
+    """:func:`_variance` as its three terms apart (the reference of its quadratic form)."""
     N, _, k = Jc.shape
     J2 = Jc.reshape(-1, k)
     v = np.sum((J2 @ C[np.ix_(idx, idx)]) * J2, axis=1)
-    if B is not None and al is not None:
-        B2 = B.reshape(-1, 3)
+    if xy is not None and al is not None:
+        B2 = _rigid2(xy, al.centre).reshape(-1, 3)
         v = v - 2.0 * np.sum((J2 @ al.CM[idx]) * B2, axis=1) + np.sum((B2 @ al.MCM) * B2, axis=1)
     out: Array = v.reshape(N, 2).sum(axis=1)
     return out
@@ -449,8 +477,7 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
     singles = [np.full((len(cams), len(grid)), np.nan) for _ in noises]
     for i, (r, (J, Ju)) in enumerate(zip(banks, planes, strict=True)):
         if r.ok.any():
-            Bi = _rigid2(grid[r.ok, :2], al.centre) if al is not None else None
-            v = _variance(J, cols[i], C, Bi, al)
+            v = _variance(J, cols[i], C, grid[r.ok, :2], al)
             for single, noise in zip(singles, noises, strict=True):
                 single[i, r.ok] = _sigma(v, Ju, noise)
     pair = np.full(len(grid), np.nan)
@@ -461,8 +488,7 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
                 if not ok.any():
                     continue
                 Jp, Ju = _pair_from(banks[i], ok[banks[i].ok], banks[j], ok[banks[j].ok])
-                Bp = _rigid2(grid[ok, :2], al.centre) if al is not None else None
-                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, Bp, al), Ju, noises[0])
+                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, grid[ok, :2], al), Ju, noises[0])
                 cur = pair[ok]
                 pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
     return [HeightMap(h, grid, single, pair if k == 0 else pair.copy())
