@@ -262,17 +262,18 @@ def _ray_bank(cam: LocCamera, grid: Array) -> _Rays:
     c0, d0 = cam.T[:3, 3], d_cam @ R.T
     K = cam.n
     _, _, JX, Jp = model.project_jacobian(cam.values, d_cam)
-    G = JX @ JX.transpose(0, 2, 1)   # (M, 2, 2)
-    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
-    Ginv = np.empty_like(G)
-    Ginv[:, 0, 0], Ginv[:, 1, 1] = G[:, 1, 1], G[:, 0, 0]
-    Ginv[:, 0, 1], Ginv[:, 1, 0] = -G[:, 0, 1], -G[:, 1, 0]
-    Ginv /= np.where(det != 0, det, 1.0)[:, None, None]
-    pinv = JX.transpose(0, 2, 1) @ Ginv   # (M, 3, 2)
+    a, b = JX[:, 0], JX[:, 1]   # pinv(J_X) = J_X^T (J_X J_X^T)^-1 with the 2x2 inverse written out
+    g00, g01, g11 = np.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", a, b), np.einsum("ij,ij->i", b, b)
+    det = g00 * g11 - g01 * g01
+    det = np.where(det != 0, det, 1.0)
+    i00, i01, i11 = (g11 / det)[:, None], (-g01 / det)[:, None], (g00 / det)[:, None]
+    pinv = np.empty((len(uv), 3, 2))
+    pinv[:, :, 0] = a * i00 + b * i01
+    pinv[:, :, 1] = a * i01 + b * i11
+    Rp = R @ pinv   # (M, 3, 2), into reference axes (R pinv Jp = R dd's columns)
     dd = np.zeros((len(uv), 3, K + 2))
-    dd[:, :, :P] = -(pinv @ Jp)
-    dd[:, :, K:] = pinv
-    dd = R @ dd   # into reference axes
+    dd[:, :, :P] = -(Rp @ Jp)
+    dd[:, :, K:] = Rp
     x, y, z = d0[:, 0], d0[:, 1], d0[:, 2]   # R <- Exp(dr) R: d <- d + dr x d
     dd[:, 1, P + 3], dd[:, 2, P + 3] = -z, y
     dd[:, 0, P + 4], dd[:, 2, P + 4] = z, -x
