@@ -321,7 +321,11 @@ def _add_centre(J: Array, G: Array, X_c: Array, K: int, at: int = 0) -> None:
 
 def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array, Array, Array, Array]:
     """d(x, y)/d(d1), d(c1), d(d2), d(c2), each (N, 2, 3), of :func:`_closest` (rays (c1, d1[n]),
-    (c2, d2[n])): its exact derivative, the same formula differentiated."""
+    (c2, d2[n])): its exact derivative, the same formula differentiated. The partials of s and t
+    by b, e and dd (the dot products of the rays and of w = c1 - c2) are chained into the nine
+    vectors d(s, t)/d(d1, d2, c1) by one small product with [d1, d2, w], and those into the (x, y)
+    partials by one with [d1, d2] / 2 (products in place of the terms' broadcast sums: equal to
+    them to rounding, ~1e-15 relative)."""
     w = c1 - c2
     b = np.einsum("ij,ij->i", d1, d2)
     dd, e = d1 @ w, d2 @ w
@@ -330,20 +334,32 @@ def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array
     s = (b * e - dd) / den
     t = (e - b * dd) / den
     gden = np.where(q > 1e-12, -2.0 * b, 0.0)   # d(den)/d(b); 0 where clamped
-    # partials of s and t by b, e and dd, as columns (N, 1)
-    s_b, s_e, s_dd = ((e - s * gden) / den)[:, None], (b / den)[:, None], (-1.0 / den)[:, None]
-    t_b, t_e, t_dd = ((-dd - t * gden) / den)[:, None], (1.0 / den)[:, None], (-b / den)[:, None]
-    ds_d1, dt_d1 = s_b * d2 + s_dd * w, t_b * d2 + t_dd * w
-    ds_d2, dt_d2 = s_b * d1 + s_e * w, t_b * d1 + t_e * w
-    ds_c1, dt_c1 = s_dd * d1 + s_e * d2, t_dd * d1 + t_e * d2
-    a1, a2 = 0.5 * d1[:, :2, None], 0.5 * d2[:, :2, None]
-    eye = np.eye(3)[:2]
-    X_d1 = a1 * ds_d1[:, None] + a2 * dt_d1[:, None] + 0.5 * s[:, None, None] * eye
-    X_d2 = a1 * ds_d2[:, None] + a2 * dt_d2[:, None] + 0.5 * t[:, None, None] * eye
-    X_c1 = a1 * ds_c1[:, None] + a2 * dt_c1[:, None]
-    X_c2 = 0.5 * eye - X_c1
-    X_c1 += 0.5 * eye
-    return X_d1, X_c1, X_d2, X_c2
+    N = len(b)
+    co = np.zeros((N, 2, 3, 3))   # (s, t) x by (d1, d2, c1) x along (d1, d2, w)
+    co[:, 0, 0, 1] = co[:, 0, 1, 0] = (e - s * gden) / den     # ds/db
+    co[:, 0, 0, 2] = co[:, 0, 2, 0] = -1.0 / den               # ds/d(dd)
+    co[:, 0, 1, 2] = co[:, 0, 2, 1] = b / den                  # ds/de
+    co[:, 1, 0, 1] = co[:, 1, 1, 0] = (-dd - t * gden) / den   # dt/db
+    co[:, 1, 0, 2] = co[:, 1, 2, 0] = -b / den                 # dt/d(dd)
+    co[:, 1, 1, 2] = co[:, 1, 2, 1] = 1.0 / den                # dt/de
+    V = np.empty((N, 3, 3))
+    V[:, 0], V[:, 1], V[:, 2] = d1, d2, w
+    D = (co.reshape(N, 6, 3) @ V).reshape(N, 2, 9)   # d s, d t by d1, d2, c1 (3 each)
+    A = np.empty((N, 2, 2))
+    A[:, :, 0], A[:, :, 1] = 0.5 * d1[:, :2], 0.5 * d2[:, :2]
+    X = A @ D   # (N, 2, 9): X_d1, X_d2, X_c1 but their identity terms
+    hs, ht = 0.5 * s, 0.5 * t
+    X[:, 0, 0] += hs
+    X[:, 1, 1] += hs
+    X[:, 0, 3] += ht
+    X[:, 1, 4] += ht
+    X_c2 = -X[:, :, 6:]
+    X_c2[:, 0, 0] += 0.5
+    X_c2[:, 1, 1] += 0.5
+    X[:, 0, 6] += 0.5
+    X[:, 1, 7] += 0.5
+    return (np.ascontiguousarray(X[:, :, 0:3]), np.ascontiguousarray(X[:, :, 6:9]),
+            np.ascontiguousarray(X[:, :, 3:6]), X_c2)
 
 
 def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array) -> tuple[Array, Array]:
