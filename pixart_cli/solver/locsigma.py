@@ -397,7 +397,7 @@ def _variance(Jc: Array, idx: Array, C: Array, xy: Array | None = None, al: _Ali
     [-(C M^T)_i^T, M C M^T]] (the same terms summed in another order: equal to the three apart,
     :func:`_variance_terms`, to ~1e-15 relative; tests/test_solve_edges_speed.py)."""
     N, _, k = Jc.shape
-    Cii = C[np.ix_(idx, idx)]
+    Cii = C[idx[:, None], idx]
     if xy is None or al is None:
         J2 = Jc.reshape(-1, k)
         v = np.einsum("ij,ij->i", J2 @ Cii, J2)
@@ -505,7 +505,7 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
                 if not ok.any():
                     continue
                 Jp, Ju = _pair_from(banks[i], ok[banks[i].ok], banks[j], ok[banks[j].ok])
-                s = _sigma(_variance(Jp, np.r_[cols[i], cols[j]], C, grid[ok, :2], al), Ju, noises[0])
+                s = _sigma(_variance(Jp, np.concatenate([cols[i], cols[j]]), C, grid[ok, :2], al), Ju, noises[0])
                 cur = pair[ok]
                 pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
     return [HeightMap(h, grid, single, pair if k == 0 else pair.copy())
