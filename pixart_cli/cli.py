@@ -6,12 +6,14 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import gc
 import importlib
-import logging
 import os
 import signal
-import traceback
+import sys
+import types
 import warnings
 from collections.abc import Iterator
 from typing import Any
@@ -31,6 +33,25 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # No pydantic plugins (observability hooks found through package entry points): the scan of every
 # installed distribution's metadata for them costs ~30 ms of each command's start-up.
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+
+
+def _no_plugin_loader() -> None:
+    """With plugins disabled that way, pydantic's plugin loader finds none, yet importing it imports
+    importlib.metadata (and with it email, zipfile, csv, socket): ~16 ms of CPU of every command
+    that builds a model. The loader's one function pydantic calls (``get_plugins``, when a model's
+    validator is made) is answered here with what it would return: no plugins. Any other setting
+    of PYDANTIC_DISABLE_PLUGINS (a list of names, or empty to allow plugins) keeps the real loader,
+    as does a process that imported it before this module."""
+    name = "pydantic.plugin._loader"
+    if os.environ.get("PYDANTIC_DISABLE_PLUGINS") != "__all__" or name in sys.modules:
+        return
+    loader = types.ModuleType(name, "No pydantic plugins (PYDANTIC_DISABLE_PLUGINS=__all__); "
+                              "stands in for pydantic's loader, see pixart_cli.cli.")
+    loader.get_plugins = lambda: ()     # type: ignore[attr-defined]
+    sys.modules[name] = loader
+
+
+_no_plugin_loader()
 
 # name -> module under pixart_cli.commands; the order is the pipeline's.
 COMMANDS: dict[str, str] = {
@@ -68,6 +89,10 @@ class LazyGroup(click.Group):
             global_options(command)    # -v/-vv/-q after the subcommand too
         return command
 
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        with gc_policy():       # from the parse of the command line (which imports the command) on
+            return super().main(*args, **kwargs)
+
     def invoke(self, ctx: click.Context) -> Any:
         try:
             with warnings.catch_warnings(), _terminate_as_interrupt():
@@ -83,6 +108,8 @@ class LazyGroup(click.Group):
             _fail(ctx, "interrupted", 130)
         except Exception as exc:  # a bug, not a user error: one line, traceback with -vv
             if (ctx.obj or {}).get("verbosity", 0) >= 2:
+                import traceback
+
                 traceback.print_exc()
             _fail(ctx, f"internal error: {type(exc).__name__}: {exc} (run with -vv for the traceback)",
                   EXIT_RUNTIME)
@@ -109,10 +136,52 @@ def _terminate_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
+# The cyclic garbage collector while the CLI runs (issue 13). Python's default collects the young
+# generation after every 700 net new containers and about every 100th time the whole heap: parsing a
+# job or a capture and building a result's ~13,000 residual rows allocate ~10^5-10^6 lists and dicts
+# that reference counting frees anyway, while each collection walks what is young and each full one
+# every object of numpy, pydantic and the job. The commands make few reference cycles (~1,200 cyclic
+# garbage objects found in a whole 16-camera solve, ~1,000 in filtering an hour of a 16-camera
+# capture, ~750 in a minute of live capture at 8,000 frames/s, most of them while importing), so the
+# young generation is collected after 50,000 net new containers instead; the older generations keep
+# their ratios (10, 10). Cyclic garbage is still collected, and what it can hold is bounded by one
+# young generation (tests/test_startup.py): the long-running commands peaked at the same RSS as under
+# Python's default (live capture from an slcan adaptor for 60 s 57 vs 58 MB, an hour's replay 88 MB
+# both, filter of that hour 146 MB both; its GC CPU fell from 0.71 s to 0.04 s of 25 s).
+# At exit everything still alive is frozen (gc.freeze) before the interpreter's teardown, whose
+# collections would walk the whole heap once more (~45 ms of CPU once numpy, pydantic and the solver
+# are imported) only for the process to drop it; atexit handlers and the flush of the standard
+# streams run as before.
+# Whole commands, CPU s (user + sys), medians of 9 interleaved runs on 2 shared cores, Python's
+# default -> this policy: 16-camera 2,000-press solve 1.53 -> 1.39, the sample solve 0.55 -> 0.45,
+# filter of 10 minutes of a 16-camera capture 2.57 -> 2.49.
+GC_THRESHOLD = (50_000, 10, 10)
+_exit_freeze_registered = False
+
+
+@contextlib.contextmanager
+def gc_policy() -> Iterator[None]:
+    """The collector's policy while the CLI runs (see :data:`GC_THRESHOLD`), and the heap frozen at
+    the process's exit; the caller's thresholds are restored afterwards (a test invoking commands
+    in-process keeps its own)."""
+    global _exit_freeze_registered
+    old = gc.get_threshold()
+    gc.set_threshold(*GC_THRESHOLD)
+    if not _exit_freeze_registered:
+        atexit.register(gc.freeze)
+        _exit_freeze_registered = True
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+
+
 def _log_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                  file: Any = None, line: str | None = None) -> None:
     """Python warnings (numpy's RuntimeWarnings on overflowing input) go to the debug log (-vv),
     not raw to stderr: what a user must know is said by the stage's own one-line messages."""
+    import logging
+
     logging.getLogger("pixart_cli").debug("%s:%d: %s: %s", filename, lineno, category.__name__, message)
 
 
