@@ -39,15 +39,25 @@ def _no_plugin_loader() -> None:
     """With plugins disabled that way, pydantic's plugin loader finds none, yet importing it imports
     importlib.metadata (and with it email, zipfile, csv, socket): ~16 ms of CPU of every command
     that builds a model. The loader's one function pydantic calls (``get_plugins``, when a model's
-    validator is made) is answered here with what it would return: no plugins. Any other setting
-    of PYDANTIC_DISABLE_PLUGINS (a list of names, or empty to allow plugins) keeps the real loader,
-    as does a process that imported it before this module."""
+    validator is made) is answered here with what it would return: no plugins; any other name
+    asked of it loads the real loader in its place. Any other setting of PYDANTIC_DISABLE_PLUGINS
+    (a list of names, or empty to allow plugins) keeps the real loader, as does a process that
+    imported it before this module."""
     name = "pydantic.plugin._loader"
     if os.environ.get("PYDANTIC_DISABLE_PLUGINS") != "__all__" or name in sys.modules:
         return
     loader = types.ModuleType(name, "No pydantic plugins (PYDANTIC_DISABLE_PLUGINS=__all__); "
                               "stands in for pydantic's loader, see pixart_cli.cli.")
+
+    def real(attr: str) -> Any:
+        if attr.startswith("__"):       # the import system's questions (__path__, ...)
+            raise AttributeError(attr)
+        if sys.modules.get(name) is loader:
+            del sys.modules[name]
+        return getattr(importlib.import_module(name), attr)
+
     loader.get_plugins = lambda: ()     # type: ignore[attr-defined]
+    loader.__getattr__ = real           # type: ignore[method-assign]
     sys.modules[name] = loader
 
 

@@ -89,6 +89,20 @@ def test_the_loader_stand_in_answers_as_pydantic_would() -> None:
     assert InputFile.model_validate({"path": "x"}).model_dump() == {"path": "x", "sha256": None}
 
 
+def test_the_loader_stand_in_hands_anything_else_to_the_real_one() -> None:
+    code = (
+        "import sys\n"
+        "import pixart_cli.cli\n"
+        "assert 'importlib.metadata' not in sys.modules\n"
+        "from pydantic.plugin._loader import PYDANTIC_ENTRY_POINT_GROUP\n"
+        "loader = sys.modules['pydantic.plugin._loader']\n"
+        "print(PYDANTIC_ENTRY_POINT_GROUP, loader.__file__ is not None, list(loader.get_plugins()))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYDANTIC_DISABLE_PLUGINS": "__all__"})
+    assert out.stdout.split() == ["pydantic", "True", "[]"], out
+
+
 def test_frozen_at_exit_not_before(tmp_path: Path) -> None:
     """The heap is frozen once the CLI has run, before the interpreter's teardown (whose
     collections would walk it again); a process that only imports the CLI freezes nothing."""

@@ -8,7 +8,6 @@ package discovers them, so a stage adds its file format by adding a module (no l
 from __future__ import annotations
 
 import importlib
-import pkgutil
 from functools import cache
 
 from pydantic import BaseModel
@@ -17,6 +16,8 @@ from pydantic import BaseModel
 @cache
 def artifacts() -> dict[str, type[BaseModel]]:
     """schema stem -> model class, over every models submodule, in a stable order."""
+    import pkgutil  # only here: a command that reads one model does not pay for it
+
     found: dict[str, type[BaseModel]] = {}
     for mod in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         module = importlib.import_module(f"{__name__}.{mod.name}")
