@@ -362,18 +362,20 @@ def _closest_partials(c1: Array, d1: Array, c2: Array, d2: Array) -> tuple[Array
             np.ascontiguousarray(X[:, :, 3:6]), X_c2)
 
 
-def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array) -> tuple[Array, Array]:
+def _pair_from(ra: _Rays, ma: Array, rb: _Rays, mb: Array, uv: bool = True) -> tuple[Array, Array]:
     """:func:`pair_jacobians` from the ray banks of both cameras at their rays ``ma``, ``mb`` (the
     same points, same order): the exact derivative of the closest point
     (:func:`_closest_partials`) times the central differences of each camera's rays (the chain
     rule; equal to the central differences of the closest point to their truncation error, ~1e-9
-    relative)."""
+    relative). ``uv`` False: the pixel Jacobian left empty, (N, 2, 0) (no pixel noise to add)."""
     X_d1, X_c1, X_d2, X_c2 = _closest_partials(ra.c, ra.d[ma], rb.c, rb.d[mb])
     Ka, Kb = ra.K, rb.K
     Ga, Gb = X_d1 @ ra.dd[ma], X_d2 @ rb.dd[mb]   # (N, 2, K + 2): parameters, then u, v
     J = np.empty((len(Ga), 2, Ka + Kb))
     _add_centre(J, Ga, X_c1, Ka)
     _add_centre(J, Gb, X_c2, Kb, Ka)
+    if not uv:
+        return J, np.zeros((len(Ga), 2, 0))
     return J, np.concatenate([Ga[:, :, Ka:], Gb[:, :, Kb:]], axis=2)
 
 
@@ -499,15 +501,19 @@ def _maps(cams: list[LocCamera], C: Array, h: float, step_m: float, noises: tupl
                 single[i, r.ok] = _sigma(v, Ju, noise)
     pair = np.full(len(grid), np.nan)
     if pairs:
+        at: list[Array] = []
+        got: list[Array] = []
         for i in range(len(cams)):
             for j in range(i + 1, len(cams)):
                 ok = banks[i].ok & banks[j].ok
                 if not ok.any():
                     continue
-                Jp, Ju = _pair_from(banks[i], ok[banks[i].ok], banks[j], ok[banks[j].ok])
-                s = _sigma(_variance(Jp, np.concatenate([cols[i], cols[j]]), C, grid[ok, :2], al), Ju, noises[0])
-                cur = pair[ok]
-                pair[ok] = np.where(np.isnan(cur), s, np.fmin(cur, s))
+                Jp, Ju = _pair_from(banks[i], ok[banks[i].ok], banks[j], ok[banks[j].ok], uv=noises[0] > 0)
+                at.append(np.flatnonzero(ok))
+                got.append(_sigma(_variance(Jp, np.concatenate([cols[i], cols[j]]), C, grid[ok, :2], al),
+                                  Ju, noises[0]))
+        if at:   # each grid point's smallest over the pairs that see it (fmin: nan only where all are)
+            np.fmin.at(pair, np.concatenate(at), np.concatenate(got))
     return [HeightMap(h, grid, single, pair if k == 0 else pair.copy())
             for k, single in enumerate(singles)]
 
