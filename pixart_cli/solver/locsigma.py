@@ -397,7 +397,8 @@ def _variance(Jc: Array, idx: Array, C: Array, xy: Array | None = None, al: _Ali
     (N, 2) about ``al.centre``); without forming J: Jc C_ii Jc^T - 2 Jc (C M^T)_i B^T +
     B (M C M^T) B^T, as one quadratic form of the rows z = [Jc, B] with Q = [[C_ii, -(C M^T)_i],
     [-(C M^T)_i^T, M C M^T]] (the same terms summed in another order: equal to the three apart,
-    :func:`_variance_terms`, to ~1e-15 relative; tests/test_solve_edges_speed.py)."""
+    :func:`_variance_terms`, to rounding, 1e-12 relative where the alignment cancels most of the
+    variance; tests/test_solve_edges_speed.py)."""
     N, _, k = Jc.shape
     Cii = C[idx[:, None], idx]
     if xy is None or al is None:
