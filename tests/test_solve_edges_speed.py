@@ -174,3 +174,68 @@ def test_variance_as_one_quadratic_form_equals_its_three_terms(aligned: bool) ->
     if al is not None:
         J = ls.align_point_jacobian(J, xy, al.M, al.centre)
     assert np.allclose(got, np.einsum("nak,kl,nal->n", J, C, J), rtol=1e-9, atol=0.0)
+
+
+def _closest_partials_terms(c1: np.ndarray, d1: np.ndarray, c2: np.ndarray, d2: np.ndarray
+                            ) -> tuple[np.ndarray, ...]:
+    """The closest point's partials term by term (the broadcast sums the two products replace)."""
+    w = c1 - c2
+    b = np.einsum("ij,ij->i", d1, d2)
+    dd, e = d1 @ w, d2 @ w
+    q = 1.0 - b * b
+    den = np.maximum(q, 1e-12)
+    s, t = (b * e - dd) / den, (e - b * dd) / den
+    gden = np.where(q > 1e-12, -2.0 * b, 0.0)
+    s_b, s_e, s_dd = ((e - s * gden) / den)[:, None], (b / den)[:, None], (-1.0 / den)[:, None]
+    t_b, t_e, t_dd = ((-dd - t * gden) / den)[:, None], (1.0 / den)[:, None], (-b / den)[:, None]
+    ds_d1, dt_d1 = s_b * d2 + s_dd * w, t_b * d2 + t_dd * w
+    ds_d2, dt_d2 = s_b * d1 + s_e * w, t_b * d1 + t_e * w
+    ds_c1, dt_c1 = s_dd * d1 + s_e * d2, t_dd * d1 + t_e * d2
+    a1, a2 = 0.5 * d1[:, :2, None], 0.5 * d2[:, :2, None]
+    eye = np.eye(3)[:2]
+    X_d1 = a1 * ds_d1[:, None] + a2 * dt_d1[:, None] + 0.5 * s[:, None, None] * eye
+    X_d2 = a1 * ds_d2[:, None] + a2 * dt_d2[:, None] + 0.5 * t[:, None, None] * eye
+    X_c1 = a1 * ds_c1[:, None] + a2 * dt_c1[:, None]
+    return X_d1, X_c1 + 0.5 * eye, X_d2, 0.5 * eye - X_c1
+
+
+def test_closest_point_partials_by_products_equal_the_term_by_term_ones() -> None:
+    """Rays of a ceiling pair: to 1e-13 of each point's largest partial. Nearly parallel rays (the
+    denominator clamped at 1e-12) among them: there the terms reach ~1e11 and cancel to ~1e3, so
+    both sums carry ~1e-4 of rounding (a ray pair no camera pair of a rig has: 25 degrees apart for
+    two ceiling cameras 1 m apart); they agree to that."""
+    rng = np.random.default_rng(11)
+    N = 400
+    d1 = rng.normal([0, 0, -1], 0.3, (N, 3))
+    d2 = rng.normal([0, 0, -1], 0.3, (N, 3))
+    d2[:40] = d1[:40] + rng.normal(0, 1e-9, (40, 3))   # nearly parallel: den clamped at 1e-12
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
+    c1, c2 = np.array([0.2, -0.1, 2.6]), np.array([1.1, 0.3, 2.5])
+    for got, want in zip(ls._closest_partials(c1, d1, c2, d2), _closest_partials_terms(c1, d1, c2, d2),
+                         strict=True):
+        assert got.shape == want.shape == (N, 2, 3) and got.flags["C_CONTIGUOUS"]
+        scale = np.abs(want).max(axis=(1, 2), keepdims=True)
+        assert np.all(np.abs(got - want)[40:] <= 1e-13 * scale[40:])
+        assert np.all(np.abs(got - want)[:40] <= 1e-6 * scale[:40])
+
+
+@pytest.mark.parametrize("model", ["eucm", "radtan", "kb"])
+def test_ray_bank_pseudo_inverse_is_numpys(model: str) -> None:
+    """The bank's ray derivatives R pinv(J_X) (-J_theta) and R pinv(J_X), pinv written out,
+    against numpy's SVD pseudo-inverse of the model's own projection Jacobian at the rays."""
+    from pixart_cli import cameras
+    from tests.test_locsigma import _cams
+
+    base = _cams()[1]
+    vals = np.asarray(cameras.get(model).from_pinhole(380.0, 375.0, 512.0, 384.0), dtype=float)
+    cam = ls.LocCamera(base.name, model, vals, base.T, base.width, base.height)
+    bank = ls._ray_bank(cam, ls.floor_grid([cam], 0.45, 0.1))
+    m = cameras.get(model)
+    d_cam = m.unproject(vals, bank.uv)[0]
+    _, _, JX, Jp = m.project_jacobian(vals, d_cam)
+    Rp = cam.T[:3, :3] @ np.linalg.pinv(JX)
+    P = len(vals)
+    for got, want in ((bank.dd[:, :, :P], -(Rp @ Jp)), (bank.dd[:, :, cam.n:], Rp)):
+        scale = np.abs(want).max()
+        assert scale > 0 and np.abs(got - want).max() <= 1e-10 * scale
