@@ -274,7 +274,7 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
     frames, score = _init_frames(pj, seq, blocks, cands, values, T)
     ids = np.asarray(sorted(frames), dtype=np.int64)
     sub = ids[::len(ids) // PRESCORE_FRAMES] if len(ids) > 2 * PRESCORE_FRAMES else None
-    sub_score = None if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
+    sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
         moved = False
