@@ -152,19 +152,23 @@ def _terminate_as_interrupt() -> Iterator[None]:
 # that reference counting frees anyway, while each collection walks what is young and each full one
 # every object of numpy, pydantic and the job. The commands make few reference cycles (~1,200 cyclic
 # garbage objects found in a whole 16-camera solve, ~1,000 in filtering an hour of a 16-camera
-# capture, ~750 in a minute of live capture at 8,000 frames/s, most of them while importing), so the
-# young generation is collected after 50,000 net new containers instead; the older generations keep
-# their ratios (10, 10). Cyclic garbage is still collected, and what it can hold is bounded by one
-# young generation (tests/test_startup.py): the long-running commands peaked at the same RSS as under
-# Python's default (live capture from an slcan adaptor for 60 s 57 vs 58 MB, an hour's replay 88 MB
-# both, filter of that hour 146 MB both; its GC CPU fell from 0.71 s to 0.04 s of 25 s).
+# capture, ~750 in a minute of live capture at 8,000 frames/s, most of them while importing; a
+# nightly run on the sample ~70,000), so the young generation is collected after 50,000 net new
+# containers instead; the older generations keep their ratios (10, 10). Cyclic garbage is still
+# collected, and what it can hold is bounded by about one young generation (tests/test_startup.py).
+# Measured with Python's default -> this policy (one run each, CPU s, peak RSS): live capture from an
+# slcan adaptor for 60 s 8.2 -> 7.8 s, 57 -> 58 MB; replay of an hour's log 88 MB both; filter of
+# that hour 25.8 -> 25.2 s (GC 0.71 -> 0.04 s), 146 MB both; track replay of 15 minutes with 3
+# robots 78.2 -> 76.2 s (GC 3.5 -> 0.85 s), 126 MB both; nightly on the sample 3.3 -> 2.8 s,
+# 151 -> 148 MB.
 # At exit everything still alive is frozen (gc.freeze) before the interpreter's teardown, whose
 # collections would walk the whole heap once more (~45 ms of CPU once numpy, pydantic and the solver
 # are imported) only for the process to drop it; atexit handlers and the flush of the standard
 # streams run as before.
-# Whole commands, CPU s (user + sys), medians of 9 interleaved runs on 2 shared cores, Python's
-# default -> this policy: 16-camera 2,000-press solve 1.53 -> 1.39, the sample solve 0.55 -> 0.45,
-# filter of 10 minutes of a 16-camera capture 2.57 -> 2.49.
+# Whole commands before -> after this policy and the plugin loader's stand-in above, CPU s (user +
+# sys), medians of 9 interleaved runs on 2 shared cores: 16-camera 2,000-press solve 1.58 -> 1.47,
+# the sample solve 0.57 -> 0.47, filter of 10 minutes of a 16-camera capture 2.53 -> 2.42,
+# validate of a rig 0.32 -> 0.27, --help 0.084 -> 0.075.
 GC_THRESHOLD = (50_000, 10, 10)
 _exit_freeze_registered = False
 
