@@ -63,7 +63,7 @@ def test_solve_of_the_sample_imports_only_what_it_uses(tmp_path: Path) -> None:
     assert (tmp_path / "r.json").stat().st_size > 0
 
 
-def test_plugins_allowed_keep_pydantic_loader(tmp_path: Path) -> None:
+def test_plugins_allowed_keep_pydantic_loader() -> None:
     """PYDANTIC_DISABLE_PLUGINS set to anything but ``__all__`` (empty: plugins allowed) keeps
     pydantic's own loader, which reads the installed distributions' entry points."""
     mods, _, _ = run_pixart(["validate", str(SAMPLES / "rig.json")],
@@ -103,7 +103,7 @@ def test_the_loader_stand_in_hands_anything_else_to_the_real_one() -> None:
     assert out.stdout.split() == ["pydantic", "True", "[]"], out
 
 
-def test_frozen_at_exit_not_before(tmp_path: Path) -> None:
+def test_frozen_at_exit_not_before() -> None:
     """The heap is frozen once the CLI has run, before the interpreter's teardown (whose
     collections would walk it again); a process that only imports the CLI freezes nothing."""
     _, frozen, _ = run_pixart(["validate", str(SAMPLES / "rig.json")])
