@@ -254,3 +254,43 @@ def test_flatten_pose_of_a_stack_is_the_nearest_flat_pose_of_each() -> None:
     yaw_in = np.arctan2(S[:, 1, 0], S[:, 0, 0])
     assert np.allclose(np.arctan2(F[:, 1, 0], F[:, 0, 0]), yaw_in)
     assert np.array_equal(flatten_pose(S[7], 0.45), F[7])
+
+
+def test_frame_refinement_reaches_least_squares_minimum(sample_job) -> None:
+    """FrameViews.refine (all candidates at once, stopping at a relative cost decrease of
+    REFINE_FTOL) ends where scipy's least_squares ends on the same pixel errors of every view of
+    each frame: RMS within 1e-4 of it (the stop rule allows ~1e-6 of the cost), poses within
+    1e-4 m and 1e-4 rad, from starts perturbed by ~2 cm and ~2 degrees."""
+    from scipy.optimize import least_squares
+
+    from pixart_cli.solve import init
+
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    seq = pj.blocks[0].seq
+    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+    T = init._pose_values(pj)
+    init._init_sequence(pj, seq, blocks, cands, T, set(), set(), place=True)
+    frames, _ = init._init_frames(pj, seq, blocks, cands, values, T)
+    fv = FrameViews(pj, seq, values, T)
+    ids = np.asarray(sorted(frames), dtype=np.int64)[:12]
+    rng = np.random.default_rng(5)
+    S0 = np.asarray([frames[int(f)] for f in ids]) @ geometry.rt_to_T(
+        np.c_[rng.normal(scale=0.02, size=(len(ids), 3)), rng.normal(scale=0.035, size=(len(ids), 3))])
+    S, rms = fv.refine(ids, S0, flat=False)
+
+    def errors(x: np.ndarray, f: int) -> np.ndarray:
+        Sx = S0[f] @ geometry.rt_to_T(x)
+        rows, _ = fv.gather(np.asarray([ids[f]]))
+        P = np.einsum("nij,nj->ni", fv.Ra[rows], (fv.Y[rows] @ Sx[:3, :3].T) + Sx[:3, 3]) + fv.ta[rows]
+        uv, ok, _ = fv.project(rows, P)
+        return np.clip(np.where(ok[:, None], uv - fv.uv[rows], 100.0), -100, 100).ravel()
+
+    for f in range(len(ids)):
+        ls = least_squares(errors, np.zeros(6), args=(f,), xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        want = np.sqrt(np.mean(ls.fun.reshape(-1, 2) ** 2) * 2)
+        assert abs(rms[f] - want) <= 1e-4 * want + 1e-9, (f, rms[f], want)
+        S_ls = S0[f] @ geometry.rt_to_T(ls.x)
+        assert np.max(np.abs(S[f][:3, 3] - S_ls[:3, 3])) < 1e-4
+        assert np.max(np.abs(S[f][:3, :3] - S_ls[:3, :3])) < 1e-4

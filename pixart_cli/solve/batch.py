@@ -21,6 +21,11 @@ from pixart_cli.solve.specs import ParsedJob
 
 CAP_PX2 = 1e4        # capped squared error per point (a point 100 px off, or not projectable)
 CLIP_PX = 100.0      # per-coordinate clip of the refinement's residuals
+# A candidate's refinement stops when a step lowers its cost by less than this fraction: it is a
+# start for the solve, not the solution (on the 2,000-press grid's 450 partial-view candidates 1e-6
+# instead of 1e-10 moves no pose by more than 7e-5 and no RMS by 6e-8 of itself, and saves a
+# quarter of the refinement, 21 -> 15.5 ms)
+REFINE_FTOL = 1e-6
 
 
 class FrameViews:
@@ -234,7 +239,7 @@ class FrameViews:
             dn, cn, Jn, _ = residual(c, Rn, tn)
             better = cn < cost[c]
             small = np.linalg.norm(step, axis=1) < 1e-12 * (1.0 + np.linalg.norm(t[c], axis=1))
-            converged = better & ((cost[c] - cn) <= 1e-10 * cost[c])
+            converged = better & ((cost[c] - cn) <= REFINE_FTOL * cost[c])
             cb = c[better]
             R[cb], t[cb], cost[cb] = Rn[better], tn[better], cn[better]
             lam[c] = np.where(better, np.maximum(lam[c] / 10.0, 1e-12), np.minimum(lam[c] * 10.0, 1e12))
