@@ -241,3 +241,17 @@ def test_eucm_pinhole_lens_at_the_bound_is_held_and_right() -> None:
     assert sol.success and 0.8 < sol.sigma2 < 1.2
     z = projection_z(sol, truth)
     assert np.mean(z < 3) >= 0.95 and z.max() < 5, np.percentile(z, [50, 90, 100])
+
+
+@pytest.mark.parametrize("seed", [5, 2])
+def test_eucm_alpha_zero_resolve_starts_at_the_held_minimum(seed: int) -> None:
+    """When no hold is released and only alpha at 0 is added, the re-solve (solve/handle.py)
+    starts at the held solve's minimum, where alpha already sits at its bound, not at the check's
+    state (the kept holds' beta moved along their valleys, then put back): its initial cost is its
+    final one to 1e-9 (from the check's state it was 5e-5 above on seed 5; 6 of 7 iterations were
+    spent coming back on the 16-camera quarter hour), at the same minimum."""
+    prob, _ = lab("eucm", [0.0, 1.0, 1210.0, 1210.0, 512.0, 384.0], {0: 0.3}, seed=seed)
+    sol, refix, holds = solve_handled(prob, None)
+    assert any(why == "alpha_zero" for _, why in refix) and all(h.kept for h in holds)
+    assert sol.success
+    assert abs(sol.initial_cost - sol.final_cost) <= 1e-9 * sol.final_cost

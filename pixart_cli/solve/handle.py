@@ -105,9 +105,16 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     refix += [(k, "alpha_beta") for k in sorted(kept)]
     if kept == set(tentative) and not [k for k, why in refix if why == "alpha_zero"]:
         return held, refix, ab   # every hold kept: the held solve is the answer
-    final = check.problem               # released cameras from the check's free values, every
-    for blk, hb in zip(final.blocks, held.problem.blocks, strict=True):   # point back in
-        blk.uv = hb.uv
+    # A released beta starts from the check's free values (every point back in). With every hold
+    # kept and only alpha at 0 to hold, the held minimum is the start: the check moved the kept
+    # holds along their valleys (put back by apply_eucm only to first order), and alpha already sits
+    # at its bound there (the 16-camera quarter hour's re-solve: 6 iterations -> 1, same minimum).
+    if set(tentative) - kept - {k for k, why in refix if why == "alpha_zero"}:
+        final = check.problem
+        for blk, hb in zip(final.blocks, held.problem.blocks, strict=True):
+            blk.uv = hb.uv
+    else:
+        final = held.problem
     weak.apply_eucm(final, [h for h in ab if h.kept])
     for k, why in refix:
         if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
