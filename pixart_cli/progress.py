@@ -52,8 +52,8 @@ def enabled() -> bool:
 class Task:
     """One stage's progress line (a no-op unless :func:`enabled` when it was made)."""
 
-    def __init__(self, label: str, total: int | None = None, unit: str = "", show: bool | None = None
-                 ) -> None:
+    def __init__(self, label: str, total: int | None = None, unit: str = "", show: bool | None = None,
+                 show_pos: bool = True) -> None:
         self.label = label
         self.total = total
         self.unit = unit
@@ -70,7 +70,7 @@ class Task:
             outer = _open[-1] if _open else None   # nested (a nightly phase): "nightly 2/7 filter > ..."
             shown_label = label if outer is None else f"{outer.prefix()} > {label}"
             self._bar = click.progressbar(iterable, length=total, label=shown_label, file=sys.stderr,
-                                          show_pos=True, show_eta=total is not None,
+                                          show_pos=show_pos, show_eta=total is not None,
                                           show_percent=total is not None,
                                           item_show_func=self._status_fn, width=24,
                                           bar_template=("%(label)s  [%(bar)s]  %(info)s"
@@ -178,9 +178,13 @@ def current() -> Task:
     return _open[-1] if _open else Task("", show=False)
 
 
-def capture_chunks(label: str, chunks: Iterable[dict[str, list[Any]]]) -> Iterator[dict[str, list[Any]]]:
+def capture_chunks(label: str, chunks: Iterable[dict[str, list[Any]]], status: Any = None
+                   ) -> Iterator[dict[str, list[Any]]]:
     """The chunks of a capture file (formats.capture.iter_capture) passed through, their frames
-    counted on a progress line with the capture time reached (seconds since the first frame)."""
+    counted on a progress line with the capture time reached (seconds since the first frame).
+    With ``status``, the CaptureStatus that iter_capture fills, and a regular file (its size
+    known; gzip counted in its compressed bytes): a bar over the file's bytes, with the percentage
+    and the time left, the frames and the capture time as its status."""
     t0: list[float] = []
 
     def when(chunk: dict[str, list[Any]]) -> str:
@@ -191,4 +195,23 @@ def capture_chunks(label: str, chunks: Iterable[dict[str, list[Any]]]) -> Iterat
             t0.append(float(t[0]))
         return f"{float(t[-1]) - t0[0]:.0f} s of capture"
 
-    return iterate(label, chunks, size=lambda c: len(c.get("t_s") or []), unit="frames", status=when)
+    def frames(chunk: dict[str, list[Any]]) -> int:
+        return len(chunk.get("t_s") or [])
+
+    if status is None or not enabled():
+        yield from iterate(label, chunks, size=frames, unit="frames", status=when)
+        return
+    it = iter(chunks)
+    first = next(it, None)      # opens the file: its size is known from here on
+    if first is None:
+        return
+    size = getattr(status, "size_bytes", None)
+    if not size:
+        yield from iterate(label, itertools.chain([first], it), size=frames, unit="frames", status=when)
+        return
+    n = 0
+    with Task(label, total=int(size), show_pos=False) as bar:
+        for chunk in itertools.chain([first], it):
+            yield chunk
+            n += frames(chunk)
+            bar.update(min(int(status.bytes_read), int(size)), status=f"{n} frames, {when(chunk)}")

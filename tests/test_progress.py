@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import os
 import pty
+import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -20,12 +22,20 @@ PIXART = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-c", "from pi
 BAR_START = b"\r\x1b[?25l"      # click's progress line: carriage return, cursor hidden
 
 
-def _pty_run(args: list[str], cwd: Path) -> tuple[int, bytes]:
-    """Run ``pixart ARGS`` with stdout and stderr on a pty; (exit code, everything written)."""
+def _pty_run(args: list[str], cwd: Path, stdin_from: Path | None = None) -> tuple[int, bytes]:
+    """Run ``pixart ARGS`` with stdout and stderr on a pty; (exit code, everything written).
+    ``stdin_from``: that file's bytes on stdin through a pipe (a size the reader cannot know)."""
     master, slave = pty.openpty()
     env = dict(os.environ, COLUMNS="120")
-    proc = subprocess.Popen([*PIXART, *args], stdin=subprocess.DEVNULL, stdout=slave, stderr=slave,
+    feeder = None
+    stdin: Any = subprocess.DEVNULL
+    if stdin_from is not None:
+        feeder = subprocess.Popen(["cat", str(stdin_from)], stdout=subprocess.PIPE)
+        stdin = feeder.stdout
+    proc = subprocess.Popen([*PIXART, *args], stdin=stdin, stdout=slave, stderr=slave,
                             cwd=cwd, env=env, close_fds=True)
+    if feeder is not None and feeder.stdout is not None:
+        feeder.stdout.close()
     os.close(slave)
     out = b""
     while True:
@@ -37,6 +47,8 @@ def _pty_run(args: list[str], cwd: Path) -> tuple[int, bytes]:
             break
         out += chunk
     os.close(master)
+    if feeder is not None:
+        feeder.wait(timeout=300)
     return proc.wait(timeout=300), out
 
 
@@ -60,6 +72,14 @@ def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _frames_and_percent(lines: list[bytes]) -> tuple[list[int], list[int]]:
+    """The frame counts and percentages of a capture reader's progress lines
+    (``filter  [###---]   14%  87381 frames, 27 s of capture``: a bar over the file's bytes)."""
+    frames = [int(m.group(1)) for s in lines if (m := re.search(rb"(\d+)\s+frames", s))]
+    pct = [int(m.group(1)) for s in lines if (m := re.search(rb"\]\s+(\d+)%", s))]
+    return frames, pct
+
+
 def _filter_args(raw: Path) -> list[str]:
     return ["filter", str(raw), "--rig", str(SAMPLES / "rig.json"), "-o", str(raw.parent / "blinks.json")]
 
@@ -71,8 +91,10 @@ def test_localize_on_a_terminal_shows_frames(raw: Path) -> None:
     assert code == 0, out
     lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25llocalize")]
     assert lines, out
-    counts = [int(s.split()[1]) for s in lines]
+    counts, pct = _frames_and_percent(lines)
+    assert len(counts) == len(pct) == len(lines), lines   # a bar over the file, frames as its status
     assert counts == sorted(counts) and counts[-1] > 100_000   # the sample's 190 k frames
+    assert pct == sorted(pct) and pct[-1] == 100
     assert b"s of capture" in out
 
 
@@ -85,11 +107,26 @@ def test_filter_on_a_terminal_shows_frames(raw: Path) -> None:
     assert code == 0, out
     lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25lfilter")]
     assert len(lines) >= 2, out           # it updates while it reads, not once at the end
-    counts = [int(s.split()[1]) for s in lines]
+    counts, pct = _frames_and_percent(lines)
+    assert len(counts) == len(pct) == len(lines), lines   # percent of the file's bytes, frames after
     total = int(out.split(b" blinks from ")[1].split()[0])    # the summary line's frame count
     assert counts == sorted(counts) and counts[-1] == total   # every frame counted, never backwards
+    assert pct == sorted(pct) and pct[0] < 100 and pct[-1] == 100
     assert b"s of capture" in out
     assert b"\x1b[?25h" in out            # cursor shown again
+
+
+def test_filter_of_a_pipe_on_a_terminal_counts_frames_without_a_bar(raw: Path) -> None:
+    """A capture on a pipe has no size to measure progress against: the frames and the capture
+    time are counted, with no bar and no percentage."""
+    args = ["filter", "-", "--rig", str(SAMPLES / "rig.json"), "-o", str(raw.parent / "blinks_pipe.json")]
+    code, out = _pty_run(args, _main_cwd(), stdin_from=raw)
+    assert code == 0, out
+    lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25lfilter")]
+    assert len(lines) >= 2, out
+    counts, pct = _frames_and_percent(lines)
+    assert counts and not pct and b"[" not in b"".join(lines).replace(b"\x1b[?25", b"")
+    assert counts == sorted(counts) and b"s of capture" in out
 
 
 @pytest.mark.slow

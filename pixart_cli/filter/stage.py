@@ -528,7 +528,7 @@ def run(capture_path: str, rig: Rig, params: FilterParams | None = None,
     pending: list[_Frames] = []
     n_pending = 0
     t_max = -math.inf
-    for chunk in progress.capture_chunks("filter", iter_capture(capture_path, status)):
+    for chunk in progress.capture_chunks("filter", iter_capture(capture_path, status), status):
         frames, t_chunk = _chunk_frames(chunk, cams, where, state.frame_counts, state.cam_frames)
         t_max = max(t_max, t_chunk)
         pending.append(frames)

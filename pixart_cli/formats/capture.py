@@ -205,6 +205,8 @@ class CaptureStatus:
     frames: int = 0
     torn_last_line: bool = False
     problems: list[str] = field(default_factory=list)
+    size_bytes: int | None = None    # the file's size as stored (None: a pipe, stdin)
+    bytes_read: int = 0              # of it read so far (progress: pixart_cli.progress.capture_chunks)
 
     @property
     def complete(self) -> bool:
@@ -418,9 +420,11 @@ def iter_capture_source(src: Any, status: CaptureStatus) -> Iterator[dict[str, l
     """:func:`iter_capture` of an input already opened with :func:`pixart_cli.io.open_input`
     (bytes it handed back with ``unread`` come first)."""
     name = src.name
+    status.size_bytes = src.size_bytes
     with io.gzip_errors(src.path):
         pending: tuple[int, bytes] | None = None
         for lineno, raw in src.lines():
+            status.bytes_read = src.raw_bytes_read
             if pending is not None:
                 yield from _handle(pending, status, name, True, last=False)
             pending = (lineno, raw)

@@ -218,6 +218,19 @@ class Source:
         else:
             self.stream = buffered
 
+    @property
+    def size_bytes(self) -> int | None:
+        """The size of the input as stored (compressed for gzip) when it is a regular file, else
+        None (a pipe, a FIFO, stdin): what :attr:`raw_bytes_read` goes up to."""
+        ident = self._src.ident
+        return int(ident[2]) if ident is not None and len(ident) == 4 else None
+
+    @property
+    def raw_bytes_read(self) -> int:
+        """Bytes of the input as stored read so far (read ahead of what was handed out by at most
+        a buffer): a regular file's progress is this over :attr:`size_bytes`."""
+        return int(self._src.nbytes)
+
     # -- reading -------------------------------------------------------------------------------
     def unread(self, data: bytes) -> None:
         self._front = data + self._front

@@ -66,7 +66,7 @@ def read_capture_obs(path: str | Any, calib: Result, dropped: dict[str, int],
     status = CaptureStatus()
     t_l, cid_l, x_l, y_l = [], [], [], []
     chunks = iter_capture(path, status) if isinstance(path, str) else iter_capture_source(path, status)
-    for chunk in progress.capture_chunks("localize", chunks):
+    for chunk in progress.capture_chunks("localize", chunks, status):
         t = np.asarray(chunk["t_s"], dtype=float)
         cid = np.array(chunk["camera_id"], dtype=float)
         for xs, ys in (("xa", "ya"), ("xb", "yb")):
