@@ -152,9 +152,10 @@ class Task:
         self.close()
 
 
-def task(label: str, total: int | None = None, unit: str = "") -> Task:
-    """A progress line for ``label`` (shown only when :func:`enabled`)."""
-    return Task(label, total, unit)
+def task(label: str, total: int | None = None, unit: str = "", show_pos: bool = True) -> Task:
+    """A progress line for ``label`` (shown only when :func:`enabled`; ``show_pos`` False: the
+    bar and its percentage without the count, for a total in bytes)."""
+    return Task(label, total, unit, show_pos=show_pos)
 
 
 def iterate(label: str, items: Iterable[T], size: Callable[[T], int] | None = None,

@@ -116,6 +116,25 @@ def test_filter_on_a_terminal_shows_frames(raw: Path) -> None:
     assert b"\x1b[?25h" in out            # cursor shown again
 
 
+def test_capture_replay_on_a_terminal_shows_a_bar_over_the_log(tmp_path: Path) -> None:
+    """A candump log replayed from a regular file: a bar over its bytes, percentages rising to
+    100, the frames counted as its status, up to the summary line's count."""
+    import gzip
+
+    log = tmp_path / "capture.log"
+    log.write_bytes(gzip.decompress((SAMPLES / "capture.log.gz").read_bytes()))
+    code, out = _pty_run(["capture", "--rig", str(SAMPLES / "rig.json"), "--from-log", str(log),
+                          "-o", str(tmp_path / "raw.json")], _main_cwd())
+    assert code == 0, out
+    lines = [s for s in out.split(b"\r") if s.startswith(b"\x1b[?25lcapture")]
+    counts, pct = _frames_and_percent(lines)
+    assert lines and len(counts) == len(pct) == len(lines), out
+    assert pct == sorted(pct) and pct[-1] == 100
+    m = re.search(rb"json: (\d+) frames from", out)     # the summary line's count
+    assert m is not None, out
+    assert counts == sorted(counts) and counts[-1] == int(m.group(1))
+
+
 def test_filter_of_a_pipe_on_a_terminal_counts_frames_without_a_bar(raw: Path) -> None:
     """A capture on a pipe has no size to measure progress against: the frames and the capture
     time are counted, with no bar and no percentage."""

@@ -89,13 +89,29 @@ def _sniff_candump(path: str) -> bool:
     return False
 
 
-def iter_log(path: str, fmt: str) -> BlockIter:
-    """Blocks of frames from a log file of format ``fmt`` (see :func:`detect_format`)."""
+class LogPosition:
+    """How far a log has been read, for a progress bar: ``size_bytes`` (the file as stored, None
+    for a pipe or a format read by python-can) and :meth:`read_bytes` (of it read so far)."""
+
+    def __init__(self) -> None:
+        self.size_bytes: int | None = None
+        self._read: Any = None
+
+    def read_bytes(self) -> int:
+        return int(self._read()) if self._read is not None else 0
+
+
+def iter_log(path: str, fmt: str, position: LogPosition | None = None) -> BlockIter:
+    """Blocks of frames from a log file of format ``fmt`` (see :func:`detect_format`);
+    ``position`` is kept up to date for a candump log read from a regular file."""
     name = io.display_name(path)
     if fmt == "candump":
-        with io.open_binary(path) as fh:
+        with io.open_input(path) as src, io.gzip_errors(path):
+            if position is not None:
+                position.size_bytes = src.size_bytes
+                position._read = lambda: src.raw_bytes_read
             try:
-                yield from iter_blocks(fh)
+                yield from iter_blocks(src.stream)
             except (OSError, EOFError, ValueError) as exc:
                 raise InvalidInput(f"{name}: cannot read as a candump log: {exc}") from None
         return

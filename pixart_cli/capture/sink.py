@@ -136,6 +136,8 @@ class ProgressInfo:
     frames: int
     elapsed_s: float
     per_camera: dict[int, int]
+    read_bytes: int = 0                # of a log replayed from a regular file:
+    size_bytes: int | None = None      # how far (None: a live bus, a pipe, a python-can format)
 
     @property
     def rate_fps(self) -> float:

@@ -19,7 +19,7 @@ from typing import Any
 from pixart_cli import __version__, io, protocol
 from pixart_cli.capture.candump import iter_blocks as candump_blocks
 from pixart_cli.capture.ids import id_mismatch
-from pixart_cli.capture.logs import detect_format, iter_log
+from pixart_cli.capture.logs import LogPosition, detect_format, iter_log
 from pixart_cli.capture.logs import unit as log_unit
 from pixart_cli.capture.sink import Block, ProgressInfo, Sink, Tally
 from pixart_cli.capture.slcan import BusGone
@@ -126,7 +126,8 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
 
     hasher = threading.Thread(target=hash_log, name="pixart-sha256", daemon=True)
     hasher.start()
-    blocks = iter_log(source, fmt)
+    where = LogPosition()
+    blocks = iter_log(source, fmt, where)
     stopped_first: StopNow | None = None
     try:
         first = next(blocks, None)  # an unreadable log fails here, before any file is written
@@ -173,7 +174,8 @@ def replay(source: str, rig: Rig | None, output: str, *, strict: bool = False, f
                 open_writer()
                 sink.flush(chunk_frames)
             if on_progress is not None:
-                on_progress(ProgressInfo(sink.frames, time.monotonic() - t0, dict(sink.health_counts())))
+                on_progress(ProgressInfo(sink.frames, time.monotonic() - t0, dict(sink.health_counts()),
+                                         where.read_bytes(), where.size_bytes))
             if stop is not None and stop.is_set():
                 raise _interrupted(stop.signum, sink.frames, lines, tally.unit, name, output)
         open_writer()

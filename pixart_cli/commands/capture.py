@@ -133,19 +133,30 @@ def _live(interface: str, channel: str | None, rig: Any, output: str, bitrate: i
 
 
 class _Progress:
-    """The capture's progress line (pixart_cli.progress): frames, rate, per-camera counts."""
+    """The capture's progress line (pixart_cli.progress): frames, rate, per-camera counts; a log
+    replayed from a regular file (candump) gets a bar over its bytes, with its percentage and
+    time left. The line starts with the first report (when the log's size is known)."""
 
     def __init__(self) -> None:
-        from pixart_cli import progress
-
-        self.task = progress.task("capture", unit="frames")
+        self.task: Any = None
 
     def __call__(self, info: Any) -> None:
+        from pixart_cli import progress
+
+        if self.task is None:
+            size = info.size_bytes
+            self.task = (progress.task("capture", total=int(size), show_pos=False) if size
+                         else progress.task("capture", unit="frames"))
         cams = " ".join(f"{c}:{n}" for c, n in sorted(info.per_camera.items())[:20])
-        self.task.update(info.frames, status=f"{info.rate_fps:,.0f}/s  [{cams}]")
+        rate = f"{info.rate_fps:,.0f}/s  [{cams}]"
+        if info.size_bytes:
+            self.task.update(min(info.read_bytes, info.size_bytes), status=f"{info.frames} frames, {rate}")
+        else:
+            self.task.update(info.frames, status=rate)
 
     def end(self) -> None:
-        self.task.close()
+        if self.task is not None:
+            self.task.close()
 
 
 def _summary_line(output: str, source: str, t: Any) -> str:
