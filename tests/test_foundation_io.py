@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import gzip
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import orjson
@@ -89,20 +87,6 @@ def test_schemas_accept_the_sample_rig() -> None:
     bad = dict(instance, colour="red")
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, schema)
-
-
-def test_help_does_not_import_heavy_modules() -> None:
-    code = (
-        "import sys\n"
-        "from pixart_cli.cli import cli\n"
-        "try:\n    cli(['--help'], standalone_mode=False)\nexcept SystemExit:\n    pass\n"
-        "heavy = [m for m in ('numpy', 'scipy', 'cv2', 'can', 'matplotlib') if m in sys.modules]\n"
-        "print('HEAVY=' + ','.join(heavy))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "COLUMNS": "200"})
-    assert "HEAVY=\n" in out.stdout, out.stdout
-    assert "validate" in out.stdout
 
 
 def test_atomic_write_keeps_normal_permissions(tmp_path: Path) -> None:

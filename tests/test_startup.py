@@ -46,8 +46,9 @@ def run_pixart(args: list[str], env: dict[str, str] | None = None) -> tuple[set[
 
 
 def test_help_imports_neither_numpy_nor_pydantic() -> None:
+    """``pixart --help`` lists every command without importing what the commands compute with."""
     mods, _, stdout = run_pixart(["--help"])
-    assert "solve" in stdout
+    assert "solve" in stdout and "validate" in stdout
     assert not mods & {"numpy", "pydantic", "pydantic_core", "orjson", "scipy", "cv2", "can",
                        "matplotlib"}, sorted(mods)
 

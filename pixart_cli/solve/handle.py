@@ -96,6 +96,7 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         check = _check(_released(held, tentative), held, opts, CHECK_ITERATIONS)
         candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
+    zero = {k for k, _ in refix}   # alpha at its bound: beta held for having no effect
     for h in ab:
         h.kept = h.camera not in bad
         log.info("camera %s: beta %s (%s test%s)", problem.cameras[h.camera].name,
@@ -103,28 +104,27 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
                  "" if h.chi2_rise is None else f", chi-square rise {h.chi2_rise:.1f} of {h.chi2_limit:g}")
     kept = {h.camera for h in ab if h.kept}
     refix += [(k, "alpha_beta") for k in sorted(kept)]
-    if kept == set(tentative) and not [k for k, why in refix if why == "alpha_zero"]:
+    if kept == set(tentative) and not zero:
         return held, refix, ab   # every hold kept: the held solve is the answer
     # A released beta starts from the check's free values (every point back in). With every hold
     # kept and only alpha at 0 to hold, the held minimum is the start: the check moved the kept
     # holds along their valleys (put back by apply_eucm only to first order), and alpha already sits
     # at its bound there (the 16-camera quarter hour's re-solve: 6 iterations -> 1, same minimum).
-    if set(tentative) - kept - {k for k, why in refix if why == "alpha_zero"}:
+    if set(tentative) - kept - zero:
         final = check.problem
         for blk, hb in zip(final.blocks, held.problem.blocks, strict=True):
             blk.uv = hb.uv
     else:
         final = held.problem
     weak.apply_eucm(final, [h for h in ab if h.kept])
-    for k, why in refix:
-        if why == "alpha_zero":   # alpha at its bound 0: a pinhole, beta does nothing; hold both
-            cam = final.cameras[k]  # (left free, LM crawls along the bound for hundreds of steps)
-            cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
-            cam.fixed[:2] = True
-            cam.values = np.asarray(cam.values, dtype=float).copy()
-            cam.values[0] = 0.0
-            cam.values[1] = beta0[k]
-            log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
+    for k in sorted(zero):   # alpha at its bound 0: a pinhole, beta does nothing; hold both
+        cam = final.cameras[k]  # (left free, LM crawls along the bound for hundreds of steps)
+        cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
+        cam.fixed[:2] = True
+        cam.values = np.asarray(cam.values, dtype=float).copy()
+        cam.values[0] = 0.0
+        cam.values[1] = beta0[k]
+        log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
     return solve(final, opts), refix, ab
 
 

@@ -179,6 +179,11 @@ def _pose_values(pj: ParsedJob) -> dict[str, np.ndarray | None]:
     return {n: (None if p.T is None else p.T.copy()) for n, p in pj.poses.items()}
 
 
+def _frame_sample(ids: np.ndarray) -> np.ndarray:
+    """Every k-th of the frame ids, about PRESCORE_FRAMES of them (all when there are fewer)."""
+    return ids[::max(1, len(ids) // PRESCORE_FRAMES)]
+
+
 def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[int, list[np.ndarray]]]) -> float:
     """The capped reprojection score of the frames the transforms' own values give (no refinement
     rounds, no partial views), estimated from every k-th frame (PRESCORE_FRAMES of them): what
@@ -193,7 +198,7 @@ def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
         if not blocks:
             continue
         ids = np.unique(np.concatenate([stack_of(cands[i]).frames for i in blocks]))
-        sub = ids[::max(1, len(ids) // PRESCORE_FRAMES)]   # an estimate is enough against 10x
+        sub = _frame_sample(ids)   # an estimate is enough against REFINE_DEFER
         total += _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1] * len(ids) / len(sub)
     return total
 
@@ -273,7 +278,7 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
     grid the full scoring it skips is ~20 ms)."""
     frames, score = _init_frames(pj, seq, blocks, cands, values, T)
     ids = np.asarray(sorted(frames), dtype=np.int64)
-    sub = ids[::len(ids) // PRESCORE_FRAMES] if len(ids) > 2 * PRESCORE_FRAMES else None
+    sub = _frame_sample(ids) if len(ids) > 2 * PRESCORE_FRAMES else None
     sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}

@@ -76,6 +76,7 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
         return frames, full_score
     S_all, rms_all = fv.refine(cf, cand_S, flat=spec.height_m is not None)
     out = dict(frames)
+    added: list[int] = []
     for f in np.unique(cf):
         k = np.flatnonzero(cf == f)
         rms = rms_all[k]
@@ -88,11 +89,11 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
             log.debug("frame %d: partial views ambiguous: not initialised", f)
             continue
         out[int(f)] = S_all[k[best]]
+        added.append(int(f))
         log.debug("frame %d: initialised from partial views (%.2f px)", f, rms[best])
-    new = np.asarray([f for f in out if f not in frames], dtype=np.int64)
-    if len(new):
-        log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, len(new))
-        full_score += float(fv.score(new, np.asarray([out[int(f)] for f in new])).sum())
+    if added:
+        log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, len(added))
+        full_score += float(fv.score(np.asarray(added), np.asarray([out[f] for f in added])).sum())
     return out, full_score
 
 
