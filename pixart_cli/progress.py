@@ -199,20 +199,19 @@ def capture_chunks(label: str, chunks: Iterable[dict[str, list[Any]]], status: A
     def frames(chunk: dict[str, list[Any]]) -> int:
         return len(chunk.get("t_s") or [])
 
-    if status is None or not enabled():
-        yield from iterate(label, chunks, size=frames, unit="frames", status=when)
-        return
-    it = iter(chunks)
-    first = next(it, None)      # opens the file: its size is known from here on
-    if first is None:
-        return
-    size = getattr(status, "size_bytes", None)
-    if not size:
-        yield from iterate(label, itertools.chain([first], it), size=frames, unit="frames", status=when)
-        return
-    n = 0
-    with Task(label, total=int(size), show_pos=False) as bar:
-        for chunk in itertools.chain([first], it):
-            yield chunk
-            n += frames(chunk)
-            bar.update(min(int(status.bytes_read), int(size)), status=f"{n} frames, {when(chunk)}")
+    it: Iterator[dict[str, list[Any]]] = iter(chunks)
+    if status is not None and enabled():
+        first = next(it, None)      # opens the file: its size is known from here on
+        if first is None:
+            return
+        it = itertools.chain([first], it)
+        size = status.size_bytes
+        if size:
+            n = 0
+            with Task(label, total=int(size), show_pos=False) as bar:
+                for chunk in it:
+                    yield chunk
+                    n += frames(chunk)
+                    bar.update(min(int(status.bytes_read), int(size)), status=f"{n} frames, {when(chunk)}")
+            return
+    yield from iterate(label, it, size=frames, unit="frames", status=when)

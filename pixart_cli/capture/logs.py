@@ -90,15 +90,19 @@ def _sniff_candump(path: str) -> bool:
 
 
 class LogPosition:
-    """How far a log has been read, for a progress bar: ``size_bytes`` (the file as stored, None
-    for a pipe or a format read by python-can) and :meth:`read_bytes` (of it read so far)."""
+    """How far a log has been read, for a progress bar: the input :func:`iter_log` opened
+    (``source``; None for a format python-can reads itself), its size as stored (None for a pipe)
+    and the bytes of it read so far."""
 
     def __init__(self) -> None:
-        self.size_bytes: int | None = None
-        self._read: Any = None
+        self.source: Any = None
+
+    @property
+    def size_bytes(self) -> int | None:
+        return None if self.source is None else self.source.size_bytes
 
     def read_bytes(self) -> int:
-        return int(self._read()) if self._read is not None else 0
+        return 0 if self.source is None else int(self.source.raw_bytes_read)
 
 
 def iter_log(path: str, fmt: str, position: LogPosition | None = None) -> BlockIter:
@@ -108,8 +112,7 @@ def iter_log(path: str, fmt: str, position: LogPosition | None = None) -> BlockI
     if fmt == "candump":
         with io.open_input(path) as src, io.gzip_errors(path):
             if position is not None:
-                position.size_bytes = src.size_bytes
-                position._read = lambda: src.raw_bytes_read
+                position.source = src
             try:
                 yield from iter_blocks(src.stream)
             except (OSError, EOFError, ValueError) as exc:

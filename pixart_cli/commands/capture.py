@@ -138,15 +138,16 @@ class _Progress:
     time left. The line starts with the first report (when the log's size is known)."""
 
     def __init__(self) -> None:
+        from pixart_cli import progress
+
+        self.progress = progress
         self.task: Any = None
 
     def __call__(self, info: Any) -> None:
-        from pixart_cli import progress
-
         if self.task is None:
             size = info.size_bytes
-            self.task = (progress.task("capture", total=int(size), show_pos=False) if size
-                         else progress.task("capture", unit="frames"))
+            self.task = (self.progress.task("capture", total=int(size), show_pos=False) if size
+                         else self.progress.task("capture", unit="frames"))
         cams = " ".join(f"{c}:{n}" for c, n in sorted(info.per_camera.items())[:20])
         rate = f"{info.rate_fps:,.0f}/s  [{cams}]"
         if info.size_bytes:
