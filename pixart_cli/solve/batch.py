@@ -95,8 +95,9 @@ class FrameViews:
         """Per frame of ``ids``: how many cameras saw it."""
         if not len(self.ids):
             return np.zeros(0, dtype=np.int64)
-        pairs = np.unique(np.stack([self.frame, self.cam], axis=1), axis=0)   # sorted by frame
-        return np.bincount(np.searchsorted(self.ids, pairs[:, 0]), minlength=len(self.ids))
+        seen = np.zeros((len(self.ids), int(self.cam.max()) + 1), dtype=bool)
+        seen[np.repeat(np.arange(len(self.ids)), self.counts), self.cam] = True   # rows by frame
+        return seen.sum(axis=1)
 
     def gather(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For candidates of the given frames (n,): (row index (M,), candidate of each row (M,))."""

@@ -361,9 +361,10 @@ def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict
     if not len(fr):
         log.warning("%s: camera %s has no points in %s", where, blk.camera, path)
     sga = np.asarray(sg, dtype=float)
-    known = sga[np.isfinite(sga)]
-    # a point without stderr gets the median of the block's known ones (1 px when none is known)
-    sga[~np.isfinite(sga)] = float(np.median(known)) if len(known) else 1.0
+    unknown = ~np.isfinite(sga)
+    if unknown.any():   # a point without stderr gets the median of the block's known ones (1 px
+        known = sga[~unknown]   # when none is known)
+        sga[unknown] = float(np.median(known)) if len(known) else 1.0
     if blk.image_width and cams[cam].width is None:
         cams[cam].width, cams[cam].height = blk.image_width, blk.image_height
     pidx = np.asarray(pt, dtype=int)
