@@ -294,3 +294,65 @@ def test_frame_refinement_reaches_least_squares_minimum(sample_job) -> None:
         S_ls = S0[f] @ geometry.rt_to_T(ls.x)
         assert np.max(np.abs(S[f][:3, 3] - S_ls[:3, 3])) < 1e-4
         assert np.max(np.abs(S[f][:3, :3] - S_ls[:3, :3])) < 1e-4
+
+
+def _placed(pj):
+    """The sample's candidates, its blocks with candidates and the transforms the spanning tree
+    places, as the initialisation has them before its frames are posed."""
+    from pixart_cli.solve import init
+
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    seq = pj.blocks[0].seq
+    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+    T = init._pose_values(pj)
+    init._init_sequence(pj, seq, blocks, cands, T, set(), set(), place=True)
+    return values, cands, seq, blocks, T
+
+
+def test_frame_views_with_new_heads_equal_a_fresh_build(sample_job) -> None:
+    """FrameViews.with_heads (the refinement rounds move cameras, the rows stay) scores every
+    candidate as FrameViews built from scratch at the moved cameras does, leaves the original
+    as it was, and brings in a block whose chain had no value before."""
+    from pixart_cli.solve.candidates import stack_of
+
+    pj = sample_job
+    values, cands, seq, blocks, T = _placed(pj)
+    f = np.concatenate([np.repeat(stack_of(cands[i]).frames, stack_of(cands[i]).count) for i in blocks])
+    S = np.concatenate([stack_of(cands[i]).C for i in blocks])
+    fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)
+    before = fv.score(f, S)
+    moved = dict(T)
+    name = next(n for n in T if T[n] is not None and n.startswith("T_ref_cam") and not pj.poses[n].constant)
+    moved[name] = T[name] @ geometry.rt_to_T(np.array([0.03, -0.02, 0.01, 0.02, 0.01, -0.03]))
+    again = fv.with_heads(moved)
+    fresh = FrameViews(pj, seq, values, moved, blocks=blocks, identity_missing=True)
+    np.testing.assert_allclose(again.score(f, S), fresh.score(f, S), rtol=1e-12, atol=1e-9)
+    assert not np.allclose(again.score(f, S), before)   # the move is seen ...
+    np.testing.assert_array_equal(fv.score(f, S), before)   # ... by the copy only
+    assert again.Y is fv.Y and again.uv is fv.uv
+    unknown = dict(T)
+    unknown[name] = None
+    partial_fv = FrameViews(pj, seq, values, unknown)   # that camera's block left out
+    assert len(partial_fv.frame) < len(fresh.frame)
+    back = partial_fv.with_heads(T)
+    full = FrameViews(pj, seq, values, T)
+    assert len(back.frame) == len(full.frame)
+    np.testing.assert_allclose(back.score(f, S), full.score(f, S), rtol=1e-12, atol=1e-9)
+
+
+def test_a_starts_score_is_the_score_of_its_frames(sample_job) -> None:
+    """The score a start is ranked by (the refinement's score reused for its full-view frames
+    when it covers the same views, plus the partial-view frames) equals scoring its frames from
+    scratch over every block (score_frames), to rounding."""
+    from pixart_cli.solve import init
+    from pixart_cli.solve.partial import score_frames
+
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    poses, seq_T, total, later = init._initialise_with(pj, values, cands, set(), use_data=True)
+    assert later is None
+    direct = sum(score_frames(pj, seq, values, dict(poses), frames) for seq, frames in seq_T.items())
+    assert total > 0
+    assert abs(total - direct) <= 1e-12 * direct

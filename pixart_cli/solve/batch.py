@@ -10,6 +10,7 @@ refinement, the least-squares cost of the per-coordinate errors clipped at 100 p
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable
 
 import numpy as np
@@ -38,26 +39,27 @@ class FrameViews:
     def __init__(self, pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
                  blocks: Iterable[int] | None = None, frames: Iterable[int] | None = None,
                  identity_missing: bool = False) -> None:
-        chosen = range(len(pj.blocks)) if blocks is None else blocks
+        chosen = range(len(pj.blocks)) if blocks is None else list(blocks)
         keep = None if frames is None else np.fromiter((int(f) for f in frames), dtype=np.int64)
+        self.pj, self.seq, self.identity_missing = pj, seq, identity_missing
+        self._blocks_asked = None if blocks is None else chosen
+        self._frames_asked = keep
+        self._unvalued: list[int] = []   # blocks left out for an unknown A or B
         parts: list[tuple] = []
         for bi in chosen:
             b = pj.blocks[bi]
             if b.seq != seq or not len(b.frame):
                 continue
-            head, tail = split_chain(b.chain)
-            A, B = compose_links(head, T), compose_links(tail, T)
-            if identity_missing:
-                A = np.eye(4) if A is None else A
-                B = np.eye(4) if B is None else B
+            A, B = self._chain_values(bi, T)
             if A is None or B is None:
+                self._unvalued.append(bi)
                 continue
             sel = np.ones(len(b.frame), dtype=bool) if keep is None else np.isin(b.frame, keep)
             if not sel.any():
                 continue
             rows = np.flatnonzero(sel)
             Y = geometry.transform(B, b.X[rows])
-            parts.append((b.frame[rows].astype(np.int64), Y, b.uv[rows], A[:3, :3], A[:3, 3], b.camera, bi, b.X[rows]))
+            parts.append((b.frame[rows].astype(np.int64), Y, b.uv[rows], A, B, b.camera, bi, b.X[rows]))
         self.values = values
         self._groups: list[tuple[CameraModel, np.ndarray | None]] | None = None
         self.models = [c.model for c in pj.cams]
@@ -72,14 +74,53 @@ class FrameViews:
         self.Y = np.concatenate([p[1] for p in parts])[order]
         self.uv = np.concatenate([p[2] for p in parts])[order]
         self.X = np.concatenate([p[7] for p in parts])[order]
-        self.Ra = np.concatenate([np.broadcast_to(p[3], (n, 3, 3)) for p, n in zip(parts, n_rows, strict=True)])[order]
-        self.ta = np.concatenate([np.broadcast_to(p[4], (n, 3)) for p, n in zip(parts, n_rows, strict=True)])[order]
+        self.view_blocks = np.asarray([p[6] for p in parts], dtype=np.int64)   # the blocks with rows
+        self._B = [p[4] for p in parts]
+        self.bpos = np.repeat(np.arange(len(parts)), n_rows)[order]   # each row's place in view_blocks
+        self._set_heads(np.asarray([p[3] for p in parts]))
         self.cam = np.concatenate([np.full(n, p[5]) for p, n in zip(parts, n_rows, strict=True)])[order]
-        self.block = np.concatenate([np.full(n, p[6]) for p, n in zip(parts, n_rows, strict=True)])[order]
+        self.block = self.view_blocks[self.bpos]
         ids, start, count = np.unique(self.frame, return_index=True, return_counts=True)
         self.ids, self.starts, self.counts = ids, start, count
 
+    def _chain_values(self, bi: int, T: dict[str, np.ndarray | None]
+                      ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The values ``A`` (before the sequence) and ``B`` (after it) of block ``bi``'s chain."""
+        head, tail = split_chain(self.pj.blocks[bi].chain)
+        A, B = compose_links(head, T), compose_links(tail, T)
+        if self.identity_missing:
+            A = np.eye(4) if A is None else A
+            B = np.eye(4) if B is None else B
+        return A, B
+
+    def _set_heads(self, A: np.ndarray) -> None:
+        """Every row's head (rotation, translation) from its block's ``A`` (one per view block)."""
+        self.Ra = A[:, :3, :3][self.bpos]
+        self.ta = A[:, :3, 3][self.bpos]
+
+    def with_heads(self, T: dict[str, np.ndarray | None]) -> FrameViews:
+        """The same rows with the heads ``A`` that ``T`` gives (the initialisation's refinement
+        rounds move the cameras only): a copy sharing every other array, or a new FrameViews when
+        a block's chain values appear, vanish or its ``B`` changes."""
+        A: list[np.ndarray] = []
+        if any(all(v is not None for v in self._chain_values(bi, T)) for bi in self._unvalued):
+            return FrameViews(self.pj, self.seq, self.values, T, blocks=self._blocks_asked,
+                              frames=self._frames_asked, identity_missing=self.identity_missing)
+        for k, bi in enumerate(self.view_blocks.tolist()):
+            Ak, Bk = self._chain_values(bi, T)
+            if Ak is None or Bk is None or not np.array_equal(Bk, self._B[k]):
+                return FrameViews(self.pj, self.seq, self.values, T, blocks=self._blocks_asked,
+                                  frames=self._frames_asked, identity_missing=self.identity_missing)
+            A.append(Ak)
+        out = copy.copy(self)
+        if len(A):
+            out._set_heads(np.asarray(A))
+        return out
+
     def _empty(self) -> None:
+        self.view_blocks = np.zeros(0, dtype=np.int64)
+        self._B = []
+        self.bpos = np.zeros(0, dtype=np.int64)
         self.Y = np.zeros((0, 3))
         self.uv = np.zeros((0, 2))
         self.X = np.zeros((0, 3))

@@ -62,31 +62,51 @@ def observation_candidates(pj: ParsedJob, values: list[np.ndarray]) -> list[dict
             rows = order[use[order] & sel[view]]                     # by frame, in row order
             groups[n].append((bi, frames[sel], b.X[rows].reshape(-1, n, 3),
                               _normalised(rays[rows]).reshape(-1, n, 2)))
-    found: list[list[tuple[int, list[np.ndarray]]]] = [[] for _ in pj.blocks]
+    found: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in pj.blocks]
     for parts in groups.values():
         Ts, good = _ippe_front(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
         at = 0
         for bi, fr, _, _ in parts:
-            for f, T2, g in zip(fr.tolist(), Ts[at:at + len(fr)], good[at:at + len(fr)], strict=True):
-                if g[0] or g[1]:
-                    found[bi].append((f, [T2[k] for k in range(2) if g[k]]))
+            found[bi].append((fr, Ts[at:at + len(fr)], good[at:at + len(fr)]))
             at += len(fr)
-    out: list[dict[int, list[np.ndarray]]] = []
-    for views in found:
-        out.append(BlockCands(sorted(views, key=lambda v: v[0])))
+    return [_block_cands(views) for views in found]
+
+
+def _block_cands(views: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> BlockCands:
+    """A block's candidates from its views' IPPE poses (frames (V,), poses (V, 2, 4, 4), usable
+    (V, 2)), in frame order: the stack made from the arrays, not from the dict."""
+    if not views:
+        return BlockCands()
+    fr = np.concatenate([v[0] for v in views])
+    Ts = np.concatenate([v[1] for v in views])
+    good = np.concatenate([v[2] for v in views])
+    keep = good.any(axis=1)
+    order = np.argsort(fr[keep], kind="stable")   # a frame is in one view of a block
+    fr, Ts, good = fr[keep][order], Ts[keep][order], good[keep][order]
+    C = Ts[good]                                  # view by view, solution 0 before 1
+    count = good.sum(axis=1).astype(np.int64)
+    start = np.cumsum(count) - count
+    out = BlockCands((f, list(C[s:s + n])) for f, s, n in zip(fr.tolist(), start.tolist(), count.tolist(),
+                                                              strict=True))
+    out._stack = CandStack(None, (fr.astype(np.int64), count, start, C))
     return out
 
 
 class CandStack:
     """A block's candidates as arrays: frame ids (sorted), every candidate and its inverse, and
-    each frame's first candidate and count."""
+    each frame's first candidate and count (from the dict, or given as those arrays)."""
 
-    def __init__(self, cand: dict[int, list[np.ndarray]]) -> None:
-        self.frames = np.asarray(sorted(cand), dtype=np.int64)
-        counts = [len(cand[int(f)]) for f in self.frames]
-        self.count = np.asarray(counts, dtype=np.int64)
-        self.start = np.cumsum(self.count) - self.count
-        self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
+    def __init__(self, cand: dict[int, list[np.ndarray]] | None,
+                 arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
+        if arrays is not None:
+            self.frames, self.count, self.start, self.C = arrays
+        else:
+            assert cand is not None
+            self.frames = np.asarray(sorted(cand), dtype=np.int64)
+            counts = [len(cand[int(f)]) for f in self.frames]
+            self.count = np.asarray(counts, dtype=np.int64)
+            self.start = np.cumsum(self.count) - self.count
+            self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
         self.C_inv = geometry.invert(self.C)
 
 

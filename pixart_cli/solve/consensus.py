@@ -23,8 +23,8 @@ def rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def mean_transform(Ts: list[np.ndarray]) -> np.ndarray:
-    """Chordal mean of the rotations and median of the translations."""
+def mean_transform(Ts: list[np.ndarray] | np.ndarray) -> np.ndarray:
+    """Chordal mean of the rotations and median of the translations of Ts (a list or (n, 4, 4))."""
     A = np.asarray(Ts)
     out = np.eye(4)
     out[:3, :3] = geometry.orthonormalize(A[:, :3, :3].sum(axis=0))

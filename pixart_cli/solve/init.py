@@ -37,6 +37,7 @@ from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
 from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.candidates import (
+    CandStack,
     edge_candidates,
     observation_candidates,
     stack_of,
@@ -216,7 +217,7 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
     (poses, those frames, that score, a function giving the finished frames and score later)."""
     T = _pose_values(pj)
     assigned: set[str] = set(hard) if use_data else set(T)
-    full: list[tuple[str, dict[str, np.ndarray | None], dict[int, np.ndarray]]] = []
+    full: list[tuple[str, dict[str, np.ndarray | None], dict[int, np.ndarray], float | None]] = []
     for seq in pj.seqs:
         blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
         placed = {pj.blocks[i].camera for i in blocks}   # a camera's absent-LED blocks need no views
@@ -229,12 +230,13 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
         detached, msg = _init_sequence(pj, seq, blocks, cands, T, hard, assigned, place=use_data)
         every = blocks
         blocks = [i for i in blocks if i not in detached]
+        known: float | None = None
         if seq_values:
             frames, _ = _init_frames(pj, seq, blocks, cands, values, T)
             observed = {int(f) for b in pj.blocks if b.seq == seq for f in b.frame}
             frames.update({f: S for f, S in pj.seqs[seq].values.items() if f in observed})
         else:
-            frames, _ = _refine(pj, seq, blocks, cands, values, T, hard)
+            frames, known = _refine(pj, seq, blocks, cands, values, T, hard)
         if use_data:
             resect_unplaced(pj, seq, values, T, assigned, frames)
         if detached:
@@ -242,7 +244,10 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
                 raise SolveFailed(msg)
             more, _ = _init_frames(pj, seq, every, cands, values, T)   # the detached cameras' own views
             frames = {**more, **frames}
-        full.append((seq, {n: (None if t is None else t.copy()) for n, t in T.items()}, frames))
+            known = None
+        if known is not None and not _same_views(pj, seq, blocks, T):
+            known = None
+        full.append((seq, {n: (None if t is None else t.copy()) for n, t in T.items()}, frames, known))
     poses = {n: (t if t is not None else np.eye(4)) for n, t in T.items()}
     vals = [np.array(v, dtype=float, copy=True) for v in values]
 
@@ -251,17 +256,34 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
         transforms as they were when the sequence was initialised)."""
         seq_T: dict[str, dict[int, np.ndarray]] = {}
         total = 0.0
-        for seq, Ts, frames in full:
-            seq_T[seq], score = partial_frames(pj, seq, vals, Ts, frames)
+        for seq, Ts, frames, known in full:
+            seq_T[seq], score = partial_frames(pj, seq, vals, Ts, frames, full_score=known)
             total += score
         return seq_T, total
 
     if defer_above is not None:
-        bound = sum(score_frames(pj, seq, vals, Ts, frames) for seq, Ts, frames in full)
+        bound = sum(score_frames(pj, seq, vals, Ts, frames) if known is None else known
+                    for seq, Ts, frames, known in full)
         if bound > defer_above:
-            return poses, {seq: frames for seq, _, frames in full}, bound, finish
+            return poses, {seq: frames for seq, _, frames, _ in full}, bound, finish
     seq_T, total = finish()
     return poses, seq_T, total, None
+
+
+def _same_views(pj: ParsedJob, seq: str, blocks: list[int], T: dict[str, np.ndarray | None]) -> bool:
+    """Whether the frames' score over ``blocks`` (unknown chain values as the identity, the
+    refinement's) is their score over every block of ``seq`` with values (:func:`score_frames`):
+    the same blocks, every one of them with values, and ``seq`` not constant."""
+    if pj.seqs[seq].constant:
+        return False
+    seen = [i for i, b in enumerate(pj.blocks) if b.seq == seq and len(b.frame)]
+    if seen != sorted(blocks):
+        return False
+    for i in seen:
+        head, tail = split_chain(pj.blocks[i].chain)
+        if compose_links(head, T) is None or compose_links(tail, T) is None:
+            return False
+    return True
 
 
 REFINE_ROUNDS = 3
@@ -275,14 +297,22 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
     round is kept when it lowers the score. On a job of more than 2 PRESCORE_FRAMES frames a round
     is first scored on every k-th frame (PRESCORE_FRAMES of them) and all frames are scored only
     when those improve (the spanning tree's first round made 5 of 11 jobs worse: on the 2,000-press
-    grid the full scoring it skips is ~20 ms)."""
-    frames, score = _init_frames(pj, seq, blocks, cands, values, T)
+    grid the full scoring it skips is ~20 ms). The views' rows are gathered once; a round only
+    moves their heads (:meth:`FrameViews.with_heads`). Returns the frames and their score over
+    ``blocks`` (what :func:`_initialise_with` reuses when those are all the views, :func:`_same_views`)."""
+    fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)   # rows built once
+    frames, score = _init_frames(pj, seq, blocks, cands, values, T, views=fv)
     ids = np.asarray(sorted(frames), dtype=np.int64)
     sub = _frame_sample(ids) if len(ids) > 2 * PRESCORE_FRAMES else None
-    sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
+    sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub,
+                                                     views=fv)[1]
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
         moved = False
+        fids = np.fromiter(frames, dtype=np.int64, count=len(frames))
+        at = np.argsort(fids)
+        fids = fids[at]
+        S_inv = geometry.invert(np.asarray(list(frames.values())).reshape(-1, 4, 4)[at])
         for i in blocks:
             head, tail = split_chain(pj.blocks[i].chain)
             if len(head) != 1 or head[0][0] in hard or T.get(head[0][0]) is None:
@@ -293,42 +323,45 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
             Tn = T[name]
             assert Tn is not None
             A = Tn if direct else geometry.invert(Tn)
-            implied = _implied_heads(cands[i], frames, A, Bi)
+            implied = _implied_heads(stack_of(cands[i]), fids, S_inv, A, Bi)
             if len(implied) >= 2:
                 A_new = mean_transform(implied)
                 T[name] = A_new if direct else geometry.invert(A_new)
                 moved = True
         if not moved:
             break
+        moved_fv = fv.with_heads(T)
         if sub is not None:
-            new_sub = _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1]
+            new_sub = _init_frames(pj, seq, blocks, cands, values, T, frames=sub, views=moved_fv)[1]
             if new_sub >= sub_score:
                 T.update(saved)   # no better on the sample: keep the previous cameras
                 break
             sub_score = new_sub
-        new_frames, new_score = _init_frames(pj, seq, blocks, cands, values, T)
+        new_frames, new_score = _init_frames(pj, seq, blocks, cands, values, T, views=moved_fv)
         if new_score >= score:
             T.update(saved)   # no better: keep the previous cameras
             break
-        frames, score = new_frames, new_score
+        frames, score, fv = new_frames, new_score, moved_fv
     return frames, score
 
 
-def _implied_heads(cand: dict[int, list[np.ndarray]], frames: dict[int, np.ndarray], A: np.ndarray,
-                   B: np.ndarray) -> list[np.ndarray]:
-    """Per frame of ``cand`` that has a pose, the chain head its candidate nearest in rotation to
-    ``A`` implies (``C B^-1 S^-1``; the first candidate on ties), all frames at once."""
-    fs = [f for f in cand if f in frames]
-    if not fs:
-        return []
-    C = np.asarray([c for f in fs for c in cand[f]])
-    g = np.repeat(np.arange(len(fs)), [len(cand[f]) for f in fs])
-    S_inv = geometry.invert(np.asarray([frames[f] for f in fs]))
-    opts = C @ geometry.invert(B) @ S_inv[g]
+def _implied_heads(st: CandStack, fids: np.ndarray, S_inv: np.ndarray, A: np.ndarray,
+                   B: np.ndarray) -> np.ndarray:
+    """Per frame of the block's candidates ``st`` that has a pose (``fids``, sorted, the inverse
+    poses ``S_inv``), the chain head its candidate nearest in rotation to ``A`` implies
+    (``C B^-1 S^-1``; the first candidate on ties), all frames at once: (n, 4, 4)."""
+    at = np.minimum(np.searchsorted(fids, st.frames), max(len(fids) - 1, 0))
+    has = fids[at] == st.frames if len(fids) else np.zeros(len(st.frames), dtype=bool)
+    if not has.any():
+        return np.zeros((0, 4, 4))
+    ct = st.count[has]
+    g = np.repeat(np.arange(len(ct)), ct)
+    rows = np.repeat(st.start[has], ct) + np.arange(int(ct.sum())) - np.repeat(np.cumsum(ct) - ct, ct)
+    opts = st.C[rows] @ geometry.invert(B) @ S_inv[at[has]][g]
     d = rot_angle(A[:3, :3], opts[:, :3, :3])
     order = np.lexsort((d, g))
     first = np.r_[True, g[order][1:] != g[order][:-1]]
-    return list(opts[order[first]])
+    return opts[order[first]]
 
 
 def _is_hard(links: list[Link], hard: set[str]) -> bool:
@@ -445,12 +478,16 @@ def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | Non
 
 def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
                  values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                 frames: np.ndarray | None = None) -> tuple[dict[int, np.ndarray], float]:
+                 frames: np.ndarray | None = None, views: FrameViews | None = None
+                 ) -> tuple[dict[int, np.ndarray], float]:
     """Each frame's pose (the candidate of the smallest capped reprojection score over the views
     of ``blocks``, all candidates scored at once) and the summed score of the chosen ones
-    (``frames``: of those frames only)."""
+    (``frames``: of those frames only). ``views``: the rows of ``blocks`` at ``T``
+    (``identity_missing``), when the caller has them."""
     spec = pj.seqs[seq]
-    fv = FrameViews(pj, seq, values, T, blocks=blocks, frames=frames, identity_missing=True)
+    fv = views if views is not None else FrameViews(pj, seq, values, T, blocks=blocks, frames=frames,
+                                                    identity_missing=True)
+    ids = fv.ids if frames is None or views is None else np.intersect1d(fv.ids, frames)
     out: dict[int, np.ndarray] = {}
     opt_f: list[np.ndarray] = []
     opt_S: list[np.ndarray] = []
@@ -467,7 +504,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
         k = np.arange(len(fs)) - np.repeat(st.start, st.count)   # the candidate's place in its frame
         C = st.C
         if frames is not None:   # the candidates of those frames only
-            of = np.isin(fs, fv.ids)
+            of = np.isin(fs, ids)
             fs, k, C = fs[of], k[of], C[of]
         S = Ainv @ C @ Binv
         if spec.height_m is not None:
@@ -476,11 +513,11 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
         opt_S.append(S)
         opt_rank.append(pos * 1000 + k)
     if spec.constant:
-        out = {f: spec.values[f] for f in fv.ids.tolist() if f in spec.values}
+        out = {f: spec.values[f] for f in ids.tolist() if f in spec.values}
     if not opt_f:
         return out, 0.0
     f_all, S_all, rank = np.concatenate(opt_f), np.concatenate(opt_S), np.concatenate(opt_rank)
-    keep = np.isin(f_all, fv.ids) & ~np.isin(f_all, np.fromiter(out, dtype=np.int64, count=len(out)))
+    keep = np.isin(f_all, ids) & ~np.isin(f_all, np.fromiter(out, dtype=np.int64, count=len(out)))
     f_all, S_all, rank = f_all[keep], S_all[keep], rank[keep]
     scores = fv.score(f_all, S_all)
     order = np.lexsort((rank, scores, f_all))   # per frame: smallest score, first option on ties

@@ -43,7 +43,8 @@ def score_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str,
 
 
 def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                    frames: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
+                    frames: dict[int, np.ndarray], full_score: float | None = None
+                    ) -> tuple[dict[int, np.ndarray], float]:
     """``frames`` plus the frames no camera saw with 4 or more points but at least two cameras saw
     (with 3 points in one of them): the board pose from P3P (up to 4 solutions) in each camera with
     3 points, mapped through its chain, every candidate refined over all cameras that saw the frame
@@ -51,14 +52,18 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     kept when its RMS is below ``PARTIAL_MAX_RMS_PX`` (or 3x that of the full-view frames) and no
     other candidate that far from it does as well (one camera's 3 points alone are ambiguous).
     Returns those frames and their capped score (:func:`score_frames`: each frame scored once, the
-    full-view ones before the partial ones are added)."""
+    full-view ones before the partial ones are added; ``full_score``: that of ``frames`` when the
+    caller has it)."""
     spec = pj.seqs[seq]
-    fv = FrameViews(pj, seq, values, T)
-    full_score = score_frames(pj, seq, values, T, frames, fv)
+    if full_score is None:
+        full_score = score_frames(pj, seq, values, T, frames)
     if spec.constant:
         return frames, full_score
     done = np.fromiter(frames, dtype=np.int64, count=len(frames))
-    todo = fv.ids[~np.isin(fv.ids, done) & (fv.n_cameras() >= 2)]
+    rest = [b.frame[~np.isin(b.frame, done)] for b in pj.blocks if b.seq == seq]
+    rest_ids = np.unique(np.concatenate(rest)) if rest else np.zeros(0, dtype=np.int64)
+    fv = FrameViews(pj, seq, values, T, frames=rest_ids)   # the rows of the frames still to pose
+    todo = fv.ids[fv.n_cameras() >= 2]
     if not len(todo):
         return frames, full_score
     n_full = sum(int(np.isin(b.frame, done).sum()) for b in pj.blocks if b.seq == seq)
