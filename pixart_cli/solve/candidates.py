@@ -108,6 +108,8 @@ class CandStack:
             self.start = np.cumsum(self.count) - self.count
             self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
         self.C_inv = geometry.invert(self.C)
+        self.cand_frames = np.repeat(self.frames, self.count)   # each candidate's frame
+        self.cand_place = np.arange(len(self.C)) - np.repeat(self.start, self.count)   # its place there
 
 
 class BlockCands(dict[int, list[np.ndarray]]):

@@ -200,7 +200,8 @@ def _unrefined_score(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
             continue
         ids = np.unique(np.concatenate([stack_of(cands[i]).frames for i in blocks]))
         sub = _frame_sample(ids)   # an estimate is enough against REFINE_DEFER
-        total += _init_frames(pj, seq, blocks, cands, values, T, frames=sub)[1] * len(ids) / len(sub)
+        total += _init_frames(pj, seq, blocks, cands, values, T, frames=sub,
+                              score_only=True)[1] * len(ids) / len(sub)
     return total
 
 
@@ -305,7 +306,7 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
     ids = np.asarray(sorted(frames), dtype=np.int64)
     sub = _frame_sample(ids) if len(ids) > 2 * PRESCORE_FRAMES else None
     sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub,
-                                                     views=fv)[1]
+                                                     views=fv, score_only=True)[1]
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
         moved = False
@@ -332,7 +333,8 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
             break
         moved_fv = fv.with_heads(T)
         if sub is not None:
-            new_sub = _init_frames(pj, seq, blocks, cands, values, T, frames=sub, views=moved_fv)[1]
+            new_sub = _init_frames(pj, seq, blocks, cands, values, T, frames=sub, views=moved_fv,
+                                   score_only=True)[1]
             if new_sub >= sub_score:
                 T.update(saved)   # no better on the sample: keep the previous cameras
                 break
@@ -478,12 +480,12 @@ def _assign_head(links: list[Link], A: np.ndarray, T: dict[str, np.ndarray | Non
 
 def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
                  values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                 frames: np.ndarray | None = None, views: FrameViews | None = None
-                 ) -> tuple[dict[int, np.ndarray], float]:
+                 frames: np.ndarray | None = None, views: FrameViews | None = None,
+                 score_only: bool = False) -> tuple[dict[int, np.ndarray], float]:
     """Each frame's pose (the candidate of the smallest capped reprojection score over the views
     of ``blocks``, all candidates scored at once) and the summed score of the chosen ones
     (``frames``: of those frames only). ``views``: the rows of ``blocks`` at ``T``
-    (``identity_missing``), when the caller has them."""
+    (``identity_missing``), when the caller has them; ``score_only``: the score alone (no poses)."""
     spec = pj.seqs[seq]
     fv = views if views is not None else FrameViews(pj, seq, values, T, blocks=blocks, frames=frames,
                                                     identity_missing=True)
@@ -500,9 +502,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
         st = stack_of(cands[i])
         if not len(st.C):
             continue
-        fs = np.repeat(st.frames, st.count)
-        k = np.arange(len(fs)) - np.repeat(st.start, st.count)   # the candidate's place in its frame
-        C = st.C
+        fs, k, C = st.cand_frames, st.cand_place, st.C
         if frames is not None:   # the candidates of those frames only
             of = np.isin(fs, ids)
             fs, k, C = fs[of], k[of], C[of]
@@ -523,6 +523,8 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
     order = np.lexsort((rank, scores, f_all))   # per frame: smallest score, first option on ties
     f_s = f_all[order]
     first = np.flatnonzero(np.r_[True, f_s[1:] != f_s[:-1]]) if len(f_s) else np.zeros(0, dtype=int)
+    if score_only:
+        return {}, float(scores[order[first]].sum())
     chosen = {int(f_all[j]): S_all[j] for j in order[first]}
     chosen.update(out)
     seen: dict[int, None] = {}
