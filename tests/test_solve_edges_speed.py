@@ -239,3 +239,84 @@ def test_ray_bank_pseudo_inverse_is_numpys(model: str) -> None:
     for got, want in ((bank.dd[:, :, :P], -(Rp @ Jp)), (bank.dd[:, :, cam.n:], Rp)):
         scale = np.abs(want).max()
         assert scale > 0 and np.abs(got - want).max() <= 1e-10 * scale
+
+
+@pytest.fixture(scope="module")
+def sample_result() -> Any:
+    """The sample's Result as the solve stage returns it (residual rows by the fast path)."""
+    path = ROOT / "samples" / "out" / "job.json"
+    return stage.run(io.read_json(path), path.parent)
+
+
+def test_result_json_is_the_model_dump_and_its_bytes(sample_result: Any) -> None:
+    from pixart_cli.models.result import result_json
+
+    ref = sample_result.model_dump(mode="json")
+    got = result_json(sample_result)
+    assert list(got) == list(ref) and got == ref
+    assert io.dump_json(got) == io.dump_json(sample_result)
+    lean = sample_result.model_copy(update={"residuals": None})
+    assert io.dump_json(result_json(lean)) == io.dump_json(lean)
+
+
+def test_residual_rows_json_takes_plain_rows_as_they_are_and_others_through_pydantic(
+        sample_result: Any) -> None:
+    from pixart_cli.models.result import Residual, residual_rows_json
+
+    rows = sample_result.residuals
+    assert len(rows) > 100
+    plain = residual_rows_json(rows)
+    assert plain == [r.model_dump(mode="json") for r in rows]
+    assert all(list(p) == list(Residual.model_fields) for p in plain[:10])
+    validated = [Residual.model_validate(r.model_dump()) for r in rows[:5]]
+    assert residual_rows_json(validated) == [r.model_dump(mode="json") for r in validated]
+
+    class Tagged(Residual):   # a row of another model: its own dump (with its extra field)
+        tag: str = "x"
+
+    mixed = [*rows[:3], Tagged(**rows[3].model_dump())]
+    out = residual_rows_json(mixed)
+    assert out == [r.model_dump(mode="json") for r in mixed] and out[-1]["tag"] == "x"
+
+
+def test_residuals_sidecar_is_the_rows_dump(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Many rows go beside the result: the sidecar holds each row's model dump, byte for byte,
+    and the result without them is what the model dumps."""
+    from pixart_cli.commands import solve as solve_cmd
+    from pixart_cli.models.result import Residual, Result
+
+    monkeypatch.setattr(solve_cmd, "INLINE_RESIDUALS", 10)
+    job = ROOT / "samples" / "out" / "job.json"
+    res = _solve_cli(job, tmp_path / "r.json")
+    side = (tmp_path / "r_residuals.json").read_bytes()
+    rows = [Residual.model_validate(r) for r in json.loads(side)]
+    assert side == io.dump_json([r.model_dump(mode="json") for r in rows])
+    written = (tmp_path / "r.json").read_bytes()
+    assert written == io.dump_json(Result.model_validate_json(written)) and res["residuals"] is None
+
+
+def _solve_cli(job: Path, out: Path) -> dict[str, Any]:
+    """``pixart solve JOB -o OUT`` in-process; the result written."""
+    from click.testing import CliRunner
+
+    from pixart_cli.cli import cli
+
+    got = CliRunner().invoke(cli, ["solve", str(job), "-o", str(out), "-q"], catch_exceptions=False)
+    assert got.exit_code in (0, 4), got.output   # written when a gate rejects it too
+    return json.loads(out.read_bytes())
+
+
+def test_not_json_text_at_finds_what_the_search_finds() -> None:
+    """The one-pass check for control bytes answers as the regular expression does, on bytes,
+    bytearrays and memoryviews, with and without such a byte."""
+    from pixart_cli.formats import source
+
+    assert source._NOT_JSON_BYTES == bytes(b for b in range(256) if source._NOT_JSON_TEXT.match(bytes([b])))
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        n = int(rng.integers(0, 40))
+        pool = np.array([*range(256), 9, 10, 13, *[65] * 200])
+        data = bytes(rng.choice(pool, n).astype(np.uint8).tolist())
+        m = source._NOT_JSON_TEXT.search(data)
+        for x in (data, bytearray(data), memoryview(data)):
+            assert source.not_json_text_at(x) == (m.start() if m else None)
