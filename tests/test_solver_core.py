@@ -477,3 +477,32 @@ def test_per_view_and_per_observation_assembly_agree() -> None:
     assert np.abs(ga - gb).max() <= 1e-12 * np.abs(ga).max()
     ha, hb = a.solve(1e-3, None)[0], b.solve(1e-3, None)[0]
     assert np.abs(ha - hb).max() <= 1e-9 * np.abs(ha).max()
+
+
+@pytest.mark.parametrize("loss", ["linear", "cauchy"])
+def test_a_resumed_solve_takes_the_steps_of_one_longer_solve(loss: str) -> None:
+    """A solve stopped after k iterations and gone on with its damping state (Solution.extra
+    ["lm_state"] as SolveOptions.resume) for m more ends, to the bit, where one solve of k + m
+    iterations ends; gone on without that state, it ends elsewhere (LM's damping restarts)."""
+    import copy
+
+    prob, _ = lab_problem(40, seed=4, perturb=3.0)
+    prob.loss = loss
+    whole = solve(copy.deepcopy(prob), SolveOptions(max_iterations=6, outlier_rejection=False,
+                                                    compute_covariance=False))
+    assert whole.status == "max_iterations"
+    first = solve(copy.deepcopy(prob), SolveOptions(max_iterations=2, outlier_rejection=False,
+                                                    compute_covariance=False))
+    lam, nu, small = first.extra["lm_state"]
+    assert lam > 0 and nu >= 2.0 and small >= 0
+    restart = copy.deepcopy(first.problem)
+    went_on = solve(first.problem, SolveOptions(max_iterations=4, outlier_rejection=False,
+                                                compute_covariance=False, resume=(lam, nu, small)))
+    assert went_on.final_cost == whole.final_cost
+    for a, b in zip(went_on.problem.cameras, whole.problem.cameras, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
+    for a, b in zip(went_on.problem.poses, whole.problem.poses, strict=True):
+        np.testing.assert_array_equal(a.T, b.T)
+    fresh = solve(restart, SolveOptions(max_iterations=4, outlier_rejection=False,
+                                        compute_covariance=False))
+    assert fresh.final_cost != whole.final_cost

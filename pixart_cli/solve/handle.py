@@ -91,9 +91,11 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
     check = _check(_released(held, tentative), held, opts, first)
     candidates, ab, bad = _decide(check, held, beta0)
     if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:
-        # not clear: the whole check again from the held minimum (going on from the short one
-        # would restart LM's damping and end elsewhere: a decision at a bound could differ)
-        check = _check(_released(held, tentative), held, opts, CHECK_ITERATIONS)
+        # not clear: the whole check, CHECK_ITERATIONS from the held minimum; the short one's steps
+        # are its first ones, so it goes on from there with LM's damping as it was (the same steps
+        # as a check run that long from the start, to the bit; one that converged is the whole check)
+        if check.status == "max_iterations":
+            check = _go_on(check, held, opts, CHECK_ITERATIONS - check.iterations)
         candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     zero = {k for k, _ in refix}   # alpha at its bound: beta held for having no effect
@@ -147,6 +149,16 @@ def _check(problem: Problem, held: Solution, opts: SolveOptions, iterations: int
                                                outlier_rejection=False))
     check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]
     return check
+
+
+def _go_on(check: Solution, held: Solution, opts: SolveOptions, iterations: int) -> Solution:
+    """``iterations`` more LM steps of a check (its problem is at its end, LM's damping state in
+    ``extra["lm_state"]``): the check as if run that much longer from the start."""
+    more = _check(check.problem, held, dataclasses.replace(opts, resume=check.extra["lm_state"]),
+                  iterations)
+    more.iterations += check.iterations
+    more.initial_cost = check.initial_cost
+    return more
 
 
 def _decide(check: Solution, held: Solution, beta0: list[float | None]

@@ -56,6 +56,7 @@ class LMResult:
     success: bool
     iterations: int
     initial_cost: float
+    damping: tuple[float, float, int] = (0.0, 2.0, 0)   # (lambda, nu, small global steps) at the end
 
 
 def _frozen(layout: Layout, st: State, gg: np.ndarray, Hdiag: np.ndarray) -> np.ndarray:
@@ -114,9 +115,12 @@ def progress_caller(cb: Callable[..., None] | None
 
 
 def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOptions,
-           it0: int = 0, ev0: Evaluation | None = None) -> LMResult:
+           it0: int = 0, ev0: Evaluation | None = None,
+           resume: tuple[float, float, int] | None = None) -> LMResult:
     """Levenberg-Marquardt from ``st`` with points ``active`` (per block (M,) bool); ``ev0`` its
-    evaluation (with Jacobians, under the problem's current loss) when already known."""
+    evaluation (with Jacobians, under the problem's current loss) when already known; ``resume``:
+    the damping state (lambda, nu, small global steps in a row) an earlier run ended with at
+    ``st`` (:attr:`LMResult.damping`), to go on as that run would have."""
     p = layout.problem
     ev = ev0 if ev0 is not None else _evaluate(layout, st, active)
     initial = ev.cost
@@ -126,13 +130,15 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         lam = min(lam, LINEAR_INITIAL_DAMPING)
         line_search = LINE_SEARCH
     nu = 2.0
+    small = 0
+    if resume is not None:
+        lam, nu, small = float(resume[0]), float(resume[1]), int(resume[2])
     status, message, success = "max_iterations", "maximum number of iterations reached", False
     it = 0
     if not np.isfinite(ev.cost):
         return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial)
     ne: NormalEquations | None = None
     report = progress_caller(options.progress)
-    small = 0
     while it < options.max_iterations:
         w = point_weights(p, ev, active)
         ne = assemble(layout, ev.blocks, w, ev.prior, ev.groups)
@@ -209,7 +215,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
         if step <= options.xtol * (xnorm + options.xtol):
             status, message, success = "converged_xtol", "relative step below xtol", True
             break
-    return LMResult(ev, status, message, success, it, initial)
+    return LMResult(ev, status, message, success, it, initial, (lam, nu, small))
 
 
 def _global_step_small(layout: Layout, ne: NormalEquations, ev: Evaluation, tol: float) -> bool:
@@ -339,7 +345,8 @@ def _rejection_rounds(layout: Layout, st: State, used: list[np.ndarray], options
         round_loss = "cauchy" if pre_round else user_loss
         problem.loss = round_loss
         try:
-            res = run_lm(layout, st, active, options, total_it, ev0)
+            res = run_lm(layout, st, active, options, total_it, ev0,
+                         options.resume if res is None else None)
             ev0 = None
         finally:
             problem.loss = user_loss
@@ -412,7 +419,8 @@ def _solution(layout: Layout, rr: _Rounds, used: list[np.ndarray], options: Solv
         extra={"dropped_frames": {problem.sequences[s].name: fr.tolist()
                                   for s, fr in enumerate(layout.dropped_frames) if len(fr)},
                "at_bound": _at_bound(layout, st),
-               "unobservable": cov.unobservable if cov else []},
+               "unobservable": cov.unobservable if cov else [],
+               "lm_state": res.damping},
     )
     log.info("solve: %s after %d iterations, cost %.6g -> %.6g, %.3f s", res.status, rr.iterations,
              initial_cost, ev.cost, seconds)
