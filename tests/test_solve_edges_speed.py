@@ -320,3 +320,127 @@ def test_not_json_text_at_finds_what_the_search_finds() -> None:
         m = source._NOT_JSON_TEXT.search(data)
         for x in (data, bytearray(data), memoryview(data)):
             assert source.not_json_text_at(x) == (m.start() if m else None)
+
+
+def _reference_walk(path: Path, data: Any, cams: list[Any]) -> dict[str, list[tuple[int, int, Any]]]:
+    """The data file walk the fast one replaces: every entry checked with isinstance."""
+    from pixart_cli.errors import InvalidInput
+
+    by_cam: dict[str, list[tuple[int, int, Any]]] = {}
+    for f in range(len(data)):
+        entry = data[f]
+        if not isinstance(entry, list):
+            raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
+        for j, ob in enumerate(entry):
+            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
+                raise InvalidInput(f"{path}: [{f}][{j}]: expected {{camera, points: [[u, v] | null, ...]}}")
+            c = ob["camera"]
+            if isinstance(c, bool) or not isinstance(c, str | int):
+                raise InvalidInput(f"{path}: [{f}][{j}].camera: expected a camera name or index")
+            if isinstance(c, int):
+                if not 0 <= c < len(cams):
+                    raise InvalidInput(f"{path}: [{f}][{j}].camera: camera index {c} out of range")
+                c = cams[c].name
+            by_cam.setdefault(c, []).append((f, j, ob))
+    return by_cam
+
+
+class _Dict(dict):   # type: ignore[type-arg]
+    """An entry that is a dict but not a plain one (taken by the checked path)."""
+
+
+@pytest.mark.parametrize(("bad", "error"), [
+    (None, True), ("x", True), (3, True), ([], True), ({"points": []}, True), ({"camera": "c1"}, True),
+    ({"camera": None, "points": []}, True), ({"camera": True, "points": []}, True),
+    ({"camera": 2.0, "points": []}, True), ({"camera": 7, "points": []}, True),
+    ({"camera": -1, "points": []}, True), ({"camera": 1, "points": []}, False),
+    (_Dict(camera="c0", points=[]), False), (_Dict(camera=5, points=[]), True), ("entry", True)])
+def test_data_file_walk_gives_the_checked_walks_cameras_and_errors(
+        bad: Any, error: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The data file walk takes plain entries at once and checks every other one as before: the
+    same entries by camera (file order, camera indices named) and the same one-line error."""
+    from pixart_cli.errors import InvalidInput
+    from pixart_cli.solve import jobio
+    from pixart_cli.solve.specs import CamSpec
+
+    cams = [CamSpec(f"c{k}", "pinhole", np.zeros(4), np.zeros(4, bool), None) for k in range(3)]
+    ok = {"camera": "c2", "points": [[1.0, 2.0]]}
+    data: list[Any] = [[], [ok, {"camera": 0, "points": [None]}], [{"camera": "zz", "points": []}], [ok, ok]]
+    data = [*data, "entry"] if bad == "entry" else [*data[:2], [ok, bad], *data[2:]]
+    path = tmp_path / "d.json"
+    monkeypatch.setattr(jobio.io, "read_json", lambda p: data)   # as parsed (a dict subclass too)
+    want: Any
+    try:
+        want = _reference_walk(path, data, cams)
+    except InvalidInput as exc:
+        want = str(exc)
+    try:
+        got: Any = jobio._data_file(path, cams, {})[1]
+    except InvalidInput as exc:
+        got = str(exc)
+    assert got == want
+    assert isinstance(want, str) == error
+
+
+def _reference_merge(blocks: list[Any]) -> list[Any]:
+    """merge_split_blocks with a (frame, point) twice found by np.unique of a combined key."""
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, b in enumerate(blocks):
+        if b.labels and b.labels[0].startswith("press ") and len(b.files) == 1:
+            groups.setdefault((b.camera, tuple(b.chain), b.seq), []).append(i)
+    drop: set[int] = set()
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        bs = [blocks[i] for i in members]
+        frames = np.concatenate([b.frame for b in bs])
+        pts_all, X_all = np.concatenate([b.point for b in bs]), np.concatenate([b.X for b in bs])
+        _, at, inv = np.unique(pts_all, return_index=True, return_inverse=True)
+        ref = X_all[at][inv.ravel()]
+        ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
+        key = frames.astype(np.int64) * (int(pts_all.max()) + 1) + pts_all if len(frames) else frames
+        if not ok or len(np.unique(key)) != len(frames):
+            continue
+        order = np.lexsort((pts_all, frames))
+        first = bs[0]
+        first.frame, first.point, first.X = frames[order], pts_all[order], X_all[order]
+        first.uv = np.concatenate([b.uv for b in bs])[order]
+        first.sigma = np.concatenate([b.sigma for b in bs])[order]
+        first.n_board_points = max(b.n_board_points for b in bs)
+        first.labels = max((b.labels for b in bs), key=len)
+        first.files = [f for b in bs for f in b.files]
+        drop.update(members[1:])
+    return [b for i, b in enumerate(blocks) if i not in drop]
+
+
+def test_merge_split_blocks_merges_as_the_combined_key_does() -> None:
+    """Split blocks of one camera merged, or left apart when a (frame, point) comes twice or a
+    board index has two positions, exactly as the np.unique of frame * (max + 1) + point decided."""
+    from pixart_cli.solve.jobio import merge_split_blocks
+    from pixart_cli.solve.specs import BlockSpec
+
+    rng = np.random.default_rng(11)
+    board = rng.normal(size=(5, 3))
+    merged_some = apart_some = False
+    for trial in range(60):
+        blocks = []
+        for cam in range(3):
+            for part in range(int(rng.integers(1, 4))):
+                n = int(rng.integers(0, 12))
+                fr = np.sort(rng.choice(40, n, replace=False)) if trial % 3 else rng.integers(0, 6, n)
+                pt = rng.integers(0, 5, n)
+                X = board[pt] + (1e-3 if trial % 7 == 0 and part else 0.0)
+                blocks.append(BlockSpec(len(blocks), cam, [("T", False, True)], "S", fr, pt, X,
+                                        rng.normal(size=(n, 2)), rng.random(n), 5,
+                                        [f"press {k}" for k in range(40)], [f"d{part}.json"]))
+        ref = _reference_merge(copy.deepcopy(blocks))
+        got = merge_split_blocks(copy.deepcopy(blocks))
+        assert [b.index for b in got] == [b.index for b in ref]
+        for a, b in zip(got, ref, strict=True):
+            for name in ("frame", "point", "X", "uv", "sigma"):
+                x, y = getattr(a, name), getattr(b, name)
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+            assert (a.files, a.labels, a.n_board_points) == (b.files, b.labels, b.n_board_points)
+        merged_some |= len(got) < len(blocks)
+        apart_some |= len(got) > 3
+    assert merged_some and apart_some

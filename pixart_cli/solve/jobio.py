@@ -291,14 +291,14 @@ def merge_split_blocks(blocks: list[BlockSpec]) -> list[BlockSpec]:
         _, at, inv = np.unique(pts_all, return_index=True, return_inverse=True)
         ref = X_all[at][inv.ravel()]   # each index's first position; np.allclose(ref, X) per row
         ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
-        key = frames.astype(np.int64) * (int(pts_all.max()) + 1) + pts_all if len(frames) else frames
-        if not ok or len(np.unique(key)) != len(frames):
-            continue   # a (frame, point) twice
-        order = np.lexsort((np.concatenate([b.point for b in bs]), frames))
+        order = np.lexsort((pts_all, frames))
+        fs, ps = frames[order], pts_all[order]
+        if not ok or bool(np.any((fs[1:] == fs[:-1]) & (ps[1:] == ps[:-1]))):
+            continue   # a (frame, point) twice: equal neighbours in (frame, point) order
         first = bs[0]
-        first.frame = frames[order]
-        first.point = np.concatenate([b.point for b in bs])[order]
-        first.X = np.concatenate([b.X for b in bs])[order]
+        first.frame = fs
+        first.point = ps
+        first.X = X_all[order]
         first.uv = np.concatenate([b.uv for b in bs])[order]
         first.sigma = np.concatenate([b.sigma for b in bs])[order]
         first.n_board_points = max(b.n_board_points for b in bs)
@@ -320,25 +320,37 @@ def _data_file(path: Path, cams: list[CamSpec],
         raise InvalidInput(f"{path}: expected a JSON array, one entry per frame")
     by_cam: dict[str, list[tuple[int, int, dict[str, Any]]]] = {}
     # frames seen by no camera are empty lists: only the others are walked (any other entry: all)
-    frames = (itertools.compress(range(len(data)), data) if all(type(e) is list for e in data)
+    frames = (itertools.compress(range(len(data)), data) if set(map(type, data)) <= {list}
               else range(len(data)))
     for f in frames:
         entry = data[f]
         if not isinstance(entry, list):
             raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
         for j, ob in enumerate(entry):
-            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
-                raise InvalidInput(f"{path}: [{f}][{j}]: expected {{camera, points: [[u, v] | null, ...]}}")
-            c = ob["camera"]
-            if isinstance(c, bool) or not isinstance(c, str | int):
-                raise InvalidInput(f"{path}: [{f}][{j}].camera: expected a camera name or index")
-            if isinstance(c, int):
-                if not 0 <= c < len(cams):
-                    raise InvalidInput(f"{path}: [{f}][{j}].camera: camera index {c} out of range")
-                c = cams[c].name
-            by_cam.setdefault(c, []).append((f, j, ob))
+            # a plain dict with a camera name (what a parsed file holds) is taken at once
+            if type(ob) is not dict or "points" not in ob or type(c := ob.get("camera")) is not str:
+                c = _entry_camera(ob, cams, f"{path}: [{f}][{j}]")
+            if c in by_cam:
+                by_cam[c].append((f, j, ob))
+            else:
+                by_cam[c] = [(f, j, ob)]
     files[path] = (data, by_cam)
     return files[path]
+
+
+def _entry_camera(ob: Any, cams: list[CamSpec], loc: str) -> str:
+    """The camera name of a data file's entry ``ob`` at ``loc`` (``path: [f][j]``), checked:
+    InvalidInput unless it is ``{camera, points, ...}`` with a camera name or index in range."""
+    if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
+        raise InvalidInput(f"{loc}: expected {{camera, points: [[u, v] | null, ...]}}")
+    c = ob["camera"]
+    if isinstance(c, bool) or not isinstance(c, str | int):
+        raise InvalidInput(f"{loc}.camera: expected a camera name or index")
+    if isinstance(c, int):
+        if not 0 <= c < len(cams):
+            raise InvalidInput(f"{loc}.camera: camera index {c} out of range")
+        c = cams[c].name
+    return c
 
 
 def _ir_block(blk: IrDataBlock, index: int, cams: list[CamSpec], cam_index: dict[str, int],
