@@ -444,3 +444,37 @@ def test_merge_split_blocks_merges_as_the_combined_key_does() -> None:
         merged_some |= len(got) < len(blocks)
         apart_some |= len(got) > 3
     assert merged_some and apart_some
+
+
+def test_solved_job_poses_at_once_are_format_transforms_of_each(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The solved job's global transforms written by one T_to_rt over the 6-number ones are each
+    one's format_transform (bit for bit), 7 and 12 numbers by format_transform itself; the used
+    frames passed in give the job they give when found again."""
+    from pixart_cli import geometry
+
+    seen: dict[str, Any] = {}
+    real = stage.assemble
+
+    def keep(*a: Any, **k: Any) -> Any:
+        seen["args"] = a
+        return real(*a, **k)
+
+    monkeypatch.setattr(stage, "assemble", keep)
+    path = ROOT / "samples" / "out" / "job.json"
+    stage.run(io.read_json(path), path.parent)
+    pj, sol, mp = seen["args"][:3]
+    problem = sol.problem
+    names = list(mp.pose)
+    assert len(names) >= 3
+    for k, n in enumerate(names):   # each format once at least
+        pj.poses[n].fmt = (6, 7, 12, 3)[k % 4]
+    used = [rs._used_frames(problem, si) for si in range(len(problem.sequences))]
+    job = rs._solved_job(pj, problem, mp, used)
+    assert job == rs._solved_job(pj, problem, mp)
+    by_name = {t["name"]: t for t in job["transformations"]}
+    for n in names:
+        fmt = pj.poses[n].fmt if pj.poses[n].fmt in (6, 7, 12) else 6
+        want = geometry.format_transform(problem.poses[mp.pose[n]].T, fmt)
+        assert len(by_name[n]["value"]) == fmt
+        assert by_name[n]["value"] == want and all(type(x) is float for x in by_name[n]["value"])
+    assert rs._board_poses(problem, mp, used) == rs._board_poses(problem, mp)

@@ -64,7 +64,8 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     verdict = _gated_verdict(pj, sol, mp, poses, rms, cams_out, max_rms_px, min_obs, gates, derived)
     worst = [residuals[i] for i in np.argsort(-d2all, kind="stable")[:N_WORST]]   # ties: table order
     ref = pj.job.reference_frame or derived
-    board = _board_poses(problem, mp)
+    used = [_used_frames(problem, si) for si in range(len(problem.sequences))]   # once, for both
+    board = _board_poses(problem, mp, used)
     result = Result(
         schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(d2),
         verdict=verdict, warnings=warnings, cameras=cams_out, board_poses=board, residuals=residuals,
@@ -79,7 +80,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
         relative_pose=None if rel is None else RelativePose(
             definition=relmod.DEFINITION, removed=list(rel.removed), length_scale_m=float(rel.ell),
             cameras=list(rel.names)))
-    result.job = _solved_job(pj, problem, mp)
+    result.job = _solved_job(pj, problem, mp, used)
     loc = locsigma.table(pj, sol, poses, {k: problem.cameras[pk].values for k, pk in mp.cam.items()},
                          floor_anchored(pj))
     if loc is not None:
@@ -460,23 +461,29 @@ def _used_frames(problem: Problem, si: int) -> list[int]:
     return out
 
 
-def _board_poses(problem: Problem, mp: Mapping) -> list[BoardPose]:
+def _board_poses(problem: Problem, mp: Mapping, used: list[list[int]] | None = None) -> list[BoardPose]:
     """Every sequence's solved poses by press (a job of several sessions has one sequence per
-    mount, floor or free, indexed by the same press numbers)."""
+    mount, floor or free, indexed by the same press numbers). ``used``: each sequence's
+    :func:`_used_frames`, when known."""
     out: dict[int, dict[str, Any]] = {}
     for si, seq in enumerate(problem.sequences):
-        seen = [f for f in _used_frames(problem, si) if f not in out]
+        seen = [f for f in (used[si] if used is not None else _used_frames(problem, si)) if f not in out]
         for f, T in zip(seen, np.asarray(seq.T)[seen].tolist(), strict=True):
             out[f] = {"press": f, "T_ref_board": T}
     return _BOARD_POSES.validate_python([out[f] for f in sorted(out)])   # validated at once
 
 
-def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
+def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping, used_frames: list[list[int]] | None = None
+                ) -> dict[str, Any]:
     """The job with the solved values as initial values and the SAME problem: every prior keeps its
     original mean (``prior_value`` written where ``value`` changes), sequences get ``prior: true``
     and one value per index, ``null`` for an index the solve did not use (no initial pose: "not
-    solved, initialise"), so re-solving it starts at this solution."""
+    solved, initialise"), so re-solving it starts at this solution. ``used_frames``: each
+    sequence's :func:`_used_frames`, when known."""
     job = _json_copy(pj.raw)
+    six = [n for n in mp.pose if pj.poses[n].fmt not in (7, 12)]   # all 6-number poses at once
+    rt6 = dict(zip(six, geometry.T_to_rt(np.array([problem.poses[mp.pose[n]].T for n in six])).tolist()
+                   if six else [], strict=True))
     for k, c in enumerate(job.get("cameras", [])):
         pk = mp.cam.get(k)
         if pk is not None:
@@ -490,13 +497,13 @@ def _solved_job(pj: ParsedJob, problem: Problem, mp: Mapping) -> dict[str, Any]:
             spec_p = pj.poses[name]
             if spec_p.prior_T is not None and t.get("prior_value") is None:
                 t["prior_value"] = list(t["value"])   # the prior's mean was the initial value
-            fmt = spec_p.fmt if spec_p.fmt in (6, 7, 12) else 6
-            t["value"] = geometry.format_transform(problem.poses[mp.pose[name]].T, fmt)
+            t["value"] = (rt6[name] if name in rt6   # format_transform(T, 6), row by row
+                          else geometry.format_transform(problem.poses[mp.pose[name]].T, spec_p.fmt))
             t["prior"] = True
         elif name in mp.seq:
             si = mp.seq[name]
             seq = problem.sequences[si]
-            used = _used_frames(problem, si)
+            used = used_frames[si] if used_frames is not None else _used_frames(problem, si)
             fmt = 3 if seq.planar_z is not None else 6
             vals: list[list[float] | None] = [None] * len(seq.T)
             if fmt == 6 and used:   # every used frame at once (format_transform's 6 numbers)

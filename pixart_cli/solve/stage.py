@@ -24,7 +24,6 @@ from pixart_cli.models.result import (
 from pixart_cli.solve import gates as gatesmod
 from pixart_cli.solve import handle, mirrors, weak
 from pixart_cli.solve.build import Mapping, build_problem
-from pixart_cli.solve.crossval import compare_halves
 from pixart_cli.solve.handle import solve_handled
 from pixart_cli.solve.init import starts
 from pixart_cli.solve.jobio import ParsedJob, parse
@@ -160,4 +159,6 @@ def solved_job(result: Result) -> dict[str, Any]:
 def _cross_validate(pj: ParsedJob, sol: Solution, mp: Mapping,
                     options: SolveOptions | None) -> dict[str, Any]:
     """Solve even and odd presses apart (from the full solution's values) and compare."""
+    from pixart_cli.solve.crossval import compare_halves   # only with --cross-validate (~1 ms to import)
+
     return compare_halves(pj, sol, mp, options)
