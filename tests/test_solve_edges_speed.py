@@ -279,6 +279,16 @@ def test_residual_rows_json_takes_plain_rows_as_they_are_and_others_through_pyda
     assert out == [r.model_dump(mode="json") for r in mixed] and out[-1]["tag"] == "x"
 
 
+def test_board_poses_json_are_their_model_dumps(sample_result: Any) -> None:
+    from pixart_cli.models.result import BoardPose, rows_json
+
+    poses = sample_result.board_poses
+    assert len(poses) > 10
+    assert rows_json(poses, BoardPose) == [p.model_dump(mode="json") for p in poses]
+    with_session = [p.model_copy(update={"session": "night 1"}) for p in poses[:3]]
+    assert rows_json(with_session, BoardPose) == [p.model_dump(mode="json") for p in with_session]
+
+
 def test_residuals_sidecar_is_the_rows_dump(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Many rows go beside the result: the sidecar holds each row's model dump, byte for byte,
     and the result without them is what the model dumps."""
@@ -423,7 +433,7 @@ def test_merge_split_blocks_merges_as_the_combined_key_does() -> None:
     board = rng.normal(size=(5, 3))
     merged_some = apart_some = False
     for trial in range(60):
-        blocks = []
+        blocks: list[BlockSpec] = []
         for cam in range(3):
             for part in range(int(rng.integers(1, 4))):
                 n = int(rng.integers(0, 12))

@@ -204,39 +204,47 @@ class Result(Strict):
 
 ARTIFACTS = [("result.v1", Result)]
 
-_plain_rows: bool | None = None   # whether a Residual's fields, as stored, are its JSON dump
+_plain: dict[type, bool] = {}   # per row model: whether a row's fields, as stored, are its JSON dump
 
 
-def _rows_dump_plainly() -> bool:
-    """Whether ``vars(row)`` of a Residual is what ``row.model_dump(mode="json")`` gives (plain
-    fields, no serializer, computed field or extra; checked once on a validated row)."""
-    global _plain_rows
-    if _plain_rows is None:
-        row = Residual(press=1, camera="c", point=2, u=3.5, v=-4.0, du=0.25, dv=-1e-5, outlier=True)
-        _plain_rows = (not Residual.model_computed_fields and row.__pydantic_extra__ is None
-                       and list(vars(row)) == list(Residual.model_fields)
-                       and vars(row) == row.model_dump(mode="json"))
-    return _plain_rows
+def _dumps_plainly(model: type[Strict]) -> bool:
+    """Whether ``vars(row)`` of a ``model`` row (Residual, BoardPose) is what
+    ``row.model_dump(mode="json")`` gives (plain fields, no serializer, computed field or extra;
+    checked once per model on a validated row)."""
+    if model not in _plain:
+        probe: dict[str, Any] = ({"press": 1, "camera": "c", "point": 2, "u": 3.5, "v": -4.0, "du": 0.25,
+                                  "dv": -1e-5, "outlier": True} if model is Residual else
+                                 {"press": 1, "T_ref_board": [[1.0, 0.0, 0.0, 0.5]] + [[0.0] * 4] * 3,
+                                  "session": "s"})
+        row = model.model_validate(probe)
+        _plain[model] = (not model.model_computed_fields and row.__pydantic_extra__ is None
+                         and list(vars(row)) == list(model.model_fields)
+                         and vars(row) == row.model_dump(mode="json") == probe)
+    return _plain[model]
 
 
-def residual_rows_json(rows: list[Residual]) -> list[dict[str, Any]]:
-    """The JSON data of residual rows: each row's fields as they are (a 16-camera night's
-    13,000 rows without a serializer walk: ~0.5 ms instead of ~9 ms), the same data as
-    ``row.model_dump(mode="json")`` (Residual's fields are numbers, a string and a bool: no
-    conversion); through pydantic for any row that is not a plain Residual."""
-    if _rows_dump_plainly() and all(type(r) is Residual for r in rows):
+def rows_json(rows: list[Any], model: type[Strict] = Residual) -> list[dict[str, Any]]:
+    """The JSON data of rows of ``model`` (Residual, BoardPose): each row's fields as they are (a
+    16-camera night's 13,000 residual rows without a serializer walk: ~0.5 ms instead of ~9 ms),
+    the same data as ``row.model_dump(mode="json")`` (their fields are numbers, strings, a bool
+    and lists of numbers: no conversion); through pydantic for any row of another type."""
+    if _dumps_plainly(model) and all(type(r) is model for r in rows):
         return [vars(r) for r in rows]
     return [r.model_dump(mode="json") for r in rows]
 
 
+def residual_rows_json(rows: list[Residual]) -> list[dict[str, Any]]:
+    """:func:`rows_json` of residual rows."""
+    return rows_json(rows, Residual)
+
+
 def result_json(result: Result) -> dict[str, Any]:
-    """``result.model_dump(mode="json")``, the residual rows by :func:`residual_rows_json`
+    """``result.model_dump(mode="json")``, the residual rows and board poses by :func:`rows_json`
     (keys in the same order)."""
-    if result.residuals is None:
-        return result.model_dump(mode="json")
-    data = result.model_dump(mode="json", exclude={"residuals"})
-    rows = residual_rows_json(result.residuals)
-    return {k: rows if k == "residuals" else data[k] for k in type(result).model_fields}
+    rows = {k: (v, m) for k, v, m in (("residuals", result.residuals, Residual),
+                                      ("board_poses", result.board_poses, BoardPose)) if v is not None}
+    data = result.model_dump(mode="json", exclude=set(rows))
+    return {k: rows_json(*rows[k]) if k in rows else data[k] for k in type(result).model_fields}
 
 
 def summary_figures(result: Result) -> str:

@@ -158,7 +158,8 @@ def solved_job(result: Result) -> dict[str, Any]:
 
 def _cross_validate(pj: ParsedJob, sol: Solution, mp: Mapping,
                     options: SolveOptions | None) -> dict[str, Any]:
-    """Solve even and odd presses apart (from the full solution's values) and compare."""
-    from pixart_cli.solve.crossval import compare_halves   # only with --cross-validate (~1 ms to import)
+    """Solve even and odd presses apart (from the full solution's values) and compare (crossval
+    imported here: only with --cross-validate)."""
+    from pixart_cli.solve.crossval import compare_halves
 
     return compare_halves(pj, sol, mp, options)
