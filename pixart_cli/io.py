@@ -220,7 +220,11 @@ def dump_json(obj: Any) -> bytes:
     """Deterministic, indented JSON bytes for ``obj`` (a model or plain data), with a final newline."""
     if isinstance(obj, BaseModel):
         obj = obj.model_dump(mode="json")
-    return orjson.dumps(obj, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY) + b"\n"
+    # the newline appended by orjson itself: no second copy of a result's megabytes
+    return orjson.dumps(obj, option=_DUMP_OPTIONS)
+
+
+_DUMP_OPTIONS = orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_APPEND_NEWLINE
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
