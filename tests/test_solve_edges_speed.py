@@ -488,3 +488,29 @@ def test_solved_job_poses_at_once_are_format_transforms_of_each(monkeypatch: pyt
         assert len(by_name[n]["value"]) == fmt
         assert by_name[n]["value"] == want and all(type(x) is float for x in by_name[n]["value"])
     assert rs._board_poses(problem, mp, used) == rs._board_poses(problem, mp)
+
+
+def test_assembly_finds_each_sequences_used_frames_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The board poses and the solved job share one look for each sequence's used frames."""
+    seen: dict[str, Any] = {}
+    real = stage.assemble
+
+    def keep(*a: Any, **k: Any) -> Any:
+        seen["args"] = copy.deepcopy((a, k))
+        return real(*a, **k)
+
+    monkeypatch.setattr(stage, "assemble", keep)
+    path = ROOT / "samples" / "out" / "job.json"
+    stage.run(io.read_json(path), path.parent)
+    calls: list[int] = []
+    used = rs._used_frames
+
+    def count(problem: Any, si: int) -> list[int]:
+        calls.append(si)
+        return used(problem, si)
+
+    monkeypatch.setattr(rs, "_used_frames", count)
+    a, k = seen["args"]
+    result = rs.assemble(*a, **k)
+    assert sorted(calls) == list(range(len(a[1].problem.sequences))) and calls
+    assert result.board_poses and result.job is not None
