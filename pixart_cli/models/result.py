@@ -227,7 +227,8 @@ def rows_json(rows: list[Any], model: type[Strict] = Residual) -> list[dict[str,
     """The JSON data of rows of ``model`` (Residual, BoardPose): each row's fields as they are (a
     16-camera night's 13,000 residual rows without a serializer walk: ~0.5 ms instead of ~9 ms),
     the same data as ``row.model_dump(mode="json")`` (their fields are numbers, strings, a bool
-    and lists of numbers: no conversion); through pydantic for any row of another type."""
+    and lists of numbers: no conversion); through pydantic for any row of another type. The
+    dicts are the rows' own: serialise them, do not change them."""
     if _dumps_plainly(model) and all(type(r) is model for r in rows):
         return [vars(r) for r in rows]
     return [r.model_dump(mode="json") for r in rows]
