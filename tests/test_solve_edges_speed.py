@@ -514,3 +514,16 @@ def test_assembly_finds_each_sequences_used_frames_once(monkeypatch: pytest.Monk
     result = rs.assemble(*a, **k)
     assert sorted(calls) == list(range(len(a[1].problem.sequences))) and calls
     assert result.board_poses and result.job is not None
+
+
+def test_largest_are_the_stable_sorts_first() -> None:
+    """The worst residuals' selection is the first k of the stable sort of -values: ties (many)
+    in index order, fewer values than k, a NaN."""
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(0, 60))
+        v = rng.integers(0, 6, n).astype(float) if trial % 2 else rng.random(n)
+        if trial % 7 == 0 and n:
+            v[int(rng.integers(0, n))] = np.nan
+        for k in (1, 5, 20):
+            assert rs._largest(v, k) == np.argsort(-v, kind="stable")[:k].tolist()

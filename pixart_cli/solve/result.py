@@ -62,7 +62,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     rms = float(np.sqrt(d2.mean())) if len(d2) else None
     derived = _reference(pj)
     verdict = _gated_verdict(pj, sol, mp, poses, rms, cams_out, max_rms_px, min_obs, gates, derived)
-    worst = [residuals[i] for i in np.argsort(-d2all, kind="stable")[:N_WORST]]   # ties: table order
+    worst = [residuals[i] for i in _largest(d2all, N_WORST)]   # ties: table order
     ref = pj.job.reference_frame or derived
     used = [_used_frames(problem, si) for si in range(len(problem.sequences))]   # once, for both
     board = _board_poses(problem, mp, used)
@@ -86,6 +86,17 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     if loc is not None:
         result.extra["frame"], result.extra["localisation"] = loc["frame"], loc
     return result
+
+
+def _largest(values: np.ndarray, k: int) -> list[int]:
+    """Indices of the ``k`` largest values, largest first, ties in index order: the first ``k``
+    of ``np.argsort(-values, kind="stable")``, sorting only those at or above the k-th largest
+    (a 16-camera night's 13,000 residuals: ~0.85 -> ~0.15 ms); the whole sort with a NaN."""
+    n = len(values)
+    if n <= k or not np.all(np.isfinite(values)):
+        return np.argsort(-values, kind="stable")[:k].tolist()
+    top = np.flatnonzero(values >= np.partition(values, n - k)[n - k])   # ascending: ties in order
+    return top[np.argsort(-values[top], kind="stable")][:k].tolist()
 
 
 def _camera_entries(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, tuple[np.ndarray, str | None]], rel: relmod.RelativePoses | None,
