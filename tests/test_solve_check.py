@@ -1,5 +1,5 @@
 """The EUCM beta check of the solve (solve/handle.py): 2 LM iterations from the held minimum when
-they decide clearly, 5 otherwise, with the same decisions."""
+they decide clearly, going on to 5 otherwise, with the same decisions."""
 
 from __future__ import annotations
 
@@ -52,13 +52,29 @@ def test_lab_check_stops_after_two_iterations(monkeypatch) -> None:
 
 
 def test_unclear_check_runs_its_five_iterations(monkeypatch) -> None:
-    """Without the margin (no check counts as clear) the whole check of CHECK_ITERATIONS runs
-    from the held minimum: the same decisions, rises that grew, the same final cost to 1e-9 (the
-    held solve in both)."""
+    """Without the margin (no check counts as clear) the check goes on from its CHECK_FIRST
+    iterations to CHECK_ITERATIONS (LM's damping state carried over): its end is, to the bit,
+    that of a check of CHECK_ITERATIONS run from the held minimum; the same decisions, rises that
+    grew, the same final cost to 1e-9 (the held solve in both)."""
     sol, _, holds, _ = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
     monkeypatch.setattr(handle, "CHECK_MARGIN", float("inf"))
+    checks: list = []
+    inner = handle._check
+
+    def kept(problem, held, opts, iterations):
+        checks.append((copy.deepcopy(held), inner(problem, held, opts, iterations)))
+        return checks[-1][1]
+
+    monkeypatch.setattr(handle, "_check", kept)
     sol5, _, holds5, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch)
-    assert calls == [400, handle.CHECK_FIRST, handle.CHECK_ITERATIONS]
+    assert calls == [400, handle.CHECK_FIRST, handle.CHECK_ITERATIONS - handle.CHECK_FIRST]
+    held, check = checks[-1]
+    assert check.iterations == handle.CHECK_ITERATIONS
+    whole = inner(handle._released(held, [h.camera for h in holds5]), held, handle.default_options(),
+                  handle.CHECK_ITERATIONS)   # the check of 5 from the held minimum, in one go
+    assert check.final_cost == whole.final_cost
+    for a, b in zip(check.problem.cameras, whole.problem.cameras, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
     assert [h.kept for h in holds5] == [h.kept for h in holds]
     assert sum(h.chi2_rise for h in holds5) > sum(h.chi2_rise for h in holds)
     assert abs(sol5.final_cost / sol.final_cost - 1) < 1e-9
