@@ -103,3 +103,22 @@ def test_alpha_that_could_cross_its_bound_is_not_clear(held: float, now: float, 
     problem.cameras[0].values = np.asarray(problem.cameras[0].values, dtype=float).copy()
     before.cameras[0].values[0], problem.cameras[0].values[0] = held, now
     assert handle._clear(problem, before, [0], [], set()) is clear
+
+
+def test_unclear_check_keeps_to_the_iteration_limit(monkeypatch) -> None:
+    """With max_iterations below CHECK_ITERATIONS the check that goes on stops at the limit, as a
+    check of max_iterations from the held minimum would (2 + 1 of a limit of 3, not 2 + 3)."""
+    import dataclasses
+
+    monkeypatch.setattr(handle, "CHECK_MARGIN", float("inf"))
+    calls: list[int] = []
+    inner = handle.solve
+
+    def counted(p, o):
+        calls.append(o.max_iterations)
+        return inner(p, o)
+
+    monkeypatch.setattr(handle, "solve", counted)
+    opts = dataclasses.replace(handle.default_options(), max_iterations=3)
+    handle._solve_handled(_problem(SAMPLES / "out" / "job.json"), opts)
+    assert calls[:3] == [3, handle.CHECK_FIRST, 3 - handle.CHECK_FIRST]

@@ -94,9 +94,10 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         # not clear: the whole check, CHECK_ITERATIONS from the held minimum; the short one's steps
         # are its first ones, so it goes on from there with LM's damping as it was (the same steps
         # as a check run that long from the start, to the bit; one that converged is the whole check)
-        if check.status == "max_iterations":
-            check = _go_on(check, held, opts, CHECK_ITERATIONS - check.iterations)
-        candidates, ab, bad = _decide(check, held, beta0)
+        more = min(CHECK_ITERATIONS, opts.max_iterations) - check.iterations
+        if check.status == "max_iterations" and more > 0:
+            check = _go_on(check, held, opts, more)
+            candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     zero = {k for k, _ in refix}   # alpha at its bound: beta held for having no effect
     for h in ab:
