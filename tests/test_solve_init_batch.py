@@ -327,7 +327,7 @@ def test_frame_views_with_new_heads_equal_a_fresh_build(sample_job) -> None:
     moved[name] = T[name] @ geometry.rt_to_T(np.array([0.03, -0.02, 0.01, 0.02, 0.01, -0.03]))
     again = fv.with_heads(moved)
     fresh = FrameViews(pj, seq, values, moved, blocks=blocks, identity_missing=True)
-    np.testing.assert_allclose(again.score(f, S), fresh.score(f, S), rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(again.score(f, S), fresh.score(f, S))   # the same rows, to the bit
     assert not np.allclose(again.score(f, S), before)   # the move is seen ...
     np.testing.assert_array_equal(fv.score(f, S), before)   # ... by the copy only
     assert again.Y is fv.Y and again.uv is fv.uv
@@ -338,7 +338,7 @@ def test_frame_views_with_new_heads_equal_a_fresh_build(sample_job) -> None:
     back = partial_fv.with_heads(T)
     full = FrameViews(pj, seq, values, T)
     assert len(back.frame) == len(full.frame)
-    np.testing.assert_allclose(back.score(f, S), full.score(f, S), rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(back.score(f, S), full.score(f, S))
 
 
 def test_a_starts_score_is_the_score_of_its_frames(sample_job) -> None:
@@ -356,3 +356,55 @@ def test_a_starts_score_is_the_score_of_its_frames(sample_job) -> None:
     direct = sum(score_frames(pj, seq, values, dict(poses), frames) for seq, frames in seq_T.items())
     assert total > 0
     assert abs(total - direct) <= 1e-12 * direct
+
+
+def _partial_camera_job(tmp_path):
+    """The sample rig without pose guesses, cam03 seeing at most 3 LEDs of every press (placed by
+    resection, its block without candidates): the views the refinement scores are not all the
+    sequence's views."""
+    from pixart_cli.models.rig import Rig
+    from tests.conftest import run_cli
+    from tests.test_solve_synthetic import make_sets, true_poses, write_inputs
+
+    data = json.loads((SAMPLES / "rig.json").read_text())
+    poses = true_poses(Rig.model_validate(data), 24)
+    for c in data["cameras"]:
+        c["pose_guess"] = None
+    rig = Rig.model_validate(data)
+    sets, _ = make_sets(rig, poses, presses=60, tilted=0.6, seed=24)
+    obs = []
+    for o in sets.observations:
+        if o.camera == "cam03":
+            pts = list(o.points)
+            for k in [k for k, x in enumerate(pts) if x is not None][3:]:
+                pts[k] = None
+            o = o.model_copy(update={"points": pts, "complete": False,
+                                     "stderr_px": [0.15 if x is not None else None for x in pts]})
+        obs.append(o)
+    rp, sp = write_inputs(tmp_path, rig, sets.model_copy(update={"observations": obs}))
+    run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "job.json"])
+    return parse(json.loads((tmp_path / "job.json").read_text()), tmp_path, "job")
+
+
+def test_a_starts_score_counts_the_views_the_refinement_did_not(tmp_path, monkeypatch) -> None:
+    """A camera with partial views only (no candidates: placed after the refinement): the start's
+    score is still that of its frames over every block (the refinement's own score is not reused,
+    _same_views); reused anyway, it would leave that camera's views out."""
+    from pixart_cli.solve import init
+    from pixart_cli.solve.partial import score_frames
+
+    pj = _partial_camera_job(tmp_path)
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    assert sum(1 for c in cands if not c) == 1   # cam03's block
+
+    def scores():
+        poses, seq_T, total, _ = init._initialise_with(pj, values, cands, set(), use_data=True)
+        direct = sum(score_frames(pj, seq, values, dict(poses), frames) for seq, frames in seq_T.items())
+        return total, direct
+
+    total, direct = scores()
+    assert abs(total - direct) <= 1e-12 * direct
+    monkeypatch.setattr(init, "_same_views", lambda *a: True)
+    wrong, direct_again = scores()
+    assert direct_again == direct and wrong < (1 - 1e-6) * direct

@@ -503,6 +503,15 @@ def test_a_resumed_solve_takes_the_steps_of_one_longer_solve(loss: str) -> None:
         np.testing.assert_array_equal(a.values, b.values)
     for a, b in zip(went_on.problem.poses, whole.problem.poses, strict=True):
         np.testing.assert_array_equal(a.T, b.T)
+    for a, b in zip(went_on.problem.sequences, whole.problem.sequences, strict=True):
+        np.testing.assert_array_equal(a.T, b.T)   # the board poses too
     fresh = solve(restart, SolveOptions(max_iterations=4, outlier_rejection=False,
                                         compute_covariance=False))
     assert fresh.final_cost != whole.final_cost
+
+
+def test_resume_refuses_outlier_rejection() -> None:
+    """The rejection rounds are no prefix of a longer solve: resuming with them is refused."""
+    prob, _ = lab_problem(10, seed=4)
+    with pytest.raises(ValueError, match="resume"):
+        solve(prob, SolveOptions(resume=(1e-3, 2.0, 0)))

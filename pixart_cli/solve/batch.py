@@ -102,15 +102,17 @@ class FrameViews:
         """The same rows with the heads ``A`` that ``T`` gives (the initialisation's refinement
         rounds move the cameras only): a copy sharing every other array, or a new FrameViews when
         a block's chain values appear, vanish or its ``B`` changes."""
-        A: list[np.ndarray] = []
-        if any(all(v is not None for v in self._chain_values(bi, T)) for bi in self._unvalued):
+        def rebuilt() -> FrameViews:
             return FrameViews(self.pj, self.seq, self.values, T, blocks=self._blocks_asked,
                               frames=self._frames_asked, identity_missing=self.identity_missing)
+
+        if any(all(v is not None for v in self._chain_values(bi, T)) for bi in self._unvalued):
+            return rebuilt()
+        A: list[np.ndarray] = []
         for k, bi in enumerate(self.view_blocks.tolist()):
             Ak, Bk = self._chain_values(bi, T)
             if Ak is None or Bk is None or not np.array_equal(Bk, self._B[k]):
-                return FrameViews(self.pj, self.seq, self.values, T, blocks=self._blocks_asked,
-                                  frames=self._frames_asked, identity_missing=self.identity_missing)
+                return rebuilt()
             A.append(Ak)
         out = copy.copy(self)
         if len(A):

@@ -159,6 +159,7 @@ def _go_on(check: Solution, held: Solution, opts: SolveOptions, iterations: int)
                   iterations)
     more.iterations += check.iterations
     more.initial_cost = check.initial_cost
+    more.seconds += check.seconds
     return more
 
 

@@ -17,7 +17,7 @@
 5. Cameras the tree could not place (only partial views, or a component linked to the others only
    by partial views) are placed by resection from the board points of the initialised frames;
    frames seen only partially (3 LEDs) by two or more cameras get a pose from P3P, refined over all
-   their views (:func:`_partial_frames`).
+   their views (:func:`pixart_cli.solve.partial.partial_frames`).
 
 Chains: ``X_cam = A S B X_board`` with ``A``, ``B`` products of global transforms (or inverses).
 """
@@ -212,7 +212,7 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
                                 Callable[[], tuple[dict[str, dict[int, np.ndarray]], float]] | None]:
     """One start. ``use_data``: place the cameras by the spanning tree (else keep the transforms'
     values); ``seq_values``: frames with a value in the job start from it (a solved job). Frames no
-    camera saw with 4 or more points are initialised from their partial views (:func:`_partial_frames`).
+    camera saw with 4 or more points are initialised from their partial views (:func:`partial_frames`).
     Returns (poses, sequence frames, capped reprojection score over every initialised frame, None);
     with ``defer_above``, when the score of the frames before the partial views already exceeds it:
     (poses, those frames, that score, a function giving the finished frames and score later)."""
@@ -246,6 +246,9 @@ def _initialise_with(pj: ParsedJob, values: list[np.ndarray], cands: list[dict[i
             more, _ = _init_frames(pj, seq, every, cands, values, T)   # the detached cameras' own views
             frames = {**more, **frames}
             known = None
+        # checked after the resection, which sets only heads not yet assigned: the tree assigned
+        # every head link of ``blocks``, and a camera it places has no candidates (its block is
+        # not in ``blocks``: _same_views fails)
         if known is not None and not _same_views(pj, seq, blocks, T):
             known = None
         full.append((seq, {n: (None if t is None else t.copy()) for n, t in T.items()}, frames, known))

@@ -30,12 +30,12 @@ PARTIAL_AMBIGUITY = 3.0     # ... and no other pose fits within 3x its RMS + 0.5
 
 
 def score_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[str, np.ndarray | None],
-                  frames: dict[int, np.ndarray], views: FrameViews | None = None) -> float:
+                  frames: dict[int, np.ndarray]) -> float:
     """Capped reprojection score (px^2, each point capped at 100 px) of ``frames`` over every block
     of ``seq`` whose chain has values: the common yardstick of the starts."""
     if not frames:
         return 0.0
-    fv = views if views is not None else FrameViews(pj, seq, values, T, frames=frames)
+    fv = FrameViews(pj, seq, values, T, frames=frames)
     ids = fv.ids[np.isin(fv.ids, np.fromiter(frames, dtype=np.int64, count=len(frames)))]
     if not len(ids):
         return 0.0

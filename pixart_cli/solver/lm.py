@@ -136,7 +136,7 @@ def run_lm(layout: Layout, st: State, active: list[np.ndarray], options: SolveOp
     status, message, success = "max_iterations", "maximum number of iterations reached", False
     it = 0
     if not np.isfinite(ev.cost):
-        return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial)
+        return LMResult(ev, "failed", "initial cost is not finite", False, 0, initial, (lam, nu, small))
     ne: NormalEquations | None = None
     report = progress_caller(options.progress)
     while it < options.max_iterations:
@@ -292,6 +292,9 @@ def _solve(problem: Problem, options: SolveOptions | None = None) -> Solution:
     options = options or SolveOptions()
     if problem.loss not in robust.LOSSES:
         raise ValueError(f"unknown loss {problem.loss!r}, choose one of {', '.join(robust.LOSSES)}")
+    if options.resume is not None and options.outlier_rejection:
+        # the rejection rounds (and a linear loss's Cauchy pre-round) are no prefix of a longer solve
+        raise ValueError("SolveOptions.resume needs outlier_rejection=False")
     t0 = time.perf_counter()
     layout = Layout(problem)
     st = layout.initial_state()

@@ -144,8 +144,9 @@ class SolveOptions:
     global_step_sigma: float | None = None   # converged when 3 steps in a row move the global
     #                                          parameters by less than this many of their joint sigma
     # LM's damping state (lambda, nu, small global steps in a row) to start from: a solve of a
-    # problem at an earlier solve's end, given that solve's ``Solution.extra["lm_state"]`` (and no
-    # outlier rejection), takes the steps the earlier solve would have taken with more iterations
+    # problem at the end of an earlier one that stopped at max_iterations, given its
+    # ``Solution.extra["lm_state"]``, takes the steps the earlier solve would have taken with more
+    # iterations (outlier rejection must be off: ValueError otherwise)
     resume: tuple[float, float, int] | None = None
 
 
