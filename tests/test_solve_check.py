@@ -27,8 +27,9 @@ def _problem(path: Path):
     return build_problem(pj, values, fixed, poses, seq_T)[0]
 
 
-def _solve_counted(problem, monkeypatch):
-    """_solve_handled with the max_iterations of every LM solve it made."""
+def _solve_counted(problem, monkeypatch, opts=None):
+    """_solve_handled (default options unless ``opts``) with the max_iterations of every LM solve
+    it made."""
     calls: list[int] = []
     inner = handle.solve
 
@@ -37,7 +38,7 @@ def _solve_counted(problem, monkeypatch):
         return inner(p, o)
 
     monkeypatch.setattr(handle, "solve", counted)
-    sol, refix, holds = handle._solve_handled(problem, handle.default_options())
+    sol, refix, holds = handle._solve_handled(problem, opts or handle.default_options())
     return sol, refix, holds, calls
 
 
@@ -111,14 +112,6 @@ def test_unclear_check_keeps_to_the_iteration_limit(monkeypatch) -> None:
     import dataclasses
 
     monkeypatch.setattr(handle, "CHECK_MARGIN", float("inf"))
-    calls: list[int] = []
-    inner = handle.solve
-
-    def counted(p, o):
-        calls.append(o.max_iterations)
-        return inner(p, o)
-
-    monkeypatch.setattr(handle, "solve", counted)
     opts = dataclasses.replace(handle.default_options(), max_iterations=3)
-    handle._solve_handled(_problem(SAMPLES / "out" / "job.json"), opts)
+    _, _, _, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch, opts)
     assert calls[:3] == [3, handle.CHECK_FIRST, 3 - handle.CHECK_FIRST]

@@ -34,9 +34,8 @@ def _reference_add_centre(J: np.ndarray, G: np.ndarray, X_c: np.ndarray, K: int,
     J[:, :, at:at + K] = G[:, :, :K] + X_c @ dc
 
 
-def _assembled(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[bytes, bytes, dict[str, int]]:
-    """result.json bytes of one solve assembled by the fast paths and by the reference paths (the
-    same solution), and how often each reference ran."""
+def _assemble_args(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """The arguments stage.run gives result assembly on one solve of ``job_path`` (a copy)."""
     seen: dict[str, Any] = {}
     real = stage.assemble
 
@@ -46,7 +45,15 @@ def _assembled(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[bytes, 
 
     monkeypatch.setattr(stage, "assemble", keep)
     stage.run(io.read_json(job_path), job_path.parent)
-    a, k = copy.deepcopy(seen["args"])
+    monkeypatch.setattr(stage, "assemble", real)
+    return seen["args"]
+
+
+def _assembled(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[bytes, bytes, dict[str, int]]:
+    """result.json bytes of one solve assembled by the fast paths and by the reference paths (the
+    same solution), and how often each reference ran."""
+    args = _assemble_args(job_path, monkeypatch)
+    a, k = copy.deepcopy(args)
     fast = io.dump_json(rs.assemble(*a, **k))
     calls = {"copy": 0, "centre": 0}
 
@@ -60,7 +67,7 @@ def _assembled(job_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[bytes, 
 
     monkeypatch.setattr(rs, "_json_copy", slow_copy)
     monkeypatch.setattr(ls, "_add_centre", slow_centre)
-    a, k = copy.deepcopy(seen["args"])
+    a, k = copy.deepcopy(args)
     slow = io.dump_json(rs.assemble(*a, **k))
     return fast, slow, calls
 
@@ -492,16 +499,7 @@ def test_solved_job_poses_at_once_are_format_transforms_of_each(monkeypatch: pyt
 
 def test_assembly_finds_each_sequences_used_frames_once(monkeypatch: pytest.MonkeyPatch) -> None:
     """The board poses and the solved job share one look for each sequence's used frames."""
-    seen: dict[str, Any] = {}
-    real = stage.assemble
-
-    def keep(*a: Any, **k: Any) -> Any:
-        seen["args"] = copy.deepcopy((a, k))
-        return real(*a, **k)
-
-    monkeypatch.setattr(stage, "assemble", keep)
-    path = ROOT / "samples" / "out" / "job.json"
-    stage.run(io.read_json(path), path.parent)
+    a, k = _assemble_args(ROOT / "samples" / "out" / "job.json", monkeypatch)
     calls: list[int] = []
     used = rs._used_frames
 
@@ -510,7 +508,6 @@ def test_assembly_finds_each_sequences_used_frames_once(monkeypatch: pytest.Monk
         return used(problem, si)
 
     monkeypatch.setattr(rs, "_used_frames", count)
-    a, k = seen["args"]
     result = rs.assemble(*a, **k)
     assert sorted(calls) == list(range(len(a[1].problem.sequences))) and calls
     assert result.board_poses and result.job is not None

@@ -28,6 +28,21 @@ def sample_job():
     return parse(json.loads(path.read_text()), path.parent, "job")
 
 
+def _placed(pj):
+    """The sample's candidates, its blocks with candidates and the transforms the spanning tree
+    places, as the initialisation has them before its frames are posed."""
+    from pixart_cli.solve import init
+
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    seq = pj.blocks[0].seq
+    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+    T = init._pose_values(pj)
+    init._init_sequence(pj, seq, blocks, cands, T, set(), set(), place=True)
+    return values, cands, seq, blocks, T
+
+
+
 def test_candidates_equal_one_view_at_a_time(sample_job) -> None:
     """Every view of the job posed in one stack per point count gives, per block and frame, the
     same candidates in the same order as posing that view alone (pnp_candidates), to rounding."""
@@ -266,12 +281,7 @@ def test_frame_refinement_reaches_least_squares_minimum(sample_job) -> None:
     from pixart_cli.solve import init
 
     pj = sample_job
-    values = [c.values.copy() for c in pj.cams]
-    cands = observation_candidates(pj, values)
-    seq = pj.blocks[0].seq
-    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
-    T = init._pose_values(pj)
-    init._init_sequence(pj, seq, blocks, cands, T, set(), set(), place=True)
+    values, cands, seq, blocks, T = _placed(pj)
     frames, _ = init._init_frames(pj, seq, blocks, cands, values, T)
     fv = FrameViews(pj, seq, values, T)
     ids = np.asarray(sorted(frames), dtype=np.int64)[:12]
@@ -294,20 +304,6 @@ def test_frame_refinement_reaches_least_squares_minimum(sample_job) -> None:
         S_ls = S0[f] @ geometry.rt_to_T(ls.x)
         assert np.max(np.abs(S[f][:3, 3] - S_ls[:3, 3])) < 1e-4
         assert np.max(np.abs(S[f][:3, :3] - S_ls[:3, :3])) < 1e-4
-
-
-def _placed(pj):
-    """The sample's candidates, its blocks with candidates and the transforms the spanning tree
-    places, as the initialisation has them before its frames are posed."""
-    from pixart_cli.solve import init
-
-    values = [c.values.copy() for c in pj.cams]
-    cands = observation_candidates(pj, values)
-    seq = pj.blocks[0].seq
-    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
-    T = init._pose_values(pj)
-    init._init_sequence(pj, seq, blocks, cands, T, set(), set(), place=True)
-    return values, cands, seq, blocks, T
 
 
 def test_frame_views_with_new_heads_equal_a_fresh_build(sample_job) -> None:
@@ -362,29 +358,13 @@ def _partial_camera_job(tmp_path):
     """The sample rig without pose guesses, cam03 seeing at most 3 LEDs of every press (placed by
     resection, its block without candidates): the views the refinement scores are not all the
     sequence's views."""
-    from pixart_cli.models.rig import Rig
     from tests.conftest import run_cli
-    from tests.test_solve_synthetic import make_sets, true_poses, write_inputs
+    from tests.test_solve_synthetic import cam03_partial, write_inputs
 
-    data = json.loads((SAMPLES / "rig.json").read_text())
-    poses = true_poses(Rig.model_validate(data), 24)
-    for c in data["cameras"]:
-        c["pose_guess"] = None
-    rig = Rig.model_validate(data)
-    sets, _ = make_sets(rig, poses, presses=60, tilted=0.6, seed=24)
-    obs = []
-    for o in sets.observations:
-        if o.camera == "cam03":
-            pts = list(o.points)
-            for k in [k for k, x in enumerate(pts) if x is not None][3:]:
-                pts[k] = None
-            o = o.model_copy(update={"points": pts, "complete": False,
-                                     "stderr_px": [0.15 if x is not None else None for x in pts]})
-        obs.append(o)
-    rp, sp = write_inputs(tmp_path, rig, sets.model_copy(update={"observations": obs}))
+    rig, _, sets = cam03_partial(False, presses=60)
+    rp, sp = write_inputs(tmp_path, rig, sets)
     run_cli(["job", "--rig", rp, sp, "-o", tmp_path / "job.json"])
     return parse(json.loads((tmp_path / "job.json").read_text()), tmp_path, "job")
-
 
 def test_a_starts_score_counts_the_views_the_refinement_did_not(tmp_path, monkeypatch) -> None:
     """A camera with partial views only (no candidates: placed after the refinement): the start's

@@ -449,20 +449,16 @@ def test_min_observations_must_be_non_negative(tmp_path: Path) -> None:
     assert {g.threshold for g in r.verdict.gates if g.name == "min_observations"} == {0}
 
 
-@pytest.mark.parametrize("shared_only", [False, True])
-def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: bool) -> None:
-    """No pose guesses (the first camera is the frame) and cam03 sees with at most 3 LEDs every
-    press (``shared_only=False``: no view for the spanning tree) or every press another camera saw
-    with 4 (True: its full views share no press, the overlap graph has it apart, which used to be
-    the "components" error): it is placed from the board points of the presses the others
-    initialised (resection) and its pose relative to cam00 comes out right. Bound: 5 cm and 3 deg
-    of the truth, when a camera left at identity is ~1.4 m off."""
+def cam03_partial(shared_only: bool, presses: int = 100) -> tuple[Rig, list[np.ndarray], Sets]:
+    """The sample rig without pose guesses (the first camera is the frame), its true poses and
+    presses where cam03 sees at most 3 LEDs: of every press (``shared_only=False``) or of every
+    press another camera saw with 4 (True)."""
     data = json.loads((SAMPLES / "rig.json").read_text())
     poses = true_poses(Rig.model_validate(data), 24)
     for c in data["cameras"]:
         c["pose_guess"] = None
     rig = Rig.model_validate(data)
-    sets, _ = make_sets(rig, poses, presses=100, tilted=0.6, seed=24)
+    sets, _ = make_sets(rig, poses, presses=presses, tilted=0.6, seed=24)
     full = {o.press for o in sets.observations
             if o.camera != "cam03" and sum(x is not None for x in o.points) >= 4}
     obs = []
@@ -475,7 +471,18 @@ def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: b
             o = o.model_copy(update={"points": pts, "complete": False,
                                      "stderr_px": [0.15 if x is not None else None for x in pts]})
         obs.append(o)
-    sets = sets.model_copy(update={"observations": obs})
+    return rig, poses, sets.model_copy(update={"observations": obs})
+
+
+@pytest.mark.parametrize("shared_only", [False, True])
+def test_camera_linked_by_partial_views_is_placed(tmp_path: Path, shared_only: bool) -> None:
+    """No pose guesses (the first camera is the frame) and cam03 sees with at most 3 LEDs every
+    press (``shared_only=False``: no view for the spanning tree) or every press another camera saw
+    with 4 (True: its full views share no press, the overlap graph has it apart, which used to be
+    the "components" error): it is placed from the board points of the presses the others
+    initialised (resection) and its pose relative to cam00 comes out right. Bound: 5 cm and 3 deg
+    of the truth, when a camera left at identity is ~1.4 m off."""
+    rig, poses, sets = cam03_partial(shared_only)
     res = solve_cli(tmp_path, rig, sets, expect=None)
     T = {c["name"]: np.asarray(c["T_ref_cam"]) for c in res["cameras"]}
     tru = geometry.invert(poses[0]) @ poses[3]
