@@ -12,6 +12,9 @@ seconds are printed with the peak memory, on two data sets:
 Anchors, measured in the same run, ratio = pixart / anchor (CPU):
 
 * capture: python-can's ``LogReader`` merely iterating the same log (a subprocess as well);
+* solve's start-up alone: a process that imports what ``pixart solve`` imports and solves nothing
+  (and the interpreter with numpy, pydantic, click and orjson alone), the floor a command / core
+  ratio cannot go below (:func:`anchor_startup`);
 * solve: on the command's own job, in-process CPU: the initialisation (``solve.init.starts``), all
   the LM solves the stage makes (EUCM: the held solve, its check, a re-solve when a hold is released;
   other models: probe, weak-direction holds, final) and the LM core alone (one
@@ -159,6 +162,29 @@ def anchor_logreader(log: Path) -> dict[str, float]:
     return median_run([sys.executable, "-c", code, str(log)], ROOT)
 
 
+THIRD_PARTY = "import numpy, pydantic, click, orjson"
+# what `pixart solve` imports before it reads the job, under the CLI's collector policy as the
+# command imports it (pixart_cli.cli.gc_policy)
+SOLVE_IMPORTS = ("from pixart_cli.cli import gc_policy\nwith gc_policy():\n"
+                 "    import pixart_cli.commands.solve, pixart_cli.solve.stage")
+
+
+def anchor_startup() -> dict[str, float]:
+    """CPU seconds of a process that only starts: the interpreter with the third-party packages the
+    solve command imports (numpy, pydantic, click, orjson), and with everything it imports
+    (pixart's modules and models too), nothing solved (medians of ROUNDS, one BLAS thread): the
+    floor of a whole command, which a command / core ratio cannot go below."""
+    return {"third_party": median_run([sys.executable, "-c", THIRD_PARTY], ROOT)["cpu"],
+            "solve": median_run([sys.executable, "-c", SOLVE_IMPORTS], ROOT)["cpu"]}
+
+
+def startup_line(up: dict[str, float], core: float) -> str:
+    """The start-up figures next to a core: its seconds and the command / core floor they make."""
+    return (f"start-up alone {up['solve']:.2f} s CPU (of which the interpreter with numpy, pydantic, "
+            f"click and orjson {up['third_party']:.2f} s): command / core cannot go below "
+            f"x{(up['solve'] + core) / core:.2f}")
+
+
 def anchor_core(job_path: Path) -> dict[str, Any]:
     """In-process CPU seconds (medians) on the command's own job: the initialisation
     (``solve.init.starts``, the start tried first), every LM solve the stage makes (held solve
@@ -288,6 +314,8 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
           f"{core['iterations']}; LM core alone (one solve from the start, final holds up front) "
           f"{core['core']:.2f} s, {core['core_iterations']} iterations, same cost to "
           f"{core['core_cost_rel']:.0e}", flush=True)
+    up = anchor_startup()
+    print(f"    {startup_line(up, core['core'])}", flush=True)
     mr = anchor_mrcal(n_side, core["frames"])
     mc = anchor_mrcal_chessboard(n_side * n_side)
     if mc is not None:
@@ -336,6 +364,7 @@ def main() -> None:
 def solve_rows(jobs: list[str]) -> None:
     """The solve row on existing jobs: the command (subprocess, CPU and wall, medians of ROUNDS)
     and in-process the initialisation, all the stage's LM solves and the LM core alone."""
+    up = anchor_startup()
     with tempfile.TemporaryDirectory(prefix="bench_solve_rows.") as tmp:
         for job in jobs:
             jp = Path(job).resolve()
@@ -347,6 +376,7 @@ def solve_rows(jobs: list[str]) -> None:
             print(f"  LM core alone                {core['core']:6.2f} s CPU ({core['core_iterations']} "
                   f"iterations, same final cost to {core['core_cost_rel']:.0e}): command / core "
                   f"x{cmd['cpu'] / core['core']:.2f}", flush=True)
+            print(f"  {startup_line(up, core['core'])}", flush=True)
             print(f"  of which in the command: initialisation {core['init']:.2f} s (= "
                   f"{core['init'] / core['core'] * core['core_iterations']:.1f} of the core's iterations at its "
                   f"mean {1000 * core['core'] / core['core_iterations']:.0f} ms), "
