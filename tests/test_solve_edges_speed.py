@@ -268,21 +268,21 @@ def test_result_json_is_the_model_dump_and_its_bytes(sample_result: Any) -> None
 
 def test_residual_rows_json_takes_plain_rows_as_they_are_and_others_through_pydantic(
         sample_result: Any) -> None:
-    from pixart_cli.models.result import Residual, residual_rows_json
+    from pixart_cli.models.result import Residual, rows_json
 
     rows = sample_result.residuals
     assert len(rows) > 100
-    plain = residual_rows_json(rows)
+    plain = rows_json(rows)
     assert plain == [r.model_dump(mode="json") for r in rows]
     assert all(list(p) == list(Residual.model_fields) for p in plain[:10])
     validated = [Residual.model_validate(r.model_dump()) for r in rows[:5]]
-    assert residual_rows_json(validated) == [r.model_dump(mode="json") for r in validated]
+    assert rows_json(validated) == [r.model_dump(mode="json") for r in validated]
 
     class Tagged(Residual):   # a row of another model: its own dump (with its extra field)
         tag: str = "x"
 
     mixed = [*rows[:3], Tagged(**rows[3].model_dump())]
-    out = residual_rows_json(mixed)
+    out = rows_json(mixed)
     assert out == [r.model_dump(mode="json") for r in mixed] and out[-1]["tag"] == "x"
 
 
@@ -340,27 +340,18 @@ def test_not_json_text_at_finds_what_the_search_finds() -> None:
 
 
 def _reference_walk(path: Path, data: Any, cams: list[Any]) -> dict[str, list[tuple[int, int, Any]]]:
-    """The data file walk the fast one replaces: every entry checked with isinstance."""
+    """The data file walk the fast one replaces: every entry through the checked path
+    (jobio._entry_camera, whose messages tests/test_job_format.py holds to)."""
     from pixart_cli.errors import InvalidInput
+    from pixart_cli.solve import jobio
 
     by_cam: dict[str, list[tuple[int, int, Any]]] = {}
-    for f in range(len(data)):
-        entry = data[f]
+    for f, entry in enumerate(data):
         if not isinstance(entry, list):
             raise InvalidInput(f"{path}: [{f}]: expected a list of {{camera, points}}")
         for j, ob in enumerate(entry):
-            if not isinstance(ob, dict) or "points" not in ob or "camera" not in ob:
-                raise InvalidInput(f"{path}: [{f}][{j}]: expected {{camera, points: [[u, v] | null, ...]}}")
-            c = ob["camera"]
-            if isinstance(c, bool) or not isinstance(c, str | int):
-                raise InvalidInput(f"{path}: [{f}][{j}].camera: expected a camera name or index")
-            if isinstance(c, int):
-                if not 0 <= c < len(cams):
-                    raise InvalidInput(f"{path}: [{f}][{j}].camera: camera index {c} out of range")
-                c = cams[c].name
-            by_cam.setdefault(c, []).append((f, j, ob))
+            by_cam.setdefault(jobio._entry_camera(ob, cams, f"{path}: [{f}][{j}]"), []).append((f, j, ob))
     return by_cam
-
 
 class _Dict(dict):   # type: ignore[type-arg]
     """An entry that is a dict but not a plain one (taken by the checked path)."""
@@ -400,39 +391,38 @@ def test_data_file_walk_gives_the_checked_walks_cameras_and_errors(
 
 
 def _reference_merge(blocks: list[Any]) -> list[Any]:
-    """merge_split_blocks with a (frame, point) twice found by np.unique of a combined key."""
-    groups: dict[tuple[Any, ...], list[int]] = {}
+    """merge_split_blocks's rule written with Python sets and tuples: a camera's split blocks (one
+    ir_data file each, the same chain and sequence) become one, their rows in (frame, point)
+    order, unless a (frame, point) comes twice or a board index has two positions."""
+    by_key: dict[tuple[Any, ...], list[int]] = {}
     for i, b in enumerate(blocks):
         if b.labels and b.labels[0].startswith("press ") and len(b.files) == 1:
-            groups.setdefault((b.camera, tuple(b.chain), b.seq), []).append(i)
+            by_key.setdefault((b.camera, tuple(b.chain), b.seq), []).append(i)
     drop: set[int] = set()
-    for members in groups.values():
-        if len(members) < 2:
-            continue
+    for members in (m for m in by_key.values() if len(m) > 1):
         bs = [blocks[i] for i in members]
-        frames = np.concatenate([b.frame for b in bs])
-        pts_all, X_all = np.concatenate([b.point for b in bs]), np.concatenate([b.X for b in bs])
-        _, at, inv = np.unique(pts_all, return_index=True, return_inverse=True)
-        ref = X_all[at][inv.ravel()]
-        ok = bool(np.all(np.abs(ref - X_all) <= 1e-8 + 1e-5 * np.abs(X_all)))
-        key = frames.astype(np.int64) * (int(pts_all.max()) + 1) + pts_all if len(frames) else frames
-        if not ok or len(np.unique(key)) != len(frames):
+        rows = [(int(f), int(p), x, u, sg) for b in bs
+                for f, p, x, u, sg in zip(b.frame, b.point, b.X, b.uv, b.sigma, strict=True)]
+        where: dict[int, np.ndarray] = {}
+        one_place = all(np.all(np.abs(where.setdefault(p, x) - x) <= 1e-8 + 1e-5 * np.abs(x))
+                        for _, p, x, _, _ in rows)
+        if not one_place or len({(f, p) for f, p, *_ in rows}) < len(rows):
             continue
-        order = np.lexsort((pts_all, frames))
+        rows.sort(key=lambda r: (r[0], r[1]))
         first = bs[0]
-        first.frame, first.point, first.X = frames[order], pts_all[order], X_all[order]
-        first.uv = np.concatenate([b.uv for b in bs])[order]
-        first.sigma = np.concatenate([b.sigma for b in bs])[order]
+        first.frame = np.array([r[0] for r in rows], dtype=first.frame.dtype)
+        first.point = np.array([r[1] for r in rows], dtype=first.point.dtype)
+        first.X, first.uv = np.array([r[2] for r in rows]).reshape(-1, 3), np.array([r[3] for r in rows]).reshape(-1, 2)
+        first.sigma = np.array([r[4] for r in rows], dtype=float)
         first.n_board_points = max(b.n_board_points for b in bs)
         first.labels = max((b.labels for b in bs), key=len)
         first.files = [f for b in bs for f in b.files]
         drop.update(members[1:])
     return [b for i, b in enumerate(blocks) if i not in drop]
 
-
 def test_merge_split_blocks_merges_as_the_combined_key_does() -> None:
     """Split blocks of one camera merged, or left apart when a (frame, point) comes twice or a
-    board index has two positions, exactly as the np.unique of frame * (max + 1) + point decided."""
+    board index has two positions, as the rule written plainly (_reference_merge) decides."""
     from pixart_cli.solve.jobio import merge_split_blocks
     from pixart_cli.solve.specs import BlockSpec
 

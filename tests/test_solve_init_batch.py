@@ -74,7 +74,7 @@ def test_edge_candidates_are_every_pair_of_each_shared_frame() -> None:
     a = {f: rand_T(int(rng.integers(1, 3))) for f in (1, 2, 4, 7, 9)}
     b = {f: rand_T(int(rng.integers(1, 3))) for f in (0, 2, 4, 5, 9)}
     Ba, Bb = rand_T(1)[0], rand_T(1)[0]
-    fid, Ms, n = edge_candidates(CandStack(a), CandStack(b), geometry.invert(Bb) @ Ba)
+    fid, Ms, n = edge_candidates(CandStack.of(a), CandStack.of(b), geometry.invert(Bb) @ Ba)
     want = [(k, Tb @ geometry.invert(Bb) @ Ba @ geometry.invert(Ta))
             for k, f in enumerate(sorted(a.keys() & b.keys())) for Tb in b[f] for Ta in a[f]]
     assert n == 3

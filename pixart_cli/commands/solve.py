@@ -57,7 +57,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     from pixart_cli import io
     from pixart_cli.errors import GateFailed
     from pixart_cli.models.base import InputFile
-    from pixart_cli.models.result import residual_rows_json, result_json, summary_figures
+    from pixart_cli.models.result import result_json, rows_json, summary_figures
     from pixart_cli.solve.stage import run
 
     io.check_writable(output)
@@ -72,7 +72,7 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
     if (result.residuals is not None and len(result.residuals) > INLINE_RESIDUALS
             and not io.is_stream_output(output)):
         side = Path(output).with_name(Path(output).stem + "_residuals.json")
-        files.append((side, io.dump_json(residual_rows_json(result.residuals))))
+        files.append((side, io.dump_json(rows_json(result.residuals))))
         result.residuals, result.residuals_file = None, side.name
     io.write_files_atomic([*files, (Path(output) if output != "-" else output,
                                     io.dump_json(result_json(result)))])

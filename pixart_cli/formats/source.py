@@ -192,10 +192,10 @@ def _open_raw(path: str | os.PathLike[str]) -> _Source:
 
 def not_json_text_at(data: bytes | bytearray | memoryview) -> int | None:
     """Offset of the first byte that cannot be in JSON text (a NUL, a control character), or None."""
-    if len(bytes(data).translate(None, _NOT_JSON_BYTES) if isinstance(data, memoryview)
-           else data.translate(None, _NOT_JSON_BYTES)) == len(data):
+    raw = bytes(data) if isinstance(data, memoryview) else data   # (a memoryview has no translate)
+    if len(raw.translate(None, _NOT_JSON_BYTES)) == len(raw):
         return None   # none there: one pass in C (~6x faster than the search on a 1 MiB piece)
-    m = _NOT_JSON_TEXT.search(data)
+    m = _NOT_JSON_TEXT.search(raw)
     return m.start() if m else None
 
 

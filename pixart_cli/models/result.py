@@ -234,11 +234,6 @@ def rows_json(rows: list[Any], model: type[Strict] = Residual) -> list[dict[str,
     return [r.model_dump(mode="json") for r in rows]
 
 
-def residual_rows_json(rows: list[Residual]) -> list[dict[str, Any]]:
-    """:func:`rows_json` of residual rows."""
-    return rows_json(rows, Residual)
-
-
 def result_json(result: Result) -> dict[str, Any]:
     """``result.model_dump(mode="json")``, the residual rows and board poses by :func:`rows_json`
     (keys in the same order)."""

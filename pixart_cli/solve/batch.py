@@ -17,7 +17,7 @@ import numpy as np
 
 from pixart_cli import cameras, geometry
 from pixart_cli.cameras.base import BroadcastModel, CameraModel
-from pixart_cli.solve.chains import compose_links, split_chain
+from pixart_cli.solve.chains import chain_values
 from pixart_cli.solve.specs import ParsedJob
 
 CAP_PX2 = 1e4        # capped squared error per point (a point 100 px off, or not projectable)
@@ -27,6 +27,11 @@ CLIP_PX = 100.0      # per-coordinate clip of the refinement's residuals
 # instead of 1e-10 moves no pose by more than 7e-5 and no RMS by 6e-8 of itself, and saves a
 # quarter of the refinement, 21 -> 15.5 ms)
 REFINE_FTOL = 1e-6
+
+
+def run_rows(start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """The indices ``start[i] .. start[i] + count[i] - 1`` of every run, one run after the other."""
+    return np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
 
 
 class FrameViews:
@@ -86,8 +91,7 @@ class FrameViews:
     def _chain_values(self, bi: int, T: dict[str, np.ndarray | None]
                       ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The values ``A`` (before the sequence) and ``B`` (after it) of block ``bi``'s chain."""
-        head, tail = split_chain(self.pj.blocks[bi].chain)
-        A, B = compose_links(head, T), compose_links(tail, T)
+        A, B = chain_values(self.pj.blocks[bi].chain, T)
         if self.identity_missing:
             A = np.eye(4) if A is None else A
             B = np.eye(4) if B is None else B
@@ -149,9 +153,7 @@ class FrameViews:
         found = self.ids[at] == frames if len(self.ids) else np.zeros(len(frames), dtype=bool)
         st = np.where(found, self.starts[at] if len(self.ids) else 0, 0)
         ct = np.where(found, self.counts[at] if len(self.ids) else 0, 0)
-        kid = np.repeat(np.arange(len(frames)), ct)
-        offs = np.arange(int(ct.sum())) - np.repeat(np.cumsum(ct) - ct, ct)
-        return np.repeat(st, ct) + offs, kid
+        return run_rows(st, ct), np.repeat(np.arange(len(frames)), ct)
 
     def project(self, rows: np.ndarray, P: np.ndarray, jac: bool = False
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -248,7 +250,7 @@ class FrameViews:
             candidates ``c`` (poses R, t of those candidates)."""
             ct = cnt[c]
             local = np.repeat(np.arange(len(c)), ct)
-            r = rows[np.repeat(seg[c], ct) + np.arange(int(ct.sum())) - np.repeat(np.cumsum(ct) - ct, ct)]
+            r = rows[run_rows(seg[c], ct)]
             Ra = self.Ra[r]
             RY = np.einsum("nij,nj->ni", R[local], self.Y[r])
             P = np.einsum("nij,nj->ni", Ra, RY + t[local]) + self.ta[r]

@@ -88,28 +88,27 @@ def _block_cands(views: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Bloc
     start = np.cumsum(count) - count
     out = BlockCands((f, list(C[s:s + n])) for f, s, n in zip(fr.tolist(), start.tolist(), count.tolist(),
                                                               strict=True))
-    out._stack = CandStack(None, (fr.astype(np.int64), count, start, C))
+    out._stack = CandStack(fr.astype(np.int64), count, start, C)
     return out
 
 
 class CandStack:
-    """A block's candidates as arrays: frame ids (sorted), every candidate and its inverse, and
-    each frame's first candidate and count (from the dict, or given as those arrays)."""
+    """A block's candidates as arrays: frame ids (sorted), each frame's count and first candidate,
+    every candidate (frame by frame) and its inverse."""
 
-    def __init__(self, cand: dict[int, list[np.ndarray]] | None,
-                 arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
-        if arrays is not None:
-            self.frames, self.count, self.start, self.C = arrays
-        else:
-            assert cand is not None
-            self.frames = np.asarray(sorted(cand), dtype=np.int64)
-            counts = [len(cand[int(f)]) for f in self.frames]
-            self.count = np.asarray(counts, dtype=np.int64)
-            self.start = np.cumsum(self.count) - self.count
-            self.C = np.asarray([c for f in self.frames for c in cand[int(f)]]).reshape(-1, 4, 4)
+    def __init__(self, frames: np.ndarray, count: np.ndarray, start: np.ndarray, C: np.ndarray) -> None:
+        self.frames, self.count, self.start, self.C = frames, count, start, C
         self.C_inv = geometry.invert(self.C)
         self.cand_frames = np.repeat(self.frames, self.count)   # each candidate's frame
         self.cand_place = np.arange(len(self.C)) - np.repeat(self.start, self.count)   # its place there
+
+    @classmethod
+    def of(cls, cand: dict[int, list[np.ndarray]]) -> CandStack:
+        """The arrays of candidates given as frame -> poses."""
+        frames = np.asarray(sorted(cand), dtype=np.int64)
+        count = np.asarray([len(cand[int(f)]) for f in frames], dtype=np.int64)
+        C = np.asarray([c for f in frames for c in cand[int(f)]]).reshape(-1, 4, 4)
+        return cls(frames, count, np.cumsum(count) - count, C)
 
 
 class BlockCands(dict[int, list[np.ndarray]]):
@@ -121,12 +120,12 @@ class BlockCands(dict[int, list[np.ndarray]]):
     @property
     def stack(self) -> CandStack:
         if self._stack is None:
-            self._stack = CandStack(self)
+            self._stack = CandStack.of(self)
         return self._stack
 
 
 def stack_of(cand: dict[int, list[np.ndarray]]) -> CandStack:
-    return cand.stack if isinstance(cand, BlockCands) else CandStack(cand)
+    return cand.stack if isinstance(cand, BlockCands) else CandStack.of(cand)
 
 
 def edge_candidates(sa: CandStack, sb: CandStack, BbBa: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

@@ -27,6 +27,14 @@ def compose_links(links: list[Link], T: dict[str, np.ndarray | None]) -> np.ndar
     return out
 
 
+def chain_values(chain: list[Link], T: dict[str, np.ndarray | None]
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``A`` (the links before the sequence) and ``B`` (after it) of a block's chain at ``T``
+    (:func:`compose_links`: None where a transform has no value)."""
+    head, tail = split_chain(chain)
+    return compose_links(head, T), compose_links(tail, T)
+
+
 def flatten_pose(S: np.ndarray, z: float) -> np.ndarray:
     """The nearest pose flat at height z: board z along +/- output z, rotated about z (the yaw
     of the board's x axis). ``S`` (4, 4) or a stack (..., 4, 4), all at once."""

@@ -35,14 +35,14 @@ import numpy as np
 from pixart_cli import geometry
 from pixart_cli.errors import SolveFailed
 from pixart_cli.solve import consensus as consensus_mod
-from pixart_cli.solve.batch import FrameViews
+from pixart_cli.solve.batch import FrameViews, run_rows
 from pixart_cli.solve.candidates import (
     CandStack,
     edge_candidates,
     observation_candidates,
     stack_of,
 )
-from pixart_cli.solve.chains import Link, compose_links, flatten_pose, split_chain
+from pixart_cli.solve.chains import Link, chain_values, compose_links, flatten_pose, split_chain
 from pixart_cli.solve.consensus import consensus_stack, mean_transform, rot_angle
 from pixart_cli.solve.jobio import ParsedJob
 from pixart_cli.solve.partial import partial_frames, resect_unplaced, score_frames
@@ -283,11 +283,8 @@ def _same_views(pj: ParsedJob, seq: str, blocks: list[int], T: dict[str, np.ndar
     seen = [i for i, b in enumerate(pj.blocks) if b.seq == seq and len(b.frame)]
     if seen != sorted(blocks):
         return False
-    for i in seen:
-        head, tail = split_chain(pj.blocks[i].chain)
-        if compose_links(head, T) is None or compose_links(tail, T) is None:
-            return False
-    return True
+    return all(A is not None and B is not None
+               for A, B in (chain_values(pj.blocks[i].chain, T) for i in seen))
 
 
 REFINE_ROUNDS = 3
@@ -361,8 +358,7 @@ def _implied_heads(st: CandStack, fids: np.ndarray, S_inv: np.ndarray, A: np.nda
         return np.zeros((0, 4, 4))
     ct = st.count[has]
     g = np.repeat(np.arange(len(ct)), ct)
-    rows = np.repeat(st.start[has], ct) + np.arange(int(ct.sum())) - np.repeat(np.cumsum(ct) - ct, ct)
-    opts = st.C[rows] @ geometry.invert(B) @ S_inv[at[has]][g]
+    opts = st.C[run_rows(st.start[has], ct)] @ geometry.invert(B) @ S_inv[at[has]][g]
     d = rot_angle(A[:3, :3], opts[:, :3, :3])
     order = np.lexsort((d, g))
     first = np.r_[True, g[order][1:] != g[order][:-1]]
@@ -498,8 +494,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
     opt_S: list[np.ndarray] = []
     opt_rank: list[np.ndarray] = []   # (block position, candidate): the order ties resolve in
     for pos, i in enumerate(blocks):
-        head, tail = split_chain(pj.blocks[i].chain)
-        ta, tb = compose_links(head, T), compose_links(tail, T)
+        ta, tb = chain_values(pj.blocks[i].chain, T)
         Ainv = geometry.invert(ta) if ta is not None else np.eye(4)
         Binv = geometry.invert(tb) if tb is not None else np.eye(4)
         st = stack_of(cands[i])

@@ -10,7 +10,7 @@ import numpy as np
 
 from pixart_cli import cameras, geometry, pnp
 from pixart_cli.solve.batch import FrameViews
-from pixart_cli.solve.chains import compose_links, flatten_pose, split_chain
+from pixart_cli.solve.chains import chain_values, flatten_pose, split_chain
 from pixart_cli.solve.consensus import pose_distance
 from pixart_cli.solve.jobio import BlockSpec, ParsedJob
 
@@ -72,8 +72,7 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     heads = {}
     for bi, b in enumerate(pj.blocks):
         if b.seq == seq:
-            head, tail = split_chain(b.chain)
-            A, B = compose_links(head, T), compose_links(tail, T)
+            A, B = chain_values(b.chain, T)
             if A is not None and B is not None:
                 heads[bi] = (geometry.invert(A), geometry.invert(B))
     cf, cand_S = _p3p_candidates(pj, fv, values, heads, todo, spec.height_m)
@@ -162,7 +161,7 @@ def resect_unplaced(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[s
         Xs, uvs, fs = [], [], []
         for bi in members:
             b = pj.blocks[bi]
-            Bt = compose_links(split_chain(b.chain)[1], T)
+            Bt = chain_values(b.chain, T)[1]
             use = np.array([int(f) in frames for f in b.frame], dtype=bool)
             if Bt is None or not use.any():
                 continue
