@@ -6,8 +6,8 @@ seconds are printed with the peak memory, on two data sets:
 
 * the sample: ``samples/capture.log.gz`` and ``samples/rig.json`` (4 cameras, 80 presses);
 * a 16-camera night: ``pixart simulate --preset ceiling16 --duration-s D`` with D =
-  ``PIXART_BENCH_COMMANDS_SECONDS`` (default 900 s of capture, a quarter hour, so the whole run
-  stays within a few minutes on 2 shared cores; set 3600 for the hour; the length is printed).
+  ``PIXART_BENCH_COMMANDS_SECONDS`` (default 3600 s of capture: the hour issue 13 names, ~5 minutes
+  for the whole run on 2 shared cores; 900 for a quarter hour in ~2.5; the length is printed).
 
 Anchors, measured in the same run, ratio = pixart / anchor (CPU):
 
@@ -28,7 +28,7 @@ Anchors, measured in the same run, ratio = pixart / anchor (CPU):
   sparse Jacobian (bench_solve.run_scipy_analytic).
 
     .venv/bin/python -m bench commands
-    PIXART_BENCH_COMMANDS_SECONDS=3600 .venv/bin/python -m bench commands
+    PIXART_BENCH_COMMANDS_SECONDS=900 .venv/bin/python -m bench commands
 
 The solve row alone on given jobs (the whole command as a subprocess, start-up included, next to
 the LM core on the same job, medians of 3):
@@ -56,7 +56,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "samples"
 PIXART = Path(sys.executable).parent / "pixart"
 ROUNDS = int(os.environ.get("PIXART_BENCH_COMMANDS_ROUNDS", "3"))
-SECONDS_16 = float(os.environ.get("PIXART_BENCH_COMMANDS_SECONDS", "900"))
+SECONDS_16 = float(os.environ.get("PIXART_BENCH_COMMANDS_SECONDS", "3600"))
 SCIPY_NFEV = int(os.environ.get("PIXART_BENCH_COMMANDS_SCIPY_NFEV", "30"))
 
 _WRAPPER = """
@@ -356,7 +356,7 @@ def main() -> None:
         truth = json.loads((work16 / "sim" / "truth.json").read_text())
         n_presses = len(truth.get("presses", []))
         bench_set(f"16-camera grid, {SECONDS_16:g} s of capture ({SECONDS_16 / 3600:.2f} h, {n_presses} "
-                  f"presses; PIXART_BENCH_COMMANDS_SECONDS=3600 for the hour)", work16,
+                  f"presses; PIXART_BENCH_COMMANDS_SECONDS sets the length)", work16,
                   work16 / "sim" / "rig.json", work16 / "sim" / "capture.log", 4, nightly=False,
                   simulate=sim)
 
