@@ -164,7 +164,7 @@ def anchor_logreader(log: Path) -> dict[str, float]:
 
 THIRD_PARTY = "import numpy, pydantic, click, orjson"
 # what `pixart solve` imports before it reads the job, under the CLI's collector policy as the
-# command imports it (pixart_cli.cli.gc_policy)
+# command imports it (pixart_cli.heap.gc_policy)
 SOLVE_IMPORTS = ("from pixart_cli.cli import gc_policy\nwith gc_policy():\n"
                  "    import pixart_cli.commands.solve, pixart_cli.solve.stage")
 

@@ -6,9 +6,7 @@ imported here, so ``pixart --help`` does not pay for numpy, scipy, cv2 or python
 
 from __future__ import annotations
 
-import atexit
 import contextlib
-import gc
 import importlib
 import os
 import signal
@@ -23,6 +21,7 @@ import click
 from pixart_cli import __version__
 from pixart_cli.commands.common import global_options, setup_logging
 from pixart_cli.errors import EXIT_RUNTIME, PixartError, Terminated
+from pixart_cli.heap import gc_policy
 
 # One BLAS thread unless the user asks for more: every matrix of the pipeline is small (the
 # largest, the 64-camera reduced system, is ~700 x 700), the solver already runs single-threaded
@@ -144,50 +143,6 @@ def _terminate_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
-
-
-# The cyclic garbage collector while the CLI runs (issue 13). Python's default collects the young
-# generation after every 700 net new containers and about every 100th time the whole heap: parsing a
-# job or a capture and building a result's ~13,000 residual rows allocate ~10^5-10^6 lists and dicts
-# that reference counting frees anyway, while each collection walks what is young and each full one
-# every object of numpy, pydantic and the job. The commands make few reference cycles (~1,200 cyclic
-# garbage objects found in a whole 16-camera solve, ~1,000 in filtering an hour of a 16-camera
-# capture, ~750 in a minute of live capture at 8,000 frames/s, most of them while importing; a
-# nightly run on the sample ~70,000), so the young generation is collected after 50,000 net new
-# containers instead; the older generations keep their ratios (10, 10). Cyclic garbage is still
-# collected, and what it can hold is bounded by about one young generation (tests/test_startup.py).
-# Measured with Python's default -> this policy (one run each, CPU s, peak RSS): live capture from an
-# slcan adaptor for 60 s 8.2 -> 7.8 s, 57 -> 58 MB; replay of an hour's log 88 MB both; filter of
-# that hour 25.8 -> 25.2 s (GC 0.71 -> 0.04 s), 146 MB both; track replay of 15 minutes with 3
-# robots 78.2 -> 76.2 s (GC 3.5 -> 0.85 s), 126 MB both; nightly on the sample 3.3 -> 2.8 s,
-# 151 -> 148 MB.
-# At exit everything still alive is frozen (gc.freeze) before the interpreter's teardown, whose
-# collections would walk the whole heap once more (~45 ms of CPU once numpy, pydantic and the solver
-# are imported) only for the process to drop it; atexit handlers and the flush of the standard
-# streams run as before.
-# Whole commands before -> after this policy and the plugin loader's stand-in above, CPU s (user +
-# sys), medians of 9 interleaved runs on 2 shared cores: 16-camera 2,000-press solve 1.58 -> 1.47,
-# the sample solve 0.57 -> 0.47, filter of 10 minutes of a 16-camera capture 2.53 -> 2.42,
-# validate of a rig 0.32 -> 0.27, --help 0.084 -> 0.075.
-GC_THRESHOLD = (50_000, 10, 10)
-_exit_freeze_registered = False
-
-
-@contextlib.contextmanager
-def gc_policy() -> Iterator[None]:
-    """The collector's policy while the CLI runs (see :data:`GC_THRESHOLD`), and the heap frozen at
-    the process's exit; the caller's thresholds are restored afterwards (a test invoking commands
-    in-process keeps its own)."""
-    global _exit_freeze_registered
-    old = gc.get_threshold()
-    gc.set_threshold(*GC_THRESHOLD)
-    if not _exit_freeze_registered:
-        atexit.register(gc.freeze)
-        _exit_freeze_registered = True
-    try:
-        yield
-    finally:
-        gc.set_threshold(*old)
 
 
 def _log_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,

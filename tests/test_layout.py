@@ -20,7 +20,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "pixart_cli"
 CORE = {"errors", "io", "geometry", "protocol", "cameras", "models", "solver", "formats", "schemas",
-        "__init__", "testing", "progress", "pnp"}
+        "__init__", "testing", "progress", "pnp", "heap"}
 STAGES = {"capture", "filter", "merge", "job", "solve", "export", "report", "localize", "simulate",
           "track", "plan"}
 ORCHESTRATORS = {"nightly"}

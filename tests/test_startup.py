@@ -1,6 +1,7 @@
 """Each command's fixed cost (issue 13): what a command imports, and the garbage collector's policy.
 
-No timings here (the machine is shared and noisy); the figures are in pixart_cli/cli.py's comments.
+No timings here (the machine is shared and noisy); the figures are in pixart_cli/cli.py's and
+pixart_cli/heap.py's comments.
 The subprocesses run ``cli()`` the way the ``pixart`` console script does.
 """
 
@@ -17,8 +18,9 @@ import click
 import pytest
 
 from pixart_cli import cli as cli_module
-from pixart_cli.cli import GC_THRESHOLD
+from pixart_cli import heap, io
 from pixart_cli.errors import EXIT_INVALID_INPUT, InvalidInput
+from pixart_cli.heap import GC_THRESHOLD
 from tests.conftest import ROOT, SAMPLES, run_cli
 
 # The console script, plus a report of the modules imported (and the collector's frozen
@@ -180,3 +182,80 @@ def test_memory_held_by_cycles_stays_bounded_under_the_policy() -> None:
         tracemalloc.stop()
     assert max(growth) < 20_000_000, max(growth)
     assert min(growth[len(growth) // 2:]) < max(growth) / 2     # collected, not just growing slowly
+
+
+@pytest.fixture
+def reader(monkeypatch: pytest.MonkeyPatch) -> dict[str, int]:
+    """A ``pixart gcreader FILE`` command that reads FILE twice through pixart_cli.io and records
+    the collector's frozen count before, after the first and after the second read."""
+    seen: dict[str, int] = {}
+
+    @click.command("gcreader")
+    @click.argument("path")
+    def command(path: str) -> None:
+        seen["before"] = gc.get_freeze_count()
+        io.read_json(path)
+        seen["first"] = gc.get_freeze_count()
+        [object() for _ in range(10)], [[] for _ in range(1000)]   # new objects: young, not frozen
+        keep = [[] for _ in range(1000)]
+        io.read_json(path)
+        seen["second"] = gc.get_freeze_count()
+        del keep
+
+    module = types.ModuleType("pixart_cli.commands._gcreader")
+    module.command = command  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setitem(cli_module.COMMANDS, "gcreader", "_gcreader")
+    return seen
+
+
+def test_a_commands_first_input_freezes_its_heap_once_and_in_process_gets_it_back(
+        reader: dict[str, int]) -> None:
+    """Under the policy the first input opened freezes what is alive (the imports), a second one
+    nothing more; the command's end unfreezes it for a process that runs commands in-process."""
+    gc.collect()
+    if gc.get_freeze_count():
+        pytest.skip("something in this process froze objects before: the command keeps them frozen")
+    run_cli(["gcreader", str(SAMPLES / "rig.json")])
+    assert reader["before"] == 0
+    assert reader["first"] > 1000          # the test process's modules and objects
+    assert reader["second"] == reader["first"]
+    assert gc.get_freeze_count() == 0
+
+
+def test_inputs_read_outside_the_policy_freeze_nothing() -> None:
+    before = gc.get_freeze_count()
+    io.read_json(SAMPLES / "rig.json")
+    heap.settle()
+    assert gc.get_freeze_count() == before
+
+
+# The console script with a record of every collection under the CLI's policy (its young threshold).
+COLLECTIONS = (
+    "import gc, sys\n"
+    "from pixart_cli.heap import GC_THRESHOLD\n"
+    "young = []\n"
+    "def seen(phase, info):\n"
+    "    if phase == 'start' and gc.get_threshold() == GC_THRESHOLD:\n"
+    "        young.append(len(gc.get_objects(generation=0)))\n"
+    "gc.callbacks.append(seen)\n"
+    "from pixart_cli.cli import cli\n"
+    "sys.argv = ['pixart'] + sys.argv[1:]\n"
+    "try:\n"
+    "    cli()\n"
+    "finally:\n"
+    "    print(f'COLLECTIONS={young}', file=sys.stderr)\n"
+)
+
+
+@pytest.mark.parametrize("args", [["validate", "rig.json"], ["solve", "out/job.json", "-o", "{tmp}/r.json"]])
+def test_short_commands_walk_no_imports(tmp_path: Path, args: list[str]) -> None:
+    """The sample's solve and a rig's validation make no collection under the policy: once their
+    input is opened, what they imported is frozen. Without that each made one young collection of
+    ~45,000 objects, nearly all of them imports (11-37 ms of CPU)."""
+    argv = [a.format(tmp=tmp_path) if "{" in a else (str(SAMPLES / a) if a.endswith(".json") else a)
+            for a in args]
+    out = subprocess.run([sys.executable, "-c", COLLECTIONS, "-q", *argv], capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "COLLECTIONS=[]" in out.stderr, out.stderr

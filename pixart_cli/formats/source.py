@@ -25,6 +25,7 @@ import sys
 from dataclasses import dataclass
 from typing import IO, Any
 
+from pixart_cli import heap
 from pixart_cli.errors import InvalidInput
 
 STDIO = "-"
@@ -369,7 +370,9 @@ class Source:
 
 
 def open_source(path: str | os.PathLike[str]) -> Source:
-    """Open an input once (:class:`Source`); failures -> InvalidInput naming it."""
+    """Open an input once (:class:`Source`); failures -> InvalidInput naming it. A command's first
+    input settles its heap (:func:`pixart_cli.heap.settle`: what it imported is frozen)."""
+    heap.settle()
     return Source(path)
 
 
