@@ -29,16 +29,21 @@ def _problem(path: Path):
 
 def _solve_counted(problem, monkeypatch, opts=None):
     """_solve_handled (default options unless ``opts``) with the max_iterations of every LM solve
-    it made."""
+    it made; the iterations it counted are those of its solves."""
     calls: list[int] = []
+    taken: list[int] = []
     inner = handle.solve
 
     def counted(p, o):
         calls.append(o.max_iterations)
-        return inner(p, o)
+        sol = inner(p, o)
+        taken.append(sol.iterations)
+        return sol
 
     monkeypatch.setattr(handle, "solve", counted)
-    sol, refix, holds = handle._solve_handled(problem, opts or handle.default_options())
+    tally = [0]
+    sol, refix, holds = handle._solve_handled(problem, opts or handle.default_options(), tally)
+    assert tally[0] == sum(taken) and tally[0] > sol.iterations > 0
     return sol, refix, holds, calls
 
 
@@ -62,8 +67,8 @@ def test_unclear_check_runs_its_five_iterations(monkeypatch) -> None:
     checks: list = []
     inner = handle._check
 
-    def kept(problem, held, opts, iterations):
-        checks.append((copy.deepcopy(held), inner(problem, held, opts, iterations)))
+    def kept(problem, held, opts, iterations, tally):
+        checks.append((copy.deepcopy(held), inner(problem, held, opts, iterations, tally)))
         return checks[-1][1]
 
     monkeypatch.setattr(handle, "_check", kept)
@@ -72,7 +77,7 @@ def test_unclear_check_runs_its_five_iterations(monkeypatch) -> None:
     held, check = checks[-1]
     assert check.iterations == handle.CHECK_ITERATIONS
     whole = inner(handle._released(held, [h.camera for h in holds5]), held, handle.default_options(),
-                  handle.CHECK_ITERATIONS)   # the check of 5 from the held minimum, in one go
+                  handle.CHECK_ITERATIONS, [0])   # the check of 5 from the held minimum, in one go
     assert check.final_cost == whole.final_cost
     for a, b in zip(check.problem.cameras, whole.problem.cameras, strict=True):
         np.testing.assert_array_equal(a.values, b.values)
@@ -115,3 +120,29 @@ def test_unclear_check_keeps_to_the_iteration_limit(monkeypatch) -> None:
     opts = dataclasses.replace(handle.default_options(), max_iterations=3)
     _, _, _, calls = _solve_counted(_problem(SAMPLES / "out" / "job.json"), monkeypatch, opts)
     assert calls[:3] == [3, handle.CHECK_FIRST, 3 - handle.CHECK_FIRST]
+
+
+def test_result_counts_the_iterations_of_every_solve(monkeypatch, tmp_path) -> None:
+    """result.convergence: ``iterations`` the final solve's, ``iterations_all`` every LM solve's the
+    stage made (on the sample: the held solve and its 2-iteration check), the number the progress
+    line ends on; the command's summary names both."""
+    from pixart_cli.solve.stage import run
+    from tests.conftest import run_cli
+
+    taken: list[int] = []
+    inner = handle.solve
+
+    def counted(p, o):
+        sol = inner(p, o)
+        taken.append(sol.iterations)
+        return sol
+
+    job_path = SAMPLES / "out" / "job.json"
+    with monkeypatch.context() as m:
+        m.setattr(handle, "solve", counted)
+        result = run(json.loads(job_path.read_text()), job_path.parent)
+    conv = result.convergence
+    assert len(taken) == 2 and conv.iterations == taken[0]
+    assert conv.iterations_all == sum(taken) == conv.iterations + handle.CHECK_FIRST
+    out = run_cli(["solve", str(job_path), "-o", str(tmp_path / "r.json")])
+    assert f"{conv.iterations} iterations ({conv.iterations_all} in all solves)" in out.output

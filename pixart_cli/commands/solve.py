@@ -88,6 +88,12 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
             f"{sum(c.n_outliers for c in result.cameras)} outliers rejected"
             f"{f' (> {outlier_sigma:g} sigma)' if outlier_sigma > 0 else ' (rejection off)'}, "
             f"{len(result.warnings)} warnings, "
-            f"{result.convergence.iterations} iterations")
+            f"{_iterations(result.convergence.iterations, result.convergence.iterations_all)}")
     if result.verdict.status == "rejected":
         raise GateFailed(f"result rejected ({result.verdict.reason}); written to {output}")
+
+
+def _iterations(final: int, every: int | None) -> str:
+    """The summary's iteration count: the final solve's, and every solve's when more (the number
+    the progress line ended on)."""
+    return f"{final} iterations" + (f" ({every} in all solves)" if every and every > final else "")

@@ -139,7 +139,10 @@ class Convergence(Strict):
     success: bool = Field(description="true when the solver converged")
     status: str = Field(description="converged, max_iterations, diverged, ...")
     message: str = Field("", description="solver message")
-    iterations: int = Field(0, description="iterations taken")
+    iterations: int = Field(0, description="iterations taken (the final solve's)")
+    iterations_all: int | None = Field(
+        None, description="LM iterations of every solve the stage made: each start tried, the EUCM beta "
+        "check, weak-direction holds, re-solves (what the progress line counts)")
     initial_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at start")
     final_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at end")
     seconds: float | None = Field(None, description="wall time of the solve, s")

@@ -32,15 +32,27 @@ def solve_handled(problem: Problem, options: SolveOptions | None
     :func:`pixart_cli.solve.weak.costly` (``(camera, reason)`` pairs; :func:`_eucm_first`), then on every
     other camera one parameter held per entangled or unobservable intrinsic direction
     (:mod:`pixart_cli.solve.weak`) unless the projections show it (then released: ``kept`` False);
-    re-solved when anything was held. ``problem`` is updated in place."""
+    re-solved when anything was held. ``problem`` is updated in place. The solution's
+    ``extra["lm_iterations_all"]`` counts the LM iterations of every solve made here (probe, holds,
+    the beta check, final: what the progress line counts; ``iterations`` is the final solve's)."""
     opts = options or default_options()
+    tally = [0]
     with progress.task("solve", unit="iterations") as bar:
         if bar.shown and opts.progress is None:
             opts = dataclasses.replace(opts, progress=_Reporter(bar))
-        return _solve_handled(problem, opts)
+        sol, refix, holds = _solve_handled(problem, opts, tally)
+    sol.extra["lm_iterations_all"] = tally[0]
+    return sol, refix, holds
 
 
-def _solve_handled(problem: Problem, opts: SolveOptions
+def _run(problem: Problem, opts: SolveOptions, tally: list[int]) -> Solution:
+    """``solve``, its LM iterations added to ``tally[0]``."""
+    sol = solve(problem, opts)
+    tally[0] += sol.iterations
+    return sol
+
+
+def _solve_handled(problem: Problem, opts: SolveOptions, tally: list[int]
                    ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
     start = [np.asarray(c.values, dtype=float).copy() for c in problem.cameras]
     beta0 = [float(c.values[1]) if c.model == "eucm" else None for c in problem.cameras]
@@ -48,30 +60,30 @@ def _solve_handled(problem: Problem, opts: SolveOptions
     tentative = [k for k, c in enumerate(problem.cameras) if c.model == "eucm" and beta0[k] is not None
                  and not np.asarray(c.fixed, dtype=bool)[:2].any()]
     if tentative:
-        sol, refix, holds = _eucm_first(problem, opts, tentative, beta0)
+        sol, refix, holds = _eucm_first(problem, opts, tentative, beta0, tally)
     else:
-        sol, refix, holds = solve(problem, probe), [], []
+        sol, refix, holds = _run(problem, probe, tally), [], []
     skip = {k for k, _ in refix} | {h.camera for h in holds}
     for _ in range(weak.MAX_ROUNDS):   # a direction may remain once another is held
         more = weak.plan(sol.problem, sol, start, skip=skip)
         if not more:
             break
         weak.apply(sol.problem, more)
-        held = solve(sol.problem, probe)
+        held = _run(sol.problem, probe, tally)
         bad = weak.costly(sol, held, more)   # the data measure these: the hold would bias the model
         if bad:
             weak.release(sol.problem, [h for h in more if h.camera in bad])
             skip |= bad
-            held = solve(sol.problem, probe)
+            held = _run(sol.problem, probe, tally)
         sol = held
         holds += more
     if not sol.success:   # else sol converged under the same stopping rules (the probe options
-        sol = solve(sol.problem, opts)   # differ only in max_iterations): no re-solve
+        sol = _run(sol.problem, opts, tally)   # differ only in max_iterations): no re-solve
     return sol, refix, holds
 
 
-def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta0: list[float | None]
-                ) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
+def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta0: list[float | None],
+                tally: list[int]) -> tuple[Solution, list[tuple[int, str]], list[weak.Hold]]:
     """EUCM beta held first, tested after: the solve with beta held at its start on every EUCM
     camera with alpha and beta free (at the ceiling's field of view only alpha*beta is determined,
     and a free solve crawls along the alpha-beta valley for hundreds of steps), then the check: from
@@ -86,9 +98,9 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         cam = problem.cameras[k]
         cam.fixed = np.asarray(cam.fixed, dtype=bool).copy()
         cam.fixed[1] = True
-    held = solve(problem, opts)
+    held = _run(problem, opts, tally)
     first = min(CHECK_FIRST, CHECK_ITERATIONS, opts.max_iterations)
-    check = _check(_released(held, tentative), held, opts, first)
+    check = _check(_released(held, tentative), held, opts, first, tally)
     candidates, ab, bad = _decide(check, held, beta0)
     if not _clear(check.problem, held.problem, tentative, ab, bad) and CHECK_ITERATIONS > first:
         # not clear: the whole check, CHECK_ITERATIONS from the held minimum; the short one's steps
@@ -96,7 +108,7 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         # as a check run that long from the start, to the bit; one that converged is the whole check)
         more = min(CHECK_ITERATIONS, opts.max_iterations) - check.iterations
         if check.status == "max_iterations" and more > 0:
-            check = _go_on(check, held, opts, more)
+            check = _go_on(check, held, opts, more, tally)
             candidates, ab, bad = _decide(check, held, beta0)
     refix = [(k, why) for k, why in candidates if why == "alpha_zero"]
     zero = {k for k, _ in refix}   # alpha at its bound: beta held for having no effect
@@ -128,7 +140,7 @@ def _eucm_first(problem: Problem, opts: SolveOptions, tentative: list[int], beta
         cam.values[0] = 0.0
         cam.values[1] = beta0[k]
         log.info("camera %s: alpha at 0, beta held (no effect), re-solving", cam.name)
-    return solve(final, opts), refix, ab
+    return _run(final, opts, tally), refix, ab
 
 
 def _released(held: Solution, tentative: list[int]) -> Problem:
@@ -143,20 +155,22 @@ def _released(held: Solution, tentative: list[int]) -> Problem:
     return free_p
 
 
-def _check(problem: Problem, held: Solution, opts: SolveOptions, iterations: int) -> Solution:
+def _check(problem: Problem, held: Solution, opts: SolveOptions, iterations: int, tally: list[int]
+           ) -> Solution:
     """``iterations`` LM steps of ``problem`` (beta released, the held solve's outliers masked) without
     rejection rounds; its outliers are the held solve's (not in its fit)."""
-    check = solve(problem, dataclasses.replace(opts, max_iterations=min(iterations, opts.max_iterations),
-                                               outlier_rejection=False))
+    check = _run(problem, dataclasses.replace(opts, max_iterations=min(iterations, opts.max_iterations),
+                                              outlier_rejection=False), tally)
     check.outlier = [np.asarray(o, dtype=bool).copy() for o in held.outlier]
     return check
 
 
-def _go_on(check: Solution, held: Solution, opts: SolveOptions, iterations: int) -> Solution:
+def _go_on(check: Solution, held: Solution, opts: SolveOptions, iterations: int, tally: list[int]
+           ) -> Solution:
     """``iterations`` more LM steps of a check (its problem is at its end, LM's damping state in
     ``extra["lm_state"]``): the check as if run that much longer from the start."""
     more = _check(check.problem, held, dataclasses.replace(opts, resume=check.extra["lm_state"]),
-                  iterations)
+                  iterations, tally)
     more.iterations += check.iterations
     more.initial_cost = check.initial_cost
     more.seconds += check.seconds

@@ -240,8 +240,10 @@ def _gated_verdict(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, t
 
 
 def _convergence(sol: Solution) -> Convergence:
+    lm_all = (sol.extra or {}).get("lm_iterations_all")   # the stage's count (solve.stage.run)
     return Convergence(success=bool(sol.success), status=str(sol.status),
                        message=str(sol.message), iterations=int(sol.iterations),
+                       iterations_all=None if lm_all is None else int(lm_all),
                        initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
                        seconds=_finite(sol.seconds))
 

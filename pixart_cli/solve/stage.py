@@ -72,11 +72,13 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
             notes.append((k, "alpha_zero"))
     tried = starts(pj, values)
     best: tuple[Solution, list[tuple[int, str]], Mapping, str, list[weak.Hold]] | None = None
+    lm_all = 0   # LM iterations of every solve made (result.convergence.iterations_all)
     for label, poses, seq_T in tried:
         problem, mp = build_problem(pj, values, fixed, poses, seq_T)
         if not problem.blocks:
             raise SolveFailed(f"{name}: no observation could be initialised (PnP failed everywhere)")
         sol_k, refix_k, holds_k = solve_handled(problem, options)
+        lm_all += sol_k.extra["lm_iterations_all"]
         log.info("start from %s: final cost %.6g, sigma2 %.3g", label, sol_k.final_cost, sol_k.sigma2)
         if best is None or sol_k.final_cost < best[0].final_cost:
             best = (sol_k, refix_k, mp, label, holds_k)
@@ -89,10 +91,12 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
         vals, poses, seq_T = mirrors.restart(pj, sol, mp, flips, values)
         problem, mp2 = build_problem(pj, vals, fixed, poses, seq_T)
         sol2, refix2, holds2 = solve_handled(problem, options)
+        lm_all += sol2.extra["lm_iterations_all"]
         log.info("re-solved with %d boards on their other mirror: %d -> %d outliers",
                  sum(map(len, flips.values())), sol.n_outliers, sol2.n_outliers)
         if sol2.n_outliers < sol.n_outliers:
             sol, refixed, mp, holds = sol2, refix2, mp2, holds2
+    sol.extra["lm_iterations_all"] = lm_all
     fix_frame(pj, sol, mp)   # marked floor points: the frame's x, y, yaw onto them (solve/marks.py)
     inv = {v: k for k, v in mp.cam.items()}
     notes += [(inv[k], why) for k, why in refixed]
@@ -118,34 +122,6 @@ def _inputs(pj: ParsedJob, given: list[InputFile] | None) -> list[InputFile]:
                 seen.add(f)
                 out.append(InputFile(path=f, sha256=io.sha256_file(f)))
     return out
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 def solved_job(result: Result) -> dict[str, Any]:
