@@ -221,18 +221,24 @@ def test_refinement_rounds_are_scored_on_a_sample_first(sample_job, monkeypatch,
     if tree:
         init._init_sequence(pj, seq, blocks, cands, T0, hard, set(hard), place=True)
     log: list[tuple[bool, float]] = []
-    orig = init._init_frames
+    orig, orig_part = init._init_frames_scored, init._part_score
 
-    def logged(*a, **k):
+    def logged(*a, **k):   # every scoring (init._init_frames too) goes through this one
         out = orig(*a, **k)
-        log.append((k.get("frames") is not None, out[1]))
+        log.append((k.get("frames", a[6] if len(a) > 6 else None) is not None, out[1]))
+        return out
+
+    def part(best, frames):   # the first sample's score: its share of the first full scoring
+        out = orig_part(best, frames)
+        log.append((True, out))
         return out
 
     def refine(prescore: int) -> tuple[list[tuple[bool, float]], float]:
         log.clear()
         T = {n: (None if t is None else t.copy()) for n, t in T0.items()}
         with monkeypatch.context() as m:
-            m.setattr(init, "_init_frames", logged)
+            m.setattr(init, "_init_frames_scored", logged)
+            m.setattr(init, "_part_score", part)
             m.setattr(init, "PRESCORE_FRAMES", prescore)
             _, score = init._refine(pj, seq, blocks, cands, values, T, hard)
         return list(log), score
@@ -248,6 +254,31 @@ def test_refinement_rounds_are_scored_on_a_sample_first(sample_job, monkeypatch,
             assert sampled[k - 1][0] and sampled[k - 1][1] < last_sub
             last_sub = sampled[k - 1][1]
     assert score == min(s for sub, s in sampled if not sub) <= sampled[0][1]
+
+
+def test_a_samples_share_of_a_scoring_is_its_score_to_the_bit(sample_job) -> None:
+    """The refinement's first sample score is taken from the full scoring it follows
+    (init._part_score): the same value, to the bit, as scoring those frames again with the same
+    views; over every frame it is the full score."""
+    from pixart_cli.solve import init
+
+    pj = sample_job
+    values = [c.values.copy() for c in pj.cams]
+    cands = observation_candidates(pj, values)
+    hard = {n for n, p in pj.poses.items() if p.constant}
+    seq = pj.blocks[0].seq
+    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
+    T = init._pose_values(pj)
+    init._init_sequence(pj, seq, blocks, cands, T, hard, set(hard), place=True)
+    fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)
+    frames, score, best = init._init_frames_scored(pj, seq, blocks, cands, values, T, views=fv)
+    ids = np.asarray(sorted(frames), dtype=np.int64)
+    assert list(best[0]) == list(ids) and init._part_score(best, ids) == score
+    for k in (2, 3, 7):
+        sub = ids[::k]
+        again = init._init_frames(pj, seq, blocks, cands, values, T, frames=sub, views=fv,
+                                  score_only=True)[1]
+        assert init._part_score(best, sub) == again > 0
 
 
 def test_flatten_pose_of_a_stack_is_the_nearest_flat_pose_of_each() -> None:

@@ -302,11 +302,10 @@ def _refine(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, li
     moves their heads (:meth:`FrameViews.with_heads`). Returns the frames and their score over
     ``blocks`` (what :func:`_initialise_with` reuses when those are all the views, :func:`_same_views`)."""
     fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)   # rows built once
-    frames, score = _init_frames(pj, seq, blocks, cands, values, T, views=fv)
+    frames, score, best = _init_frames_scored(pj, seq, blocks, cands, values, T, views=fv)
     ids = np.asarray(sorted(frames), dtype=np.int64)
     sub = _frame_sample(ids) if len(ids) > 2 * PRESCORE_FRAMES else None
-    sub_score = 0.0 if sub is None else _init_frames(pj, seq, blocks, cands, values, T, frames=sub,
-                                                     views=fv, score_only=True)[1]
+    sub_score = 0.0 if sub is None else _part_score(best, sub)   # those frames' share, not rescored
     for _ in range(REFINE_ROUNDS):
         saved = {n: (None if t is None else t.copy()) for n, t in T.items()}
         moved = False
@@ -485,6 +484,25 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
     of ``blocks``, all candidates scored at once) and the summed score of the chosen ones
     (``frames``: of those frames only). ``views``: the rows of ``blocks`` at ``T``
     (``identity_missing``), when the caller has them; ``score_only``: the score alone (no poses)."""
+    out, total, _ = _init_frames_scored(pj, seq, blocks, cands, values, T, frames, views, score_only)
+    return out, total
+
+
+def _part_score(best: tuple[np.ndarray, np.ndarray], frames: np.ndarray) -> float:
+    """The summed score of ``frames`` from a scoring's chosen candidates ((frame ids ascending,
+    their scores), :func:`_init_frames_scored`): to the bit the score :func:`_init_frames` gives
+    for those frames with the same views (the same candidates' scores, added in the same order)."""
+    fid, sc = best
+    return float(sc[np.isin(fid, frames)].sum())
+
+
+def _init_frames_scored(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[int, list[np.ndarray]]],
+                        values: list[np.ndarray], T: dict[str, np.ndarray | None],
+                        frames: np.ndarray | None = None, views: FrameViews | None = None,
+                        score_only: bool = False
+                        ) -> tuple[dict[int, np.ndarray], float, tuple[np.ndarray, np.ndarray]]:
+    """:func:`_init_frames` and the chosen candidates' scores per frame (frame ids ascending, the
+    frames of a constant sequence left out)."""
     spec = pj.seqs[seq]
     fv = views if views is not None else FrameViews(pj, seq, values, T, blocks=blocks, frames=frames,
                                                     identity_missing=True)
@@ -513,7 +531,7 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
     if spec.constant:
         out = {f: spec.values[f] for f in ids.tolist() if f in spec.values}
     if not opt_f:
-        return out, 0.0
+        return out, 0.0, (np.zeros(0, dtype=np.int64), np.zeros(0))
     f_all, S_all, rank = np.concatenate(opt_f), np.concatenate(opt_S), np.concatenate(opt_rank)
     keep = np.isin(f_all, ids) & ~np.isin(f_all, np.fromiter(out, dtype=np.int64, count=len(out)))
     f_all, S_all, rank = f_all[keep], S_all[keep], rank[keep]
@@ -521,11 +539,12 @@ def _init_frames(pj: ParsedJob, seq: str, blocks: list[int], cands: list[dict[in
     order = np.lexsort((rank, scores, f_all))   # per frame: smallest score, first option on ties
     f_s = f_all[order]
     first = np.flatnonzero(np.r_[True, f_s[1:] != f_s[:-1]]) if len(f_s) else np.zeros(0, dtype=int)
+    best = (f_s[first], scores[order[first]])
     if score_only:
-        return {}, float(scores[order[first]].sum())
+        return {}, float(best[1].sum()), best
     chosen = {int(f_all[j]): S_all[j] for j in order[first]}
     chosen.update(out)
     seen: dict[int, None] = {}
     for i in blocks:   # the frames in the order the blocks see them (as the problem is built)
         seen.update(dict.fromkeys(np.unique(pj.blocks[i].frame).tolist()))
-    return {f: chosen[f] for f in seen if f in chosen}, float(scores[order[first]].sum())
+    return {f: chosen[f] for f in seen if f in chosen}, float(best[1].sum()), best
