@@ -248,11 +248,13 @@ COLLECTIONS = (
 )
 
 
-@pytest.mark.parametrize("args", [["validate", "rig.json"], ["solve", "out/job.json", "-o", "{tmp}/r.json"]])
+@pytest.mark.parametrize("args", [["job", "--rig", "rig.json", "out/sets.json", "-o", "{tmp}/job.json"],
+                                  ["solve", "out/job.json", "-o", "{tmp}/r.json"]])
 def test_short_commands_walk_no_imports(tmp_path: Path, args: list[str]) -> None:
-    """The sample's solve and a rig's validation make no collection under the policy: once their
-    input is opened, what they imported is frozen. Without that each made one young collection of
-    ~45,000 objects, nearly all of them imports (11-37 ms of CPU)."""
+    """The sample's job and solve make no collection under the policy: once their input is opened,
+    what they imported is frozen, and what they make after stays far below the young generation's
+    50,000 (6,000-9,000 containers at most). Without that each made one young collection of
+    ~45,000 objects, nearly all of them imports (11-34 ms of CPU)."""
     argv = [a.format(tmp=tmp_path) if "{" in a else (str(SAMPLES / a) if a.endswith(".json") else a)
             for a in args]
     out = subprocess.run([sys.executable, "-c", COLLECTIONS, "-q", *argv], capture_output=True,
