@@ -120,6 +120,58 @@ def test_pose_distances_equal_one_hypothesis_at_a_time() -> None:
         assert np.allclose(D[k], np.maximum(rot / cons.ROT_TOL_RAD, tr), rtol=1e-12, atol=1e-12)
 
 
+def test_pose_distance_pairs_are_the_diagonal_of_pose_distances() -> None:
+    rng = np.random.default_rng(4)
+    Hs = geometry.rt_to_T(rng.normal(size=(40, 6)))
+    Ms = geometry.rt_to_T(rng.normal(size=(40, 6)))
+    assert np.allclose(cons.pose_distance_pairs(Hs, Ms), np.diag(cons.pose_distances(Hs, Ms)),
+                       rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("far", [False, True], ids=["as refined", "a far twin in even frames"])
+def test_partial_frames_keep_each_frames_best_candidate_unless_ambiguous(sample_job, monkeypatch,
+                                                                         far) -> None:
+    """The sample's 3-LED presses: the poses partial_frames adds (every frame's at once) are, frame by
+    frame, its refined candidate of the smallest RMS (the first on ties), unless a candidate that
+    fits about as well (within 3x + 0.5 px) lies far from it (the limit on the RMS lifted here).
+    The sample's candidates of a frame all refine to one pose; ``far``: the last candidate of every
+    even frame turned by 1 rad at the same RMS, which makes those frames ambiguous."""
+    from pixart_cli.solve import init, partial
+
+    seen: dict[str, np.ndarray] = {}
+    orig = FrameViews.refine
+
+    def refine(self, frames, S0, flat, iterations=100):
+        S, rms = orig(self, frames, S0, flat, iterations)
+        cf = np.asarray(frames)
+        if far:
+            for f in set(cf[cf % 2 == 0].tolist()):
+                j = np.flatnonzero(cf == f)[-1]
+                S[j] = S[j] @ geometry.rt_to_T(np.array([0.0, 0, 0, 1.0, 0, 0]))
+                rms[j] = rms[cf == f].min()
+        seen.update(cf=cf, S=S, rms=rms)
+        return S, rms
+
+    monkeypatch.setattr(FrameViews, "refine", refine)
+    monkeypatch.setattr(partial, "PARTIAL_MAX_RMS_PX", 1e9)
+    pj = sample_job
+    _, seq_T = init.initialise(pj, [c.values.copy() for c in pj.cams])
+    cf, S, rms = seen["cf"], seen["S"], seen["rms"]
+    expect = {}
+    for f in sorted(set(cf.tolist())):
+        k = [i for i in range(len(cf)) if cf[i] == f]
+        b = min(k, key=lambda i: (rms[i], i))
+        good = [i for i in k if rms[i] <= partial.PARTIAL_AMBIGUITY * rms[b] + 0.5]
+        if all(cons.pose_distances(S[b][None], S[[i]])[0, 0] <= 1.0 for i in good):
+            expect[f] = S[b]
+    got = {f: T for frames in seq_T.values() for f, T in frames.items() if f in expect or f in set(cf.tolist())}
+    n_frames = len(set(cf.tolist()))
+    assert got.keys() == expect.keys()
+    assert len(expect) == n_frames if not far else 0 < len(expect) < n_frames
+    for f, T in expect.items():
+        np.testing.assert_array_equal(got[f], T)
+
+
 @pytest.mark.parametrize("other", ["pinhole", "radtan"])
 def test_frame_views_project_each_point_with_its_own_camera(sample_job, other: str) -> None:
     """Rows of several cameras projected in one pass (EUCM's formulas broadcast over per-point

@@ -75,13 +75,19 @@ def spread(n: int, k: int) -> np.ndarray:
     return idx
 
 
-def pose_distance(H: np.ndarray, Ms: np.ndarray) -> np.ndarray:
-    """Distance of H (4, 4) to each of Ms (N, 4, 4) in units of the consensus tolerances (< 1: agree)."""
-    return pose_distances(H[None], Ms)[0]
+def pose_distance_pairs(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
+    """(N,) distance of each Hs[i] to Ms[i] (both (N, 4, 4)), as :func:`pose_distances` (to rounding:
+    the trace and the offset are summed element by element, not by a matrix product)."""
+    tr = np.einsum("nij,nij->n", Hs[:, :3, :3], Ms[:, :3, :3])
+    rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
+    tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])
+    return np.maximum(rot, np.linalg.norm(Ms[:, :3, 3] - Hs[:, :3, 3], axis=1) / tol)
 
 
 def pose_distances(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
-    """(K, N) distances of each of Hs (K, 4, 4) to each of Ms (N, 4, 4), as :func:`pose_distance`."""
+    """(K, N) distances of each of Hs (K, 4, 4) to each of Ms (N, 4, 4) in units of the consensus
+    tolerances (< 1: agree): the larger of the rotation angle over ROT_TOL_RAD and the offset over
+    TRANS_TOL_REL of H's translation plus 0.05 board sizes."""
     tr = Hs[:, :3, :3].reshape(len(Hs), 9) @ Ms[:, :3, :3].reshape(len(Ms), 9).T
     rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
     tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])

@@ -11,7 +11,7 @@ import numpy as np
 from pixart_cli import cameras, geometry, pnp
 from pixart_cli.solve.batch import FrameViews
 from pixart_cli.solve.chains import chain_values, flatten_pose, split_chain
-from pixart_cli.solve.consensus import pose_distance
+from pixart_cli.solve.consensus import pose_distance_pairs
 from pixart_cli.solve.jobio import BlockSpec, ParsedJob
 
 log = logging.getLogger(__name__)
@@ -79,25 +79,27 @@ def partial_frames(pj: ParsedJob, seq: str, values: list[np.ndarray], T: dict[st
     if not len(cand_S):
         return frames, full_score
     S_all, rms_all = fv.refine(cf, cand_S, flat=spec.height_m is not None)
+    # per frame (ascending) its best candidate: the smallest RMS, the first on ties; every frame at once
+    order = np.lexsort((np.arange(len(cf)), rms_all, cf))
+    fs = cf[order]
+    best = order[np.r_[True, fs[1:] != fs[:-1]]]
+    ids, rms = cf[best], rms_all[best]
+    g = np.searchsorted(ids, cf)                     # each candidate's frame among ids
+    good = rms_all <= PARTIAL_AMBIGUITY * rms[g] + 0.5
+    far = good & (pose_distance_pairs(S_all[best][g], S_all) > 1.0)
+    ambiguous = np.bincount(g[far], minlength=len(ids)) > 0
+    keep = (rms <= limit) & ~ambiguous
+    if log.isEnabledFor(logging.DEBUG):
+        for f, r, amb in zip(ids.tolist(), rms.tolist(), ambiguous.tolist(), strict=True):
+            log.debug("frame %d: %s", f, f"partial views, best candidate {r:.1f} px: not initialised"
+                      if r > limit else "partial views ambiguous: not initialised" if amb
+                      else f"initialised from partial views ({r:.2f} px)")
     out = dict(frames)
-    added: list[int] = []
-    for f in np.unique(cf):
-        k = np.flatnonzero(cf == f)
-        rms = rms_all[k]
-        best = int(np.argmin(rms))
-        if rms[best] > limit:
-            log.debug("frame %d: partial views, best candidate %.1f px: not initialised", f, rms[best])
-            continue
-        good = S_all[k[np.flatnonzero(rms <= PARTIAL_AMBIGUITY * rms[best] + 0.5)]]
-        if np.any(pose_distance(S_all[k[best]], good) > 1.0):
-            log.debug("frame %d: partial views ambiguous: not initialised", f)
-            continue
-        out[int(f)] = S_all[k[best]]
-        added.append(int(f))
-        log.debug("frame %d: initialised from partial views (%.2f px)", f, rms[best])
-    if added:
+    added, S_added = ids[keep], S_all[best[keep]]
+    out.update(zip(added.tolist(), S_added, strict=True))
+    if len(added):
         log.info("sequence %s: %d frames initialised from partial (3-point) views", seq, len(added))
-        full_score += float(fv.score(np.asarray(added), np.asarray([out[f] for f in added])).sum())
+        full_score += float(fv.score(added, S_added).sum())
     return out, full_score
 
 
