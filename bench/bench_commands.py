@@ -35,6 +35,13 @@ the LM core on the same job, medians of 3):
 
     .venv/bin/python -m bench.bench_commands --solve samples/out/job.json [JOB ...]
 
+Every stage with its anchors on nights of your own instead of the sample and the simulated hour: a
+folder with ``rig.json`` and one capture log (``capture.log``, as ``pixart simulate --out DIR``
+writes it, or any log ``pixart capture --from-log`` reads), each folder one data set:
+
+    .venv/bin/pixart simulate --preset ceiling16 --duration-s 7200 --seed 5 --out /tmp/night5
+    .venv/bin/python -m bench.bench_commands --night /tmp/night5 [DIR ...]
+
 (a 16-camera job with 2,000 presses: ``pixart simulate --preset ceiling16 --presses 2000 --seed 1``,
 then capture, filter, merge and job as in :func:`stages`.)
 """
@@ -344,6 +351,43 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
         print(line, flush=True)
 
 
+LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".gz")   # capture logs a night folder may hold
+
+
+def night_files(folder: Path) -> tuple[Path, Path]:
+    """(rig, capture log) of a night folder: its ``rig.json`` and its one capture log
+    (``capture.log`` first, else the only file with a log suffix). SystemExit naming the folder
+    when either is missing or the log is not the only one."""
+    rig = folder / "rig.json"
+    if not rig.is_file():
+        raise SystemExit(f"{folder}: no rig.json (a night folder holds rig.json and one capture log)")
+    if (folder / "capture.log").is_file():
+        return rig, folder / "capture.log"
+    logs = sorted(f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in LOG_SUFFIXES)
+    if len(logs) != 1:
+        raise SystemExit(f"{folder}: expected one capture log ({', '.join(LOG_SUFFIXES)}), found "
+                         f"{len(logs)}{': ' + ', '.join(f.name for f in logs) if logs else ''}")
+    return rig, logs[0]
+
+
+def nights(folders: list[str]) -> None:
+    """Every stage with its anchors on each night folder (:func:`night_files`); the mrcal anchor
+    on a square grid of as many cameras as the rig has (rounded up)."""
+    import math
+
+    with tempfile.TemporaryDirectory(prefix="bench_commands.") as tmp:
+        for k, folder in enumerate(folders):
+            rig, log = night_files(Path(folder).resolve())
+            n_cams = len(json.loads(rig.read_text()).get("cameras", []))
+            truth = rig.parent / "truth.json"
+            presses = len(json.loads(truth.read_text()).get("presses", [])) if truth.is_file() else None
+            work = Path(tmp) / f"night{k}"
+            work.mkdir()
+            bench_set(f"{folder}: {n_cams} cameras, {log.name}"
+                      + (f", {presses} presses" if presses is not None else ""),
+                      work, rig, log, max(1, math.ceil(math.sqrt(n_cams))), nightly=False)
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_commands.") as tmp:
         work = Path(tmp) / "sample"
@@ -385,7 +429,11 @@ def solve_rows(jobs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--solve"]:
+    if sys.argv[1:2] == ["--solve"] and sys.argv[2:]:
         solve_rows(sys.argv[2:])
+    elif sys.argv[1:2] == ["--night"] and sys.argv[2:]:
+        nights(sys.argv[2:])
+    elif sys.argv[1:]:
+        raise SystemExit("usage: python -m bench.bench_commands [--solve JOB [JOB ...] | --night DIR [DIR ...]]")
     else:
         main()
