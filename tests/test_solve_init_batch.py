@@ -315,13 +315,7 @@ def test_a_samples_share_of_a_scoring_is_its_score_to_the_bit(sample_job) -> Non
     from pixart_cli.solve import init
 
     pj = sample_job
-    values = [c.values.copy() for c in pj.cams]
-    cands = observation_candidates(pj, values)
-    hard = {n for n, p in pj.poses.items() if p.constant}
-    seq = pj.blocks[0].seq
-    blocks = [i for i, b in enumerate(pj.blocks) if b.seq == seq and cands[i]]
-    T = init._pose_values(pj)
-    init._init_sequence(pj, seq, blocks, cands, T, hard, set(hard), place=True)
+    values, cands, seq, blocks, T = _placed(pj)
     fv = FrameViews(pj, seq, values, T, blocks=blocks, identity_missing=True)
     frames, score, best = init._init_frames_scored(pj, seq, blocks, cands, values, T, views=fv)
     ids = np.asarray(sorted(frames), dtype=np.int64)
