@@ -172,7 +172,7 @@ def anchor_logreader(log: Path) -> dict[str, float]:
 THIRD_PARTY = "import numpy, pydantic, click, orjson"
 # what `pixart solve` imports before it reads the job, under the CLI's collector policy as the
 # command imports it (pixart_cli.heap.gc_policy)
-SOLVE_IMPORTS = ("from pixart_cli.cli import gc_policy\nwith gc_policy():\n"
+SOLVE_IMPORTS = ("import pixart_cli.cli\nfrom pixart_cli.heap import gc_policy\nwith gc_policy():\n"
                  "    import pixart_cli.commands.solve, pixart_cli.solve.stage")
 
 
@@ -351,22 +351,32 @@ def bench_set(title: str, work: Path, rig: Path, log: Path, n_side: int, nightly
         print(line, flush=True)
 
 
-LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".gz")   # capture logs a night folder may hold
-
-
 def night_files(folder: Path) -> tuple[Path, Path]:
     """(rig, capture log) of a night folder: its ``rig.json`` and its one capture log
-    (``capture.log`` first, else the only file with a log suffix). SystemExit naming the folder
-    when either is missing or the log is not the only one."""
+    (``capture.log`` or ``capture.log.gz`` first, else the one file ``pixart capture --from-log``
+    reads as a log: pixart_cli.capture.logs.detect_format). SystemExit naming the folder when
+    either is missing or the log is not the only one."""
+    from pixart_cli.capture.logs import detect_format
+    from pixart_cli.errors import PixartError
+
     rig = folder / "rig.json"
     if not rig.is_file():
         raise SystemExit(f"{folder}: no rig.json (a night folder holds rig.json and one capture log)")
-    if (folder / "capture.log").is_file():
-        return rig, folder / "capture.log"
-    logs = sorted(f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in LOG_SUFFIXES)
+    for name in ("capture.log", "capture.log.gz"):
+        if (folder / name).is_file():
+            return rig, folder / name
+
+    def is_log(f: Path) -> bool:
+        try:
+            detect_format(str(f), None)
+        except PixartError:
+            return False
+        return True
+
+    logs = sorted(f for f in folder.iterdir() if f.is_file() and f != rig and is_log(f))
     if len(logs) != 1:
-        raise SystemExit(f"{folder}: expected one capture log ({', '.join(LOG_SUFFIXES)}), found "
-                         f"{len(logs)}{': ' + ', '.join(f.name for f in logs) if logs else ''}")
+        raise SystemExit(f"{folder}: expected one capture log, found {len(logs)}"
+                         f"{': ' + ', '.join(f.name for f in logs) if logs else ''}")
     return rig, logs[0]
 
 

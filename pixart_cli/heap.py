@@ -29,8 +29,8 @@ paid one young collection of those objects soon after (the first 50,000 containe
 them imports): 11-34 ms of CPU in each of the sample's filter, merge, job, solve, localize and
 validate (medians of 5 interleaved runs, measured by gc callbacks), none after; the hour's solve 12
 -> 6 ms of collections, the 2,000-press job's 25 -> 8 ms. A process that runs commands in-process
-(the tests) gets those objects back in the oldest generation when the command ends (gc.unfreeze),
-unless something was frozen before it started; outside the policy nothing is frozen.
+(the tests) gets those objects back in the oldest generation when the command ends (gc.unfreeze);
+when something was frozen before the command started, or outside the policy, nothing is frozen.
 """
 
 from __future__ import annotations
@@ -42,8 +42,9 @@ from collections.abc import Iterator
 
 GC_THRESHOLD = (50_000, 10, 10)
 _exit_freeze_registered = False
-_active = False     # a command runs under the policy
-_settled = False    # ... and its heap is frozen
+# The state of the command running under the policy (one at a time per process: it is the process's):
+_can_settle = False   # nothing was frozen when it began, and it has not settled yet
+_settled = False      # it froze the heap (settle)
 
 
 @contextlib.contextmanager
@@ -51,29 +52,31 @@ def gc_policy() -> Iterator[None]:
     """The collector's policy while the CLI runs (see :data:`GC_THRESHOLD`), the heap settled at
     the command's first input (:func:`settle`) and frozen at the process's exit; the caller's
     thresholds are restored afterwards (a test invoking commands in-process keeps its own), and
-    what :func:`settle` froze is unfrozen when nothing was frozen before."""
-    global _exit_freeze_registered, _active, _settled
+    what :func:`settle` froze is unfrozen. When something was frozen before (a host that froze its
+    heap before forking workers, say) the command does not settle: its freeze could not be undone
+    without unfreezing the host's too, and what it froze would stay frozen for good."""
+    global _exit_freeze_registered, _can_settle, _settled
     old = gc.get_threshold()
-    outer = (_active, _settled)
-    frozen_before = gc.get_freeze_count()
+    outer = (_can_settle, _settled)
     gc.set_threshold(*GC_THRESHOLD)
     if not _exit_freeze_registered:
         atexit.register(gc.freeze)
         _exit_freeze_registered = True
-    _active, _settled = True, outer[1]
+    _can_settle, _settled = not outer[1] and gc.get_freeze_count() == 0, outer[1]
     try:
         yield
     finally:
-        if _settled and not outer[1] and frozen_before == 0:
+        if _settled and not outer[1]:
             gc.unfreeze()
-        _active, _settled = outer
+        _can_settle, _settled = outer
         gc.set_threshold(*old)
 
 
 def settle() -> None:
-    """Freeze everything alive now, once per command run under :func:`gc_policy` (a no-op
-    outside it): called when the command opens its first input."""
-    global _settled
-    if _active and not _settled:
-        _settled = True
+    """Freeze everything alive now, once per command run under :func:`gc_policy` when nothing was
+    frozen before it (else a no-op, as outside the policy): called when the command opens its first
+    input."""
+    global _can_settle, _settled
+    if _can_settle:
+        _can_settle, _settled = False, True
         gc.freeze()

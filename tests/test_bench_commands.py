@@ -20,14 +20,23 @@ def test_a_simulated_night_is_its_rig_and_capture_log(tmp_path: Path) -> None:
 def test_a_night_with_one_log_of_another_format(tmp_path: Path) -> None:
     (tmp_path / "rig.json").write_text("{}")
     (tmp_path / "lab.blf").write_bytes(b"")
-    (tmp_path / "notes.txt").write_text("")
+    (tmp_path / "notes.txt").write_text("not a log")
+    (tmp_path / "truth.json.gz").write_bytes(b"")
     assert night_files(tmp_path) == (tmp_path / "rig.json", tmp_path / "lab.blf")
+
+
+def test_the_samples_gzipped_log_is_a_nights(tmp_path: Path) -> None:
+    (tmp_path / "rig.json").write_text("{}")
+    (tmp_path / "capture.log.gz").write_bytes(b"")
+    (tmp_path / "old.asc").write_text("")
+    assert night_files(tmp_path) == (tmp_path / "rig.json", tmp_path / "capture.log.gz")
 
 
 @pytest.mark.parametrize("files, message", [
     (["capture.log"], "no rig.json"),
     (["rig.json"], "found 0"),
     (["rig.json", "a.asc", "b.log.gz"], "found 2: a.asc, b.log.gz"),
+    (["rig.json", "notes.txt"], "found 0"),
 ])
 def test_a_folder_that_is_not_one_night_is_named(tmp_path: Path, files: list[str], message: str) -> None:
     for f in files:

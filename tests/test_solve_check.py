@@ -122,10 +122,12 @@ def test_unclear_check_keeps_to_the_iteration_limit(monkeypatch) -> None:
     assert calls[:3] == [3, handle.CHECK_FIRST, 3 - handle.CHECK_FIRST]
 
 
-def test_result_counts_the_iterations_of_every_solve(monkeypatch, tmp_path) -> None:
+@pytest.mark.parametrize("every_start", [False, True], ids=["first start", "every start"])
+def test_result_counts_the_iterations_of_every_solve(monkeypatch, tmp_path, every_start) -> None:
     """result.convergence: ``iterations`` the final solve's, ``iterations_all`` every LM solve's the
-    stage made (on the sample: the held solve and its 2-iteration check), the number the progress
-    line ends on; the command's summary names both."""
+    stage made (on the sample: the held solve and its 2-iteration check; with every start tried,
+    those of both starts); the command's summary names both."""
+    from pixart_cli.solve import stage
     from pixart_cli.solve.stage import run
     from tests.conftest import run_cli
 
@@ -140,9 +142,15 @@ def test_result_counts_the_iterations_of_every_solve(monkeypatch, tmp_path) -> N
     job_path = SAMPLES / "out" / "job.json"
     with monkeypatch.context() as m:
         m.setattr(handle, "solve", counted)
+        if every_start:   # no start's residuals are good enough: the next one is tried too
+            m.setattr(stage, "SIGMA2_RETRY", -1.0)
         result = run(json.loads(job_path.read_text()), job_path.parent)
     conv = result.convergence
+    assert conv.iterations_all == sum(taken)
+    if every_start:
+        assert len(taken) == 4 and conv.iterations in (taken[0], taken[2])
+        return
     assert len(taken) == 2 and conv.iterations == taken[0]
-    assert conv.iterations_all == sum(taken) == conv.iterations + handle.CHECK_FIRST
+    assert conv.iterations_all == conv.iterations + handle.CHECK_FIRST
     out = run_cli(["solve", str(job_path), "-o", str(tmp_path / "r.json")])
     assert f"{conv.iterations} iterations ({conv.iterations_all} in all solves)" in out.output

@@ -223,6 +223,24 @@ def test_a_commands_first_input_freezes_its_heap_once_and_in_process_gets_it_bac
     assert gc.get_freeze_count() == 0
 
 
+def test_a_command_in_a_process_that_froze_its_heap_freezes_nothing(reader: dict[str, int]) -> None:
+    """A host that froze its heap before (as before forking workers): its freeze is not the
+    command's to undo, so the command does not settle; repeated commands leave the frozen count
+    where the host put it (were they to freeze, what they froze would stay frozen for good)."""
+    gc.collect()
+    if gc.get_freeze_count():
+        pytest.skip("something in this process froze objects before")
+    gc.freeze()
+    try:
+        host = gc.get_freeze_count()
+        for _ in range(2):   # without a freeze the frozen count only shrinks (objects freed)
+            run_cli(["gcreader", str(SAMPLES / "rig.json")])
+            assert host >= reader["before"] >= reader["first"] >= reader["second"] > host - 1000
+        assert host >= gc.get_freeze_count() > host - 1000
+    finally:
+        gc.unfreeze()
+
+
 def test_inputs_read_outside_the_policy_freeze_nothing() -> None:
     before = gc.get_freeze_count()
     io.read_json(SAMPLES / "rig.json")

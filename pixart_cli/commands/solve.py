@@ -94,6 +94,6 @@ def command(job_path: str, output: str, max_rms: float | None, min_obs: int, cro
 
 
 def _iterations(final: int, every: int | None) -> str:
-    """The summary's iteration count: the final solve's, and every solve's when more (the number
-    the progress line ended on)."""
+    """The summary's iteration count: the final solve's, and that of every solve the stage made
+    (result.convergence.iterations_all) when more."""
     return f"{final} iterations" + (f" ({every} in all solves)" if every and every > final else "")

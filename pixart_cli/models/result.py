@@ -141,8 +141,8 @@ class Convergence(Strict):
     message: str = Field("", description="solver message")
     iterations: int = Field(0, description="iterations taken (the final solve's)")
     iterations_all: int | None = Field(
-        None, description="LM iterations of every solve the stage made: each start tried, the EUCM beta "
-        "check, weak-direction holds, re-solves (what the progress line counts)")
+        None, description="LM iterations of every solve the stage made for the result: each start tried, "
+        "the EUCM beta check, weak-direction holds, re-solves (not the half solves of --cross-validate)")
     initial_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at start")
     final_cost: float | None = Field(None, description="0.5 * sum of squared whitened residuals at end")
     seconds: float | None = Field(None, description="wall time of the solve, s")

@@ -34,7 +34,7 @@ def solve_handled(problem: Problem, options: SolveOptions | None
     (:mod:`pixart_cli.solve.weak`) unless the projections show it (then released: ``kept`` False);
     re-solved when anything was held. ``problem`` is updated in place. The solution's
     ``extra["lm_iterations_all"]`` counts the LM iterations of every solve made here (probe, holds,
-    the beta check, final: what the progress line counts; ``iterations`` is the final solve's)."""
+    the beta check, final; ``iterations`` is the final solve's)."""
     opts = options or default_options()
     tally = [0]
     with progress.task("solve", unit="iterations") as bar:
