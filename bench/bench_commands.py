@@ -48,6 +48,7 @@ then capture, filter, merge and job as in :func:`stages`.)
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -176,6 +177,7 @@ SOLVE_IMPORTS = ("import pixart_cli.cli\nfrom pixart_cli.heap import gc_policy\n
                  "    import pixart_cli.commands.solve, pixart_cli.solve.stage")
 
 
+@functools.cache   # the same processes for every data set of a run: measured once
 def anchor_startup() -> dict[str, float]:
     """CPU seconds of a process that only starts: the interpreter with the third-party packages the
     solve command imports (numpy, pydantic, click, orjson), and with everything it imports

@@ -40,8 +40,8 @@ GZIP_MAGIC = b"\x1f\x8b"
 
 # bytes that cannot occur anywhere in JSON text (control characters other than tab, LF, CR: they
 # are invalid inside strings and outside them; UTF-8 multi-byte sequences never hold bytes < 0x80)
-_NOT_JSON_TEXT = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f]")
-_NOT_JSON_BYTES = bytes([*range(0x00, 0x09), 0x0b, 0x0c, *range(0x0e, 0x20)])   # the same set
+_NOT_JSON_BYTES = bytes([*range(0x00, 0x09), 0x0b, 0x0c, *range(0x0e, 0x20)])
+_NOT_JSON_TEXT = re.compile(b"[" + re.escape(_NOT_JSON_BYTES) + b"]")
 _JSON_START = frozenset(b'{["-0123456789tfn')
 
 

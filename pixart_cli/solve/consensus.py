@@ -58,7 +58,7 @@ def consensus_stack(fid: np.ndarray, Ms: np.ndarray, n_frames: int) -> tuple[np.
         near = near[dh[near] < 1.0]
         pick = near[np.r_[True, fid[near][1:] != fid[near][:-1]]] if len(near) else near
         if len(pick):
-            H = mean_transform(list(Ms[pick]))
+            H = mean_transform(Ms[pick])
     return H, int(inl[best])
 
 
@@ -75,22 +75,27 @@ def spread(n: int, k: int) -> np.ndarray:
     return idx
 
 
+def _in_tolerances(tr: np.ndarray, th: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Distance in units of the consensus tolerances from the traces ``tr`` of R_h^T R_m, the
+    translations ``th`` of the H poses (shaped to broadcast against ``tr``) and the offsets
+    ``dist``: the larger of the rotation angle over ROT_TOL_RAD and the offset over TRANS_TOL_REL
+    of H's translation plus 0.05 board sizes."""
+    rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
+    tol = TRANS_TOL_REL * np.linalg.norm(th, axis=-1) + 0.05 * max(1e-3, _scale_hint[0])
+    return np.maximum(rot, dist / tol)
+
+
 def pose_distance_pairs(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
     """(N,) distance of each Hs[i] to Ms[i] (both (N, 4, 4)), as :func:`pose_distances` (to rounding:
     the trace and the offset are summed element by element, not by a matrix product)."""
     tr = np.einsum("nij,nij->n", Hs[:, :3, :3], Ms[:, :3, :3])
-    rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
-    tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])
-    return np.maximum(rot, np.linalg.norm(Ms[:, :3, 3] - Hs[:, :3, 3], axis=1) / tol)
+    return _in_tolerances(tr, Hs[:, :3, 3], np.linalg.norm(Ms[:, :3, 3] - Hs[:, :3, 3], axis=1))
 
 
 def pose_distances(Hs: np.ndarray, Ms: np.ndarray) -> np.ndarray:
     """(K, N) distances of each of Hs (K, 4, 4) to each of Ms (N, 4, 4) in units of the consensus
-    tolerances (< 1: agree): the larger of the rotation angle over ROT_TOL_RAD and the offset over
-    TRANS_TOL_REL of H's translation plus 0.05 board sizes."""
+    tolerances (< 1: agree, :func:`_in_tolerances`)."""
     tr = Hs[:, :3, :3].reshape(len(Hs), 9) @ Ms[:, :3, :3].reshape(len(Ms), 9).T
-    rot = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) / ROT_TOL_RAD
-    tol = TRANS_TOL_REL * np.linalg.norm(Hs[:, :3, 3], axis=1) + 0.05 * max(1e-3, _scale_hint[0])
     th, tm = Hs[:, :3, 3], Ms[:, :3, 3]   # |m - h|^2 expanded: one product, no (K, N, 3) stack
     d2 = np.sum(tm * tm, axis=1)[None, :] + np.sum(th * th, axis=1)[:, None] - 2.0 * (th @ tm.T)
-    return np.maximum(rot, np.sqrt(np.maximum(d2, 0.0)) / tol[:, None])
+    return _in_tolerances(tr, th[:, None, :], np.sqrt(np.maximum(d2, 0.0)))

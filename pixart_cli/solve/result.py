@@ -43,9 +43,11 @@ GATES = ("min_observations", "max_camera_rms_px", "max_position_sigma_m") + gate
 
 def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, str]], *,
              max_rms_px: float | None, gates: dict[str, Any], argv: list[str] | None,
-             inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None) -> Result:
+             inputs: list[InputFile] | None, holds: list[weak.Hold] | None = None,
+             iterations_all: int | None = None) -> Result:
     """The Result of a solution: cameras, residuals, warnings, verdict, provenance, solved job.
-    ``holds``: parameters held for entangled directions (warnings and ``extra.determined``)."""
+    ``holds``: parameters held for entangled directions (warnings and ``extra.determined``);
+    ``iterations_all``: the LM iterations of every solve the stage made (``convergence``)."""
     problem = sol.problem
     poses = camera_poses(pj, problem, mp)
     rel = relative(pj, sol, poses)
@@ -69,7 +71,7 @@ def assemble(pj: ParsedJob, sol: Solution, mp: Mapping, notes: list[tuple[int, s
     result = Result(
         schema_version="pixart.result/1", reference_frame=ref, rms_px=rms, n_points=len(d2),
         verdict=verdict, warnings=warnings, cameras=cams_out, board_poses=board, residuals=residuals,
-        worst_residuals=worst, correlations=diagnose.correlations(sol), convergence=_convergence(sol),
+        worst_residuals=worst, correlations=diagnose.correlations(sol), convergence=_convergence(sol, iterations_all),
         extra={"determined_combinations": determined, "determined": removed, "sigma2": _finite(sol.sigma2),
                "intrinsics_covariance": _intrinsics_covariance(pj, sol),
                "rms_per_coordinate_px": None if rms is None else rms / np.sqrt(2.0),
@@ -239,11 +241,10 @@ def _gated_verdict(pj: ParsedJob, sol: Solution, mp: Mapping, poses: dict[int, t
     return finish_verdict(verdict)
 
 
-def _convergence(sol: Solution) -> Convergence:
-    lm_all = (sol.extra or {}).get("lm_iterations_all")   # the stage's count (solve.stage.run)
+def _convergence(sol: Solution, iterations_all: int | None) -> Convergence:
     return Convergence(success=bool(sol.success), status=str(sol.status),
                        message=str(sol.message), iterations=int(sol.iterations),
-                       iterations_all=None if lm_all is None else int(lm_all),
+                       iterations_all=iterations_all,
                        initial_cost=_finite(sol.initial_cost), final_cost=_finite(sol.final_cost),
                        seconds=_finite(sol.seconds))
 

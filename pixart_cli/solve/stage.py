@@ -96,12 +96,12 @@ def run(job: dict, job_dir: Path, *, max_rms_px: float | None = None, cross_vali
                  sum(map(len, flips.values())), sol.n_outliers, sol2.n_outliers)
         if sol2.n_outliers < sol.n_outliers:
             sol, refixed, mp, holds = sol2, refix2, mp2, holds2
-    sol.extra["lm_iterations_all"] = lm_all
     fix_frame(pj, sol, mp)   # marked floor points: the frame's x, y, yaw onto them (solve/marks.py)
     inv = {v: k for k, v in mp.cam.items()}
     notes += [(inv[k], why) for k, why in refixed]
     result = assemble(pj, sol, mp, notes, max_rms_px=max_rms_px, gates=gates, argv=argv,
-                      inputs=_inputs(pj, inputs), holds=holds)
+                      inputs=_inputs(pj, inputs), holds=holds,
+                      iterations_all=lm_all)
     result.warnings += marks_warnings(sol)
     if cross_validate:
         result.cross_validation = _cross_validate(pj, sol, mp, options)
